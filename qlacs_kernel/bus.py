@@ -1,0 +1,226 @@
+"""Bus settings and the plumbing every process shares: open a Zenoh session, receive through one
+queue, count rejected messages, close without hanging.
+
+Topology (see ../shared/ZENOH.md): every process is a Zenoh peer with multicast scouting off,
+listening on an explicit address and connecting to a rendezvous; gossip then meshes the peers
+directly, so data does not depend on the rendezvous staying up. Each process announces its own
+lease, which is what bounds failure detection of a frozen process or a cut link.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import re
+import signal
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import zenoh
+
+from qlacs_kernel.errors import ConfigError, ProtocolError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+DEFAULT_LEASE_MS = 1000
+
+
+@dataclass(frozen=True, slots=True)
+class BusSettings:
+    """How a process joins the bus: the one connection surface of every executable."""
+
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = (DEFAULT_LISTEN,)
+    mode: str = "peer"
+    lease_ms: int = DEFAULT_LEASE_MS
+    config_file: str | None = None
+
+    def zenoh_config(self) -> zenoh.Config:
+        """The Zenoh configuration; raises ConfigError naming the setting Zenoh refused."""
+        if self.mode not in ("peer", "router", "client"):
+            raise ConfigError(f"mode {self.mode!r}: use peer, router or client")
+        if not 100 <= self.lease_ms <= 600_000:
+            raise ConfigError(f"--lease-ms {self.lease_ms}: use 100 to 600000 milliseconds")
+        try:
+            conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        except Exception as exc:
+            raise ConfigError(f"zenoh config {self.config_file}: {exc}") from None
+        settings: list[tuple[str, Any]] = [
+            ("mode", self.mode),
+            ("scouting/multicast/enabled", False),
+            ("transport/link/tx/lease", self.lease_ms),
+        ]
+        if self.connect:
+            settings.append(("connect/endpoints", list(self.connect)))
+        if self.listen:
+            settings.append(("listen/endpoints", list(self.listen)))
+        for key, value in settings:
+            try:
+                conf.insert_json5(key, json.dumps(value))
+            except Exception as exc:
+                raise ConfigError(f"zenoh setting {key}={value!r} refused: "
+                                  f"{zenoh_message(exc)}") from None
+        return conf
+
+
+def zenoh_message(exc: BaseException) -> str:
+    """Zenoh's error text without the Rust source locations it carries."""
+    return re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc)).strip()
+
+
+def open_session(settings: BusSettings) -> zenoh.Session:
+    """Open a session, turning Zenoh's refusal (a bad endpoint, a port in use) into ConfigError."""
+    conf = settings.zenoh_config()
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        where = ", ".join(settings.listen) or "(no listen endpoint)"
+        raise ConfigError(f"cannot open the Zenoh session (listen {where}; connect "
+                          f"{', '.join(settings.connect) or '-'}): {zenoh_message(exc)}") from None
+
+
+def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> None:
+    """Close a session, but never hang the process on it (close has been seen to stall)."""
+    t = threading.Thread(target=_close_quietly, args=(session,), daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        log.warning("zenoh session close did not finish within %.1f s; exiting anyway", timeout_s)
+
+
+def _close_quietly(session: zenoh.Session) -> None:
+    try:
+        session.close()
+    except Exception as exc:  # closing is best effort
+        log.debug("session close: %s", exc)
+
+
+@dataclass(frozen=True, slots=True)
+class Delivery:
+    """One thing that arrived: a sample (or liveliness change) on `key`."""
+
+    channel: str
+    key: str
+    payload: bytes
+    put: bool  # False for a DELETE (a liveliness token that went away)
+    query: Any = None  # a zenoh.Query to answer (queryables only); reply inside `with query:`
+
+
+class Inbox:
+    """Every subscription of a process hands its samples to this one queue; one loop drains it.
+
+    Callbacks only convert and enqueue: Zenoh forbids blocking in them, and a slow callback
+    stalls every subscription of the session.
+    """
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._queue: queue.Queue[Delivery] = queue.Queue()
+        self._subs: list[Any] = []
+
+    def _handler(self, channel: str) -> Callable[[zenoh.Sample], None]:
+        q = self._queue
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            q.put(Delivery(channel, str(sample.key_expr), sample.payload.to_bytes(),
+                           sample.kind == zenoh.SampleKind.PUT))
+
+        return on_sample
+
+    def subscribe(self, key: str, channel: str) -> None:
+        self._subs.append(self._session.declare_subscriber(key, self._handler(channel)))
+
+    def serve(self, key: str, channel: str) -> None:
+        """Declare a queryable whose queries arrive in this inbox, to be answered by the loop."""
+        q = self._queue
+
+        def on_query(query: zenoh.Query) -> None:
+            q.put(Delivery(channel, str(query.key_expr), b"", True, query))
+
+        self._subs.append(self._session.declare_queryable(key, on_query))
+
+    def watch_liveliness(self, key: str, channel: str) -> None:
+        """Follow tokens matching `key`, including the ones already there."""
+        self._subs.append(self._session.liveliness().declare_subscriber(
+            key, self._handler(channel), history=True))
+
+    def get(self, timeout: float | None) -> Delivery | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def drain(self) -> list[Delivery]:
+        out = []
+        while True:
+            try:
+                out.append(self._queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def close(self) -> None:
+        """Undeclare every subscriber (before the session closes)."""
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception as exc:
+                log.debug("undeclare: %s", exc)
+        self._subs.clear()
+
+
+class Rejections:
+    """Counts rejected messages per kind and logs the first of each kind only."""
+
+    def __init__(self, who: str) -> None:
+        self.who = who
+        self.counts: dict[str, int] = {}
+
+    def add(self, err: ProtocolError, key: str) -> None:
+        n = self.counts.get(err.kind, 0) + 1
+        self.counts[err.kind] = n
+        if n == 1:
+            log.warning("%s rejected a message on %s: %s (further %s rejections are counted, "
+                        "not logged)", self.who, key, err, err.kind)
+
+
+def reliable_put(session: zenoh.Session, key: str, payload: bytes) -> None:
+    """Put with congestion control BLOCK: results and plans must not be dropped under load."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def live_tokens(session: zenoh.Session, key: str, timeout: float = 1.0) -> list[str]:
+    """The keys of the liveliness tokens alive now under `key`."""
+    out = []
+    for reply in session.liveliness().get(key, timeout=timeout):
+        if reply.ok is not None:
+            out.append(str(reply.ok.key_expr))
+    return out
+
+
+class StopFlag:
+    """SIGTERM and SIGINT become a clean stop: the loop sees `is_set()` and withdraws its token."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signal: int | None = None
+
+    def install(self) -> StopFlag:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signal = signum
+        self._event.set()
+
+    def set(self) -> None:
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(timeout)

@@ -1,0 +1,54 @@
+"""The one connection-settings surface every executable shares (typer options), and the logging
+set-up entry points call. Libraries only log; entry points configure."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Annotated, Optional
+
+import typer
+
+from qlacs_kernel.bus import DEFAULT_LEASE_MS, DEFAULT_LISTEN, BusSettings
+
+Connect = Annotated[Optional[list[str]], typer.Option(
+    "--connect", "-c", help="Zenoh endpoint to connect to (the rendezvous), e.g. "
+    "tcp/127.0.0.1:7447. Repeatable.", envvar="QLACS_CONNECT")]
+Listen = Annotated[Optional[list[str]], typer.Option(
+    "--listen", "-l", help=f"Endpoint this process listens on for its peers [default: "
+    f"{DEFAULT_LISTEN}, a free loopback port]. Repeatable.", envvar="QLACS_LISTEN")]
+Mission = Annotated[str, typer.Option(
+    "--mission", "-m", help="Mission id: every key is under qlacs/<mission>/.",
+    envvar="QLACS_MISSION")]
+LeaseMs = Annotated[int, typer.Option(
+    "--lease-ms", help="Zenoh lease of this process in ms: how soon others notice it froze "
+    "or its link was cut.", envvar="QLACS_LEASE_MS")]
+ZenohConfig = Annotated[Optional[str], typer.Option(
+    "--zenoh-config", help="A Zenoh JSON5 config file to start from (our settings override "
+    "mode, multicast, lease and endpoints).", envvar="QLACS_ZENOH_CONFIG")]
+Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
+                                      help="More log output (-v info, -vv debug).")]
+
+
+def bus_settings(connect: list[str] | None, listen: list[str] | None, lease_ms: int,
+                 zenoh_config: str | None, mode: str = "peer") -> BusSettings:
+    return BusSettings(connect=tuple(connect or ()), listen=tuple(listen or (DEFAULT_LISTEN,)),
+                       mode=mode, lease_ms=lease_ms, config_file=zenoh_config)
+
+
+def setup_logging(verbose: int, name: str, default: int = logging.WARNING) -> None:
+    """Log to stderr with the process's name in every line."""
+    level = default if verbose <= 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
+    logging.basicConfig(level=level, stream=sys.stderr, force=True,
+                        format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S")
+
+
+DEFAULT_LEASE = DEFAULT_LEASE_MS
+
+
+def fail(err: Exception, code: int | None = None) -> typer.Exit:
+    """Print a user-facing error on one line (no traceback) and return the Exit to raise:
+    `code`, or the error's own exit code (2 for a user mistake)."""
+    typer.echo(f"qlacs: error: {err}", err=True)
+    return typer.Exit(code if code is not None else getattr(err, "exit_code", 2))

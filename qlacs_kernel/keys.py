@@ -1,0 +1,125 @@
+"""The key space: every Zenoh key the fleet uses, built in one place.
+
+Every key starts with ``qlacs/<mission>/``. Ids and room names are single key chunks (see
+`qlacs_kernel.mine.validate_name`), so a key never contains wildcards by accident.
+
+```
+qlacs/<m>/alive/<role>/<id>     liveliness tokens (robot, coordinator, sensors)
+qlacs/<m>/plan                  route assignment (publication and queryable), epoch only grows
+qlacs/<m>/robot/<id>/state      position, progress, inspected set, Q-values, pid
+qlacs/<m>/robot/<id>/event      decisions: inspect / ignore / shutdown, with readings
+qlacs/<m>/ack/<id>              coordinator -> robot: results stored
+qlacs/<m>/sensor/<room>/<kind>  queryable: one reading (kind rc or tg)
+qlacs/<m>/snapshot              queryable on the coordinator: the mission as it stands
+qlacs/<m>/control               coordinator -> all: abort with a reason
+qlacs/<m>/report                the final report
+```
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+import time
+from dataclasses import dataclass
+
+from qlacs_kernel.errors import ConfigError
+
+ROOT = "qlacs"
+ROLES = ("robot", "coordinator", "sensors")
+SENSOR_KINDS = ("rc", "tg")
+
+_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+\-=:~]{0,63}$")
+
+
+def check_id(value: str, what: str) -> str:
+    """Return `value` if it is a usable id (one key chunk), else raise ConfigError naming it."""
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise ConfigError(
+            f"{what} {value!r} is not a valid id: use 1-64 letters, digits or . _ + - = : ~, "
+            "starting with a letter or digit"
+        )
+    return value
+
+
+def new_mission_id() -> str:
+    """A fresh mission id: date, time and a random suffix, so two runs never meet."""
+    return time.strftime("m-%Y%m%d-%H%M%S-", time.gmtime()) + secrets.token_hex(3)
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """All keys of one mission."""
+
+    mission: str
+
+    def __post_init__(self) -> None:
+        check_id(self.mission, "mission id")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.mission}"
+
+    def alive(self, role: str, ident: str) -> str:
+        return f"{self.prefix}/alive/{role}/{ident}"
+
+    def alive_all(self, role: str) -> str:
+        return f"{self.prefix}/alive/{role}/*"
+
+    @property
+    def plan(self) -> str:
+        return f"{self.prefix}/plan"
+
+    def robot_state(self, robot: str) -> str:
+        return f"{self.prefix}/robot/{robot}/state"
+
+    def robot_event(self, robot: str) -> str:
+        return f"{self.prefix}/robot/{robot}/event"
+
+    @property
+    def robot_states(self) -> str:
+        return f"{self.prefix}/robot/*/state"
+
+    @property
+    def robot_events(self) -> str:
+        return f"{self.prefix}/robot/*/event"
+
+    def ack(self, robot: str) -> str:
+        return f"{self.prefix}/ack/{robot}"
+
+    def sensor(self, room: str, kind: str) -> str:
+        return f"{self.prefix}/sensor/{room}/{kind}"
+
+    @property
+    def sensors_all(self) -> str:
+        return f"{self.prefix}/sensor/*/*"
+
+    @property
+    def snapshot(self) -> str:
+        return f"{self.prefix}/snapshot"
+
+    @property
+    def control(self) -> str:
+        return f"{self.prefix}/control"
+
+    @property
+    def report(self) -> str:
+        return f"{self.prefix}/report"
+
+    def chunks(self, key: str) -> list[str]:
+        """The chunks of `key` after the mission prefix (``robot/R1/state`` -> 3 chunks)."""
+        head = self.prefix + "/"
+        if not key.startswith(head):
+            return []
+        return key[len(head):].split("/")
+
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key putting "A" before "B", "R2" before "R10" and "2" before "10"; total and
+    deterministic (names that compare equal by it are then ordered by themselves)."""
+    chunks = tuple(
+        (0, int(part), part) if part[0].isdecimal() else (1, part.casefold(), part)
+        for part in re.findall(r"\d+|\D+", name)
+    )
+    return (chunks, name)

@@ -1,0 +1,316 @@
+"""The wire protocol: typed, frozen, versioned messages and one strict msgpack codec.
+
+Every message travels in one envelope::
+
+    {"v": 1, "t": "<tag>", "from": "<sender id>", "seq": <int>, "ts": <unix seconds>, "b": {...}}
+
+Decoding is strict: bytes that are not msgpack, an unknown version or tag, a body whose fields
+are missing, extra or of the wrong type, an oversized payload, or a sender that does not match the
+key it came on all raise `ProtocolError` with a `kind` the receiver counts and logs once. Only
+``str`` keys and builtin scalars, lists and dicts go on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import types
+import typing
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from typing import Any, ClassVar, Union
+
+import msgpack
+
+from qlacs_kernel.errors import ProtocolError
+
+VERSION = 1
+#: Largest payload accepted for most messages; plans, snapshots and reports may be larger.
+MAX_PAYLOAD = 1 << 20
+MAX_LARGE_PAYLOAD = 32 << 20
+
+_REGISTRY: dict[str, type[Message]] = {}
+
+
+class Message:
+    """Base of all messages; subclasses register their tag with `@message("tag")`."""
+
+    TAG: ClassVar[str] = ""
+    LARGE: ClassVar[bool] = False
+
+
+def message(tag: str, *, large: bool = False):
+    """Class decorator: freeze, slot and register a message type under `tag`."""
+
+    def wrap(cls):
+        cls = dataclass(frozen=True, slots=True, kw_only=True)(cls)
+        cls.TAG = tag
+        cls.LARGE = large
+        _REGISTRY[tag] = cls
+        return cls
+
+    return wrap
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages
+
+@message("robot.state")
+class RobotState(Message):
+    """A robot's full state, published on every change and periodically (it only grows)."""
+
+    robot: str
+    pid: int
+    entrance: str | None
+    status: str  # joining | waiting | moving | deciding | shutdown
+    epoch: int  # plan epoch it follows (0: none yet)
+    room: str | None
+    step: int  # visits of its route decided so far
+    cost: float  # cost travelled since its start
+    inspected: list[str]
+    ignored: list[str]
+    q: dict[str, dict[str, float]]
+    host: str = ""
+
+
+@message("robot.inspected")
+class RoomInspected(Message):
+    """A robot inspected a room: the verdict and the readings behind it."""
+
+    robot: str
+    room: str
+    epoch: int
+    step: int
+    cost: float
+    verdict: str  # safe | warning | unsafe | inconclusive
+    reasons: list[str]
+    readings: dict[str, float | None]
+    q: float
+
+
+@message("robot.ignored")
+class RoomIgnored(Message):
+    """A robot reached a room someone else had inspected and went on."""
+
+    robot: str
+    room: str
+    epoch: int
+    step: int
+    cost: float
+    q: float
+
+
+@message("robot.shutdown")
+class RobotShutdown(Message):
+    """A robot reached the outside and shut down: its final account."""
+
+    robot: str
+    pid: int
+    entrance: str
+    exit: str | None
+    path: list[str]
+    inspected: list[str]
+    ignored: list[str]
+    cost: float
+    q_values: dict[str, dict[str, float]]
+    rss_bytes: int
+    learning_bytes: int
+
+
+@message("plan", large=True)
+class Plan(Message):
+    """Route assignment. `routes[robot]` is the door-by-door walk as [room, arrival cost] pairs,
+    from the robot's start (cost 0) to the outside."""
+
+    epoch: int
+    planner: str
+    seed: int
+    mine: str
+    outside: str
+    rooms: list[str]
+    routes: dict[str, list[list[Any]]]
+    makespan: float
+    lower_bound: float
+    planning_time_s: float
+
+
+@message("ack")
+class Ack(Message):
+    """Coordinator to robot: these of your results are stored; `final` once your shutdown is."""
+
+    robot: str
+    rooms: list[str]
+    final: bool
+
+
+@message("sensor.reading")
+class SensorReading(Message):
+    """Reply to a sensor query: named values (None where the sensor gave nothing)."""
+
+    room: str
+    kind: str
+    values: dict[str, float | None]
+
+
+@message("control.abort")
+class Abort(Message):
+    """Coordinator to all: the mission cannot go on; every process stops."""
+
+    reason: str
+
+
+@message("snapshot", large=True)
+class Snapshot(Message):
+    """The mission as the coordinator sees it, in the report's field names."""
+
+    mission: str
+    phase: str  # joining | planning | running | finished | aborted
+    state: dict[str, Any]
+
+
+@message("report", large=True)
+class Report(Message):
+    """The final report (schema qlacs.report/1)."""
+
+    report: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# Codec
+
+@dataclass(slots=True)
+class Encoder:
+    """Stamps envelopes for one sender with a growing sequence number."""
+
+    sender: str
+    seq: int = field(default=0)
+
+    def encode(self, msg: Message) -> bytes:
+        self.seq += 1
+        env = {"v": VERSION, "t": msg.TAG, "from": self.sender, "seq": self.seq,
+               "ts": time.time(), "b": _body(msg)}
+        return msgpack.packb(env, use_bin_type=True)
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    sender: str
+    seq: int
+    ts: float
+    msg: Message
+
+
+def _body(msg: Message) -> dict[str, Any]:
+    return asdict(msg)  # type: ignore[call-overload]
+
+
+def decode(payload: bytes | bytearray | memoryview, *, expect: tuple[type, ...] | type | None = None,
+           sender: str | None = None) -> Envelope:
+    """Decode and validate one envelope.
+
+    Args:
+        payload: the raw bytes.
+        expect: the message type(s) allowed on this key; anything else is rejected.
+        sender: the id the key says sent it (``robot/<id>/...``); the envelope and the body's
+            ``robot`` field must match it.
+    """
+    raw = bytes(payload)
+    if len(raw) > MAX_LARGE_PAYLOAD:
+        raise ProtocolError("oversized", f"{len(raw)} bytes")
+    try:
+        env = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise ProtocolError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(env, dict):
+        raise ProtocolError("malformed", "envelope is not a map")
+    if env.get("v") != VERSION:
+        raise ProtocolError("version", f"unknown schema version {env.get('v')!r}")
+    cls = _REGISTRY.get(env.get("t")) if isinstance(env.get("t"), str) else None
+    if cls is None:
+        raise ProtocolError("type", f"unknown message type {env.get('t')!r}")
+    if not cls.LARGE and len(raw) > MAX_PAYLOAD:
+        raise ProtocolError("oversized", f"{cls.TAG} of {len(raw)} bytes")
+    if set(env) != {"v", "t", "from", "seq", "ts", "b"}:
+        raise ProtocolError("shape", f"envelope fields {sorted(map(str, env))}")
+    who, seq, ts, body = env["from"], env["seq"], env["ts"], env["b"]
+    if not isinstance(who, str) or not _is_int(seq) or not _is_num(ts) or not isinstance(body, dict):
+        raise ProtocolError("shape", "envelope field of the wrong type")
+    if expect is not None and not issubclass(cls, expect):
+        raise ProtocolError("type", f"{cls.TAG} is not expected here")
+    msg = _build(cls, body)
+    if sender is not None:
+        claimed = getattr(msg, "robot", who)
+        if who != sender or claimed != sender:
+            raise ProtocolError("sender", f"{who!r} published under {sender!r}'s key")
+    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=msg)
+
+
+def _build(cls: type[Message], body: dict[str, Any]) -> Message:
+    hints = _hints(cls)
+    names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    extra = set(body) - names
+    if extra:
+        raise ProtocolError("shape", f"{cls.TAG}: unknown fields {sorted(map(str, extra))}")
+    kwargs = {}
+    for f in fields(cls):  # type: ignore[arg-type]
+        if f.name not in body:
+            if f.default is not MISSING:
+                continue
+            raise ProtocolError("shape", f"{cls.TAG}: missing field {f.name!r}")
+        value = body[f.name]
+        if not _conforms(value, hints[f.name]):
+            raise ProtocolError("shape", f"{cls.TAG}.{f.name}: wrong type {type(value).__name__}")
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return _is_int(v) or isinstance(v, float)
+
+
+def _conforms(value: Any, hint: Any) -> bool:
+    """Whether a decoded msgpack value matches a type hint (recursively)."""
+    if hint is Any:
+        return True
+    origin = typing.get_origin(hint)
+    if origin in (Union, types.UnionType):
+        return any(_conforms(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return _is_int(value)
+    if hint is float:
+        return _is_num(value)
+    if hint is str:
+        return isinstance(value, str)
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        return isinstance(value, list) and all(_conforms(v, item) for v in value)
+    if origin is dict:
+        key, item = typing.get_args(hint)
+        return isinstance(value, dict) and all(
+            _conforms(k, key) and _conforms(v, item) for k, v in value.items())
+    return False
+
+
+def finite_or_none(x: Any) -> float | None:
+    """A reading as it may go on the wire: a finite float, or None (NaN and inf become None)."""
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
