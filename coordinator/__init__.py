@@ -1,0 +1,1 @@
+"""Coordinator: ACS route planning, route assignment, liveliness watch, re-planning, report."""
