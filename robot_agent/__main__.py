@@ -1,0 +1,3 @@
+from robot_agent.cli import main
+
+main()

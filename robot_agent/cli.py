@@ -1,0 +1,48 @@
+"""`qlacs agent` / `python -m robot_agent`: run one robot."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
+                                      ZenohConfig, bus_settings, fail, setup_logging)
+from qlacs_kernel.errors import QlacsError
+from robot_agent.agent import AgentSettings, run
+
+
+def command(
+    robot: Annotated[str, typer.Option("--id", help="This robot's id, e.g. R1.")],
+    mission: Mission,
+    entrance: Annotated[Optional[str], typer.Option(
+        help="Room the robot starts in (default: the coordinator assigns an exit).")] = None,
+    time_scale: Annotated[float, typer.Option(
+        help="Seconds an edge of cost 1 takes to travel (0: as fast as possible).")] = 0.1,
+    sensor_timeout: Annotated[float, typer.Option(help="Seconds to wait for one sensor reply.")
+                              ] = 1.0,
+    join_timeout: Annotated[float, typer.Option(help="Seconds to wait for a plan.")] = 60.0,
+    connect: Connect = None,
+    listen: Listen = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    zenoh_config: ZenohConfig = None,
+    verbose: Verbose = 1,
+) -> None:
+    """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
+    setup_logging(verbose, f"robot[{robot}]")
+    try:
+        settings = AgentSettings(
+            robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
+            sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout,
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+        code = run(settings)
+    except QlacsError as err:
+        raise fail(err) from None
+    raise typer.Exit(code)
+
+
+def main() -> None:
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                      rich_markup_mode="markdown")
+    app.command()(command)
+    app()
