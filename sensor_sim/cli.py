@@ -1,0 +1,45 @@
+"""`qlacs sensors` / `python -m sensor_sim`: serve the sensor readings of a mine."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
+                                      ZenohConfig, bus_settings, fail, setup_logging)
+from qlacs_kernel.errors import QlacsError
+from qlacs_kernel.mine_io import load_mine
+from sensor_sim.service import SensorSettings, run
+
+
+def command(
+    mission: Mission,
+    mine: Annotated[str, typer.Option(help="Mine: 2ee (built in) or a .json/.toml/.dot file.")
+                    ] = "2ee",
+    seed: Annotated[int, typer.Option(help="Seed of the ground truth and the noise.")] = 1,
+    skip_unreachable: Annotated[bool, typer.Option(
+        "--skip-unreachable", help="Leave out rooms that cannot be reached instead of refusing the mine.")] = False,
+    connect: Connect = None,
+    listen: Listen = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    zenoh_config: ZenohConfig = None,
+    verbose: Verbose = 1,
+) -> None:
+    """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
+    setup_logging(verbose, "sensors")
+    try:
+        settings = SensorSettings(
+            mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+        code = run(settings)
+    except QlacsError as err:
+        raise fail(err) from None
+    raise typer.Exit(code)
+
+
+def main() -> None:
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                      rich_markup_mode="markdown")
+    app.command()(command)
+    app()
