@@ -1,0 +1,63 @@
+"""`qlacs coordinator` / `python -m coordinator`: plan and supervise one mission."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from coordinator.routes import PLANNERS
+from coordinator.service import CoordinatorSettings, run
+from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
+                                      ZenohConfig, bus_settings, fail, setup_logging)
+from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.mine_io import load_mine
+
+
+def command(
+    mission: Mission,
+    mine: Annotated[str, typer.Option(help="Mine: 2ee (built in) or a .json/.toml/.dot file.")
+                    ] = "2ee",
+    robots: Annotated[int, typer.Option(help="How many robots to wait for and plan for.")] = 2,
+    planner: Annotated[str, typer.Option(help=f"Planner: {' or '.join(PLANNERS)}.")] = "minmax",
+    seed: Annotated[int, typer.Option(help="Planner seed: the same seed gives the same plan.")
+                    ] = 1,
+    report: Annotated[Optional[Path], typer.Option(help="Write the report JSON here.")] = None,
+    skip_unreachable: Annotated[bool, typer.Option(
+        "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
+        "never reported cleared).")] = False,
+    join_timeout: Annotated[float, typer.Option(help="Seconds to wait for the robots.")] = 60.0,
+    timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
+    time_budget: Annotated[Optional[float], typer.Option(
+        help="Seconds the planner may search (default: until it converges).")] = None,
+    connect: Connect = None,
+    listen: Listen = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    zenoh_config: ZenohConfig = None,
+    verbose: Verbose = 1,
+) -> None:
+    """Run the coordinator: plan the routes, collect every inspection, write the report.
+
+    Waits for the robots and a sensors process first. Exits 0 if every room was inspected, 1 if the mission ended incomplete, 3 if aborted.
+    """
+    setup_logging(verbose, "coordinator")
+    try:
+        if planner not in PLANNERS:
+            raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
+        settings = CoordinatorSettings(
+            mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable),
+            robots=robots, planner=planner, seed=seed, report=report,
+            join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+        code = run(settings)
+    except QlacsError as err:
+        raise fail(err) from None
+    raise typer.Exit(code)
+
+
+def main() -> None:
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                      rich_markup_mode="markdown")
+    app.command()(command)
+    app()

@@ -1,0 +1,258 @@
+"""The coordinator's bookkeeping of one mission, without any bus: who joined, what each robot
+has done, every inspection result, completion, and the report.
+
+Inspected sets only grow: a result, once stored, is never replaced (a second inspection of a room
+is added beside the first and counted as a duplicate).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from coordinator.routes import MissionPlan
+from qlacs_kernel import protocol as p
+from qlacs_kernel.hazards import INCONCLUSIVE, UNSAFE, VERDICTS, WARNING
+from qlacs_kernel.keys import natural_key
+from qlacs_kernel.mine import Mine
+
+REPORT_SCHEMA = "qlacs.report/1"
+ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
+_WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
+
+
+@dataclass
+class RobotView:
+    id: str
+    pid: int = 0
+    entrance: str | None = None
+    host: str = ""
+    status: str = ACTIVE
+    activity: str = "joining"
+    room: str | None = None
+    step: int = 0
+    cost: float = 0.0
+    inspected: list[str] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
+    q_values: dict[str, dict[str, float]] = field(default_factory=dict)
+    final: p.RobotShutdown | None = None
+    died_at: float | None = None
+
+
+@dataclass
+class Inspection:
+    robot: str
+    verdict: str
+    reasons: list[str]
+    readings: dict[str, float | None]
+    cost: float
+    epoch: int
+    at: float
+
+
+class Mission:
+    """What the coordinator knows; every update comes from a decoded message."""
+
+    def __init__(self, mission: str, mine: Mine, expected: int, planner: str, seed: int) -> None:
+        self.mission = mission
+        self.mine = mine
+        self.expected = expected
+        self.planner = planner
+        self.seed = seed
+        self.robots: dict[str, RobotView] = {}
+        self.results: dict[str, list[Inspection]] = {}
+        self.plan: MissionPlan | None = None
+        self.phase = "joining"
+        self.started = time.time()
+        self.plan_at: float | None = None
+        self.finished_at: float | None = None
+        self.abort_reason: str | None = None
+
+    # -- updates ------------------------------------------------------------------------------
+
+    def robot(self, rid: str) -> RobotView:
+        if rid not in self.robots:
+            self.robots[rid] = RobotView(rid)
+        return self.robots[rid]
+
+    def on_state(self, msg: p.RobotState) -> None:
+        view = self.robot(msg.robot)
+        if view.status == DEAD:
+            return  # a dead robot is never revived under its id
+        view.pid, view.entrance, view.host = msg.pid, msg.entrance, msg.host
+        view.activity, view.room = msg.status, msg.room
+        if msg.step >= view.step:
+            view.step, view.cost = msg.step, msg.cost
+        view.inspected = _grow(view.inspected, msg.inspected)
+        view.ignored = _grow(view.ignored, msg.ignored)
+        view.q_values = msg.q
+
+    def on_inspected(self, msg: p.RoomInspected) -> bool:
+        """Store a result; False if it was already stored (a re-send)."""
+        records = self.results.setdefault(msg.room, [])
+        if any(r.robot == msg.robot for r in records):
+            return False
+        records.append(Inspection(msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings),
+                                  msg.cost, msg.epoch, time.time()))
+        view = self.robot(msg.robot)
+        view.inspected = _grow(view.inspected, [msg.room])
+        return True
+
+    def on_ignored(self, msg: p.RoomIgnored) -> None:
+        view = self.robot(msg.robot)
+        view.ignored = _grow(view.ignored, [msg.room])
+
+    def on_shutdown(self, msg: p.RobotShutdown) -> None:
+        view = self.robot(msg.robot)
+        if view.status == DEAD:
+            return
+        view.final = msg
+        view.status = SHUTDOWN
+        view.activity = "shutdown"
+        view.pid = msg.pid
+        view.cost = msg.cost
+        view.room = msg.path[-1] if msg.path else view.room
+
+    def on_lost(self, rid: str) -> bool:
+        """A robot's liveliness token vanished; True if that makes it dead."""
+        view = self.robots.get(rid)
+        if view is None or view.status != ACTIVE:
+            return False
+        view.status = DEAD
+        view.died_at = time.time()
+        return True
+
+    def stored_rooms(self, rid: str) -> list[str]:
+        return sorted((room for room, recs in self.results.items()
+                       if any(r.robot == rid for r in recs)), key=natural_key)
+
+    # -- questions ----------------------------------------------------------------------------
+
+    def joined(self) -> list[str]:
+        return sorted((r for r, v in self.robots.items() if v.status == ACTIVE),
+                      key=natural_key)
+
+    def complete(self) -> bool:
+        return all(self.results.get(room) for room in self.mine.rooms) and not self.mine.unreachable
+
+    def finished(self) -> bool:
+        """Every planned robot has shut down or died."""
+        if self.plan is None:
+            return False
+        return all(self.robots[r].status != ACTIVE for r in self.plan.robots)
+
+    def missed(self) -> list[str]:
+        return [room for room in self.mine.rooms if not self.results.get(room)]
+
+    def duplicates(self) -> list[str]:
+        return [room for room in self.mine.rooms if len(self.results.get(room, ())) > 1]
+
+    def makespan(self) -> float | None:
+        costs = [v.final.cost for v in self.robots.values() if v.final is not None]
+        return max(costs) if costs else None
+
+    # -- views --------------------------------------------------------------------------------
+
+    def room_view(self, room: str) -> dict[str, Any]:
+        recs = self.results.get(room, [])
+        if not recs:
+            return {"inspected_by": [], "verdict": None, "readings": {}, "reasons": []}
+        first = recs[0]
+        worst = max((r.verdict for r in recs), key=lambda v: _WORST.get(v, 99))
+        return {"inspected_by": [r.robot for r in recs], "verdict": worst,
+                "readings": first.readings, "reasons": first.reasons, "cost": first.cost}
+
+    def robot_entry(self, rid: str) -> dict[str, Any]:
+        v = self.robots[rid]
+        f = v.final
+        planned = self.plan.walks.get(rid) if self.plan else None
+        return {
+            "id": rid,
+            "pid": v.pid,
+            "host": v.host,
+            "entrance": (f.entrance if f else None) or v.entrance,
+            "exit": f.exit if f else None,
+            "path": f.path if f else [],
+            "inspected": f.inspected if f else v.inspected,
+            "ignored": f.ignored if f else v.ignored,
+            "cost": f.cost if f else v.cost,
+            "status": v.status,
+            "room": v.room,
+            "step": v.step,
+            "route_length": len(planned) if planned else 0,
+            "planned_route": [room for room, _ in planned] if planned else [],
+            "planned_cost": self.plan.costs.get(rid) if self.plan else None,
+            "q_values": f.q_values if f else v.q_values,
+            "rss_bytes": f.rss_bytes if f else None,
+            "learning_bytes": f.learning_bytes if f else None,
+            "died_at": v.died_at,
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """The live state, in the report's field names (what `qlacs status` shows)."""
+        robots = sorted(self.robots, key=natural_key)
+        return {
+            "mission": self.mission,
+            "phase": self.phase,
+            "mine": self.mine.name,
+            "planner": self.planner,
+            "expected_robots": self.expected,
+            "complete": self.complete(),
+            "robots": [{k: self.robot_entry(r)[k] for k in (
+                "id", "pid", "host", "status", "room", "step", "route_length", "inspected",
+                "ignored", "cost", "entrance")} | {"activity": self.robots[r].activity}
+                for r in robots],
+            "rooms": {room: {k: v for k, v in self.room_view(room).items()
+                             if k in ("inspected_by", "verdict")} for room in self.mine.rooms},
+            "missed": self.missed(),
+            "makespan": self.makespan(),
+            "lower_bound": self.plan.lower_bound if self.plan else None,
+        }
+
+    def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None
+               ) -> dict[str, Any]:
+        end = self.finished_at or time.time()
+        rooms = {room: self.room_view(room) for room in self.mine.rooms}
+        verdicts = [r["verdict"] for r in rooms.values() if r["verdict"]]
+        report = {
+            "schema": REPORT_SCHEMA,
+            "mission": self.mission,
+            "mine": self.mine.name,
+            "mine_source": self.mine.source,
+            "planner": self.planner,
+            "seed": self.seed,
+            "complete": self.complete() and self.abort_reason is None,
+            "aborted": self.abort_reason,
+            "makespan": self.makespan(),
+            "planned_makespan": self.plan.makespan if self.plan else None,
+            "lower_bound": self.plan.lower_bound if self.plan else None,
+            "planning_time_s": self.plan.planning_time_s if self.plan else None,
+            "startup_s": round((self.plan_at or end) - self.started, 4),
+            "wall_time_s": round(end - (self.plan_at or self.started), 4),
+            "started_at": _iso(self.started),
+            "finished_at": _iso(end),
+            "robots": [self.robot_entry(r) for r in sorted(self.robots, key=natural_key)],
+            "rooms": rooms,
+            "missed": self.missed(),
+            "duplicates": self.duplicates(),
+            "unreachable": list(self.mine.unreachable),
+            "inconclusive": [r for r, v in rooms.items() if v["verdict"] == INCONCLUSIVE],
+            "unsafe": [r for r, v in rooms.items() if v["verdict"] == UNSAFE],
+            "warning": [r for r, v in rooms.items() if v["verdict"] == WARNING],
+            "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},
+            "rejected_messages": dict(rejected),
+        }
+        if extra:
+            report.update(extra)
+        return report
+
+
+def _grow(old: list[str], new: list[str]) -> list[str]:
+    """Union that keeps first-seen order: an inspected set only grows."""
+    seen = set(old)
+    return old + [x for x in new if x not in seen and not seen.add(x)]  # type: ignore[func-returns-value]
+
+
+def _iso(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))

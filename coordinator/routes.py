@@ -1,0 +1,105 @@
+"""From a mine and the robots' entrances to a mission plan: the planning problem over the
+shortest-path closure, the planner, and the door-by-door walks the robots follow."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator.planning import (PlanningProblem, PlanResult, plan_minmax, plan_paper,
+                                  validate_plan)
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.keys import natural_key
+from qlacs_kernel.mine import Mine
+
+PLANNERS = ("minmax", "paper")
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """A plan in room names: per robot the rooms it is planned to visit and the full walk."""
+
+    planner: str
+    seed: int
+    robots: tuple[str, ...]
+    entrances: dict[str, str]
+    tours: dict[str, list[str]]  # start, planned rooms in order, outside
+    walks: dict[str, list[tuple[str, float]]]  # every room passed, with its arrival cost
+    costs: dict[str, float]
+    makespan: float
+    lower_bound: float
+    planning_time_s: float
+
+
+def default_entrances(mine: Mine, robots: list[str]) -> dict[str, str]:
+    """Robots take the mine's exits in turn (2EE: C, F, C, F, ... in exit order)."""
+    exits = list(mine.exits)
+    return {r: exits[i % len(exits)] for i, r in enumerate(sorted(robots, key=natural_key))}
+
+
+def check_entrances(mine: Mine, entrances: dict[str, str]) -> None:
+    for robot, room in entrances.items():
+        if room not in mine.rooms:
+            raise ConfigError(f"robot {robot}: entrance {room!r} is not a room of mine "
+                              f"{mine.name} (exits: {', '.join(mine.exits)})")
+
+
+def make_plan(mine: Mine, entrances: dict[str, str], planner: str = "minmax", seed: int = 1,
+              time_budget_s: float | None = None) -> MissionPlan:
+    """Plan the mission for the robots in `entrances` (robot id -> start room)."""
+    if planner not in PLANNERS:
+        raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
+    if not entrances:
+        raise ConfigError("no robots to plan for")
+    check_entrances(mine, entrances)
+    closure = mine.closure()
+    robots = tuple(sorted(entrances, key=natural_key))
+    problem = PlanningProblem(
+        dist=closure.dist,
+        goal=closure.index[mine.outside],
+        starts=tuple(closure.index[entrances[r]] for r in robots),
+        required=tuple(closure.index[room] for room in mine.rooms),
+    )
+    rng = np.random.default_rng(seed)
+    solve = plan_minmax if planner == "minmax" else plan_paper
+    result: PlanResult = solve(problem, rng=rng, time_budget_s=time_budget_s)
+    problems = validate_plan(problem, result, full_coverage=planner == "paper")
+    if problems:  # a planner bug must never send robots out with a plan that misses rooms
+        raise RuntimeError(f"{planner} planner produced an invalid plan: {'; '.join(problems)}")
+    tours = {r: [closure.nodes[i] for i in tour] for r, tour in zip(robots, result.tours)}
+    walks = {r: expand(mine, tours[r]) for r in robots}
+    return MissionPlan(
+        planner=planner, seed=seed, robots=robots, entrances=dict(entrances), tours=tours,
+        walks=walks, costs={r: walks[r][-1][1] for r in robots}, makespan=result.makespan,
+        lower_bound=result.lower_bound, planning_time_s=result.planning_time_s)
+
+
+def expand(mine: Mine, tour: list[str]) -> list[tuple[str, float]]:
+    """The door-by-door walk through `tour` along shortest paths, with arrival costs."""
+    closure = mine.closure()
+    walk: list[tuple[str, float]] = [(tour[0], 0.0)]
+    for a, b in zip(tour, tour[1:]):
+        path = closure.path(a, b)
+        for u, v in zip(path, path[1:]):
+            walk.append((v, walk[-1][1] + closure.cost(u, v)))
+    return walk
+
+
+def plan_json(mine: Mine, plan: MissionPlan) -> dict:
+    """The plan as `qlacs plan --json` prints it."""
+    return {
+        "schema": "qlacs.plan/1",
+        "mine": mine.name,
+        "planner": plan.planner,
+        "seed": plan.seed,
+        "robots": list(plan.robots),
+        "entrances": plan.entrances,
+        "routes": {r: [room for room, _ in plan.walks[r]] for r in plan.robots},
+        "visits": plan.tours,
+        "costs": plan.costs,
+        "makespan": plan.makespan,
+        "lower_bound": plan.lower_bound,
+        "planning_time_s": plan.planning_time_s,
+        "unreachable": list(mine.unreachable),
+    }
