@@ -174,19 +174,22 @@ def _closure(mine: Mine) -> Closure:
 
 
 def _dijkstra(links: list[list[tuple[int, float]]], root: int) -> tuple[list[float], list[int]]:
-    """Distances to `root` and each node's parent towards it (lowest index on equal cost).
+    """Distances to `root` and each node's parent towards it.
 
-    A parent is always settled before its child, so the parents form a tree even on ties.
+    Among paths of equal cost the one with the fewest doors wins (a direct door rather than a
+    detour through another room of the same cost), then the lowest parent index. A parent is
+    always settled before its child (costs are positive), so the parents form a tree.
     """
     n = len(links)
     dist = [math.inf] * n
+    hops = [0] * n
     parent = list(range(n))
     done = [False] * n
     dist[root] = 0.0
-    heap = [(0.0, root)]
+    heap = [(0.0, 0, root)]
     pop, push = heapq.heappop, heapq.heappush
     while heap:
-        d, u = pop(heap)
+        d, h, u = pop(heap)
         if done[u]:
             continue
         done[u] = True
@@ -194,12 +197,9 @@ def _dijkstra(links: list[list[tuple[int, float]]], root: int) -> tuple[list[flo
             if done[v]:
                 continue
             nd = d + cost
-            if nd < dist[v]:
-                dist[v] = nd
-                parent[v] = u
-                push(heap, (nd, v))
-            elif nd == dist[v] and u < parent[v]:
-                parent[v] = u
+            if nd < dist[v] or (nd == dist[v] and (h + 1, u) < (hops[v], parent[v])):
+                dist[v], hops[v], parent[v] = nd, h + 1, u
+                push(heap, (nd, h + 1, v))
     return dist, parent
 
 

@@ -88,6 +88,9 @@ def test_2ee_paths_are_shortest_walks_and_ties_pick_lower_index() -> None:
             _assert_walk(mine, a, b)
     # F to C costs 2 through G and through H: G has the lower index.
     assert mine.closure().path("F", "C") == ["F", "G", "C"]
+    # G to E costs 2 by their own door and through F: the direct door wins (fewest doors).
+    assert mine.closure().path("G", "E") == ["G", "E"]
+    assert mine.closure().path("E", "D") == ["E", "D"]
     assert mine.closure().path("A", "A") == ["A"]
 
 
@@ -470,10 +473,18 @@ def test_closure_matches_reference_and_is_deterministic(edges, seed) -> None:
     assert closure.dist.tolist() == ref
     door = {(closure.index[a], closure.index[b]): c for a, b, c in mine.edges}
     door |= {(j, i): c for (i, j), c in door.items()}
+    # fewest doors among the shortest paths (Bellman-Ford on (cost, doors) pairs)
+    hop = [[0 if i == j else math.inf for j in range(n)] for i in range(n)]
+    for _ in range(n):
+        for (x, k), c in door.items():
+            for j in range(n):
+                if c + ref[k][j] == ref[x][j] and x != j:
+                    hop[x][j] = min(hop[x][j], 1 + hop[k][j])
     for i in range(n):
         for j in range(n):
-            if i != j:  # the lowest-index neighbour on some shortest path
-                best = min(k for (x, k), c in door.items() if x == i and c + ref[k][j] == ref[i][j])
+            if i != j:  # the lowest-index neighbour on a shortest path with fewest doors
+                best = min(k for (x, k), c in door.items()
+                           if x == i and c + ref[k][j] == ref[i][j] and 1 + hop[k][j] == hop[i][j])
                 assert closure.next_hop[i, j] == best
             _assert_walk(mine, nodes[i], nodes[j])
     # The same edges in another order, with the room order declared: the same closure.
