@@ -100,8 +100,10 @@ class Mission:
         return True
 
     def on_ignored(self, msg: p.RoomIgnored) -> None:
+        """A room ignored; passing again through a room it inspected itself is not listed."""
         view = self.robot(msg.robot)
-        view.ignored = _grow(view.ignored, [msg.room])
+        if msg.room not in view.inspected:
+            view.ignored = _grow(view.ignored, [msg.room])
 
     def on_shutdown(self, msg: p.RobotShutdown) -> None:
         view = self.robot(msg.robot)

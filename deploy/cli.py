@@ -1,0 +1,256 @@
+"""The `qlacs` command."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+from coordinator import cli as coordinator_cli
+from coordinator.routes import PLANNERS, make_plan, plan_json
+from deploy import launcher, router, status
+from deploy.render import summary
+from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
+from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Verbose,
+                                      ZenohConfig, bus_settings, fail, setup_logging)
+from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.keys import Keys, check_id
+from qlacs_kernel.mine_io import load_mine
+from robot_agent import cli as agent_cli
+from sensor_sim import cli as sensors_cli
+
+app = typer.Typer(
+    name="qlacs", no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
+    help="QLACS fleet: robots that inspect an underground mine for roof cracks and toxic gas "
+    "before miners go in, cooperating over Zenoh.")
+
+MineOpt = Annotated[str, typer.Option(
+    "--mine", help="Mine: 2ee (the paper's mine, built in) or a .json, .toml or Graphviz .dot "
+    "file.")]
+PlannerOpt = Annotated[str, typer.Option(
+    help="minmax: split the rooms so the slowest robot finishes first; paper: every robot a "
+    "full-coverage route, the broadcast makes each skip what another inspected.")]
+SeedOpt = Annotated[int, typer.Option(help="Seed: the same seed gives the same plan and "
+                                      "readings.")]
+EntrancesOpt = Annotated[Optional[str], typer.Option(
+    help="Comma-separated start room per robot, e.g. F,C,C (default: the exits in turn).")]
+SkipOpt = Annotated[bool, typer.Option(
+    "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
+    "never reported cleared).")]
+
+
+def _entrances(text: str | None) -> tuple[str, ...]:
+    return tuple(x.strip() for x in text.split(",") if x.strip()) if text else ()
+
+
+@app.command()
+def run(
+    mine: MineOpt = "2ee",
+    robots: Annotated[int, typer.Option(help="Number of robots (one process each).")] = 2,
+    entrances: EntrancesOpt = None,
+    planner: PlannerOpt = "minmax",
+    time_scale: Annotated[float, typer.Option(
+        help="Seconds an edge of cost 1 takes (0: as fast as possible).")] = 0.1,
+    seed: SeedOpt = 1,
+    listen: Annotated[Optional[str], typer.Option(
+        help="Endpoint of the rendezvous (default: a free loopback port).")] = None,
+    mission: Annotated[Optional[str], typer.Option(help="Mission id (default: a new one).")
+                       ] = None,
+    report: Annotated[Optional[Path], typer.Option(
+        help="Where to write the report (default: RUN_DIR/report.json).")] = None,
+    run_dir: Annotated[Optional[Path], typer.Option(
+        help="Directory for the report and the logs (default: qlacs-runs/MISSION).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON on "
+                                          "stdout (progress and logs on stderr).")] = False,
+    skip_unreachable: SkipOpt = False,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
+    verbose: Verbose = 0,
+) -> None:
+    """Run a whole mission on this machine, every role its own process.
+
+    Starts the rendezvous, the coordinator, the sensors and the robots on loopback, shows the
+    progress, prints the summary and writes the report. Exits 0 only if every room was
+    inspected.
+    """
+    setup_logging(verbose, "qlacs")
+    err_console = Console(stderr=True, highlight=False)
+    emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
+    try:
+        if planner not in PLANNERS:
+            raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
+        settings = launcher.RunSettings(
+            mine=mine, robots=robots, entrances=_entrances(entrances), planner=planner,
+            time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
+            run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
+            timeout_s=timeout, verbose=verbose)
+        outcome = launcher.run(settings, emit, StopFlag().install())
+    except QlacsError as err:
+        raise fail(err) from None
+    if outcome.code == launcher.EXIT_INTERRUPTED:
+        saved = (f"; what was gathered is in {outcome.report_path}" if outcome.report else "")
+        err_console.print(f"interrupted: every process of mission {outcome.mission} stopped"
+                          f"{saved}; logs in {outcome.run_dir / 'logs'}")
+        raise typer.Exit(outcome.code)
+    if outcome.report is None or outcome.problem:
+        err_console.print(f"qlacs: error: {outcome.problem}")
+        if outcome.report is None:
+            raise typer.Exit(outcome.code)
+    if as_json:
+        sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
+    else:
+        Console(highlight=False).print(summary(outcome.report, [
+            f"Wall time {outcome.wall_time_s:.2f} s in all (processes started, mission run, "
+            f"everything stopped).",
+            f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
+    raise typer.Exit(outcome.code)
+
+
+@app.command()
+def plan(
+    mine: MineOpt = "2ee",
+    robots: Annotated[int, typer.Option(help="Number of robots.")] = 2,
+    entrances: EntrancesOpt = None,
+    planner: PlannerOpt = "minmax",
+    seed: SeedOpt = 1,
+    time_budget: Annotated[Optional[float], typer.Option(
+        help="Seconds the planner may search (default: until it converges).")] = None,
+    skip_unreachable: SkipOpt = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+) -> None:
+    """Plan the routes only, no process started.
+
+    Prints each robot's walk and cost, the makespan and a lower bound.
+    """
+    try:
+        m = load_mine(mine, skip_unreachable=skip_unreachable)
+        starts = launcher.resolve_entrances(m, robots, _entrances(entrances))
+        ids = [f"R{i + 1}" for i in range(robots)]
+        result = make_plan(m, dict(zip(ids, starts)), planner, seed, time_budget_s=time_budget)
+    except QlacsError as err:
+        raise fail(err) from None
+    data = plan_json(m, result)
+    if as_json:
+        sys.stdout.write(json.dumps(data, indent=2) + "\n")
+        return
+    out = Console(highlight=False)
+    out.print(f"{m.name}: {len(m.rooms)} rooms, exits {', '.join(m.exits)}; planner "
+              f"{planner}, seed {seed}")
+    for rid in ids:
+        out.print(f"  {rid} from {data['entrances'][rid]}: {'-'.join(data['routes'][rid])}  "
+                  f"(cost {data['costs'][rid]:g})", soft_wrap=True)
+    gap = data["makespan"] / data["lower_bound"] - 1 if data["lower_bound"] else 0
+    out.print(f"makespan {data['makespan']:g}, lower bound {data['lower_bound']:g}"
+              f"{' (optimal)' if gap < 1e-9 else f' ({gap * 100:.1f}% above)'}; planned in "
+              f"{data['planning_time_s']:.3f} s")
+    if m.unreachable:
+        out.print(f"unreachable, left out: {', '.join(m.unreachable)}")
+
+
+@app.command("status")
+def status_cmd(
+    connect: Annotated[list[str], typer.Option("--connect", "-c", metavar="ENDPOINT", help="Endpoint of the "
+                                               "mission's rendezvous, e.g. tcp/127.0.0.1:7447.")],
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission id.")],
+    once: Annotated[bool, typer.Option("--once", help="Print one snapshot and exit.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="With --once: the snapshot as JSON.")
+                       ] = False,
+    listen: Listen = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    zenoh_config: ZenohConfig = None,
+) -> None:
+    """Watch a running mission (read-only): robots and rooms, live or --once."""
+    try:
+        keys = Keys(check_id(mission, "mission id"))
+        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config))
+    except QlacsError as err:
+        raise fail(err) from None
+    console = Console(highlight=False)
+    try:
+        if once:
+            snap = status.fetch_snapshot(session, keys, timeout=3.0)
+            if snap is None:
+                raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
+                                       f"{', '.join(connect)}: is the mission running?"), 1)
+            if as_json:
+                sys.stdout.write(json.dumps(snap, indent=2) + "\n")
+            else:
+                console.print(status.view(snap))
+            return
+        code = status.live(session, keys, console, StopFlag().install())
+        if code:
+            raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
+                                   f"{', '.join(connect)}: is the mission running?"), 1)
+    finally:
+        close_session(session)
+
+
+@app.command("router")
+def router_cmd(
+    listen: Annotated[Optional[list[str]], typer.Option(
+        "--listen", "-l", metavar="ENDPOINT", help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447).")
+    ] = None,
+    connect: Connect = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE,
+    zenoh_config: ZenohConfig = None,
+    verbose: Verbose = 1,
+) -> None:
+    """Run a rendezvous (a Zenoh router; no daemon to install) until stopped."""
+    setup_logging(verbose, "router")
+    try:
+        settings = BusSettings(mode="router", listen=tuple(listen or ["tcp/127.0.0.1:7447"]),
+                               connect=tuple(connect or ()), lease_ms=lease_ms,
+                               config_file=zenoh_config)
+        code = router.run(settings)
+    except QlacsError as err:
+        raise fail(err) from None
+    raise typer.Exit(code)
+
+
+mine_app = typer.Typer(no_args_is_help=True, help="Look at mine files.")
+app.add_typer(mine_app, name="mine")
+
+
+@mine_app.command("check")
+def mine_check(
+    mine: Annotated[str, typer.Argument(help="2ee, or a .json, .toml or Graphviz .dot file.")],
+    skip_unreachable: SkipOpt = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the mine as JSON.")] = False,
+) -> None:
+    """Load a mine, say what is wrong with it or summarise it (rooms, exits, doors)."""
+    try:
+        m = load_mine(mine, skip_unreachable=skip_unreachable)
+    except QlacsError as err:
+        raise fail(err) from None
+    closure = m.closure()
+    if as_json:
+        sys.stdout.write(json.dumps({
+            "name": m.name, "source": m.source, "outside": m.outside, "rooms": list(m.rooms),
+            "exits": list(m.exits), "edges": [list(e) for e in m.edges],
+            "unreachable": list(m.unreachable), "truth": {r: dict(t) for r, t in m.truth.items()},
+        }, indent=2) + "\n")
+        return
+    far = max(m.rooms, key=lambda r: closure.cost(r, m.outside))
+    out = Console(highlight=False)
+    out.print(f"{m.name} ({m.source}): {len(m.rooms)} rooms, {len(m.edges)} doors, "
+              f"exits {', '.join(m.exits)}, outside {m.outside}")
+    out.print(f"farthest room from the outside: {far} (cost {closure.cost(far, m.outside):g})")
+    if m.truth:
+        out.print(f"planted sensor truth in: {', '.join(m.truth)}")
+    if m.unreachable:
+        out.print(f"unreachable, left out: {', '.join(m.unreachable)}")
+
+
+app.command("coordinator")(coordinator_cli.command)
+app.command("sensors")(sensors_cli.command)
+app.command("agent")(agent_cli.command)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,302 @@
+"""`qlacs run`: a whole mission on this machine, every role its own OS process.
+
+Starts the rendezvous on a free loopback port, then the coordinator, the sensors and N robots as
+Zenoh peers (multicast off, explicit endpoints), follows the mission over the bus to show
+progress, and stops and reaps every child however it ends: success, failure or Ctrl-C.
+Children run in their own process groups and log to files in the run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from qlacs_kernel import protocol as p
+from qlacs_kernel.bus import (BusSettings, Delivery, Inbox, StopFlag, close_session,
+                              open_session)
+from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.files import write_json
+from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
+from qlacs_kernel.mine import Mine
+from qlacs_kernel.mine_io import load_mine
+from deploy.router import READY
+
+log = logging.getLogger(__name__)
+
+EXIT_INTERRUPTED = 130
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    mine: str = "2ee"
+    robots: int = 2
+    entrances: tuple[str, ...] = ()
+    planner: str = "minmax"
+    time_scale: float = 0.1
+    seed: int = 1
+    listen: str | None = None
+    mission: str | None = None
+    report: Path | None = None
+    run_dir: Path | None = None
+    skip_unreachable: bool = False
+    lease_ms: int = 1000
+    timeout_s: float = 3600.0
+    join_timeout_s: float = 60.0
+    verbose: int = 0
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+
+@dataclass
+class Outcome:
+    code: int
+    report: dict | None
+    report_path: Path
+    run_dir: Path
+    endpoint: str
+    mission: str
+    wall_time_s: float
+    children: dict[str, int] = field(default_factory=dict)
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    problem: str | None = None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def resolve_entrances(mine: Mine, robots: int, given: tuple[str, ...]) -> list[str]:
+    """Entrances per robot: the given list, or the mine's exits in turn."""
+    if robots < 1:
+        raise ConfigError(f"--robots {robots}: at least 1 robot is needed")
+    if not given:
+        return [mine.exits[i % len(mine.exits)] for i in range(robots)]
+    if len(given) != robots:
+        raise ConfigError(f"--entrances gives {len(given)} room(s) for {robots} robot(s)")
+    for room in given:
+        if room not in mine.rooms:
+            raise ConfigError(f"--entrances: {room!r} is not a room of mine {mine.name} "
+                              f"(exits: {', '.join(mine.exits)})")
+    return list(given)
+
+
+class Launcher:
+    """Owns the children of one `qlacs run`; `close()` leaves nothing running."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.logs = run_dir / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.children: dict[str, Child] = {}
+
+    def start(self, name: str, module: str, args: list[str]) -> Child:
+        log_path = self.logs / f"{name}.log"
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        with open(log_path, "ab") as out:
+            proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                                    stdout=out, stderr=subprocess.STDOUT, env=env,
+                                    start_new_session=True)
+        child = Child(name, proc, log_path)
+        self.children[name] = child
+        return child
+
+    def wait_for_line(self, child: Child, text: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in child.log_path.read_text(errors="replace"):
+                return
+            if child.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        tail = child.log_path.read_text(errors="replace").strip().splitlines()[-1:]
+        raise ConfigError(f"{child.name} did not start: {tail[0] if tail else 'no output'} "
+                          f"(log {child.log_path})")
+
+    def close(self, grace_s: float = 3.0) -> dict[str, int | None]:
+        """SIGTERM every child's process group, wait, then SIGKILL what is left, and reap."""
+        for c in self.children.values():
+            if c.proc.poll() is None:
+                _signal_group(c.proc, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for c in self.children.values():
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for c in self.children.values():
+            if c.proc.poll() is None:
+                log.warning("%s did not stop on SIGTERM; killing it", c.name)
+            _signal_group(c.proc, signal.SIGKILL)  # the group may hold grandchildren
+            c.proc.wait()
+        return {name: c.proc.returncode for name, c in self.children.items()}
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class Progress:
+    """Follows the mission over the bus (read-only) and reports each step to `emit`."""
+
+    def __init__(self, keys: Keys, session, emit: Callable[[str], None]) -> None:
+        self.keys = keys
+        self.emit = emit
+        self.t0 = time.monotonic()
+        self.inbox = Inbox(session)
+        self.inbox.subscribe(keys.robot_events, "event")
+        self.inbox.subscribe(keys.plan, "plan")
+        self.inbox.subscribe(keys.control, "control")
+        self.inbox.watch_liveliness(keys.alive_all("robot"), "alive")
+        self.shutdown: set[str] = set()
+        self.seen_alive: set[str] = set()
+
+    def pump(self, timeout: float) -> None:
+        d = self.inbox.get(timeout)
+        for item in ([d] if d else []) + self.inbox.drain():
+            try:
+                self._show(item)
+            except ProtocolError:
+                pass  # not ours to count; the coordinator counts rejections
+
+    def _say(self, text: str) -> None:
+        self.emit(f"[{time.monotonic() - self.t0:6.2f}s] {text}")
+
+    def _show(self, d: Delivery) -> None:
+        chunks = self.keys.chunks(d.key)
+        if d.channel == "alive" and len(chunks) == 3:
+            rid = chunks[2]
+            if d.put and rid not in self.seen_alive:
+                self.seen_alive.add(rid)
+                self._say(f"{rid} is up")
+            elif not d.put and rid not in self.shutdown:
+                self._say(f"{rid} LOST (its liveliness token vanished)")
+        elif d.channel == "plan":
+            plan = p.decode(d.payload, expect=p.Plan).msg
+            self._say(f"plan epoch {plan.epoch} ({plan.planner}): makespan {plan.makespan:g}, "
+                      f"lower bound {plan.lower_bound:g}")
+            for rid in sorted(plan.routes, key=natural_key):
+                walk = plan.routes[rid]
+                rooms = [r for r, _ in walk]
+                shown = "-".join(rooms) if len(rooms) <= 14 else (
+                    "-".join(rooms[:6]) + f"-...({len(rooms) - 12} more)...-" + "-".join(rooms[-6:]))
+                self._say(f"  {rid}: {shown} (cost {walk[-1][1]:g})")
+        elif d.channel == "control":
+            self._say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
+        elif d.channel == "event" and len(chunks) == 3:
+            msg = p.decode(d.payload, sender=chunks[1]).msg
+            if isinstance(msg, p.RoomInspected):
+                self._say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
+                          f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}")
+            elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
+                self.shutdown.add(msg.robot)
+                self._say(f"{msg.robot} shut down outside via {msg.exit} (cost {msg.cost:g})")
+
+    def close(self) -> None:
+        self.inbox.close()
+
+
+def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
+    """Run one mission; `emit` receives progress lines. Never leaves a child running."""
+    t_start = time.monotonic()
+    mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
+    entrances = resolve_entrances(mine, s.robots, s.entrances)
+    mission = check_id(s.mission or new_mission_id(), "mission id")
+    if s.time_scale < 0:
+        raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
+    run_dir = s.run_dir or Path("qlacs-runs") / mission
+    report_path = s.report or run_dir / "report.json"
+    endpoint = s.listen or f"tcp/127.0.0.1:{free_port()}"
+    launcher = Launcher(run_dir)
+    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(s.lease_ms)]
+    mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
+    robots = [f"R{i + 1}" for i in range(s.robots)]
+    outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
+                      endpoint=endpoint, mission=mission, wall_time_s=0.0)
+    progress = session = None
+    try:
+        router = launcher.start("router", "deploy", ["router", "--listen", endpoint,
+                                                      "--lease-ms", str(s.lease_ms)])
+        launcher.wait_for_line(router, READY, timeout=15.0)
+        emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
+             f"run directory {run_dir}")
+        session = open_session(BusSettings(connect=(endpoint,), lease_ms=s.lease_ms))
+        progress = Progress(Keys(mission), session, emit)
+        coord = launcher.start("coordinator", "coordinator", common + mine_args + [
+            "--robots", str(s.robots), "--planner", s.planner, "--seed", str(s.seed),
+            "--report", str(report_path), "--timeout", str(s.timeout_s),
+            "--join-timeout", str(s.join_timeout_s)])
+        launcher.start("sensors", "sensor_sim", common + mine_args + ["--seed", str(s.seed)])
+        for rid, room in zip(robots, entrances):
+            launcher.start(rid, "robot_agent", common + [
+                "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
+                "--join-timeout", str(s.join_timeout_s)])
+        deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
+        reported: set[str] = set()
+        while coord.proc.poll() is None:
+            if stop.is_set():
+                outcome.problem = "interrupted"
+                break
+            if time.monotonic() > deadline:
+                outcome.problem = "the coordinator did not finish in time"
+                break
+            progress.pump(0.1)
+            for name, child in launcher.children.items():
+                code = child.proc.poll()
+                if code is not None and name not in reported and (code != 0 or name in (
+                        "router", "sensors")):
+                    reported.add(name)
+                    emit(f"warning: {name} exited with code {code} (log {child.log_path})")
+        if progress is not None:
+            progress.pump(0.05)
+    finally:
+        outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
+        if progress is not None:
+            progress.close()
+        if session is not None:
+            close_session(session)
+        outcome.exit_codes = launcher.close()
+    outcome.wall_time_s = round(time.monotonic() - t_start, 3)
+    outcome.report = _read_report(report_path)
+    if outcome.report is not None:
+        outcome.report["launcher"] = {
+            "pid": os.getpid(), "endpoint": endpoint, "run_dir": str(run_dir),
+            "wall_time_s": outcome.wall_time_s, "processes": outcome.children,
+            "exit_codes": outcome.exit_codes, "time_scale": s.time_scale,
+        }
+        write_json(report_path, outcome.report)
+    if outcome.problem == "interrupted":
+        outcome.code = EXIT_INTERRUPTED
+    elif outcome.problem is not None:
+        outcome.code = 1
+    elif outcome.report is None:
+        outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"
+        outcome.code = 1
+    else:
+        outcome.code = 0 if outcome.report.get("complete") else 1
+    return outcome
+
+
+def _read_report(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None

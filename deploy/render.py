@@ -1,0 +1,147 @@
+"""Human views of a mission for a mine engineer: the summary after `qlacs run`, and the tables
+`qlacs status` shows. Plain rich tables that fit 80 columns."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich import box
+from rich.console import Group
+from rich.table import Table
+from rich.text import Text
+
+_VERDICT_STYLE = {"safe": "green", "warning": "yellow", "unsafe": "bold red",
+                  "inconclusive": "magenta", None: "dim"}
+
+
+def _mb(n: int | None) -> str:
+    return f"{n / 1e6:.0f} MB" if n else "-"
+
+
+def _num(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:g}" if float(x).is_integer() else f"{x:.2f}"
+
+
+def verdict_text(verdict: str | None) -> Text:
+    return Text(verdict.upper() if verdict == "unsafe" else (verdict or "not inspected"),
+                style=_VERDICT_STYLE.get(verdict, ""))
+
+
+def robots_table(robots: list[dict[str, Any]], live: bool = False) -> Table:
+    t = Table(title="Robots", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
+    for col in ("robot", "pid", "status", "from", "exit" if not live else "room",
+                "inspected", "ignored", "cost", "memory" if not live else "progress"):
+        t.add_column(col, overflow="fold")
+    for r in robots:
+        last = (r.get("exit") or "-") if not live else (r.get("room") or "-")
+        if live:
+            extra = f"{r.get('step', 0)}/{r.get('route_length', 0)}"
+        else:
+            extra = _mb(r.get("rss_bytes"))
+        status = r.get("status", "?")
+        style = {"dead": "bold red", "shutdown": "green"}.get(status, "")
+        t.add_row(r["id"], str(r.get("pid") or "-"), Text(status, style=style),
+                  r.get("entrance") or "-", last, ",".join(r.get("inspected") or []) or "-",
+                  ",".join(r.get("ignored") or []) or "-", _num(r.get("cost")), extra)
+    return t
+
+
+_SHOWN = (("ch4", "CH4 %"), ("o2", "O2 %"), ("co", "CO ppm"), ("rc_mm", "roof mm"))
+ROOMS_IN_FULL = 30
+
+
+def _reading(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}".rstrip("0").rstrip(".")
+
+
+def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table:
+    """Rooms with verdicts; with `detail`, the key readings and why a room is not safe. A large
+    mine shows only the rooms that are not safe (the title says how many others are)."""
+    shown = rooms
+    title = "Rooms"
+    if len(rooms) > ROOMS_IN_FULL:
+        shown = {r: i for r, i in rooms.items() if i.get("verdict") != "safe"}
+        title = f"Rooms not safe ({len(rooms) - len(shown)} of {len(rooms)} rooms safe)"
+    t = Table(title=title, box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
+    t.add_column("room")
+    t.add_column("by")
+    t.add_column("verdict")
+    if detail:
+        for _, label in _SHOWN:
+            t.add_column(label, justify="right")
+    reasons = detail and any(i.get("reasons") for i in shown.values())
+    if reasons:
+        t.add_column("why", overflow="fold", max_width=30)
+    for room, info in shown.items():
+        row: list[Any] = [room, ",".join(info.get("inspected_by") or []) or "-",
+                          verdict_text(info.get("verdict"))]
+        if detail:
+            readings = info.get("readings") or {}
+            row += [_reading(readings.get(name)) for name, _ in _SHOWN]
+        if reasons:
+            row.append("; ".join(r.replace(" (unsafe)", "").replace(" (warning)", "")
+                                 for r in info.get("reasons") or []))
+        t.add_row(*row)
+    return t
+
+
+def headline(report: dict[str, Any]) -> Text:
+    rooms = report["rooms"]
+    n = len(rooms)
+    if report.get("aborted"):
+        return Text(f"Mission {report['mission']} ABORTED: {report['aborted']}", style="bold red")
+    if report["complete"]:
+        once = not report["duplicates"]
+        text = (f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
+                f"inspected{' exactly once' if once else ''}")
+        return Text(text, style="bold green")
+    parts = []
+    if report["missed"]:
+        parts.append(f"{len(report['missed'])} room(s) NOT inspected: "
+                     f"{', '.join(report['missed'])}")
+    if report.get("unreachable"):
+        parts.append(f"{len(report['unreachable'])} unreachable room(s) left out: "
+                     f"{', '.join(report['unreachable'])}")
+    return Text(f"Mission {report['mission']} on {report['mine']}: NOT CLEARED - "
+                + "; ".join(parts), style="bold red")
+
+
+def hazard_lines(report: dict[str, Any]) -> list[Text]:
+    out = []
+    for key, style, label in (("unsafe", "bold red", "UNSAFE - do not enter"),
+                              ("warning", "yellow", "warning"),
+                              ("inconclusive", "magenta", "inconclusive - re-inspect")):
+        if report.get(key):
+            out.append(Text(f"{label}: {', '.join(report[key])}", style=style))
+    if not out and report.get("complete"):
+        out.append(Text("No hazard found: every room is safe by the profile's limits.",
+                        style="green"))
+    return out
+
+
+def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
+    """The whole end-of-mission summary."""
+    lines: list[Any] = [headline(report), *hazard_lines(report), Text("")]
+    lines.append(robots_table(report["robots"]))
+    lines.append(rooms_table(report["rooms"]))
+    ms, lb = report.get("makespan"), report.get("lower_bound")
+    if ms is not None:
+        gap = "" if lb in (None, 0) else (
+            " (optimal)" if abs(ms - lb) < 1e-9 else f" ({(ms / lb - 1) * 100:.0f}% above)")
+        lines.append(Text(f"Makespan {_num(ms)}, lower bound {_num(lb)}{gap}; planner "
+                          f"{report['planner']}, seed {report['seed']}, planned in "
+                          f"{report.get('planning_time_s') or 0:.3f} s."))
+    dups = report.get("duplicates") or []
+    lines.append(Text(f"Duplicates: {', '.join(dups) if dups else 'none'}; missed: "
+                      f"{', '.join(report['missed']) if report['missed'] else 'none'}."))
+    rss = [r["rss_bytes"] for r in report["robots"] if r.get("rss_bytes")]
+    if rss:
+        each = _mb(min(rss)) if _mb(min(rss)) == _mb(max(rss)) else (
+            f"{_mb(min(rss))}-{_mb(max(rss))}")
+        lines.append(Text(f"Memory: robots {each} peak RSS each, coordinator "
+                          f"{_mb(report.get('coordinator_rss_bytes'))}."))
+    for line in extra or []:
+        lines.append(Text(line))
+    return Group(*lines)

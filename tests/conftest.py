@@ -1,0 +1,135 @@
+"""Shared test helpers: run the real `qlacs` command in a subprocess, with a unique mission id
+and its own run directory, and make sure nothing it started is left running."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+SUBT = SHARED / "maps" / "subt"
+
+needs_shared = pytest.mark.skipif(not SUBT.is_dir(), reason=f"{SUBT} not present")
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Pids of live processes whose command line contains `text` (our children carry the
+    mission id or the rendezvous endpoint in their arguments)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().split(") ")[-1][:1]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def kill_all(text: str) -> None:
+    for pid in processes_mentioning(text):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def wait_for(condition, timeout: float, what: str, every: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@dataclass
+class Run:
+    code: int
+    stdout: str
+    stderr: str
+    report: dict | None
+    mission: str
+    run_dir: Path
+
+
+class Qlacs:
+    """Runs `python -m deploy ...` (the `qlacs` command) and cleans up after it."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.tmp = tmp_path
+        self.missions: list[str] = []
+
+    def mission_id(self) -> str:
+        m = f"t-{uuid.uuid4().hex[:10]}"
+        self.missions.append(m)
+        return m
+
+    def cmd(self, *args: str) -> list[str]:
+        return [sys.executable, "-m", "deploy", *args]
+
+    def endpoint(self) -> str:
+        """A fresh rendezvous endpoint; the cleanup also kills anything that mentions it."""
+        ep = f"tcp/127.0.0.1:{free_port()}"
+        self.missions.append(ep)
+        return ep
+
+    def run(self, *args: str, timeout: float = 120.0, mission: str | None = None,
+            listen: bool = True) -> Run:
+        """`qlacs run --json ...` to the end; returns the parsed report."""
+        mission = mission or self.mission_id()
+        run_dir = self.tmp / mission
+        argv = self.cmd("run", "--json", "--mission", mission, "--run-dir", str(run_dir), *args)
+        if listen:
+            argv += ["--listen", self.endpoint()]
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=timeout,
+                              stdin=subprocess.DEVNULL)
+        report = json.loads(proc.stdout) if proc.stdout.strip() else None
+        return Run(proc.returncode, proc.stdout, proc.stderr, report, mission, run_dir)
+
+    def call(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+        return subprocess.run(self.cmd(*args), capture_output=True, text=True, timeout=timeout,
+                              stdin=subprocess.DEVNULL)
+
+    def spawn(self, *args: str, log: Path) -> subprocess.Popen:
+        out = open(log, "wb")
+        proc = subprocess.Popen(self.cmd(*args), stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        out.close()
+        return proc
+
+    def cleanup(self) -> list[int]:
+        """Kill and report whatever of ours is still running."""
+        left = [pid for m in self.missions for pid in processes_mentioning(m)]
+        for m in self.missions:
+            kill_all(m)
+        return left
+
+
+@pytest.fixture
+def qlacs(tmp_path):
+    q = Qlacs(tmp_path)
+    yield q
+    left = q.cleanup()
+    assert not left, f"processes left running: {left}"
+
+
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
