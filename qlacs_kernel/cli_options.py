@@ -12,11 +12,12 @@ import typer
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, DEFAULT_LISTEN, BusSettings
 
 Connect = Annotated[Optional[list[str]], typer.Option(
-    "--connect", "-c", help="Zenoh endpoint to connect to (the rendezvous), e.g. "
-    "tcp/127.0.0.1:7447. Repeatable.", envvar="QLACS_CONNECT")]
+    "--connect", "-c", metavar="ENDPOINT", help="Zenoh endpoint to connect to (the "
+    "rendezvous), e.g. tcp/127.0.0.1:7447. Repeatable.", envvar="QLACS_CONNECT")]
 Listen = Annotated[Optional[list[str]], typer.Option(
-    "--listen", "-l", help=f"Endpoint this process listens on for its peers [default: "
-    f"{DEFAULT_LISTEN}, a free loopback port]. Repeatable.", envvar="QLACS_LISTEN")]
+    "--listen", "-l", metavar="ENDPOINT", help=f"Endpoint this process listens on for its "
+    f"peers (default: {DEFAULT_LISTEN}, a free loopback port). Repeatable.",
+    envvar="QLACS_LISTEN")]
 Mission = Annotated[str, typer.Option(
     "--mission", "-m", help="Mission id: every key is under qlacs/<mission>/.",
     envvar="QLACS_MISSION")]

@@ -116,7 +116,7 @@ def _judge(spec: Reading, limit: Limit, value: float | None) -> tuple[str, str]:
     if not spec.low <= value <= spec.high:
         return INCONCLUSIVE, (f"{spec.label}: {value:g} {spec.unit} is outside the plausible "
                               f"range {spec.low:g}-{spec.high:g} (inconclusive)")
-    text = f"{spec.label} {value:g} {spec.unit}"
+    text = f"{spec.label} {value:.4g} {spec.unit}"
     if limit.below:
         if value < limit.unsafe:
             return UNSAFE, f"{text} < {limit.unsafe:g} {spec.unit} (unsafe)"
