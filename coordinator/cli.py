@@ -10,8 +10,9 @@ import typer
 from coordinator.routes import PLANNERS
 from coordinator.service import CoordinatorSettings, run
 from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, fail, setup_logging)
-from qlacs_kernel.errors import ConfigError, QlacsError
+                                      ZenohConfig, bus_settings, exit_with, setup_logging,
+                                      single_command_main)
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
 
 
@@ -39,10 +40,12 @@ def command(
 ) -> None:
     """Run the coordinator: plan the routes, collect every inspection, write the report.
 
-    Waits for the robots and a sensors process first. Exits 0 if every room was inspected, 1 if the mission ended incomplete, 3 if aborted.
+    Waits for the robots and a sensors process first. Exits 0 if every room was inspected,
+    1 if the mission ended incomplete, 3 if it was aborted.
     """
     setup_logging(verbose, "coordinator")
-    try:
+
+    def body() -> int:
         if planner not in PLANNERS:
             raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
         settings = CoordinatorSettings(
@@ -50,14 +53,10 @@ def command(
             robots=robots, planner=planner, seed=seed, report=report,
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config))
-        code = run(settings)
-    except QlacsError as err:
-        raise fail(err) from None
-    raise typer.Exit(code)
+        return run(settings)
+
+    exit_with(body)
 
 
 def main() -> None:
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
-                      rich_markup_mode="markdown")
-    app.command()(command)
-    app()
+    single_command_main(command)

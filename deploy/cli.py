@@ -16,7 +16,8 @@ from deploy import launcher, router, status
 from deploy.render import summary
 from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Verbose,
-                                      ZenohConfig, bus_settings, fail, setup_logging)
+                                      ZenohConfig, bus_settings, exit_with, fail,
+                                      setup_logging)
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.keys import Keys, check_id
 from qlacs_kernel.mine_io import load_mine
@@ -203,14 +204,9 @@ def router_cmd(
 ) -> None:
     """Run a rendezvous (a Zenoh router; no daemon to install) until stopped."""
     setup_logging(verbose, "router")
-    try:
-        settings = BusSettings(mode="router", listen=tuple(listen or ["tcp/127.0.0.1:7447"]),
-                               connect=tuple(connect or ()), lease_ms=lease_ms,
-                               config_file=zenoh_config)
-        code = router.run(settings)
-    except QlacsError as err:
-        raise fail(err) from None
-    raise typer.Exit(code)
+    exit_with(lambda: router.run(BusSettings(
+        mode="router", listen=tuple(listen or ["tcp/127.0.0.1:7447"]),
+        connect=tuple(connect or ()), lease_ms=lease_ms, config_file=zenoh_config)))
 
 
 mine_app = typer.Typer(no_args_is_help=True, help="Look at mine files.")

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import logging
 import sys
-from typing import Annotated, Optional
+from typing import Annotated, Callable, NoReturn, Optional
 
 import typer
 
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, DEFAULT_LISTEN, BusSettings
+from qlacs_kernel.errors import QlacsError
 
 Connect = Annotated[Optional[list[str]], typer.Option(
     "--connect", "-c", metavar="ENDPOINT", help="Zenoh endpoint to connect to (the "
@@ -53,3 +54,20 @@ def fail(err: Exception, code: int | None = None) -> typer.Exit:
     `code`, or the error's own exit code (2 for a user mistake)."""
     typer.echo(f"qlacs: error: {err}", err=True)
     return typer.Exit(code if code is not None else getattr(err, "exit_code", 2))
+
+
+def exit_with(body: Callable[[], int]) -> NoReturn:
+    """Run a process's body and exit with its code; a QlacsError becomes one line and exit 2."""
+    try:
+        code = body()
+    except QlacsError as err:
+        raise fail(err) from None
+    raise typer.Exit(code)
+
+
+def single_command_main(command: Callable[..., None]) -> None:
+    """`python -m PACKAGE`: the component's one command as a program of its own."""
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                      rich_markup_mode="markdown")
+    app.command()(command)
+    app()

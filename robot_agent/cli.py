@@ -7,8 +7,8 @@ from typing import Annotated, Optional
 import typer
 
 from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, fail, setup_logging)
-from qlacs_kernel.errors import QlacsError
+                                      ZenohConfig, bus_settings, exit_with, setup_logging,
+                                      single_command_main)
 from robot_agent.agent import AgentSettings, run
 
 
@@ -30,19 +30,16 @@ def command(
 ) -> None:
     """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
     setup_logging(verbose, f"robot[{robot}]")
-    try:
+
+    def body() -> int:
         settings = AgentSettings(
             robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
             sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config))
-        code = run(settings)
-    except QlacsError as err:
-        raise fail(err) from None
-    raise typer.Exit(code)
+        return run(settings)
+
+    exit_with(body)
 
 
 def main() -> None:
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
-                      rich_markup_mode="markdown")
-    app.command()(command)
-    app()
+    single_command_main(command)

@@ -7,8 +7,8 @@ from typing import Annotated
 import typer
 
 from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, fail, setup_logging)
-from qlacs_kernel.errors import QlacsError
+                                      ZenohConfig, bus_settings, exit_with, setup_logging,
+                                      single_command_main)
 from qlacs_kernel.mine_io import load_mine
 from sensor_sim.service import SensorSettings, run
 
@@ -28,18 +28,15 @@ def command(
 ) -> None:
     """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
     setup_logging(verbose, "sensors")
-    try:
+
+    def body() -> int:
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config))
-        code = run(settings)
-    except QlacsError as err:
-        raise fail(err) from None
-    raise typer.Exit(code)
+        return run(settings)
+
+    exit_with(body)
 
 
 def main() -> None:
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
-                      rich_markup_mode="markdown")
-    app.command()(command)
-    app()
+    single_command_main(command)
