@@ -9,9 +9,19 @@ import typer
 
 from coordinator.routes import PLANNERS
 from coordinator.service import CoordinatorSettings, run
-from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, exit_with, setup_logging,
-                                      single_command_main)
+from qlacs_kernel.cli_options import (
+    DEFAULT_LEASE,
+    Connect,
+    LeaseMs,
+    Listen,
+    Mission,
+    Verbose,
+    ZenohConfig,
+    bus_settings,
+    exit_with,
+    setup_logging,
+    single_command_main,
+)
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
 
@@ -26,8 +36,8 @@ def command(
                     ] = 1,
     report: Annotated[Optional[Path], typer.Option(help="Write the report JSON here.")] = None,
     skip_unreachable: Annotated[bool, typer.Option(
-        "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
-        "never reported cleared).")] = False,
+        "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as "
+        "unreachable; the mine is then never reported cleared).")] = False,
     join_timeout: Annotated[float, typer.Option(help="Seconds to wait for the robots.")] = 60.0,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     time_budget: Annotated[Optional[float], typer.Option(

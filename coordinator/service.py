@@ -16,11 +16,19 @@ import zenoh
 from coordinator.mission import Mission
 from coordinator.routes import check_entrances, default_entrances, make_plan
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import (BusSettings, Delivery, Inbox, Rejections, StopFlag, close_session,
-                              open_session, reliable_put)
+from qlacs_kernel.bus import (
+    BusSettings,
+    Delivery,
+    Inbox,
+    Rejections,
+    StopFlag,
+    close_session,
+    open_session,
+    reliable_put,
+)
 from qlacs_kernel.errors import ConfigError, ProtocolError, QlacsError
 from qlacs_kernel.files import write_json
-from qlacs_kernel.keys import Keys, natural_key
+from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine import Mine
 
 log = logging.getLogger(__name__)

@@ -15,9 +15,18 @@ from coordinator.routes import PLANNERS, make_plan, plan_json
 from deploy import launcher, router, status
 from deploy.render import summary
 from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
-from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Verbose,
-                                      ZenohConfig, bus_settings, exit_with, fail,
-                                      setup_logging)
+from qlacs_kernel.cli_options import (
+    DEFAULT_LEASE,
+    Connect,
+    LeaseMs,
+    Listen,
+    Verbose,
+    ZenohConfig,
+    bus_settings,
+    exit_with,
+    fail,
+    setup_logging,
+)
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.keys import Keys, check_id
 from qlacs_kernel.mine_io import load_mine
@@ -41,7 +50,8 @@ SeedOpt = Annotated[int, typer.Option(help="Seed: the same seed gives the same p
 EntrancesOpt = Annotated[Optional[str], typer.Option(
     help="Comma-separated start room per robot, e.g. F,C,C (default: the exits in turn).")]
 SkipOpt = Annotated[bool, typer.Option(
-    "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
+    "--skip-unreachable",
+    help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
     "never reported cleared).")]
 
 
@@ -156,7 +166,8 @@ def plan(
 
 @app.command("status")
 def status_cmd(
-    connect: Annotated[list[str], typer.Option("--connect", "-c", metavar="ENDPOINT", help="Endpoint of the "
+    connect: Annotated[list[str], typer.Option(
+        "--connect", "-c", metavar="ENDPOINT", help="Endpoint of the "
                                                "mission's rendezvous, e.g. tcp/127.0.0.1:7447.")],
     mission: Annotated[str, typer.Option("--mission", "-m", help="Mission id.")],
     once: Annotated[bool, typer.Option("--once", help="Print one snapshot and exit.")] = False,
@@ -195,7 +206,8 @@ def status_cmd(
 @app.command("router")
 def router_cmd(
     listen: Annotated[Optional[list[str]], typer.Option(
-        "--listen", "-l", metavar="ENDPOINT", help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447).")
+        "--listen", "-l", metavar="ENDPOINT",
+        help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447).")
     ] = None,
     connect: Connect = None,
     lease_ms: LeaseMs = DEFAULT_LEASE,

@@ -16,19 +16,18 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
+from deploy.router import READY
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import (BusSettings, Delivery, Inbox, StopFlag, close_session,
-                              open_session)
+from qlacs_kernel.bus import BusSettings, Delivery, Inbox, StopFlag, close_session, open_session
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.mine_io import load_mine
-from deploy.router import READY
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +196,8 @@ class Progress:
                 walk = plan.routes[rid]
                 rooms = [r for r, _ in walk]
                 shown = "-".join(rooms) if len(rooms) <= 14 else (
-                    "-".join(rooms[:6]) + f"-...({len(rooms) - 12} more)...-" + "-".join(rooms[-6:]))
+                    "-".join(rooms[:6]) + f"-...({len(rooms) - 12} more)...-"
+                    + "-".join(rooms[-6:]))
                 self._say(f"  {rid}: {shown} (cost {walk[-1][1]:g})")
         elif d.channel == "control":
             self._say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")

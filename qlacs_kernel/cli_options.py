@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import logging
 import sys
-from typing import Annotated, Callable, NoReturn, Optional
+from collections.abc import Callable
+from typing import Annotated, NoReturn, Optional
 
 import typer
 

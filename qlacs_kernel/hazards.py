@@ -8,8 +8,8 @@ only `safe` when every reading the profile asks for is present, plausible and be
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 SAFE, WARNING, UNSAFE, INCONCLUSIVE = "safe", "warning", "unsafe", "inconclusive"
 VERDICTS = (SAFE, WARNING, UNSAFE, INCONCLUSIVE)

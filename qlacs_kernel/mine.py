@@ -12,7 +12,6 @@ from __future__ import annotations
 import heapq
 import math
 import numbers
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -21,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from qlacs_kernel.errors import MineError
-from qlacs_kernel.keys import natural_key
 from qlacs_kernel.hazards import READINGS
+from qlacs_kernel.keys import natural_key
 
 #: The name rule, phrased to follow "room 'x': ".
 NAME_RULE = (

@@ -203,7 +203,8 @@ def _body(msg: Message) -> dict[str, Any]:
     return asdict(msg)  # type: ignore[call-overload]
 
 
-def decode(payload: bytes | bytearray | memoryview, *, expect: tuple[type, ...] | type | None = None,
+def decode(payload: bytes | bytearray | memoryview, *,
+           expect: tuple[type, ...] | type | None = None,
            sender: str | None = None) -> Envelope:
     """Decode and validate one envelope.
 
@@ -232,7 +233,8 @@ def decode(payload: bytes | bytearray | memoryview, *, expect: tuple[type, ...] 
     if set(env) != {"v", "t", "from", "seq", "ts", "b"}:
         raise ProtocolError("shape", f"envelope fields {sorted(map(str, env))}")
     who, seq, ts, body = env["from"], env["seq"], env["ts"], env["b"]
-    if not isinstance(who, str) or not _is_int(seq) or not _is_num(ts) or not isinstance(body, dict):
+    if (not isinstance(who, str) or not _is_int(seq) or not _is_num(ts)
+            or not isinstance(body, dict)):
         raise ProtocolError("shape", "envelope field of the wrong type")
     if expect is not None and not issubclass(cls, expect):
         raise ProtocolError("type", f"{cls.TAG} is not expected here")

@@ -19,8 +19,16 @@ import msgpack
 import zenoh
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import (BusSettings, Delivery, Inbox, Rejections, StopFlag, close_session,
-                              open_session, reliable_put)
+from qlacs_kernel.bus import (
+    BusSettings,
+    Delivery,
+    Inbox,
+    Rejections,
+    StopFlag,
+    close_session,
+    open_session,
+    reliable_put,
+)
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.hazards import classify, sensor_readings
 from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id
@@ -128,8 +136,8 @@ class Agent:
         if isinstance(msg, p.RobotState):
             b.heard_progress(msg.robot, msg.step)
             for room, acts in msg.q.items():
-                for action, value in acts.items():
-                    b.heard_q(msg.robot, room, value, inspected=room in msg.inspected)
+                if acts:
+                    b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
         elif isinstance(msg, p.RoomInspected):
             b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
             b.heard_progress(msg.robot, msg.step + 1)

@@ -6,9 +6,19 @@ from typing import Annotated, Optional
 
 import typer
 
-from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, exit_with, setup_logging,
-                                      single_command_main)
+from qlacs_kernel.cli_options import (
+    DEFAULT_LEASE,
+    Connect,
+    LeaseMs,
+    Listen,
+    Mission,
+    Verbose,
+    ZenohConfig,
+    bus_settings,
+    exit_with,
+    setup_logging,
+    single_command_main,
+)
 from robot_agent.agent import AgentSettings, run
 
 

@@ -6,9 +6,19 @@ from typing import Annotated
 
 import typer
 
-from qlacs_kernel.cli_options import (DEFAULT_LEASE, Connect, LeaseMs, Listen, Mission, Verbose,
-                                      ZenohConfig, bus_settings, exit_with, setup_logging,
-                                      single_command_main)
+from qlacs_kernel.cli_options import (
+    DEFAULT_LEASE,
+    Connect,
+    LeaseMs,
+    Listen,
+    Mission,
+    Verbose,
+    ZenohConfig,
+    bus_settings,
+    exit_with,
+    setup_logging,
+    single_command_main,
+)
 from qlacs_kernel.mine_io import load_mine
 from sensor_sim.service import SensorSettings, run
 
@@ -19,7 +29,8 @@ def command(
                     ] = "2ee",
     seed: Annotated[int, typer.Option(help="Seed of the ground truth and the noise.")] = 1,
     skip_unreachable: Annotated[bool, typer.Option(
-        "--skip-unreachable", help="Leave out rooms that cannot be reached instead of refusing the mine.")] = False,
+        "--skip-unreachable",
+        help="Leave out rooms that cannot be reached instead of refusing the mine.")] = False,
     connect: Connect = None,
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE,

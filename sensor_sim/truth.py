@@ -10,7 +10,7 @@ generator seeded with (seed, room, kind, n), whatever order the queries arrive i
 from __future__ import annotations
 
 import zlib
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 

@@ -8,7 +8,6 @@ import subprocess
 import time
 
 import pytest
-
 from conftest import processes_mentioning, wait_for
 
 BAD_MINES = [

@@ -6,9 +6,9 @@ import json
 import os
 
 import pytest
-
 from conftest import SUBT, needs_shared, processes_mentioning
 from invariants import check_complete_mission
+
 from qlacs_kernel.mine_io import load_mine
 
 pytestmark = pytest.mark.processes

@@ -61,7 +61,7 @@ def _colony(
     eps = 1e-9 * max(1.0, l_nn)
     stall = 0
     it = 0
-    for it in range(1, params.iterations + 1):
+    for it in range(1, params.iterations + 1):  # noqa: B007 (it is the count returned)
         nodes, _, costs = construct(
             D, pher, starts, pool, goal, params.ants, params.q0, rng, xi=params.xi
         )
