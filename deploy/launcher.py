@@ -260,6 +260,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 break
             progress.pump(0.1)
             for name, child in launcher.children.items():
+                if child is coord:
+                    continue
                 code = child.proc.poll()
                 if code is not None and name not in reported and (code != 0 or name in (
                         "router", "sensors")):

@@ -128,7 +128,7 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     lines.append(rooms_table(report["rooms"]))
     ms, lb = report.get("makespan"), report.get("lower_bound")
     if ms is not None:
-        gap = "" if lb in (None, 0) else (
+        gap = "" if lb in (None, 0) or not report["complete"] else (
             " (optimal)" if abs(ms - lb) < 1e-9 else f" ({(ms / lb - 1) * 100:.0f}% above)")
         lines.append(Text(f"Makespan {_num(ms)}, lower bound {_num(lb)}{gap}; planner "
                           f"{report['planner']}, seed {report['seed']}, planned in "
