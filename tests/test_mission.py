@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 import pytest
-from conftest import SUBT, needs_shared, processes_mentioning
+from conftest import REPO, SUBT, needs_shared, processes_mentioning
 from invariants import check_complete_mission
 
 from qlacs_kernel.mine_io import load_mine
@@ -62,14 +61,9 @@ def test_paper_planner_reproduces_table_5(qlacs):
     assert run.report["makespan"] == 11
 
 
-def test_planted_gas_pocket_is_unsafe_where_it_is(qlacs, tmp_path):
-    mine = {
-        "name": "2EE with methane in E",
-        "rooms": {"E": {"truth": {"ch4": 2.0}}},
-        "edges": [[a, b, c] for a, b, c in MINE_2EE.edges],
-    }
-    path = tmp_path / "gassy.json"
-    path.write_text(json.dumps(mine))
+def test_planted_gas_pocket_is_unsafe_where_it_is(qlacs):
+    # The README's example: 2EE with 2 % methane planted in E.
+    path = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
     run = qlacs.run("--mine", str(path), "--robots", "2", "--time-scale", "0")
     assert run.code == 0, run.stderr
     rooms = run.report["rooms"]
