@@ -22,7 +22,7 @@ from qlacs_kernel.bus import (
     Inbox,
     Rejections,
     StopFlag,
-    close_session,
+    close_or_exit,
     open_session,
     reliable_put,
 )
@@ -277,7 +277,9 @@ def run(settings: CoordinatorSettings) -> int:
         raise ConfigError(f"--robots {settings.robots}: at least 1 robot is needed")
     stop = StopFlag().install()
     session = open_session(settings.bus)
+    code = EXIT_ABORTED
     try:
-        return Coordinator(settings, session, stop).run()
+        code = Coordinator(settings, session, stop).run()
     finally:
-        close_session(session)
+        close_or_exit(session, code)
+    return code

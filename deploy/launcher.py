@@ -271,11 +271,11 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             progress.pump(0.05)
     finally:
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
+        outcome.exit_codes = launcher.close()  # the children first, whatever happens next
         if progress is not None:
             progress.close()
         if session is not None:
             close_session(session)
-        outcome.exit_codes = launcher.close()
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
     outcome.report = _read_report(report_path)
     if outcome.report is not None:

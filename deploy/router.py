@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 
-from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
+from qlacs_kernel.bus import BusSettings, StopFlag, close_or_exit, open_session
 
 log = logging.getLogger(__name__)
 READY = "qlacs router ready on"
@@ -22,5 +22,5 @@ def run(settings: BusSettings) -> int:
             pass
         log.info("router stopping")
     finally:
-        close_session(session)
+        close_or_exit(session, 0)
     return 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import re
 import signal
@@ -83,13 +84,24 @@ def open_session(settings: BusSettings) -> zenoh.Session:
                           f"{', '.join(settings.connect) or '-'}): {zenoh_message(exc)}") from None
 
 
-def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> None:
-    """Close a session, but never hang the process on it (close has been seen to stall)."""
+def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
+    """Close a session without hanging on it (close has been seen to stall); False if it did
+    not finish in time."""
     t = threading.Thread(target=_close_quietly, args=(session,), daemon=True)
     t.start()
     t.join(timeout_s)
     if t.is_alive():
-        log.warning("zenoh session close did not finish within %.1f s; exiting anyway", timeout_s)
+        log.warning("zenoh session close did not finish within %.1f s", timeout_s)
+        return False
+    return True
+
+
+def close_or_exit(session: zenoh.Session, code: int) -> None:
+    """End of a process: close its session; if that stalls, exit now with `code` rather than
+    hang at interpreter exit (a hung process would keep its liveliness token alive)."""
+    if not close_session(session):
+        logging.shutdown()
+        os._exit(code)
 
 
 def _close_quietly(session: zenoh.Session) -> None:

@@ -25,7 +25,7 @@ from qlacs_kernel.bus import (
     Inbox,
     Rejections,
     StopFlag,
-    close_session,
+    close_or_exit,
     open_session,
     reliable_put,
 )
@@ -364,7 +364,9 @@ def run(settings: AgentSettings) -> int:
         raise ConfigError(f"--time-scale {settings.time_scale}: must be 0 or more")
     stop = StopFlag().install()
     session = open_session(settings.bus)
+    code = EXIT_FAILED
     try:
-        return Agent(settings, session, stop).run()
+        code = Agent(settings, session, stop).run()
     finally:
-        close_session(session)
+        close_or_exit(session, code)
+    return code

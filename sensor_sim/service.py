@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import zenoh
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings, Inbox, StopFlag, close_session, open_session
+from qlacs_kernel.bus import BusSettings, Inbox, StopFlag, close_or_exit, open_session
 from qlacs_kernel.keys import SENSOR_KINDS, Keys
 from qlacs_kernel.mine import Mine
 from sensor_sim.truth import GroundTruth
@@ -66,7 +66,9 @@ def _answer(query: zenoh.Query, keys: Keys, truth: GroundTruth, enc: p.Encoder) 
 def run(settings: SensorSettings) -> int:
     stop = StopFlag().install()
     session = open_session(settings.bus)
+    code = 1
     try:
-        return serve(settings, session, stop)
+        code = serve(settings, session, stop)
     finally:
-        close_session(session)
+        close_or_exit(session, code)
+    return code
