@@ -494,3 +494,16 @@ def test_closure_matches_reference_and_is_deterministic(edges, seed) -> None:
                        edges=[(b, a, c) for a, b, c in shuffled])
     assert again.edges == mine.edges
     assert np.array_equal(again.closure().next_hop, closure.next_hop)
+
+
+def test_readme_mine_example_loads(tmp_path):
+    """The TOML example in the README is a real mine."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
+    (tmp_path / "north.toml").write_text(block)
+    mine = load_mine(str(tmp_path / "north.toml"))
+    assert mine.outside == "portal" and set(mine.exits) == {"A1", "A10"}
+    assert mine.truth["A2"]["ch4"] == 1.2

@@ -67,15 +67,3 @@ def test_inspected_sets_only_grow():
     m.on_state(p.RobotState(**state, inspected=["F"]))  # an older state arriving late
     assert m.robots["R1"].inspected == ["F", "G"]
 
-
-def test_readme_mine_example_loads(tmp_path):
-    """The TOML example in the README is a real mine."""
-    import re
-    from pathlib import Path
-
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
-    (tmp_path / "north.toml").write_text(block)
-    mine = load_mine(str(tmp_path / "north.toml"))
-    assert mine.outside == "portal" and set(mine.exits) == {"A1", "A10"}
-    assert mine.truth["A2"]["ch4"] == 1.2
