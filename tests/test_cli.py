@@ -10,6 +10,8 @@ import time
 import pytest
 from conftest import processes_mentioning, wait_for
 
+pytestmark = pytest.mark.processes  # every test here runs the real command in a subprocess
+
 BAD_MINES = [
     ("empty.json", "", "is empty"),
     ("syntax.json", '{"edges": [["A", "H", 1],]}', "line 1"),
