@@ -9,6 +9,7 @@ result before withdrawing its token.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import resource
 import socket
@@ -150,12 +151,7 @@ class Agent:
     def _adopt(self, plan: p.Plan) -> None:
         if plan.epoch <= self.brain.epoch:
             return
-        routes = {}
-        for robot, walk in plan.routes.items():
-            if not all(isinstance(x, list) and len(x) == 2 and isinstance(x[0], str)
-                       and isinstance(x[1], (int, float)) for x in walk) or not walk:
-                raise ProtocolError("shape", f"plan route of {robot} is not [[room, cost], ...]")
-            routes[robot] = [(x[0], float(x[1])) for x in walk]
+        routes = {robot: _walk(robot, walk, plan.outside) for robot, walk in plan.routes.items()}
         self.brain.outside = plan.outside
         self.brain.set_plan(plan.epoch, routes)
         mine = routes.get(self.s.robot)
@@ -355,6 +351,23 @@ class Agent:
         log.info("shut down at the outside via %s after cost %g: inspected %s", exit_room,
                  r.cost, ",".join(r.inspected) or "nothing")
         return EXIT_OK
+
+
+def _walk(robot: str, walk: list, outside: str) -> list[tuple[str, float]]:
+    """A route from a plan, checked: [[room, cost], ...] from cost 0, costs never decreasing,
+    ending outside. Anything else is refused as a whole (the plan is not followed)."""
+    ok = bool(walk) and all(
+        isinstance(x, list) and len(x) == 2 and isinstance(x[0], str)
+        and isinstance(x[1], (int, float)) and not isinstance(x[1], bool)
+        and math.isfinite(x[1]) for x in walk)
+    if ok:
+        costs = [float(x[1]) for x in walk]
+        ok = (costs[0] == 0 and all(a <= b for a, b in zip(costs, costs[1:]))
+              and walk[-1][0] == outside)
+    if not ok:
+        raise ProtocolError("shape", f"plan route of {robot} is not a walk [[room, cost], ...] "
+                            "from cost 0 to the outside")
+    return [(x[0], float(x[1])) for x in walk]
 
 
 def run(settings: AgentSettings) -> int:

@@ -109,3 +109,22 @@ def test_stale_plan_is_ignored():
     assert b.set_plan(2, PAPER_ROUTES)
     assert not b.set_plan(1, {"R1": [("F", 0), ("H", 1)]})
     assert b.route[0] == ("F", 0.0)
+
+
+@pytest.mark.parametrize("walk", [
+    [],
+    [["F", 1.0], ["H", 2.0]],           # does not start at cost 0
+    [["F", 0], ["G", 2], ["E", 1], ["H", 3]],  # cost goes down
+    [["F", 0], ["G", 1]],               # does not end outside
+    [["F", 0], ["H", float("nan")]],
+    [["F", 0], ["H", True]],
+    [["F", 0, 1], ["H", 1]],
+])
+def test_a_malformed_route_in_a_plan_is_refused(walk):
+    from qlacs_kernel.errors import ProtocolError
+    from robot_agent.agent import _walk
+
+    with pytest.raises(ProtocolError):
+        _walk("R1", walk, "H")
+    assert _walk("R1", [["F", 0], ["G", 1], ["H", 2.5]], "H") == [("F", 0.0), ("G", 1.0),
+                                                               ("H", 2.5)]
