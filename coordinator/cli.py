@@ -14,7 +14,9 @@ from qlacs_kernel.cli_options import (
     Connect,
     LeaseMs,
     Listen,
+    MineSpec,
     Mission,
+    SkipUnreachable,
     Verbose,
     ZenohConfig,
     bus_settings,
@@ -28,16 +30,13 @@ from qlacs_kernel.mine_io import load_mine
 
 def command(
     mission: Mission,
-    mine: Annotated[str, typer.Option(help="Mine: 2ee (built in) or a .json/.toml/.dot file.")
-                    ] = "2ee",
+    mine: MineSpec = "2ee",
     robots: Annotated[int, typer.Option(help="How many robots to wait for and plan for.")] = 2,
     planner: Annotated[str, typer.Option(help=f"Planner: {' or '.join(PLANNERS)}.")] = "minmax",
     seed: Annotated[int, typer.Option(help="Planner seed: the same seed gives the same plan.")
                     ] = 1,
     report: Annotated[Optional[Path], typer.Option(help="Write the report JSON here.")] = None,
-    skip_unreachable: Annotated[bool, typer.Option(
-        "--skip-unreachable", help="Leave out rooms that cannot be reached (listed as "
-        "unreachable; the mine is then never reported cleared).")] = False,
+    skip_unreachable: SkipUnreachable = False,
     join_timeout: Annotated[float, typer.Option(help="Seconds to wait for the robots.")] = 60.0,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     time_budget: Annotated[Optional[float], typer.Option(

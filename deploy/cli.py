@@ -20,6 +20,8 @@ from qlacs_kernel.cli_options import (
     Connect,
     LeaseMs,
     Listen,
+    MineSpec,
+    SkipUnreachable,
     Verbose,
     ZenohConfig,
     bus_settings,
@@ -39,9 +41,6 @@ app = typer.Typer(
     help="QLACS fleet: robots that inspect an underground mine for roof cracks and toxic gas "
     "before miners go in, cooperating over Zenoh.")
 
-MineOpt = Annotated[str, typer.Option(
-    "--mine", help="Mine: 2ee (the paper's mine, built in) or a .json, .toml or Graphviz .dot "
-    "file.")]
 PlannerOpt = Annotated[str, typer.Option(
     help="minmax: split the rooms so the slowest robot finishes first; paper: every robot a "
     "full-coverage route, the broadcast makes each skip what another inspected.")]
@@ -49,10 +48,6 @@ SeedOpt = Annotated[int, typer.Option(help="Seed: the same seed gives the same p
                                       "readings.")]
 EntrancesOpt = Annotated[Optional[str], typer.Option(
     help="Comma-separated start room per robot, e.g. F,C,C (default: the exits in turn).")]
-SkipOpt = Annotated[bool, typer.Option(
-    "--skip-unreachable",
-    help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
-    "never reported cleared).")]
 
 
 def _entrances(text: str | None) -> tuple[str, ...]:
@@ -61,7 +56,7 @@ def _entrances(text: str | None) -> tuple[str, ...]:
 
 @app.command()
 def run(
-    mine: MineOpt = "2ee",
+    mine: MineSpec = "2ee",
     robots: Annotated[int, typer.Option(help="Number of robots (one process each).")] = 2,
     entrances: EntrancesOpt = None,
     planner: PlannerOpt = "minmax",
@@ -78,7 +73,7 @@ def run(
         help="Directory for the report and the logs (default: qlacs-runs/MISSION).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON on "
                                           "stdout (progress and logs on stderr).")] = False,
-    skip_unreachable: SkipOpt = False,
+    skip_unreachable: SkipUnreachable = False,
     lease_ms: LeaseMs = DEFAULT_LEASE,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
@@ -125,14 +120,14 @@ def run(
 
 @app.command()
 def plan(
-    mine: MineOpt = "2ee",
+    mine: MineSpec = "2ee",
     robots: Annotated[int, typer.Option(help="Number of robots.")] = 2,
     entrances: EntrancesOpt = None,
     planner: PlannerOpt = "minmax",
     seed: SeedOpt = 1,
     time_budget: Annotated[Optional[float], typer.Option(
         help="Seconds the planner may search (default: until it converges).")] = None,
-    skip_unreachable: SkipOpt = False,
+    skip_unreachable: SkipUnreachable = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
 ) -> None:
     """Plan the routes only, no process started.
@@ -228,7 +223,7 @@ app.add_typer(mine_app, name="mine")
 @mine_app.command("check")
 def mine_check(
     mine: Annotated[str, typer.Argument(help="2ee, or a .json, .toml or Graphviz .dot file.")],
-    skip_unreachable: SkipOpt = False,
+    skip_unreachable: SkipUnreachable = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the mine as JSON.")] = False,
 ) -> None:
     """Load a mine, say what is wrong with it or summarise it (rooms, exits, doors)."""

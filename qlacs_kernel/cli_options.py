@@ -29,6 +29,13 @@ LeaseMs = Annotated[int, typer.Option(
 ZenohConfig = Annotated[Optional[str], typer.Option(
     "--zenoh-config", help="A Zenoh JSON5 config file to start from (our settings override "
     "mode, multicast, lease and endpoints).", envvar="QLACS_ZENOH_CONFIG")]
+MineSpec = Annotated[str, typer.Option(
+    "--mine", help="Mine: 2ee (the paper's mine, built in) or a .json, .toml or Graphviz .dot "
+    "file.")]
+SkipUnreachable = Annotated[bool, typer.Option(
+    "--skip-unreachable",
+    help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
+    "never reported cleared).")]
 Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
                                       help="More log output (-v info, -vv debug).")]
 

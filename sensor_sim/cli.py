@@ -11,7 +11,9 @@ from qlacs_kernel.cli_options import (
     Connect,
     LeaseMs,
     Listen,
+    MineSpec,
     Mission,
+    SkipUnreachable,
     Verbose,
     ZenohConfig,
     bus_settings,
@@ -25,12 +27,9 @@ from sensor_sim.service import SensorSettings, run
 
 def command(
     mission: Mission,
-    mine: Annotated[str, typer.Option(help="Mine: 2ee (built in) or a .json/.toml/.dot file.")
-                    ] = "2ee",
+    mine: MineSpec = "2ee",
     seed: Annotated[int, typer.Option(help="Seed of the ground truth and the noise.")] = 1,
-    skip_unreachable: Annotated[bool, typer.Option(
-        "--skip-unreachable",
-        help="Leave out rooms that cannot be reached instead of refusing the mine.")] = False,
+    skip_unreachable: SkipUnreachable = False,
     connect: Connect = None,
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 
 import pytest
 from conftest import processes_mentioning, wait_for
@@ -174,4 +173,3 @@ def test_each_process_on_its_own(qlacs, tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    time.sleep(0)  # nothing to wait for: the fixture checks that nothing is left
