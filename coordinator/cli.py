@@ -9,8 +9,8 @@ import typer
 
 from coordinator.routes import PLANNERS
 from coordinator.service import CoordinatorSettings, run
+from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
-    DEFAULT_LEASE,
     Connect,
     LeaseMs,
     Listen,
@@ -43,7 +43,7 @@ def command(
         help="Seconds the planner may search (default: until it converges).")] = None,
     connect: Connect = None,
     listen: Listen = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     verbose: Verbose = 1,
 ) -> None:

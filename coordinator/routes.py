@@ -44,6 +44,25 @@ def check_entrances(mine: Mine, entrances: dict[str, str]) -> None:
                               f"{mine.name} (exits: {', '.join(mine.exits)})")
 
 
+def robot_ids(n: int) -> list[str]:
+    """The ids `qlacs run` and `qlacs plan` give their robots: R1 ... Rn."""
+    if n < 1:
+        raise ConfigError(f"--robots {n}: at least 1 robot is needed")
+    return [f"R{i + 1}" for i in range(n)]
+
+
+def resolve_entrances(mine: Mine, robots: list[str], given: tuple[str, ...] = ()
+                      ) -> dict[str, str]:
+    """Start room per robot: the `--entrances` list in robot order, or the exits in turn."""
+    if not given:
+        return default_entrances(mine, robots)
+    if len(given) != len(robots):
+        raise ConfigError(f"--entrances gives {len(given)} room(s) for {len(robots)} robot(s)")
+    entrances = dict(zip(robots, given))
+    check_entrances(mine, entrances)
+    return entrances
+
+
 def make_plan(mine: Mine, entrances: dict[str, str], planner: str = "minmax", seed: int = 1,
               time_budget_s: float | None = None) -> MissionPlan:
     """Plan the mission for the robots in `entrances` (robot id -> start room)."""

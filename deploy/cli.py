@@ -11,12 +11,11 @@ import typer
 from rich.console import Console
 
 from coordinator import cli as coordinator_cli
-from coordinator.routes import PLANNERS, make_plan, plan_json
+from coordinator.routes import PLANNERS, make_plan, plan_json, resolve_entrances, robot_ids
 from deploy import launcher, router, status
 from deploy.render import summary
-from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
+from qlacs_kernel.bus import DEFAULT_LEASE_MS, BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.cli_options import (
-    DEFAULT_LEASE,
     Connect,
     LeaseMs,
     Listen,
@@ -74,7 +73,7 @@ def run(
     as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON on "
                                           "stdout (progress and logs on stderr).")] = False,
     skip_unreachable: SkipUnreachable = False,
-    lease_ms: LeaseMs = DEFAULT_LEASE,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
     verbose: Verbose = 0,
@@ -136,9 +135,9 @@ def plan(
     """
     try:
         m = load_mine(mine, skip_unreachable=skip_unreachable)
-        starts = launcher.resolve_entrances(m, robots, _entrances(entrances))
-        ids = [f"R{i + 1}" for i in range(robots)]
-        result = make_plan(m, dict(zip(ids, starts)), planner, seed, time_budget_s=time_budget)
+        ids = robot_ids(robots)
+        result = make_plan(m, resolve_entrances(m, ids, _entrances(entrances)), planner, seed,
+                           time_budget_s=time_budget)
     except QlacsError as err:
         raise fail(err) from None
     data = plan_json(m, result)
@@ -169,7 +168,7 @@ def status_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="With --once: the snapshot as JSON.")
                        ] = False,
     listen: Listen = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
 ) -> None:
     """Watch a running mission (read-only): robots and rooms, live or --once."""
@@ -205,7 +204,7 @@ def router_cmd(
         help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447).")
     ] = None,
     connect: Connect = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     verbose: Verbose = 1,
 ) -> None:

@@ -20,13 +20,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from coordinator.routes import resolve_entrances, robot_ids
 from deploy.router import READY
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import BusSettings, Delivery, Inbox, StopFlag, close_session, open_session
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
-from qlacs_kernel.mine import Mine
 from qlacs_kernel.mine_io import load_mine
 
 log = logging.getLogger(__name__)
@@ -78,21 +78,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def resolve_entrances(mine: Mine, robots: int, given: tuple[str, ...]) -> list[str]:
-    """Entrances per robot: the given list, or the mine's exits in turn."""
-    if robots < 1:
-        raise ConfigError(f"--robots {robots}: at least 1 robot is needed")
-    if not given:
-        return [mine.exits[i % len(mine.exits)] for i in range(robots)]
-    if len(given) != robots:
-        raise ConfigError(f"--entrances gives {len(given)} room(s) for {robots} robot(s)")
-    for room in given:
-        if room not in mine.rooms:
-            raise ConfigError(f"--entrances: {room!r} is not a room of mine {mine.name} "
-                              f"(exits: {', '.join(mine.exits)})")
-    return list(given)
 
 
 class Launcher:
@@ -218,7 +203,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     """Run one mission; `emit` receives progress lines. Never leaves a child running."""
     t_start = time.monotonic()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
-    entrances = resolve_entrances(mine, s.robots, s.entrances)
+    robots = robot_ids(s.robots)
+    entrances = resolve_entrances(mine, robots, s.entrances)
     mission = check_id(s.mission or new_mission_id(), "mission id")
     if s.time_scale < 0:
         raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
@@ -228,7 +214,6 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     launcher = Launcher(run_dir)
     common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(s.lease_ms)]
     mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
-    robots = [f"R{i + 1}" for i in range(s.robots)]
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
     progress = session = None
@@ -245,7 +230,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             "--report", str(report_path), "--timeout", str(s.timeout_s),
             "--join-timeout", str(s.join_timeout_s)])
         launcher.start("sensors", "sensor_sim", common + mine_args + ["--seed", str(s.seed)])
-        for rid, room in zip(robots, entrances):
+        for rid, room in entrances.items():
             launcher.start(rid, "robot_agent", common + [
                 "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
                 "--join-timeout", str(s.join_timeout_s)])

@@ -11,13 +11,11 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from deploy.render import robots_table, rooms_table
+from deploy.render import ROOMS_IN_FULL, robots_table, rooms_table
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import Inbox, StopFlag
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys
-
-ROOMS_SHOWN = 30
 
 
 def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] | None:
@@ -52,7 +50,7 @@ def view(snap: dict[str, Any]) -> Group:
     bar.add_row(ProgressBar(total=max(1, len(rooms)), completed=done, width=40),
                 Text(f"{done}/{len(rooms)} rooms inspected"))
     parts: list[Any] = [head, bar, robots_table(snap["robots"], live=True)]
-    if len(rooms) <= ROOMS_SHOWN:
+    if len(rooms) <= ROOMS_IN_FULL:
         parts.append(rooms_table(rooms, detail=False))
     else:
         left = [r for r, v in rooms.items() if not v["inspected_by"]]

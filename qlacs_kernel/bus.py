@@ -204,15 +204,6 @@ def reliable_put(session: zenoh.Session, key: str, payload: bytes) -> None:
     session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def live_tokens(session: zenoh.Session, key: str, timeout: float = 1.0) -> list[str]:
-    """The keys of the liveliness tokens alive now under `key`."""
-    out = []
-    for reply in session.liveliness().get(key, timeout=timeout):
-        if reply.ok is not None:
-            out.append(str(reply.ok.key_expr))
-    return out
-
-
 class StopFlag:
     """SIGTERM and SIGINT become a clean stop: the loop sees `is_set()` and withdraws its token."""
 

@@ -10,7 +10,7 @@ from typing import Annotated, NoReturn, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LEASE_MS, DEFAULT_LISTEN, BusSettings
+from qlacs_kernel.bus import DEFAULT_LISTEN, BusSettings
 from qlacs_kernel.errors import QlacsError
 
 Connect = Annotated[Optional[list[str]], typer.Option(
@@ -52,9 +52,6 @@ def setup_logging(verbose: int, name: str, default: int = logging.WARNING) -> No
     logging.basicConfig(level=level, stream=sys.stderr, force=True,
                         format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
                         datefmt="%H:%M:%S")
-
-
-DEFAULT_LEASE = DEFAULT_LEASE_MS
 
 
 def fail(err: Exception, code: int | None = None) -> typer.Exit:

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from qlacs_kernel.errors import ConfigError
 
 ROOT = "qlacs"
-ROLES = ("robot", "coordinator", "sensors")
 SENSOR_KINDS = ("rc", "tg")
 
 _CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+\-=:~]{0,63}$")

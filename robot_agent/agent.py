@@ -84,6 +84,7 @@ class Agent:
         self._last_state = 0.0
         self._last_resend = 0.0
         self._entrance: str | None = settings.entrance
+        self._host = socket.gethostname()
 
     # -- bus ----------------------------------------------------------------------------------
 
@@ -186,7 +187,7 @@ class Agent:
         msg = p.RobotState(robot=self.s.robot, pid=os.getpid(), entrance=self._entrance,
                            status=r.status, epoch=self.brain.epoch, room=room, step=r.step,
                            cost=r.cost, inspected=list(r.inspected), ignored=list(r.ignored),
-                           q=self.brain.table.q, host=socket.gethostname())
+                           q=self.brain.table.q, host=self._host)
         reliable_put(self.session, self.keys.robot_state(self.s.robot), self.enc.encode(msg))
 
     def _publish_event(self, msg: p.Message) -> bytes:

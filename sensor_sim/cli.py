@@ -6,8 +6,8 @@ from typing import Annotated
 
 import typer
 
+from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
-    DEFAULT_LEASE,
     Connect,
     LeaseMs,
     Listen,
@@ -32,7 +32,7 @@ def command(
     skip_unreachable: SkipUnreachable = False,
     connect: Connect = None,
     listen: Listen = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     verbose: Verbose = 1,
 ) -> None:

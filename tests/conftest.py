@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from deploy.launcher import free_port
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 SUBT = SHARED / "maps" / "subt"
@@ -127,9 +129,3 @@ def qlacs(tmp_path):
     left = q.cleanup()
     assert not left, f"processes left running: {left}"
 
-
-def free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
