@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coordinator.planning import PlanningProblem, PlanResult, plan_minmax, plan_paper, validate_plan
+from qlacs_kernel.planning import PlanningProblem, PlanResult, plan_minmax, plan_paper, validate_plan
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine

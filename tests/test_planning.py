@@ -1,4 +1,4 @@
-"""Tests for coordinator.planning: the paper's ACS planner, the min-max planner, the bound, the
+"""Tests for qlacs_kernel.planning: the paper's ACS planner, the min-max planner, the bound, the
 plan checker.
 
 The paper's mine 2EE is built from the shared ground truth (node order F G E D A B C H) and
@@ -19,7 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.planning import (
+from qlacs_kernel.planning import (
     AcsParams,
     PlanningProblem,
     PlanResult,
@@ -32,7 +32,7 @@ from coordinator.planning import (
     transition_probabilities,
     validate_plan,
 )
-from coordinator.planning.acs import Pheromone, construct, heuristic
+from qlacs_kernel.planning.acs import Pheromone, construct, heuristic
 
 # The shared ground truth sits beside the repository (../shared); CI may not have it, so the
 # same facts are embedded below and checked against the file whenever it is there.
