@@ -51,6 +51,8 @@ class RunSettings:
     timeout_s: float = 3600.0
     join_timeout_s: float = 60.0
     verbose: int = 0
+    #: Faults to inject (`--fault` specs and the faults of a `--scenario` file, parsed).
+    faults: tuple = ()
 
 
 @dataclass

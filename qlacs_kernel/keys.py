@@ -7,11 +7,13 @@ Every key starts with ``qlacs/<mission>/``. Ids and room names are single key ch
 qlacs/<m>/alive/<role>/<id>     liveliness tokens (robot, coordinator, sensors)
 qlacs/<m>/plan                  route assignment (publication and queryable), epoch only grows
 qlacs/<m>/robot/<id>/state      position, progress, inspected set, Q-values, pid
-qlacs/<m>/robot/<id>/event      decisions: inspect / ignore / shutdown, with readings
+qlacs/<m>/robot/<id>/event      decisions: claim / inspect / ignore / shutdown, re-plan commits
+qlacs/<m>/robot/<id>/plan       queryable on each robot: the plan it follows (for recovery)
 qlacs/<m>/ack/<id>              coordinator -> robot: results stored
 qlacs/<m>/sensor/<room>/<kind>  queryable: one reading (kind rc or tg)
 qlacs/<m>/snapshot              queryable on the coordinator: the mission as it stands
 qlacs/<m>/control               coordinator -> all: abort with a reason
+qlacs/<m>/fault/<target>        fault injection commands (robot id, sensors); fault/notice: log
 qlacs/<m>/report                the final report
 ```
 """
@@ -82,6 +84,20 @@ class Keys:
     @property
     def robot_events(self) -> str:
         return f"{self.prefix}/robot/*/event"
+
+    def robot_plan(self, robot: str) -> str:
+        return f"{self.prefix}/robot/{robot}/plan"
+
+    @property
+    def robot_plans(self) -> str:
+        return f"{self.prefix}/robot/*/plan"
+
+    def fault(self, target: str) -> str:
+        return f"{self.prefix}/fault/{target}"
+
+    @property
+    def fault_notice(self) -> str:
+        return f"{self.prefix}/fault/notice"
 
     def ack(self, robot: str) -> str:
         return f"{self.prefix}/ack/{robot}"

@@ -114,6 +114,38 @@ class RobotShutdown(Message):
     q_values: dict[str, dict[str, float]]
     rss_bytes: int
     learning_bytes: int
+    status: str = "shutdown"  # shutdown | recalled (declared dead, came back, work reassigned)
+    rejected: dict[str, int] = field(default_factory=dict)  # bad messages it received, per kind
+
+
+@message("robot.claimed")
+class RoomClaimed(Message):
+    """A robot is about to inspect a room (sent before it reads the sensors). A room claimed by
+    a robot that died before reporting it is not inspected: it goes back to the pool."""
+
+    robot: str
+    room: str
+    epoch: int
+    step: int
+    cost: float
+
+
+@message("robot.commit")
+class ReplanCommit(Message):
+    """A robot learnt that robots died: it will stand at `room` (step `step` of its route in
+    epoch `base_epoch`, at cost `cost`) and decide nothing until every live robot's commit for
+    the same dead set is in. Then every survivor computes the same plan, epoch base + 1.
+    `inspected` is every room it knows inspected; `detected` is when it learnt of each death
+    (unix seconds). `room` is the outside for a robot standing there in reserve."""
+
+    robot: str
+    base_epoch: int
+    dead: list[str]
+    step: int
+    room: str
+    cost: float
+    inspected: list[str]
+    detected: dict[str, float]
 
 
 @message("plan", large=True)
@@ -131,6 +163,8 @@ class Plan(Message):
     makespan: float
     lower_bound: float
     planning_time_s: float
+    dead: list[str] = field(default_factory=list)  # robots left out since epoch 1
+    by: str = "coordinator"  # who computed it: the coordinator, or the survivors (a robot id)
 
 
 @message("ack")
@@ -149,6 +183,10 @@ class SensorReading(Message):
     room: str
     kind: str
     values: dict[str, float | None]
+    #: The raw samples behind each value, and the sensor's reading of its built-in reference
+    #: (its bump test); the robot checks both before it trusts a value.
+    samples: dict[str, list[float | None]] = field(default_factory=dict)
+    reference: dict[str, float | None] = field(default_factory=dict)
 
 
 @message("control.abort")
@@ -156,6 +194,28 @@ class Abort(Message):
     """Coordinator to all: the mission cannot go on; every process stops."""
 
     reason: str
+
+
+@message("fault")
+class Fault(Message):
+    """A fault to inject, sent on ``fault/<target>``: the target applies it to itself.
+    `action` is drop | delay (a robot's outgoing messages), sensor (the sensors process) or
+    clear; `params` holds the action's numbers and names (see `qlacs_kernel.faults`)."""
+
+    action: str
+    target: str
+    params: dict[str, Any]
+
+
+@message("fault.notice")
+class FaultNotice(Message):
+    """Whoever injected a process fault says when (kill, pause, resume), so the report can give
+    the detection latency."""
+
+    action: str
+    target: str
+    at: float
+    pid: int
 
 
 @message("snapshot", large=True)
