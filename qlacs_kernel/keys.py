@@ -102,6 +102,10 @@ class Keys:
     def ack(self, robot: str) -> str:
         return f"{self.prefix}/ack/{robot}"
 
+    @property
+    def acks(self) -> str:
+        return f"{self.prefix}/ack/*"
+
     def sensor(self, room: str, kind: str) -> str:
         return f"{self.prefix}/sensor/{room}/{kind}"
 

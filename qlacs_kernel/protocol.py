@@ -148,6 +148,17 @@ class ReplanCommit(Message):
     detected: dict[str, float]
 
 
+@message("robot.relay")
+class ResultRelay(Message):
+    """Results of robot `of`, as it published them (encoded RoomInspected envelopes), sent on by
+    `robot` because `of` died before the store acknowledged them: a survivor that heard a
+    result keeps it until the store has it, so a robot's death loses no result."""
+
+    robot: str
+    of: str
+    results: list[bytes]
+
+
 @message("plan", large=True)
 class Plan(Message):
     """Route assignment. `routes[robot]` is the door-by-door walk as [room, arrival cost] pairs,
@@ -164,7 +175,12 @@ class Plan(Message):
     lower_bound: float
     planning_time_s: float
     dead: list[str] = field(default_factory=list)  # robots left out since epoch 1
-    by: str = "coordinator"  # who computed it: the coordinator, or the survivors (a robot id)
+    by: str = "coordinator"  # who computed it: the coordinator, or a survivor (its robot id)
+    made_at: float = 0.0  # unix seconds when it was computed
+    #: The mine's doors [[a, b, cost], ...] (outside included) and exits, so that survivors
+    #: can re-plan without the coordinator and without the mine file.
+    edges: list[list[Any]] = field(default_factory=list)
+    exits: list[str] = field(default_factory=list)
 
 
 @message("ack")
@@ -359,6 +375,8 @@ def _conforms(value: Any, hint: Any) -> bool:
         return _is_num(value)
     if hint is str:
         return isinstance(value, str)
+    if hint is bytes:
+        return isinstance(value, bytes)
     if origin is list:
         (item,) = typing.get_args(hint)
         return isinstance(value, list) and all(_conforms(v, item) for v in value)

@@ -1,9 +1,15 @@
 """The robot process: owns one Zenoh session, a liveliness token and the loop.
 
 Loop: join (announce state until a plan arrives), then for each room of its route: travel (cost x
-time scale seconds, reading the bus meanwhile), decide with `Brain`, inspect through the sensor
-queryables, broadcast; at the outside, shut down and wait until the coordinator has stored every
-result before withdrawing its token.
+time scale seconds, reading the bus meanwhile), decide with `Brain`, claim and inspect through
+the sensor queryables, broadcast. At the outside it waits in reserve until every room is
+inspected (a robot that dies later may leave rooms for it), then shuts down and waits until the
+coordinator has stored every result before withdrawing its token.
+
+Failures: when robots die it takes part in a re-plan round (see `brain`) and serves the plan it
+follows on ``robot/<id>/plan``. If it was frozen or cut off long enough to be declared dead, it
+finds out (a plan or a commit lists it dead), inspects nothing more, hands over the results it
+holds and shuts down as `recalled`.
 """
 
 from __future__ import annotations
@@ -30,9 +36,10 @@ from qlacs_kernel.bus import (
     open_session,
     reliable_put,
 )
-from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.hazards import classify, sensor_readings
-from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id
+from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id, natural_key
+from qlacs_kernel.mine import Mine, build_mine
 from robot_agent.brain import Brain
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN
 
@@ -41,6 +48,9 @@ log = logging.getLogger(__name__)
 EXIT_OK, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_ABORTED = 0, 1, 3, 4
 RESEND_S = 1.0  # how often unconfirmed results are sent again
 JOIN_ANNOUNCE_S = 0.25  # how often a robot announces itself while it waits for a plan
+COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
+FETCH_EVERY_S = 1.0  # how often to look for a newer plan when others follow one
+SUSPECT_S = 2.0  # after a freeze, how long deaths are doubted and nothing is decided
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,7 +63,7 @@ class AgentSettings:
     sensor_timeout_s: float = 1.0
     sensor_attempts: int = 3
     join_timeout_s: float = 60.0  # how long to wait for a plan
-    ack_timeout_s: float = 15.0  # how long to wait for the store at shutdown
+    ack_timeout_s: float = 300.0  # how long to wait for the store at shutdown (it may restart)
     state_period_s: float = 1.0
 
 
@@ -68,6 +78,7 @@ class _Run:
     unacked: dict[str, bytes] = field(default_factory=dict)  # room -> encoded RoomInspected
     final_acked: bool = False
     aborted: str | None = None
+    recalled: bool = False
 
 
 class Agent:
@@ -85,6 +96,24 @@ class Agent:
         self._last_resend = 0.0
         self._entrance: str | None = settings.entrance
         self._host = socket.gethostname()
+        self.mine: Mine | None = None  # built from the first plan, for re-planning
+        self.plan: p.Plan | None = None
+        self._plan_payload: bytes | None = None
+        self._last_commit = 0.0
+        self._announced: p.ReplanCommit | None = None
+        #: Results other robots published that the store has not acknowledged yet, as they
+        #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
+        self.held: dict[str, dict[str, bytes]] = {}
+        self._last_relay = 0.0
+        self._last_fetch = 0.0
+        self._ahead = False  # another robot follows a newer plan than ours
+        self._tick = time.monotonic()
+        self._suspect_until = 0.0  # after a freeze: decide nothing, doubt deaths, until then
+        self._suspect_deaths: set[str] = set()
+        self._drop_until = 0.0
+        self._delay_until = 0.0
+        self._delay_by = 0.0
+        self._delayed: list[tuple[float, str, bytes]] = []
 
     # -- bus ----------------------------------------------------------------------------------
 
@@ -93,9 +122,11 @@ class Agent:
         self.inbox.subscribe(k.plan, "plan")
         self.inbox.subscribe(k.robot_events, "event")
         self.inbox.subscribe(k.robot_states, "state")
-        self.inbox.subscribe(k.ack(self.s.robot), "ack")
+        self.inbox.subscribe(k.acks, "ack")
         self.inbox.subscribe(k.control, "control")
+        self.inbox.subscribe(k.fault(self.s.robot), "fault")
         self.inbox.watch_liveliness(k.alive_all("robot"), "alive")
+        self.inbox.serve(k.robot_plan(self.s.robot), "plan-query")
 
     def _handle(self, d: Delivery) -> None:
         try:
@@ -104,10 +135,18 @@ class Agent:
             self.rejected.add(err, d.key)
 
     def _dispatch(self, d: Delivery) -> None:
+        if d.query is not None:
+            with d.query as query:
+                if self._plan_payload is not None:
+                    query.reply(self.keys.robot_plan(self.s.robot), self._plan_payload)
+            return
         chunks = self.keys.chunks(d.key)
         if d.channel == "alive":
             if not d.put and len(chunks) == 3:
-                self.brain.heard_dead(chunks[2])
+                if self._suspect_until:
+                    self._suspect_deaths.add(chunks[2])  # checked when the suspicion ends
+                else:
+                    self.brain.heard_dead(chunks[2], time.time())
             return
         if d.channel in ("event", "state"):
             if len(chunks) != 3:
@@ -116,14 +155,27 @@ class Agent:
             if sender == self.s.robot:
                 return  # our own publication
             env = p.decode(d.payload, sender=sender,
-                           expect=(p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown))
+                           expect=(p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
+                                   p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+            if isinstance(env.msg, p.RoomInspected):
+                self.held.setdefault(sender, {})[env.msg.room] = bytes(d.payload)
             self._learn(env.msg)
             return
         if d.channel == "plan":
-            self._adopt(p.decode(d.payload, expect=p.Plan).msg)
+            self._adopt(p.decode(d.payload, expect=p.Plan).msg, d.payload)
+            return
+        if d.channel == "fault":
+            self._fault(p.decode(d.payload, expect=p.Fault).msg)
             return
         if d.channel == "ack":
             msg = p.decode(d.payload, expect=p.Ack).msg
+            if len(chunks) != 2 or chunks[1] != msg.robot:
+                raise ProtocolError("sender", f"ack for {msg.robot!r} on {d.key}")
+            if msg.robot != self.s.robot:
+                held = self.held.get(msg.robot, {})
+                for room in msg.rooms:
+                    held.pop(room, None)
+                return
             for room in msg.rooms:
                 self.run_.unacked.pop(room, None)
             if msg.final:
@@ -137,6 +189,8 @@ class Agent:
         b = self.brain
         if isinstance(msg, p.RobotState):
             b.heard_progress(msg.robot, msg.step)
+            if msg.epoch > b.epoch and msg.robot not in b.dead:
+                self._ahead = True
             for room, acts in msg.q.items():
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
@@ -148,27 +202,88 @@ class Agent:
             b.heard_progress(msg.robot, msg.step + 1)
         elif isinstance(msg, p.RobotShutdown):
             b.heard_progress(msg.robot, len(b.routes.get(msg.robot, ())))
+            b.heard_done(msg.robot)
+        elif isinstance(msg, p.ReplanCommit):
+            b.heard_commit(msg, time.time())
 
-    def _adopt(self, plan: p.Plan) -> None:
+    def _adopt(self, plan: p.Plan, payload: bytes) -> None:
+        """Follow a newer plan (the coordinator's, or one the survivors computed)."""
         if plan.epoch <= self.brain.epoch:
             return
         routes = {robot: _walk(robot, walk, plan.outside) for robot, walk in plan.routes.items()}
+        if self.mine is None and plan.edges:
+            self.mine = _plan_mine(plan)
+        self.plan, self._plan_payload = plan, payload
         self.brain.outside = plan.outside
-        self.brain.set_plan(plan.epoch, routes)
+        self.brain.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
+        self._ahead = False
         mine = routes.get(self.s.robot)
         if mine is not None:
-            self._entrance = mine[0][0]
-            log.info("plan epoch %d: route %s (cost %g)", plan.epoch,
-                     "-".join(r for r, _ in mine), mine[-1][1])
+            if plan.epoch == 1:
+                self._entrance = mine[0][0]
+            ahead = mine[self.run_.step:] if plan.epoch > 1 else mine
+            log.info("plan epoch %d (by %s): %s", plan.epoch, plan.by,
+                     f"route {_show_route(ahead)} (cost {mine[-1][1]:g})" if ahead
+                     else "nothing more for us: staying outside in reserve")
+
+    def _fault(self, f: p.Fault) -> None:
+        """An injected fault aimed at us: drop or delay our outgoing messages for a while."""
+        now = time.monotonic()
+        span = _number(f.params.get("for"), 0.0)
+        if f.action == "drop":
+            self._drop_until = now + span
+            log.warning("fault: dropping every outgoing message for %.1f s", span)
+        elif f.action == "delay":
+            self._delay_by = _number(f.params.get("by"), 0.0)
+            self._delay_until = now + span
+            log.warning("fault: delaying every outgoing message by %.2f s for %.1f s",
+                        self._delay_by, span)
+        elif f.action == "clear":
+            self._drop_until = self._delay_until = 0.0
+        else:
+            raise ProtocolError("shape", f"fault action {f.action!r} is not one a robot takes")
 
     def _pump(self, timeout: float) -> None:
         """Handle what arrived, waiting up to `timeout` for the first delivery."""
+        self._check_gap()
         d = self.inbox.get(timeout=max(0.0, timeout))
         if d is not None:
             self._handle(d)
         for d in self.inbox.drain():
             self._handle(d)
         self._housekeeping()
+        self._tick = time.monotonic()
+
+    def _check_gap(self) -> None:
+        """A robot that did not run for longer than its lease (frozen, SIGSTOPped, starved)
+        may have been declared dead meanwhile, and the deaths it sees next may only be its own
+        links timing out. For a while it decides nothing and checks deaths before believing
+        them, and it looks for the plan the others made meanwhile."""
+        now = time.monotonic()
+        gap = now - self._tick
+        if gap > max(1.5 * self.s.bus.lease_ms / 1000.0, self.s.sensor_timeout_s + 0.5):
+            log.warning("this robot did not run for %.1f s (frozen?); checking whether its "
+                        "work was reassigned before it decides anything", gap)
+            self._suspect_until = now + SUSPECT_S
+            self._last_fetch = 0.0
+        self._tick = now
+
+    def _suspicion(self, now: float) -> None:
+        """While suspect: fetch plans; at the end, keep only the deaths liveliness confirms."""
+        if now - self._last_fetch >= 0.5:
+            self._fetch_plans()
+        if now < self._suspect_until:
+            return
+        self._suspect_until = 0.0
+        alive: set[str] = set()
+        for reply in self.session.liveliness().get(self.keys.alive_all("robot"), timeout=1.0):
+            if reply.ok is not None:
+                chunks = self.keys.chunks(str(reply.ok.key_expr))
+                if len(chunks) == 3:
+                    alive.add(chunks[2])
+        for rid in sorted(self._suspect_deaths - alive):
+            self.brain.heard_dead(rid, time.time())
+        self._suspect_deaths.clear()
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
@@ -178,7 +293,103 @@ class Agent:
             # Results the store has not confirmed yet go out again until it does.
             self._last_resend = now
             for payload in list(self.run_.unacked.values()):
-                reliable_put(self.session, self.keys.robot_event(self.s.robot), payload)
+                self._put(self.keys.robot_event(self.s.robot), payload)
+        if now - self._last_relay >= RESEND_S:
+            self._relay(now)
+        if self._delayed:
+            due = [x for x in self._delayed if x[0] <= now]
+            self._delayed = [x for x in self._delayed if x[0] > now]
+            for _, key, payload in due:
+                reliable_put(self.session, key, payload)
+        if self._suspect_until:
+            self._suspicion(now)
+        if self.brain.epoch > 0 and not self.run_.recalled:
+            self._rounds(now)
+
+    def _relay(self, now: float) -> None:
+        """Send on the unacknowledged results of dead robots (every survivor does: the store
+        keeps one copy)."""
+        self._last_relay = now
+        for rid, rooms in self.held.items():
+            if rooms and rid in self.brain.dead:
+                self._publish_event(p.ResultRelay(robot=self.s.robot, of=rid,
+                                                  results=list(rooms.values())))
+
+    def _rounds(self, now: float) -> None:
+        """Open, refresh or close a re-plan round (see `brain`)."""
+        b = self.brain
+        if b.declared_dead():
+            self._recall()
+            return
+        if b.round is None:
+            if b.needs_round():
+                self._commit(b.open_round(self.run_.step, time.time()))
+            elif self._ahead and now - self._last_fetch >= FETCH_EVERY_S:
+                self._fetch_plans()
+            return
+        if b.all_inspected():
+            b.cancel_round()
+            return
+        dead = frozenset((b.dead | b.plan_dead) & set(b.routes))
+        if dead != b.round.dead:
+            self._commit(b.open_round(self.run_.step, time.time()))
+        elif b.round_ready():
+            self._replan()
+        elif now - self._last_commit >= COMMIT_RESEND_S:
+            self._commit(b.round.commit)
+
+    def _commit(self, commit: p.ReplanCommit) -> None:
+        """Publish our commit (again: a lost one would stall the round)."""
+        if self.brain.round is not None and commit is not self._announced:
+            self._announced = commit
+            log.info("robot(s) %s lost: will stand at %s (step %d, cost %g) until the survivors "
+                     "agree on a new plan", ",".join(commit.dead), commit.room, commit.step,
+                     commit.cost)
+        self._last_commit = time.monotonic()
+        self._publish_event(commit)
+
+    def _replan(self) -> None:
+        """Every survivor's commit is in: compute the plan they all compute, and follow it."""
+        b = self.brain
+        assert b.round is not None and self.plan is not None
+        if self.mine is None:
+            log.error("the plan carries no map of the mine: cannot re-plan; carrying on")
+            b.cancel_round()
+            return
+        commits = b.round_commits()
+        routes, makespan, bound, secs = b.compute_round(self.mine, self.plan.seed)
+        for r, c in commits.items():
+            b.heard_progress(r, c.step)
+            for room in c.inspected:
+                b.heard_q(r, room, max(b.shared_q.get(room, 0.0), 1e-9), inspected=True)
+        plan = p.Plan(epoch=b.epoch + 1, planner="minmax", seed=self.plan.seed,
+                      mine=self.plan.mine, outside=self.plan.outside, rooms=list(b.rooms),
+                      routes={r: [[room, cost] for room, cost in w] for r, w in routes.items()},
+                      makespan=makespan, lower_bound=bound, planning_time_s=secs,
+                      dead=sorted(b.round.dead, key=natural_key), by=self.s.robot,
+                      made_at=time.time(), edges=self.plan.edges, exits=self.plan.exits)
+        self._adopt(plan, self.enc.encode(plan))
+
+    def _recall(self) -> None:
+        if not self.run_.recalled:
+            self.run_.recalled = True
+            log.warning("the others declared this robot dead and reassigned its rooms: "
+                        "inspecting nothing more, handing over what it holds")
+
+    def _fetch_plans(self, coordinator_only: bool = False) -> None:
+        """Ask the coordinator and every robot for the plan they follow; adopt the newest."""
+        self._last_fetch = time.monotonic()
+        keys = (self.keys.plan,) if coordinator_only else (self.keys.plan, self.keys.robot_plans)
+        for key in keys:
+            for reply in self.session.get(key, timeout=0.5):
+                if reply.ok is None:
+                    continue
+                payload = reply.ok.payload.to_bytes()
+                try:
+                    self._adopt(p.decode(payload, expect=p.Plan).msg, payload)
+                except ProtocolError as err:
+                    self.rejected.add(err, key)
+        self._tick = time.monotonic()
 
     def _publish_state(self) -> None:
         self._last_state = time.monotonic()
@@ -188,12 +399,22 @@ class Agent:
                            status=r.status, epoch=self.brain.epoch, room=room, step=r.step,
                            cost=r.cost, inspected=list(r.inspected), ignored=list(r.ignored),
                            q=self.brain.table.q, host=self._host)
-        reliable_put(self.session, self.keys.robot_state(self.s.robot), self.enc.encode(msg))
+        self._put(self.keys.robot_state(self.s.robot), self.enc.encode(msg))
 
     def _publish_event(self, msg: p.Message) -> bytes:
         payload = self.enc.encode(msg)
-        reliable_put(self.session, self.keys.robot_event(self.s.robot), payload)
+        self._put(self.keys.robot_event(self.s.robot), payload)
         return payload
+
+    def _put(self, key: str, payload: bytes) -> None:
+        """Publish, unless an injected fault drops or delays what we send."""
+        now = time.monotonic()
+        if now < self._drop_until:
+            return
+        if now < self._delay_until:
+            self._delayed.append((now + self._delay_by, key, payload))
+            return
+        reliable_put(self.session, key, payload)
 
     # -- the mission --------------------------------------------------------------------------
 
@@ -215,11 +436,34 @@ class Agent:
                       self.s.robot, self.s.mission, ", ".join(self.brain.routes) or "none")
             return EXIT_NOT_IN_PLAN
         self.run_.status = "moving"
-        route = self.brain.route
-        while self.run_.step < len(route):
-            if not self._travel_to(self.run_.step) or not self._decide(self.run_.step):
+        while True:
+            if self.stop.is_set() or self.run_.aborted:
                 return EXIT_ABORTED
-        return self._shutdown()
+            if self.run_.recalled:
+                return self._shutdown()
+            step = self.run_.step
+            if step < len(self.brain.route):
+                if self._travel_to(step):
+                    self._decide(step)
+            elif self._reserve_over():
+                return self._shutdown()
+            else:
+                self.run_.status = "reserve"
+                self._pump(0.05)
+
+    def _reserve_over(self) -> bool:
+        """Outside, in reserve: done once every room is inspected, or once nobody is left who
+        could still give us work (no round due, every other live robot outside too)."""
+        b = self.brain
+        if b.all_inspected():
+            return True
+        if b.round is not None or b.needs_round():
+            return False
+        busy = [r for r in b.participants() if r != self.s.robot and not b.idle(r)]
+        if not busy:
+            log.warning("rooms %s are not inspected and no robot is left to plan them",
+                        ",".join(r for r in b.rooms if r not in b.inspected_by))
+        return not busy
 
     def _join(self) -> bool:
         """Announce ourselves until a plan arrives (fetching it too, in case we came late)."""
@@ -236,20 +480,13 @@ class Agent:
             if time.monotonic() >= next_fetch:
                 next_fetch = time.monotonic() + JOIN_ANNOUNCE_S
                 self._publish_state()
-                self._fetch_plan()
+                self._fetch_plans(coordinator_only=True)
             self._pump(0.1)
         return True
 
-    def _fetch_plan(self) -> None:
-        for reply in self.session.get(self.keys.plan, timeout=0.5):
-            if reply.ok is not None:
-                try:
-                    self._adopt(p.decode(reply.ok.payload.to_bytes(), expect=p.Plan).msg)
-                except ProtocolError as err:
-                    self.rejected.add(err, self.keys.plan)
-
     def _travel_to(self, step: int) -> bool:
-        """Move along the edge into the room of `step` (the first room is where we stand)."""
+        """Move along the edge into the room of `step` (the first room is where we stand).
+        The route may change meanwhile (a re-plan keeps the visit we are walking to)."""
         route = self.brain.route
         room, arrival = route[step]
         if step > 0:
@@ -257,23 +494,33 @@ class Agent:
             end = time.monotonic() + duration
             while True:
                 left = end - time.monotonic()
-                if self.stop.is_set() or self.run_.aborted:
+                if self.stop.is_set() or self.run_.aborted or self.run_.recalled:
                     return False
                 if left <= 0:
                     break
                 self._pump(min(left, 0.05))
-        self.run_.path.append(room)
+        if not self.run_.path or len(self.run_.path) <= step:
+            self.run_.path.append(room)
         self.run_.cost = arrival
         return True
 
     def _decide(self, step: int) -> bool:
         room, cost = self.brain.route[step]
         self.run_.status = "deciding"
-        while (action := self.brain.next_action(step)) is None:
-            if self.stop.is_set() or self.run_.aborted:
+        while self._suspect_until or (action := self.brain.next_action(step)) is None:
+            if self.stop.is_set() or self.run_.aborted or self.run_.recalled:
                 return False
+            self.run_.status = "replanning" if self.brain.round else "deciding"
             self._pump(0.05)
+        if room == self.brain.outside and step < len(self.brain.route) - 1:
+            # Back from the reserve: passing the outside on the way in is no decision.
+            self.run_.step = step + 1
+            self.run_.status = "moving"
+            self._publish_state()
+            return True
         if action == INSPECT:
+            self._publish_event(p.RoomClaimed(robot=self.s.robot, room=room,
+                                              epoch=self.brain.epoch, step=step, cost=cost))
             readings = self._read_sensors(room)
             verdict = classify(readings)
             q = self.brain.act(step, INSPECT)
@@ -293,7 +540,7 @@ class Agent:
         else:
             self.brain.act(step, SHUTDOWN)
         self.run_.step = step + 1
-        self.run_.status = "moving"
+        self.run_.status = "moving" if self.run_.step < len(self.brain.route) else "reserve"
         self._publish_state()
         return True
 
@@ -309,6 +556,7 @@ class Agent:
     def _query_sensor(self, room: str, kind: str) -> dict[str, float | None] | None:
         key = self.keys.sensor(room, kind)
         for attempt in range(1, self.s.sensor_attempts + 1):
+            self._tick = time.monotonic()  # a slow sensor is not a freeze
             for reply in self.session.get(key, timeout=self.s.sensor_timeout_s):
                 if reply.ok is None:
                     continue
@@ -326,14 +574,16 @@ class Agent:
     def _shutdown(self) -> int:
         """At the outside: report, then keep re-sending until the store has everything."""
         r = self.run_
-        r.status = "shutdown"
-        exit_room = r.path[-2] if len(r.path) >= 2 else None
+        r.status = "recalled" if r.recalled else "shutdown"
+        outside = self.brain.outside
+        exit_room = (r.path[-2] if len(r.path) >= 2 and r.path[-1] == outside else None)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         final = p.RobotShutdown(
-            robot=self.s.robot, pid=os.getpid(), entrance=r.path[0], exit=exit_room,
-            path=list(r.path), inspected=list(r.inspected), ignored=list(r.ignored), cost=r.cost,
-            q_values=self.brain.table.q, rss_bytes=rss,
-            learning_bytes=len(msgpack.packb(self.brain.table.q)))
+            robot=self.s.robot, pid=os.getpid(), entrance=r.path[0] if r.path else "",
+            exit=exit_room, path=list(r.path), inspected=list(r.inspected),
+            ignored=list(r.ignored), cost=r.cost, q_values=self.brain.table.q, rss_bytes=rss,
+            learning_bytes=len(msgpack.packb(self.brain.table.q)), status=r.status,
+            rejected=dict(self.rejected.counts))
         payload = self._publish_event(final)
         self._publish_state()
         deadline = time.monotonic() + self.s.ack_timeout_s
@@ -347,10 +597,14 @@ class Agent:
                 return EXIT_FAILED
             if time.monotonic() >= next_send:
                 next_send = time.monotonic() + 0.5
-                reliable_put(self.session, self.keys.robot_event(self.s.robot), payload)
+                self._put(self.keys.robot_event(self.s.robot), payload)
             self._pump(0.05)
-        log.info("shut down at the outside via %s after cost %g: inspected %s", exit_room,
-                 r.cost, ",".join(r.inspected) or "nothing")
+        if r.recalled:
+            log.info("recalled after cost %g: inspected %s, every result handed over", r.cost,
+                     ",".join(r.inspected) or "nothing")
+        else:
+            log.info("shut down at the outside via %s after cost %g: inspected %s", exit_room,
+                     r.cost, ",".join(r.inspected) or "nothing")
         return EXIT_OK
 
 
@@ -369,6 +623,30 @@ def _walk(robot: str, walk: list, outside: str) -> list[tuple[str, float]]:
         raise ProtocolError("shape", f"plan route of {robot} is not a walk [[room, cost], ...] "
                             "from cost 0 to the outside")
     return [(x[0], float(x[1])) for x in walk]
+
+
+def _plan_mine(plan: p.Plan) -> Mine | None:
+    """The mine as the plan describes it (doors, exits, rooms in the coordinator's order, so
+    that shortest paths and tie-breaks are the coordinator's)."""
+    try:
+        return build_mine(name=plan.mine, source="builtin:plan", edges=plan.edges,
+                          exits=plan.exits, outside=plan.outside, rooms=plan.rooms)
+    except MineError as err:
+        log.error("the plan's map of the mine is unusable (%s): re-planning disabled", err)
+        return None
+
+
+def _show_route(walk: list[tuple[str, float]]) -> str:
+    rooms = [r for r, _ in walk]
+    return "-".join(rooms) if len(rooms) <= 16 else "-".join(rooms[:8]) + "-...-" + "-".join(
+        rooms[-4:])
+
+
+def _number(value: object, default: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
+            value) or value < 0:
+        raise ProtocolError("shape", f"fault parameter {value!r} is not a non-negative number")
+    return float(value) if value is not None else default
 
 
 def run(settings: AgentSettings) -> int:

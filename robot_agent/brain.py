@@ -1,5 +1,6 @@
 """What a robot knows and how it decides, without any bus: the plan, the others' progress, the
-shared Q-values, and the rule that makes "who inspects a room" deterministic.
+shared Q-values, the rule that makes "who inspects a room" deterministic, and the re-plan rounds
+that hand a dead robot's rooms to the survivors.
 
 The rule. Every robot's route is public (it is in the plan), so every visit of a room has a key
 (arrival cost, robot id, step). A robot standing in a room that nobody has inspected inspects it
@@ -8,14 +9,28 @@ waits for that robot to decide. Ties are therefore broken on travelled cost, the
 on wall-clock order, and a room is inspected exactly once on a healthy network whatever the
 machine's load. Waiting cannot deadlock: a robot only ever waits for visits with smaller keys.
 A dead robot is never waited for.
+
+Re-plan rounds. When a robot learns that robots of the plan died, it commits: "I will stand at
+step k of my route (the room I am in, or the one I am walking to) and decide nothing until the
+new plan", listing every room it knows inspected. Once it holds the commit of every live robot of
+the plan for the same dead set, it computes the new plan itself (`qlacs_kernel.replan`: the rooms
+no commit lists as inspected, split from the committed positions). Every survivor holds the same
+commits, so every survivor computes the same plan, epoch + 1, with or without the coordinator.
+Dead sets are merged: a commit naming more dead robots makes the others re-commit with the union.
+A room a dead robot claimed but never reported is in no commit, so it is planned again.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
+from qlacs_kernel.mine import Mine
+from qlacs_kernel.replan import replan
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
+
+Walk = list[tuple[str, float]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,29 +45,51 @@ class Visit:
 
 
 @dataclass
+class Round:
+    """A re-plan round in progress: our commit and the others' for the same dead set."""
+
+    base_epoch: int
+    dead: frozenset[str]
+    commit: p.ReplanCommit
+
+
+@dataclass
 class Brain:
     """One robot's view of the mission."""
 
     robot: str
     outside: str
     epoch: int = 0
-    routes: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
+    routes: dict[str, Walk] = field(default_factory=dict)
+    rooms: list[str] = field(default_factory=list)
     progress: dict[str, int] = field(default_factory=dict)  # visits each robot has decided
     dead: set[str] = field(default_factory=set)
+    plan_dead: set[str] = field(default_factory=set)  # dead robots the current plan leaves out
+    done: set[str] = field(default_factory=set)  # robots that shut down (their work is over)
+    detected: dict[str, float] = field(default_factory=dict)  # robot -> when we learnt it died
     shared_q: dict[str, float] = field(default_factory=dict)
     inspected_by: dict[str, str] = field(default_factory=dict)
     table: QTable = field(default_factory=QTable)
+    round: Round | None = None
+    commits: dict[str, p.ReplanCommit] = field(default_factory=dict)  # latest per robot
     _visits: dict[str, list[Visit]] = field(default_factory=dict)
 
     # -- learning what the others do ---------------------------------------------------------
 
-    def set_plan(self, epoch: int, routes: dict[str, list[tuple[str, float]]]) -> bool:
+    def set_plan(self, epoch: int, routes: dict[str, Walk], dead: set[str] | None = None,
+                 rooms: list[str] | None = None) -> bool:
         """Adopt a plan with a larger epoch; returns False for a stale or repeated one."""
         if epoch <= self.epoch:
             return False
         self.epoch = epoch
         self.routes = {r: [(str(room), float(cost)) for room, cost in walk]
                        for r, walk in routes.items()}
+        if rooms is not None:
+            self.rooms = list(rooms)
+        self.plan_dead = set(dead or ())
+        self.dead |= self.plan_dead
+        self.round = None
+        self.commits = {r: c for r, c in self.commits.items() if c.base_epoch == epoch}
         self._visits = {}
         for r, walk in self.routes.items():
             for step, (room, cost) in enumerate(walk):
@@ -70,14 +107,37 @@ class Brain:
         if inspected:
             self.inspected_by.setdefault(room, robot)
 
-    def heard_dead(self, robot: str) -> None:
-        self.dead.add(robot)
+    def heard_dead(self, robot: str, at: float) -> None:
+        if robot != self.robot and robot not in self.dead and robot not in self.done:
+            self.dead.add(robot)
+            self.detected.setdefault(robot, at)
+
+    def heard_done(self, robot: str) -> None:
+        self.done.add(robot)
+
+    def heard_commit(self, c: p.ReplanCommit, at: float) -> None:
+        """Another robot's commit: keep it, and believe the deaths it reports."""
+        if c.robot in self.dead or c.base_epoch < self.epoch:
+            return
+        self.commits[c.robot] = c
+        for r in c.dead:
+            if r == self.robot:
+                continue  # they think we died: `declared_dead` tells the agent
+            self.heard_dead(r, at)
+
+    def declared_dead(self) -> bool:
+        """Whether the others have left us out: a plan or a commit counts us among the dead."""
+        return self.robot in self.plan_dead or any(
+            self.robot in c.dead and c.base_epoch >= self.epoch for c in self.commits.values())
 
     # -- deciding -----------------------------------------------------------------------------
 
     @property
-    def route(self) -> list[tuple[str, float]]:
+    def route(self) -> Walk:
         return self.routes.get(self.robot, [])
+
+    def all_inspected(self) -> bool:
+        return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms)
 
     def blockers(self, step: int) -> list[Visit]:
         """Undecided visits by live robots that must be decided before ours at `step`."""
@@ -88,10 +148,13 @@ class Brain:
                 and v.key() < mine and self.progress.get(v.robot, 0) <= v.step]
 
     def next_action(self, step: int) -> str | None:
-        """The action at `step` of our route, or None while another robot must decide first."""
+        """The action at `step` of our route, or None while we must wait (another robot must
+        decide first, or a re-plan round is open)."""
         room, _ = self.route[step]
         if room == self.outside:
             return SHUTDOWN
+        if self.round is not None:
+            return None
         shared = self.shared_q.get(room, 0.0)
         if shared == 0 and self.blockers(step):
             return None
@@ -104,5 +167,72 @@ class Brain:
         value = self.table.update(room, action, nxt)
         if action in (INSPECT, IGNORE):
             self.heard_q(self.robot, room, value, inspected=action == INSPECT)
-        self.progress[self.robot] = step + 1
+        self.progress[self.robot] = max(self.progress.get(self.robot, 0), step + 1)
         return value
+
+    # -- re-plan rounds -----------------------------------------------------------------------
+
+    def idle(self, robot: str) -> bool:
+        """Whether a robot has decided every visit of its current route (it is outside)."""
+        return self.progress.get(robot, 0) >= len(self.routes.get(robot, ()))
+
+    def participants(self) -> list[str]:
+        """Robots of the plan that are neither dead nor done: the ones a round waits for."""
+        return sorted((r for r in self.routes if r not in self.dead and r not in self.done),
+                      key=natural_key)
+
+    def needs_round(self) -> bool:
+        """Robots of the plan died that it does not leave out yet, and rooms are left."""
+        lost = (self.dead - self.plan_dead) & set(self.routes)
+        return bool(lost) and not self.all_inspected() and self.epoch > 0
+
+    def commit_point(self, step: int) -> tuple[int, str, float]:
+        """Where we will stand when we switch: the visit `step` (the room we are in, undecided,
+        or the one we are walking to); past the end of our route, the outside where we wait."""
+        route = self.route
+        k = min(step, len(route) - 1)
+        return k, route[k][0], route[k][1]
+
+    def open_round(self, step: int, now: float) -> p.ReplanCommit:
+        """Start (or restart, with a larger dead set) a round; returns our commit to publish."""
+        dead = frozenset((self.dead | self.plan_dead) & set(self.routes))
+        if self.round is not None and self.round.base_epoch == self.epoch:
+            step = self.round.commit.step  # we already promised where we stand
+        k, room, cost = self.commit_point(step)
+        commit = p.ReplanCommit(
+            robot=self.robot, base_epoch=self.epoch, dead=sorted(dead, key=natural_key), step=k,
+            room=room, cost=cost, inspected=sorted(self.inspected_by, key=natural_key),
+            detected={r: t for r, t in self.detected.items() if r in dead})
+        self.round = Round(self.epoch, dead, commit)
+        return commit
+
+    def round_ready(self) -> bool:
+        """Every participant committed for our round's dead set."""
+        rd = self.round
+        if rd is None:
+            return False
+        want = sorted(rd.dead, key=natural_key)
+        return all(r == self.robot or (r in self.commits and self.commits[r].dead == want
+                                       and self.commits[r].base_epoch == rd.base_epoch)
+                   for r in self.participants())
+
+    def round_commits(self) -> dict[str, p.ReplanCommit]:
+        assert self.round is not None
+        return {r: (self.round.commit if r == self.robot else self.commits[r])
+                for r in self.participants()}
+
+    def compute_round(self, mine: Mine, seed: int) -> tuple[dict[str, Walk], float, float, float]:
+        """The new routes (history kept, so step numbers stay valid): (routes, makespan,
+        lower bound, planning seconds). Deterministic in the round's commits."""
+        commits = self.round_commits()
+        inspected: set[str] = set()
+        for c in commits.values():
+            inspected.update(c.inspected)
+        remaining = [r for r in self.rooms if r not in inspected]
+        starts = {r: (c.room, c.cost) for r, c in commits.items()}
+        result = replan(mine, starts, remaining, seed + self.epoch + 1)
+        routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
+        return routes, result.makespan, result.lower_bound, result.planning_time_s
+
+    def cancel_round(self) -> None:
+        self.round = None

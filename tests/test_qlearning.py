@@ -100,7 +100,7 @@ def test_dead_robot_is_not_waited_for():
     assert b.next_action(6) is None
     assert [v.robot for v in b.blockers(6)] == ["R1"]
     # ...unless R1 died.
-    b.heard_dead("R1")
+    b.heard_dead("R1", 0.0)
     assert b.next_action(6) == INSPECT
 
 

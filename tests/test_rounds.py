@@ -1,0 +1,134 @@
+"""Re-plan rounds without a bus: survivors that hold the same commits compute the same plan,
+dead sets merge, a room a dead robot claimed but never reported is planned again, and every
+room left is on some survivor's new route."""
+
+from __future__ import annotations
+
+import itertools
+
+from coordinator.routes import make_plan, resolve_entrances, robot_ids
+from qlacs_kernel import protocol as p
+from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.replan import replan
+from robot_agent.brain import Brain
+
+MINE = load_mine("2ee")
+
+
+def _brains(n: int) -> tuple[dict[str, Brain], dict]:
+    robots = robot_ids(n)
+    plan = make_plan(MINE, resolve_entrances(MINE, robots), "minmax", 1)
+    brains = {}
+    for r in robots:
+        b = Brain(r, outside=MINE.outside)
+        b.set_plan(1, plan.walks, rooms=list(MINE.rooms))
+        brains[r] = b
+    return brains, plan.walks
+
+
+def _exchange(brains: dict[str, Brain], commits: list[p.ReplanCommit]) -> None:
+    for b in brains.values():
+        for c in commits:
+            if c.robot != b.robot:
+                b.heard_commit(c, 1.0)
+
+
+def test_survivors_compute_the_same_plan_from_the_same_commits():
+    brains, walks = _brains(3)
+    inspected = {"R1": ["C"], "R2": ["F"]}
+    for b in brains.values():
+        for r, rooms in inspected.items():
+            for room in rooms:
+                b.heard_q(r, room, 50.0, inspected=True)
+    survivors = {r: brains[r] for r in ("R1", "R2")}
+    for b in survivors.values():
+        b.heard_dead("R3", 0.5)
+        b.heard_progress("R1", 1)
+        b.heard_progress("R2", 1)
+    assert all(b.needs_round() for b in survivors.values())
+    commits = [b.open_round(1, 1.0) for b in survivors.values()]
+    _exchange(survivors, commits)
+    assert all(b.round_ready() for b in survivors.values())
+    plans = [b.compute_round(MINE, 1)[0] for b in survivors.values()]
+    assert plans[0] == plans[1]
+    new = plans[0]
+    assert set(new) == {"R1", "R2"}  # the dead robot is left out
+    covered = {room for w in new.values() for room, _ in w} | {"C", "F"}
+    assert set(MINE.rooms) <= covered  # every room left is on a survivor's route
+    for r, c in zip(survivors, commits):
+        assert new[r][: c.step + 1] == walks[r][: c.step + 1]  # history and commit point kept
+
+
+def test_a_commit_naming_more_dead_robots_is_believed():
+    brains, _ = _brains(4)
+    b1, b2 = brains["R1"], brains["R2"]
+    b1.heard_dead("R3", 0.1)
+    c1 = b1.open_round(0, 0.2)
+    b2.heard_dead("R4", 0.1)
+    b2.heard_commit(c1, 0.3)
+    assert b2.dead == {"R3", "R4"}
+    c2 = b2.open_round(0, 0.3)
+    b1.heard_commit(c2, 0.4)
+    assert b1.dead == {"R3", "R4"}
+    assert not b1.round_ready()  # its own commit is for the smaller dead set
+    c1 = b1.open_round(0, 0.4)
+    b2.heard_commit(c1, 0.5)
+    assert b1.round_ready() and b2.round_ready()
+    assert b1.compute_round(MINE, 1)[0] == b2.compute_round(MINE, 1)[0]
+
+
+def test_a_room_claimed_but_not_reported_is_planned_again():
+    # The dead robot claimed D (nobody heard an inspection): D must be on a new route.
+    brains, _ = _brains(2)
+    b = brains["R1"]
+    b.heard_dead("R2", 0.0)
+    b.open_round(0, 0.0)
+    assert b.round_ready()  # alone: its own commit is all it needs
+    routes, makespan, bound, _ = b.compute_round(MINE, 1)
+    assert {room for room, _ in routes["R1"]} >= set(MINE.rooms)
+    assert makespan >= bound
+
+
+def test_a_robot_learns_it_was_declared_dead():
+    brains, _ = _brains(3)
+    b1, b3 = brains["R1"], brains["R3"]
+    b1.heard_dead("R3", 0.0)
+    b3.heard_commit(b1.open_round(0, 0.0), 0.1)
+    assert b3.declared_dead()
+    assert not b1.declared_dead()
+
+
+def test_rounds_wait_while_deciding_and_cancel_once_everything_is_inspected():
+    brains, walks = _brains(2)
+    b = brains["R1"]
+    b.heard_dead("R2", 0.0)
+    b.open_round(1, 0.0)
+    step = 1
+    if walks["R1"][step][0] != MINE.outside:
+        assert b.next_action(step) is None  # nothing is decided while a round is open
+    for room in MINE.rooms:
+        b.heard_q("R2", room, 50.0, inspected=True)
+    assert b.all_inspected() and not b.needs_round()
+
+
+def test_replan_is_deterministic_and_covers_every_room():
+    rooms = list(MINE.rooms)
+    for k in range(1, 4):
+        for left in itertools.combinations(rooms, 3):
+            starts = {f"R{i + 1}": (rooms[i], float(i)) for i in range(k)}
+            a = replan(MINE, starts, list(left), 7)
+            b = replan(MINE, dict(reversed(list(starts.items()))), list(reversed(left)), 7)
+            assert a.walks == b.walks
+            assert set(left) <= {room for w in a.walks.values() for room, _ in w}
+            for r, (room, cost) in starts.items():
+                assert a.walks[r][0] == (room, cost) and a.walks[r][-1][0] == MINE.outside
+            assert a.makespan >= a.lower_bound - 1e-9
+
+
+def test_a_reserve_robot_outside_goes_back_in():
+    result = replan(MINE, {"R1": (MINE.outside, 7.0)}, ["A"], 1)
+    walk = result.walks["R1"]
+    assert walk[0] == (MINE.outside, 7.0) and walk[-1][0] == MINE.outside
+    assert "A" in [room for room, _ in walk]
+    idle = replan(MINE, {"R1": (MINE.outside, 7.0)}, [], 1)
+    assert idle.walks["R1"] == [(MINE.outside, 7.0)]
