@@ -36,6 +36,9 @@ def command(
     seed: Annotated[int, typer.Option(help="Planner seed: the same seed gives the same plan.")
                     ] = 1,
     report: Annotated[Optional[Path], typer.Option(help="Write the report JSON here.")] = None,
+    store: Annotated[Optional[Path], typer.Option(
+        help="The SQLite mission store (default: mission.db beside the report). A restarted "
+        "coordinator recovers the mission from it.")] = None,
     skip_unreachable: SkipUnreachable = False,
     join_timeout: Annotated[float, typer.Option(help="Seconds to wait for the robots.")] = 60.0,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
@@ -59,7 +62,7 @@ def command(
             raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
         settings = CoordinatorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable),
-            robots=robots, planner=planner, seed=seed, report=report,
+            robots=robots, planner=planner, seed=seed, report=report, store=store,
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config))
         return run(settings)

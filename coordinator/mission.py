@@ -37,7 +37,8 @@ class RobotView:
     ignored: list[str] = field(default_factory=list)
     q_values: dict[str, dict[str, float]] = field(default_factory=dict)
     final: p.RobotShutdown | None = None
-    died_at: float | None = None
+    died_at: float | None = None  # when the coordinator learnt it died
+    recalled: bool = False  # declared dead, came back, handed over what it held
 
 
 @dataclass
@@ -62,7 +63,10 @@ class Mission:
         self.seed = seed
         self.robots: dict[str, RobotView] = {}
         self.results: dict[str, list[Inspection]] = {}
-        self.plan: MissionPlan | None = None
+        self.plan: MissionPlan | None = None  # epoch 1: the robots of the mission
+        self.plans: list[p.Plan] = []  # every epoch, in order
+        self.failures: dict[str, dict[str, Any]] = {}  # robot -> detection, re-plan, kill time
+        self.claims: dict[str, list[str]] = {}  # robot -> rooms it claimed
         self.phase = "joining"
         self.started = time.time()
         self.plan_at: float | None = None
@@ -108,6 +112,8 @@ class Mission:
     def on_shutdown(self, msg: p.RobotShutdown) -> None:
         view = self.robot(msg.robot)
         if view.status == DEAD:
+            # Declared dead but it came back: keep its account; it stays dead for the mission.
+            view.final, view.recalled, view.activity = msg, True, "recalled"
             return
         view.final = msg
         view.status = SHUTDOWN
@@ -116,14 +122,68 @@ class Mission:
         view.cost = msg.cost
         view.room = msg.path[-1] if msg.path else view.room
 
-    def on_lost(self, rid: str) -> bool:
-        """A robot's liveliness token vanished; True if that makes it dead."""
+    def on_lost(self, rid: str, at: float | None = None) -> bool:
+        """A robot's liveliness token vanished (or a plan left it out); True if that makes it
+        dead."""
         view = self.robots.get(rid)
         if view is None or view.status != ACTIVE:
             return False
         view.status = DEAD
-        view.died_at = time.time()
+        view.died_at = at or time.time()
+        self.failure(rid)["detected_at"] = view.died_at
         return True
+
+    def failure(self, rid: str) -> dict[str, Any]:
+        return self.failures.setdefault(rid, {"robot": rid})
+
+    def on_commit(self, msg: p.ReplanCommit) -> None:
+        """A survivor's re-plan commit: when it learnt of each death."""
+        for rid, at in msg.detected.items():
+            f = self.failure(rid)
+            if f.get("robots_detected_at") is None or at < f["robots_detected_at"]:
+                f["robots_detected_at"] = at
+
+    def on_plan(self, plan: p.Plan) -> bool:
+        """A newer plan epoch (the survivors' re-plan); True if it is new."""
+        if self.plans and plan.epoch <= self.plans[-1].epoch:
+            return False
+        self.plans.append(plan)
+        for rid in plan.dead:
+            self.on_lost(rid, plan.made_at or None)
+            f = self.failure(rid)
+            if f.get("replan_epoch") is None:
+                f.update(replan_epoch=plan.epoch, replan_by=plan.by,
+                         replan_s=round(plan.planning_time_s, 4), replanned_at=plan.made_at)
+        return True
+
+    def on_fault(self, msg: p.FaultNotice) -> None:
+        if msg.action == "kill" and msg.target in self.robots:
+            self.failure(msg.target).setdefault("killed_at", msg.at)
+        elif msg.action == "pause" and msg.target in self.robots:
+            self.failure(msg.target).setdefault("paused_at", msg.at)
+
+    def on_claim(self, msg: p.RoomClaimed) -> None:
+        rooms = self.claims.setdefault(msg.robot, [])
+        if msg.room not in rooms:
+            rooms.append(msg.room)
+
+    def planned_walk(self, rid: str) -> list[tuple[str, float]] | None:
+        """The robot's route in the newest plan that has one for it."""
+        for plan in reversed(self.plans):
+            if rid in plan.routes:
+                return [(room, float(cost)) for room, cost in plan.routes[rid]]
+        return self.plan.walks.get(rid) if self.plan else None
+
+    def taken_over(self, rid: str) -> dict[str, str]:
+        """Rooms of a dead robot's route it had not inspected, and who inspected them."""
+        view = self.robots[rid]
+        walk = self.planned_walk(rid) or []
+        out: dict[str, str] = {}
+        for room, _ in walk[view.step:]:
+            recs = self.results.get(room, [])
+            if room in self.mine.rooms and recs and not any(r.robot == rid for r in recs):
+                out.setdefault(room, recs[0].robot)
+        return out
 
     def stored_rooms(self, rid: str) -> list[str]:
         return sorted((room for room, recs in self.results.items()
@@ -138,11 +198,14 @@ class Mission:
     def complete(self) -> bool:
         return all(self.results.get(room) for room in self.mine.rooms) and not self.mine.unreachable
 
-    def finished(self) -> bool:
-        """Every planned robot has shut down or died."""
+    def finished(self, alive: set[str] = frozenset()) -> bool:  # type: ignore[assignment]
+        """Every planned robot has shut down or died; a robot declared dead whose token is
+        back (it was frozen or cut off) is waited for until it hands over what it holds."""
         if self.plan is None:
             return False
-        return all(self.robots[r].status != ACTIVE for r in self.plan.robots)
+        return all(self.robots[r].status == SHUTDOWN or (
+            self.robots[r].status == DEAD and (r not in alive or self.robots[r].final))
+            for r in self.plan.robots)
 
     def missed(self) -> list[str]:
         return [room for room in self.mine.rooms if not self.results.get(room)]
@@ -168,7 +231,7 @@ class Mission:
     def robot_entry(self, rid: str) -> dict[str, Any]:
         v = self.robots[rid]
         f = v.final
-        planned = self.plan.walks.get(rid) if self.plan else None
+        planned = self.planned_walk(rid)
         return {
             "id": rid,
             "pid": v.pid,
@@ -189,6 +252,9 @@ class Mission:
             "rss_bytes": f.rss_bytes if f else None,
             "learning_bytes": f.learning_bytes if f else None,
             "died_at": v.died_at,
+            "recalled": v.recalled,
+            "taken_over": self.taken_over(rid) if v.status == DEAD else {},
+            "claimed": self.claims.get(rid, []),
         }
 
     def snapshot(self) -> dict[str, Any]:
@@ -211,6 +277,21 @@ class Mission:
             "makespan": self.makespan(),
             "lower_bound": self.plan.lower_bound if self.plan else None,
         }
+
+    def failure_entries(self) -> list[dict[str, Any]]:
+        """Per failure: when it happened (if injected), when it was noticed, the re-plan."""
+        out = []
+        for rid in sorted(self.failures, key=natural_key):
+            f = dict(self.failures[rid])
+            if f.get("detected_at") is None and f.get("robots_detected_at") is None:
+                continue  # a kill notice for a robot that never died (or not yet)
+            start = f.get("killed_at") or f.get("paused_at")
+            first = min(x for x in (f.get("detected_at"), f.get("robots_detected_at"))
+                        if x is not None)
+            f["detection_latency_s"] = round(first - start, 4) if start else None
+            f["taken_over"] = self.taken_over(rid) if rid in self.robots else {}
+            out.append(f)
+        return out
 
     def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None
                ) -> dict[str, Any]:
@@ -240,14 +321,33 @@ class Mission:
             "duplicates": self.duplicates(),
             "unreachable": list(self.mine.unreachable),
             "inconclusive": [r for r, v in rooms.items() if v["verdict"] == INCONCLUSIVE],
+            # Rooms to inspect again before anyone goes in: no verdict could be trusted.
+            "reinspect": {r: v["reasons"] for r, v in rooms.items()
+                          if v["verdict"] == INCONCLUSIVE},
+            "failures": self.failure_entries(),
+            "plan_epochs": len(self.plans),
             "unsafe": [r for r, v in rooms.items() if v["verdict"] == UNSAFE],
             "warning": [r for r, v in rooms.items() if v["verdict"] == WARNING],
             "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},
-            "rejected_messages": dict(rejected),
+            "rejected_messages": _rejections(rejected, self.robots),
         }
         if extra:
             report.update(extra)
         return report
+
+
+def _rejections(own: dict[str, int], robots: dict[str, RobotView]) -> dict[str, Any]:
+    """Bad messages per kind, in all (coordinator and robots), and per process."""
+    by = {"coordinator": dict(own)}
+    for rid in sorted(robots, key=natural_key):
+        final = robots[rid].final
+        if final is not None and final.rejected:
+            by[rid] = dict(final.rejected)
+    total: dict[str, int] = {}
+    for counts in by.values():
+        for kind, n in counts.items():
+            total[kind] = total.get(kind, 0) + n
+    return {"total": sum(total.values()), "by_kind": total, "by_process": by}
 
 
 def _grow(old: list[str], new: list[str]) -> list[str]:

@@ -7,10 +7,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qlacs_kernel.planning import PlanningProblem, PlanResult, plan_minmax, plan_paper, validate_plan
+from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
+from qlacs_kernel.planning import (
+    PlanningProblem,
+    PlanResult,
+    plan_minmax,
+    plan_paper,
+    validate_plan,
+)
+from qlacs_kernel.replan import expand
 
 PLANNERS = ("minmax", "paper")
 
@@ -93,15 +101,16 @@ def make_plan(mine: Mine, entrances: dict[str, str], planner: str = "minmax", se
         lower_bound=result.lower_bound, planning_time_s=result.planning_time_s)
 
 
-def expand(mine: Mine, tour: list[str]) -> list[tuple[str, float]]:
-    """The door-by-door walk through `tour` along shortest paths, with arrival costs."""
-    closure = mine.closure()
-    walk: list[tuple[str, float]] = [(tour[0], 0.0)]
-    for a, b in zip(tour, tour[1:]):
-        path = closure.path(a, b)
-        for u, v in zip(path, path[1:]):
-            walk.append((v, walk[-1][1] + closure.cost(u, v)))
-    return walk
+def plan_from_message(msg: p.Plan) -> MissionPlan:
+    """The epoch-1 plan as a restarted coordinator rebuilds it from its store."""
+    walks = {r: [(str(room), float(cost)) for room, cost in w] for r, w in msg.routes.items()}
+    robots = tuple(sorted(walks, key=natural_key))
+    return MissionPlan(
+        planner=msg.planner, seed=msg.seed, robots=robots,
+        entrances={r: walks[r][0][0] for r in robots},
+        tours={r: [room for room, _ in walks[r]] for r in robots}, walks=walks,
+        costs={r: walks[r][-1][1] for r in robots}, makespan=msg.makespan,
+        lower_bound=msg.lower_bound, planning_time_s=msg.planning_time_s)
 
 
 def plan_json(mine: Mine, plan: MissionPlan) -> dict:

@@ -1,6 +1,11 @@
 """The coordinator process: waits for the robots and the sensors, plans, publishes the routes,
-collects every inspection (acknowledging each to its robot), decides completion and writes the
-report. It exits when every planned robot has shut down or died: 0 if the mission completed."""
+collects every inspection into the mission store (acknowledging each to its robot only once it
+is committed), follows failures and the survivors' re-plans, decides completion and writes the
+report. It exits when every planned robot has shut down or died: 0 if the mission completed.
+
+Restarted (its store already holds the mission's plan), it recovers: results, robots and plans
+come from the store, newer plan epochs from the robots (each serves the plan it follows), and
+the robots re-send whatever the store had not acknowledged."""
 
 from __future__ import annotations
 
@@ -8,13 +13,14 @@ import logging
 import os
 import resource
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import zenoh
 
-from coordinator.mission import Mission
-from coordinator.routes import check_entrances, default_entrances, make_plan
+from coordinator.mission import DEAD, Inspection, Mission
+from coordinator.routes import check_entrances, default_entrances, make_plan, plan_from_message
+from coordinator.store import MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
     BusSettings,
@@ -48,6 +54,8 @@ class CoordinatorSettings:
     join_timeout_s: float = 60.0
     mission_timeout_s: float = 3600.0
     time_budget_s: float | None = None
+    store: Path | None = None  # the SQLite mission store (default: next to the report)
+    recover_grace_s: float = 3.0  # after a restart, how long robots get to show they live
 
 
 class Coordinator:
@@ -63,6 +71,11 @@ class Coordinator:
         self.sensors_alive: set[str] = set()
         self.robot_tokens: set[str] = set()
         self.plan_payload: bytes | None = None
+        self.store = MissionStore.open(_store_path(s), s.mission)
+        self.recovering_until: float | None = None
+        self._fetch_wanted = False
+        self._last_fetch = 0.0
+        self._acks: set[str] = set()  # robots to acknowledge once the batch is committed
 
     def run(self) -> int:
         k = self.keys
@@ -71,17 +84,65 @@ class Coordinator:
         self.inbox.subscribe(k.robot_events, "event")
         self.inbox.watch_liveliness(k.alive_all("robot"), "robot-alive")
         self.inbox.watch_liveliness(k.alive_all("sensors"), "sensors-alive")
+        self.inbox.subscribe(k.fault_notice, "fault-notice")
         self.inbox.serve(k.plan, "plan-query")
         self.inbox.serve(k.snapshot, "snapshot-query")
-        log.info("coordinator for mission %s: mine %s (%d rooms), waiting for %d robot(s)",
-                 self.s.mission, self.s.mine.name, len(self.s.mine.rooms), self.s.robots)
         try:
+            if not self._recover():
+                self.store.save_meta({"mission": self.s.mission, "mine": self.s.mine.name,
+                                      "mine_source": self.s.mine.source, "planner": self.s.planner,
+                                      "seed": self.s.seed, "robots": self.s.robots,
+                                      "started_at": self.m.started})
+                log.info("coordinator for mission %s: mine %s (%d rooms), waiting for %d "
+                         "robot(s)", self.s.mission, self.s.mine.name, len(self.s.mine.rooms),
+                         self.s.robots)
             code = self._loop()
             self._finish()
         finally:
             self.inbox.close()
             token.undeclare()
+            self.store.close()
         return code
+
+    def _recover(self) -> bool:
+        """Rebuild the mission from the store after a restart; False if it is a new one."""
+        plans = self.store.plans()
+        meta = self.store.meta()
+        if not plans or meta is None:
+            return False
+        m = self.m
+        m.started = float(meta.get("started_at", m.started))
+        msgs = [p.decode(payload, expect=p.Plan).msg for _, payload, _ in plans]
+        m.plan = plan_from_message(msgs[0])
+        m.plan_at = msgs[0].made_at or None
+        for msg in msgs[1:]:
+            m.on_plan(msg)
+        m.plans = msgs
+        self.plan_payload = plans[-1][1]
+        for rid, f in self.store.robots().items():
+            v = m.robot(rid)
+            for name in ("pid", "host", "entrance", "status", "died_at", "recalled", "step",
+                         "cost", "room"):
+                if name in f:
+                    setattr(v, name, f[name])
+            if f.get("final"):
+                v.final = p.RobotShutdown(**f["final"])
+        for room, rid, rec in self.store.results():
+            m.results.setdefault(room, []).append(Inspection(
+                rid, rec["verdict"], rec["reasons"], rec["readings"], rec["cost"],
+                rec["epoch"], rec["at"]))
+        for kind, _, data in self.store.events():
+            if kind == "failure":
+                m.failure(data["robot"]).update(data)
+            elif kind == "claim":
+                m.claims.setdefault(data["robot"], []).append(data["room"])
+        m.phase = "running"
+        self.recovering_until = time.monotonic() + self.s.recover_grace_s
+        self._fetch_wanted = True
+        log.warning("coordinator restarted: recovered mission %s from %s (plan epoch %d, %d "
+                    "result(s), %d robot(s))", self.s.mission, self.store.path, msgs[-1].epoch,
+                    sum(len(r) for r in m.results.values()), len(m.robots))
+        return True
 
     # -- the loop -----------------------------------------------------------------------------
 
@@ -92,10 +153,7 @@ class Coordinator:
             if self.stop.is_set():
                 self._abort("stopped by a signal before the mission finished")
                 return EXIT_ABORTED
-            d = self.inbox.get(timeout=0.2)
-            batch = ([d] if d else []) + self.inbox.drain()
-            for item in batch:
-                self._handle(item)
+            self._take(self.inbox.get(timeout=0.2))
             if self.m.phase == "joining":
                 if self._ready_to_plan():
                     try:
@@ -108,12 +166,92 @@ class Coordinator:
                     self._abort(self._join_problem())
                     return EXIT_ABORTED
             elif self.m.phase == "running":
-                if self.m.finished():
+                self._follow_plans()
+                if self.recovering_until is not None:
+                    if time.monotonic() < self.recovering_until:
+                        continue
+                    self._after_recovery()
+                if mission_deadline is None:
+                    mission_deadline = time.monotonic() + self.s.mission_timeout_s
+                if self.m.finished(self.robot_tokens):
                     self.m.phase = "finished"
                     return EXIT_COMPLETE if self.m.complete() else EXIT_INCOMPLETE
                 if mission_deadline is not None and time.monotonic() > mission_deadline:
                     self._abort(f"mission not finished within {self.s.mission_timeout_s:.0f} s")
                     return EXIT_ABORTED
+
+    def _take(self, first: Delivery | None) -> None:
+        """Handle a batch of deliveries in one store transaction, then send the acks: a
+        result is acknowledged only once it is committed."""
+        batch = ([first] if first else []) + self.inbox.drain()
+        self._acks = set()
+        with self.store.batch():
+            for item in batch:
+                self._handle(item)
+        for rid in sorted(self._acks):
+            self._ack(rid)
+
+    def _after_recovery(self) -> None:
+        """The grace is over: a robot of the plan that is still active in the store but shows
+        no token died while we were down."""
+        self.recovering_until = None
+        for rid in self.m.plan.robots if self.m.plan else ():
+            v = self.m.robots.get(rid)
+            if v is not None and v.status == "active" and rid not in self.robot_tokens:
+                if self.m.on_lost(rid):
+                    log.warning("robot %s did not come back after the restart: marked dead", rid)
+                    self._save_robot(rid)
+
+    def _follow_plans(self) -> None:
+        """When a robot follows a newer plan than ours, fetch it from the robots."""
+        if not self._fetch_wanted or time.monotonic() - self._last_fetch < 0.5:
+            return
+        self._last_fetch = time.monotonic()
+        self._fetch_wanted = False
+        best: tuple[p.Plan, bytes] | None = None
+        for reply in self.session.get(self.keys.robot_plans, timeout=1.0):
+            if reply.ok is None:
+                continue
+            payload = reply.ok.payload.to_bytes()
+            try:
+                plan = p.decode(payload, expect=p.Plan).msg
+            except ProtocolError as err:
+                self.rejected.add(err, self.keys.robot_plans)
+                continue
+            if best is None or plan.epoch > best[0].epoch:
+                best = (plan, payload)
+        if best is None:
+            self._fetch_wanted = True
+            return
+        with self.store.batch():
+            self._new_plan(*best)
+
+    def _new_plan(self, plan: p.Plan, payload: bytes) -> None:
+        """Record a survivors' plan and publish it for everyone who follows the mission."""
+        if not self.m.on_plan(plan):
+            return
+        self.store.save_plan(plan.epoch, payload, {"by": plan.by, "dead": plan.dead,
+                                                    "at": plan.made_at})
+        for rid in plan.dead:
+            self._save_robot(rid)
+            self._save_failure(rid)
+        # Republished under our name: the plan key is the coordinator's.
+        self.plan_payload = self.enc.encode(plan)
+        reliable_put(self.session, self.keys.plan, self.plan_payload)
+        log.info("plan epoch %d (computed by %s, %.3f s) leaves out %s: makespan %g", plan.epoch,
+                 plan.by, plan.planning_time_s, ",".join(plan.dead), plan.makespan)
+        for rid in sorted(plan.routes):
+            log.info("  %s: now planned to finish at cost %g", rid, plan.routes[rid][-1][1])
+
+    def _save_robot(self, rid: str) -> None:
+        v = self.m.robots[rid]
+        self.store.save_robot(rid, {
+            "pid": v.pid, "host": v.host, "entrance": v.entrance, "status": v.status,
+            "died_at": v.died_at, "recalled": v.recalled, "step": v.step, "cost": v.cost,
+            "room": v.room, "final": asdict(v.final) if v.final else None})
+
+    def _save_failure(self, rid: str) -> None:
+        self.store.add_event("failure", time.time(), dict(self.m.failure(rid)))
 
     def _ready_to_plan(self) -> bool:
         return len(self.m.joined()) >= self.s.robots and bool(self.sensors_alive)
@@ -140,12 +278,20 @@ class Coordinator:
                          time_budget_s=self.s.time_budget_s)
         self.m.plan = plan
         self.m.plan_at = time.time()
-        msg = p.Plan(epoch=1, planner=plan.planner, seed=plan.seed, mine=self.s.mine.name,
-                     outside=self.s.mine.outside, rooms=list(self.s.mine.rooms),
+        mine = self.s.mine
+        msg = p.Plan(epoch=1, planner=plan.planner, seed=plan.seed, mine=mine.name,
+                     outside=mine.outside, rooms=list(mine.rooms),
                      routes={r: [[room, cost] for room, cost in plan.walks[r]] for r in robots},
                      makespan=plan.makespan, lower_bound=plan.lower_bound,
-                     planning_time_s=plan.planning_time_s)
+                     planning_time_s=plan.planning_time_s, made_at=time.time(),
+                     edges=[[a, b, w] for a, b, w in mine.edges], exits=list(mine.exits))
         self.plan_payload = self.enc.encode(msg)
+        self.m.plans = [msg]
+        with self.store.batch():
+            self.store.save_plan(1, self.plan_payload, {"by": "coordinator", "dead": [],
+                                                         "at": msg.made_at})
+            for r in robots:
+                self._save_robot(r)
         reliable_put(self.session, self.keys.plan, self.plan_payload)
         self.m.phase = "running"
         log.info("plan epoch 1 (%s, seed %d): makespan %g, lower bound %g, planned in %.3f s",
@@ -179,6 +325,11 @@ class Coordinator:
                 if len(chunks) != 3:
                     raise ProtocolError("shape", f"unexpected key {d.key}")
                 self._robot_message(chunks[1], d)
+            elif d.channel == "fault-notice":
+                msg = p.decode(d.payload, expect=p.FaultNotice).msg
+                self.m.on_fault(msg)
+                self.store.add_event("fault", msg.at, asdict(msg))
+                log.warning("fault injected: %s %s (pid %d)", msg.action, msg.target, msg.pid)
         except ProtocolError as err:
             self.rejected.add(err, d.key)
 
@@ -200,10 +351,13 @@ class Coordinator:
             v = self.m.robots[rid]
             log.warning("robot %s lost (pid %d) in %s after %d step(s): marked dead", rid,
                         v.pid, v.room, v.step)
+            self._save_robot(rid)
+            self._save_failure(rid)
 
     def _robot_message(self, rid: str, d: Delivery) -> None:
         expect = (p.RobotState,) if d.channel == "state" else (
-            p.RoomInspected, p.RoomIgnored, p.RobotShutdown)
+            p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
+            p.ResultRelay)
         msg = p.decode(d.payload, expect=expect, sender=rid).msg
         if self.m.plan is not None and rid not in self.m.plan.robots and rid not in self.m.robots:
             raise ProtocolError("unknown-robot", f"robot {rid!r} is not part of this mission")
@@ -213,20 +367,51 @@ class Coordinator:
             if new:
                 log.info("robot %s joined (pid %d, host %s, entrance %s)", rid, msg.pid,
                          msg.host or "?", msg.entrance or "any")
+            latest = self.m.plans[-1].epoch if self.m.plans else 0
+            if msg.epoch > latest and self.m.robots[rid].status != DEAD:
+                self._fetch_wanted = True
         elif isinstance(msg, p.RoomInspected):
-            if self._check_room(msg.room) and self.m.on_inspected(msg):
-                log.info("%s inspected %s at cost %g: %s", rid, msg.room, msg.cost, msg.verdict)
-            self._ack(rid)
+            self._result(msg)
+        elif isinstance(msg, p.ResultRelay):
+            for payload in msg.results:  # each is checked as if its own robot had sent it
+                self._result(p.decode(payload, expect=p.RoomInspected, sender=msg.of).msg,
+                             relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
             if self._check_room(msg.room):
                 self.m.on_ignored(msg)
+        elif isinstance(msg, p.RoomClaimed):
+            if self._check_room(msg.room) and msg.room not in self.m.claims.get(rid, []):
+                self.m.on_claim(msg)
+                self.store.add_event("claim", time.time(), {"robot": rid, "room": msg.room})
+        elif isinstance(msg, p.ReplanCommit):
+            self.m.on_commit(msg)
+            self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
             first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
             self.m.on_shutdown(msg)
             if first:
-                log.info("robot %s shut down via %s after cost %g (inspected %s)", rid,
-                         msg.exit, msg.cost, ",".join(msg.inspected) or "nothing")
-            self._ack(rid)
+                self._save_robot(rid)
+                if msg.status == "recalled":
+                    log.warning("robot %s came back after it was declared dead: recalled, "
+                                "its results kept (inspected %s)", rid,
+                                ",".join(msg.inspected) or "nothing")
+                else:
+                    log.info("robot %s shut down via %s after cost %g (inspected %s)", rid,
+                             msg.exit, msg.cost, ",".join(msg.inspected) or "nothing")
+            self._acks.add(rid)
+
+    def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
+        rid = msg.robot
+        if self._check_room(msg.room) and self.m.on_inspected(msg):
+            via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
+                relayed_by) else ""
+            log.info("%s inspected %s at cost %g: %s%s", rid, msg.room, msg.cost, msg.verdict,
+                     via)
+            self.store.add_result(msg.room, rid, {
+                "verdict": msg.verdict, "reasons": list(msg.reasons),
+                "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
+                "step": msg.step, "at": time.time(), "relayed_by": relayed_by})
+        self._acks.add(rid)
 
     def _check_room(self, room: str) -> bool:
         if room not in self.s.mine.rooms:
@@ -247,8 +432,9 @@ class Coordinator:
         if self.m.phase not in ("finished", "aborted"):
             self.m.phase = "aborted"
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-        report = self.m.report(self.rejected.counts, {"coordinator_pid": os.getpid(),
-                                                      "coordinator_rss_bytes": rss})
+        report = self.m.report(self.rejected.counts, {
+            "coordinator_pid": os.getpid(), "coordinator_rss_bytes": rss,
+            "store": str(self.store.path)})
         if self.s.report is not None:
             write_json(self.s.report, report)
             log.info("report written to %s", self.s.report)
@@ -267,9 +453,15 @@ class Coordinator:
         waiting = lambda: {r for r in self.robot_tokens  # noqa: E731
                            if r in self.m.robots and self.m.robots[r].final is not None}
         while waiting() and time.monotonic() < deadline and not self.stop.is_set():
-            d = self.inbox.get(timeout=0.1)
-            for item in ([d] if d else []) + self.inbox.drain():
-                self._handle(item)
+            self._take(self.inbox.get(timeout=0.1))
+
+
+def _store_path(s: CoordinatorSettings) -> Path:
+    if s.store is not None:
+        return s.store
+    if s.report is not None:
+        return s.report.parent / "mission.db"
+    return Path("qlacs-runs") / s.mission / "mission.db"
 
 
 def run(settings: CoordinatorSettings) -> int:

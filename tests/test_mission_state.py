@@ -56,7 +56,7 @@ def test_dead_robot_stays_dead_and_mission_ends_incomplete():
     assert report["complete"] is False and report["missed"] == ["C"]
     assert [r["status"] for r in report["robots"]] == ["shutdown", "dead"]
     assert report["robots"][1]["died_at"] is not None
-    assert report["makespan"] == 5.0 and report["rejected_messages"] == {"malformed": 2}
+    assert report["makespan"] == 5.0 and report["rejected_messages"]["by_kind"] == {"malformed": 2}
 
 
 def test_inspected_sets_only_grow():
