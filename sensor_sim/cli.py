@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -18,11 +18,19 @@ from qlacs_kernel.cli_options import (
     ZenohConfig,
     bus_settings,
     exit_with,
+    fail,
     setup_logging,
     single_command_main,
 )
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.sensor_faults import MODES, parse_sensor_fault
 from sensor_sim.service import SensorSettings, run
+
+Faults = Annotated[Optional[list[str]], typer.Option(
+    "--fault", metavar="ROOM:KIND:MODE[:k=v,...]",
+    help=f"Inject a sensor fault, e.g. E:tg:nan, *:rc:drift:rate=0.5, A:tg:slow:delay=3 (ROOM "
+    f"and KIND may be *; modes: {', '.join(MODES)}). Repeatable.")]
 
 
 def command(
@@ -34,15 +42,20 @@ def command(
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    fault: Faults = None,
     verbose: Verbose = 1,
 ) -> None:
     """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
+    try:
+        faults = tuple(parse_sensor_fault(text) for text in fault or ())
+    except ConfigError as err:
+        raise fail(err) from None
     setup_logging(verbose, "sensors")
 
     def body() -> int:
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config), faults=faults)
         return run(settings)
 
     exit_with(body)

@@ -1,0 +1,143 @@
+"""Sensor faults as the simulator applies them. Pure: an injected Generator and clock, no I/O.
+
+Each fault acts on every sensor it matches and keeps, per sensor, what it has done so far (the
+queries and outputs it has seen, the value it is stuck at). Faults apply in the order they were
+installed. The modes and their parameters are described in `qlacs_kernel.sensor_faults`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.hazards import READINGS
+from qlacs_kernel.sensor_faults import ANY, SensorFault
+from sensor_sim.truth import Output
+
+#: Maps (reading name, output index, value) to the value the faulty element gives.
+Corruption = Callable[[str, int, float], float]
+
+
+@dataclass(frozen=True, slots=True)
+class Fate:
+    """What becomes of one query: the output to send (None: no reply at all), and how late."""
+
+    output: Output | None
+    delay_s: float = 0.0
+
+
+@dataclass(slots=True)
+class _Track:
+    """What one fault has done to one sensor so far."""
+
+    queries: int = 0
+    outputs: int = 0  # samples and reference readings, per reading name
+    stuck: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class _Active:
+    fault: SensorFault
+    since: float  # clock time it was installed (drift grows from here)
+    tracks: dict[tuple[str, str], _Track] = field(default_factory=dict)
+
+
+class FaultBox:
+    """The faults in force on the sensors of one mine."""
+
+    def __init__(self, rng: np.random.Generator,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._rng = rng
+        self._clock = clock
+        self._active: list[_Active] = []
+
+    @property
+    def faults(self) -> list[SensorFault]:
+        return [a.fault for a in self._active]
+
+    def add(self, fault: SensorFault) -> None:
+        self._active.append(_Active(fault, self._clock()))
+
+    def clear(self) -> None:
+        self._active.clear()
+
+    def apply(self, room: str, kind: str, output: Output) -> Fate:
+        """What the faults make of one query's healthy `output`."""
+        silent, delay = False, 0.0
+        for active in self._active:
+            if not active.fault.matches(room, kind):
+                continue
+            track = active.tracks.setdefault((room, kind), _Track())
+            params = active.fault.params
+            mode = active.fault.mode
+            if mode == "dropout":
+                silent |= bool(self._rng.random() < params["p"])
+            elif mode == "flap":
+                silent |= (track.queries // int(params["period"])) % 2 == 0
+            elif mode == "slow":
+                delay = max(delay, params["delay"])
+            else:
+                corruption = _CORRUPTIONS[mode](active, track, self._clock())
+                output = _corrupt(output, track, corruption)
+            track.queries += 1
+        return Fate(None if silent else output, delay)
+
+
+def _stuck(active: _Active, track: _Track, now: float) -> Corruption:
+    value = active.fault.params.get("value")
+    return lambda name, i, x: track.stuck.setdefault(name, x if value is None else value)
+
+
+def _spike(active: _Active, track: _Track, now: float) -> Corruption:
+    every, factor = int(active.fault.params["every"]), active.fault.params["factor"]
+    return lambda name, i, x: x * factor if (i + 1) % every == 0 else x
+
+
+def _nan(active: _Active, track: _Track, now: float) -> Corruption:
+    return lambda name, i, x: math.nan
+
+
+def _range(active: _Active, track: _Track, now: float) -> Corruption:
+    return _out_of_range
+
+
+def _drift(active: _Active, track: _Track, now: float) -> Corruption:
+    offset = active.fault.params["rate"] * (now - active.since)
+    return lambda name, i, x: x + offset
+
+
+#: The modes that corrupt outputs (the others drop or delay the reply).
+_CORRUPTIONS: dict[str, Callable[[_Active, _Track, float], Corruption]] = {
+    "stuck": _stuck, "spike": _spike, "nan": _nan, "range": _range, "drift": _drift,
+}
+
+
+def _out_of_range(name: str, index: int, value: float) -> float:
+    """Alternately below the floor and above the top of the reading's range."""
+    spec = READINGS[name]
+    span = spec.high - spec.low
+    return spec.low - span if index % 2 == 0 else spec.high + span
+
+
+def _corrupt(output: Output, track: _Track, fn: Corruption) -> Output:
+    """Apply `fn` to every output in the order the element gives them: the samples of each
+    reading, then its reference reading (numbered on from the sensor's earlier outputs)."""
+    samples = {name: [fn(name, track.outputs + i, x) for i, x in enumerate(xs)]
+               for name, xs in output.samples.items()}
+    reference = {name: fn(name, track.outputs + len(output.samples.get(name, ())), x)
+                 for name, x in output.reference.items()}
+    track.outputs += 1 + max((len(xs) for xs in output.samples.values()), default=0)
+    return Output(samples, reference)
+
+
+def check_rooms(faults: Iterable[SensorFault], rooms: Iterable[str]) -> None:
+    """Raise ConfigError for a fault naming a room the mine does not have."""
+    known = set(rooms)
+    for fault in faults:
+        if fault.room != ANY and fault.room not in known:
+            raise ConfigError(f"sensor fault '{fault}': no room {fault.room!r} in this mine")
