@@ -12,14 +12,17 @@ from rich.console import Console
 
 from coordinator import cli as coordinator_cli
 from coordinator.routes import PLANNERS, make_plan, plan_json, resolve_entrances, robot_ids
+from deploy import faults as injector
 from deploy import launcher, router, status
 from deploy.render import summary
+from qlacs_kernel import faults
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.cli_options import (
     Connect,
     LeaseMs,
     Listen,
     MineSpec,
+    Mission,
     SkipUnreachable,
     Verbose,
     ZenohConfig,
@@ -77,6 +80,12 @@ def run(
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
     verbose: Verbose = 0,
+    fault: Annotated[Optional[list[str]], typer.Option(
+        "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1 or "
+        "pause:R1:at=1,for=2 (repeatable; grammar in the README).")] = None,
+    scenario: Annotated[Optional[Path], typer.Option(
+        metavar="FILE", help="TOML file of seeded faults for a scripted experiment, e.g. "
+        "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -94,7 +103,8 @@ def run(
             mine=mine, robots=robots, entrances=_entrances(entrances), planner=planner,
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
-            timeout_s=timeout, verbose=verbose)
+            timeout_s=timeout, verbose=verbose,
+            faults=faults.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
         raise fail(err) from None
@@ -195,6 +205,41 @@ def status_cmd(
                                    f"{', '.join(connect)}: is the mission running?"), 1)
     finally:
         close_session(session)
+
+
+@app.command("fault")
+def fault_cmd(
+    spec: Annotated[str, typer.Argument(metavar="SPEC", help="The fault, e.g. kill:R2, "
+                                        "pause:R3:for=2, drop:R2:for=2 or sensor:E:tg:nan.")],
+    mission: Mission,
+    connect: Connect = None,
+    listen: Listen = None,
+    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
+    zenoh_config: ZenohConfig = None,
+) -> None:
+    """Inject one fault into a running mission (grammar as `qlacs run --fault`).
+
+    kill and pause signal a robot running on this host; drop, delay and sensor faults, and a
+    kill of the coordinator or the sensors, are sent over the bus. at=S waits S seconds first.
+    """
+    console = Console(highlight=False)
+    try:
+        if not connect:
+            raise ConfigError("give --connect ENDPOINT: the mission's rendezvous, e.g. "
+                              "tcp/127.0.0.1:7447")
+        keys = Keys(check_id(mission, "mission id"))
+        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config))
+    except QlacsError as err:
+        raise fail(err) from None
+    try:
+        code = injector.inject_live(spec, session, keys, ", ".join(connect),
+                                    lambda line: console.print(line, markup=False),
+                                    StopFlag().install())
+    except QlacsError as err:
+        raise fail(err) from None
+    finally:
+        close_session(session)
+    raise typer.Exit(code)
 
 
 @app.command("router")

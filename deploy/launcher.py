@@ -21,9 +21,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from coordinator.routes import resolve_entrances, robot_ids
+from deploy import faults
 from deploy.router import READY
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings, Delivery, Inbox, StopFlag, close_session, open_session
+from qlacs_kernel.bus import (
+    BusSettings,
+    Delivery,
+    Inbox,
+    StopFlag,
+    close_session,
+    open_session,
+    reliable_put,
+)
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
@@ -32,6 +41,10 @@ from qlacs_kernel.mine_io import load_mine
 log = logging.getLogger(__name__)
 
 EXIT_INTERRUPTED = 130
+MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
+#: Coordinator exit codes that end the mission (complete, incomplete, bad arguments, aborted);
+#: anything else (killed by a signal, a crash) gets it restarted.
+COORDINATOR_DONE = (0, 1, 2, 3)
 
 
 @dataclass(frozen=True)
@@ -91,8 +104,9 @@ class Launcher:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.children: dict[str, Child] = {}
 
-    def start(self, name: str, module: str, args: list[str]) -> Child:
-        log_path = self.logs / f"{name}.log"
+    def start(self, name: str, module: str, args: list[str], log_name: str | None = None
+              ) -> Child:
+        log_path = self.logs / f"{log_name or name}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         with open(log_path, "ab") as out:
             proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
@@ -143,9 +157,14 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
 class Progress:
     """Follows the mission over the bus (read-only) and reports each step to `emit`."""
 
-    def __init__(self, keys: Keys, session, emit: Callable[[str], None]) -> None:
+    def __init__(self, keys: Keys, session, emit: Callable[[str], None],
+                 on_plan: Callable[[], None] = lambda: None,
+                 on_inspected: Callable[[str], None] = lambda robot: None) -> None:
         self.keys = keys
         self.emit = emit
+        self.on_plan = on_plan
+        self.on_inspected = on_inspected
+        self.epoch = 0
         self.t0 = time.monotonic()
         self.inbox = Inbox(session)
         self.inbox.subscribe(keys.robot_events, "event")
@@ -154,6 +173,7 @@ class Progress:
         self.inbox.watch_liveliness(keys.alive_all("robot"), "alive")
         self.shutdown: set[str] = set()
         self.seen_alive: set[str] = set()
+        self.inspected: dict[str, set[str]] = {}
 
     def pump(self, timeout: float) -> None:
         d = self.inbox.get(timeout)
@@ -173,12 +193,23 @@ class Progress:
             if d.put and rid not in self.seen_alive:
                 self.seen_alive.add(rid)
                 self._say(f"{rid} is up")
-            elif not d.put and rid not in self.shutdown:
+            elif d.put:
+                self._say(f"{rid} is reachable again")
+            elif rid not in self.shutdown:
                 self._say(f"{rid} LOST (its liveliness token vanished)")
         elif d.channel == "plan":
             plan = p.decode(d.payload, expect=p.Plan).msg
-            self._say(f"plan epoch {plan.epoch} ({plan.planner}): makespan {plan.makespan:g}, "
-                      f"lower bound {plan.lower_bound:g}")
+            if plan.epoch <= self.epoch:
+                return
+            self.epoch = plan.epoch
+            if plan.epoch == 1:
+                self.on_plan()
+                self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, "
+                          f"lower bound {plan.lower_bound:g}")
+            else:
+                self._say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
+                          f"{plan.planning_time_s:.3f} s without {', '.join(plan.dead)}: "
+                          f"makespan {plan.makespan:g}")
             for rid in sorted(plan.routes, key=natural_key):
                 walk = plan.routes[rid]
                 rooms = [r for r, _ in walk]
@@ -190,12 +221,20 @@ class Progress:
             self._say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
         elif d.channel == "event" and len(chunks) == 3:
             msg = p.decode(d.payload, sender=chunks[1]).msg
-            if isinstance(msg, p.RoomInspected):
+            if isinstance(msg, p.RoomInspected) and msg.room not in self.inspected.get(
+                    msg.robot, ()):
+                self.inspected.setdefault(msg.robot, set()).add(msg.room)
+                self.on_inspected(msg.robot)
                 self._say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
                           f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}")
             elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
                 self.shutdown.add(msg.robot)
-                self._say(f"{msg.robot} shut down outside via {msg.exit} (cost {msg.cost:g})")
+                if msg.status == "recalled":
+                    self._say(f"{msg.robot} is back but was declared dead: recalled, its "
+                              f"{len(msg.inspected)} result(s) kept")
+                else:
+                    self._say(f"{msg.robot} shut down outside via {msg.exit} "
+                              f"(cost {msg.cost:g})")
 
     def close(self) -> None:
         self.inbox.close()
@@ -218,7 +257,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
-    progress = session = None
+    progress = session = injector = None
+    restarts: dict[str, int] = {"coordinator": 0, "sensors": 0}
     try:
         router = launcher.start("router", "deploy", ["router", "--listen", endpoint,
                                                       "--lease-ms", str(s.lease_ms)])
@@ -226,37 +266,77 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
         session = open_session(BusSettings(connect=(endpoint,), lease_ms=s.lease_ms))
-        progress = Progress(Keys(mission), session, emit)
-        coord = launcher.start("coordinator", "coordinator", common + mine_args + [
-            "--robots", str(s.robots), "--planner", s.planner, "--seed", str(s.seed),
-            "--report", str(report_path), "--timeout", str(s.timeout_s),
-            "--join-timeout", str(s.join_timeout_s)])
-        launcher.start("sensors", "sensor_sim", common + mine_args + ["--seed", str(s.seed)])
+        keys = Keys(mission)
+        roles = {
+            "coordinator": ("coordinator", common + mine_args + [
+                "--robots", str(s.robots), "--planner", s.planner, "--seed", str(s.seed),
+                "--report", str(report_path), "--timeout", str(s.timeout_s),
+                "--join-timeout", str(s.join_timeout_s)]),
+            "sensors": ("sensor_sim", common + mine_args + ["--seed", str(s.seed)]
+                        + faults.sensor_args(list(s.faults))),
+        }
+        current: dict[str, Child] = {}
+
+        def pid_of(target: str) -> int | None:
+            child = current.get(target) or launcher.children.get(target)
+            return child.proc.pid if child is not None and child.proc.poll() is None else None
+
+        injector = faults.FaultInjector(
+            list(s.faults), pid_of=pid_of, keys=keys, emit=emit,
+            publish=lambda key, payload: reliable_put(session, key, payload))
+        progress = Progress(keys, session, emit, on_plan=lambda: injector.start(time.monotonic()),
+                            on_inspected=injector.inspected)
+        for role, (module, args) in roles.items():
+            current[role] = launcher.start(role, module, args)
         for rid, room in entrances.items():
             launcher.start(rid, "robot_agent", common + [
                 "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
                 "--join-timeout", str(s.join_timeout_s)])
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
-        while coord.proc.poll() is None:
+        while True:
             if stop.is_set():
                 outcome.problem = "interrupted"
                 break
             if time.monotonic() > deadline:
                 outcome.problem = "the coordinator did not finish in time"
                 break
+            code = current["coordinator"].proc.poll()
+            if code in COORDINATOR_DONE:
+                break
+            for role in ("coordinator", "sensors"):
+                child = current[role]
+                code = child.proc.poll()
+                if code is None:
+                    continue
+                if restarts[role] >= MAX_RESTARTS:
+                    outcome.problem = (f"the {role} process died {MAX_RESTARTS + 1} times "
+                                       f"(log {child.log_path})")
+                    break
+                restarts[role] += 1
+                emit(f"{role} process died (exit code {code}): restarting it "
+                     f"({restarts[role]} of {MAX_RESTARTS})"
+                     + ("; it recovers the mission from its store" if role == "coordinator"
+                        else ""))
+                module, args = roles[role]
+                current[role] = launcher.start(f"{role}#{restarts[role] + 1}", module, args,
+                                               log_name=role)
+            if outcome.problem:
+                break
             progress.pump(0.1)
+            injector.tick(time.monotonic())
             for name, child in launcher.children.items():
-                if child is coord:
+                if name.split("#")[0] in roles:
                     continue
                 code = child.proc.poll()
-                if code is not None and name not in reported and (code != 0 or name in (
-                        "router", "sensors")):
+                if code is not None and name not in reported and (code != 0 or name == "router"):
                     reported.add(name)
                     emit(f"warning: {name} exited with code {code} (log {child.log_path})")
         if progress is not None:
             progress.pump(0.05)
     finally:
+        if injector is not None:
+            injector.close()  # nothing stays SIGSTOPped
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
         outcome.exit_codes = launcher.close()  # the children first, whatever happens next
         if progress is not None:
@@ -270,6 +350,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             "pid": os.getpid(), "endpoint": endpoint, "run_dir": str(run_dir),
             "wall_time_s": outcome.wall_time_s, "processes": outcome.children,
             "exit_codes": outcome.exit_codes, "time_scale": s.time_scale,
+            "restarts": restarts, "faults": injector.fired if injector is not None else [],
         }
         write_json(report_path, outcome.report)
     if outcome.problem == "interrupted":
