@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import resource
+import signal
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -85,6 +86,7 @@ class Coordinator:
         self.inbox.watch_liveliness(k.alive_all("robot"), "robot-alive")
         self.inbox.watch_liveliness(k.alive_all("sensors"), "sensors-alive")
         self.inbox.subscribe(k.fault_notice, "fault-notice")
+        self.inbox.subscribe(k.fault("coordinator"), "fault")
         self.inbox.serve(k.plan, "plan-query")
         self.inbox.serve(k.snapshot, "snapshot-query")
         try:
@@ -131,6 +133,7 @@ class Coordinator:
             m.results.setdefault(room, []).append(Inspection(
                 rid, rec["verdict"], rec["reasons"], rec["readings"], rec["cost"],
                 rec["epoch"], rec["at"]))
+            m.robot(rid).inspected.append(room)
         for kind, _, data in self.store.events():
             if kind == "failure":
                 m.failure(data["robot"]).update(data)
@@ -325,6 +328,13 @@ class Coordinator:
                 if len(chunks) != 3:
                     raise ProtocolError("shape", f"unexpected key {d.key}")
                 self._robot_message(chunks[1], d)
+            elif d.channel == "fault":
+                f = p.decode(d.payload, expect=p.Fault).msg
+                if f.action != "kill":
+                    raise ProtocolError("shape", f"fault {f.action!r} is not one the "
+                                        "coordinator takes")
+                log.warning("fault injected: killing this coordinator (SIGKILL)")
+                os.kill(os.getpid(), signal.SIGKILL)
             elif d.channel == "fault-notice":
                 msg = p.decode(d.payload, expect=p.FaultNotice).msg
                 self.m.on_fault(msg)

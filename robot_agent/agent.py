@@ -37,11 +37,11 @@ from qlacs_kernel.bus import (
     reliable_put,
 )
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
-from qlacs_kernel.hazards import classify, sensor_readings
-from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id, natural_key
+from qlacs_kernel.keys import Keys, check_id, natural_key
 from qlacs_kernel.mine import Mine, build_mine
 from robot_agent.brain import Brain
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN
+from robot_agent.sensing import read_room
 
 log = logging.getLogger(__name__)
 
@@ -246,7 +246,9 @@ class Agent:
     def _pump(self, timeout: float) -> None:
         """Handle what arrived, waiting up to `timeout` for the first delivery."""
         self._check_gap()
-        d = self.inbox.get(timeout=max(0.0, timeout))
+        wait = max(0.0, timeout)
+        d = self.inbox.get(timeout=wait)
+        self._check_gap(allowed=wait)
         if d is not None:
             self._handle(d)
         for d in self.inbox.drain():
@@ -254,19 +256,23 @@ class Agent:
         self._housekeeping()
         self._tick = time.monotonic()
 
-    def _check_gap(self) -> None:
+    def _check_gap(self, allowed: float = 0.0) -> None:
         """A robot that did not run for longer than its lease (frozen, SIGSTOPped, starved)
         may have been declared dead meanwhile, and the deaths it sees next may only be its own
         links timing out. For a while it decides nothing and checks deaths before believing
         them, and it looks for the plan the others made meanwhile."""
         now = time.monotonic()
-        gap = now - self._tick
-        if gap > max(1.5 * self.s.bus.lease_ms / 1000.0, self.s.sensor_timeout_s + 0.5):
+        gap = now - self._tick - allowed
+        if gap > self._freeze_threshold():
             log.warning("this robot did not run for %.1f s (frozen?); checking whether its "
                         "work was reassigned before it decides anything", gap)
             self._suspect_until = now + SUSPECT_S
             self._last_fetch = 0.0
         self._tick = now
+
+    def _freeze_threshold(self) -> float:
+        """A pause longer than this (beyond any wait we chose) may have cost us our lease."""
+        return max(0.75 * self.s.bus.lease_ms / 1000.0, 0.25)
 
     def _suspicion(self, now: float) -> None:
         """While suspect: fetch plans; at the end, keep only the deaths liveliness confirms."""
@@ -369,6 +375,7 @@ class Agent:
                       dead=sorted(b.round.dead, key=natural_key), by=self.s.robot,
                       made_at=time.time(), edges=self.plan.edges, exits=self.plan.exits)
         self._adopt(plan, self.enc.encode(plan))
+        self._tick = time.monotonic()  # planning a large mine takes a while: not a freeze
 
     def _recall(self) -> None:
         if not self.run_.recalled:
@@ -487,6 +494,8 @@ class Agent:
     def _travel_to(self, step: int) -> bool:
         """Move along the edge into the room of `step` (the first room is where we stand).
         The route may change meanwhile (a re-plan keeps the visit we are walking to)."""
+        if len(self.run_.path) > step:
+            return True  # already there (a decision was interrupted)
         route = self.brain.route
         room, arrival = route[step]
         if step > 0:
@@ -499,8 +508,8 @@ class Agent:
                 if left <= 0:
                     break
                 self._pump(min(left, 0.05))
-        if not self.run_.path or len(self.run_.path) <= step:
-            self.run_.path.append(room)
+        self._check_gap()  # frozen on the way: find out before deciding anything here
+        self.run_.path.append(room)
         self.run_.cost = arrival
         return True
 
@@ -521,13 +530,17 @@ class Agent:
         if action == INSPECT:
             self._publish_event(p.RoomClaimed(robot=self.s.robot, room=room,
                                               epoch=self.brain.epoch, step=step, cost=cost))
-            readings = self._read_sensors(room)
-            verdict = classify(readings)
+            try:
+                reading = read_room(self._sensor_query, room, timeout_s=self.s.sensor_timeout_s,
+                                    attempts=self.s.sensor_attempts)
+            except _Frozen:
+                return False  # decided again once we know whether the room is still ours
+            verdict = reading.verdict
             q = self.brain.act(step, INSPECT)
             self.run_.inspected.append(room)
             msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=self.brain.epoch,
                                   step=step, cost=cost, verdict=verdict.verdict,
-                                  reasons=list(verdict.reasons), readings=readings, q=q)
+                                  reasons=list(verdict.reasons), readings=reading.values, q=q)
             self.run_.unacked[room] = self._publish_event(msg)
             self._last_resend = time.monotonic()
             log.info("inspected %s at cost %g: %s", room, cost, verdict.verdict)
@@ -544,32 +557,29 @@ class Agent:
         self._publish_state()
         return True
 
-    def _read_sensors(self, room: str) -> dict[str, float | None]:
-        """Both sensors' readings; a sensor that does not answer in time leaves its values None."""
-        values: dict[str, float | None] = {}
-        for kind in SENSOR_KINDS:
-            got = self._query_sensor(room, kind)
-            for name in sensor_readings(kind):
-                values[name] = p.finite_or_none(got.get(name)) if got else None
-        return values
-
-    def _query_sensor(self, room: str, kind: str) -> dict[str, float | None] | None:
+    def _sensor_query(self, room: str, kind: str, timeout_s: float) -> p.SensorReading | None:
+        """One sensor query (for `sensing.read_room`). A freeze while waiting (the reply
+        window passed while we were stopped) aborts the whole reading: see `_Frozen`."""
         key = self.keys.sensor(room, kind)
-        for attempt in range(1, self.s.sensor_attempts + 1):
-            self._tick = time.monotonic()  # a slow sensor is not a freeze
-            for reply in self.session.get(key, timeout=self.s.sensor_timeout_s):
-                if reply.ok is None:
-                    continue
-                try:
-                    msg = p.decode(reply.ok.payload.to_bytes(), expect=p.SensorReading).msg
-                except ProtocolError as err:
-                    self.rejected.add(err, key)
-                    continue
-                if msg.room == room and msg.kind == kind:
-                    return msg.values
-            log.warning("sensor %s in %s: no valid reply (attempt %d of %d)", kind, room,
-                        attempt, self.s.sensor_attempts)
-        return None
+        self._tick = time.monotonic()  # a slow sensor is not a freeze
+        found = None
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is None or found is not None:
+                continue
+            try:
+                msg = p.decode(reply.ok.payload.to_bytes(), expect=p.SensorReading).msg
+            except ProtocolError as err:
+                self.rejected.add(err, key)
+                continue
+            if msg.room == room and msg.kind == kind:
+                found = msg
+        if time.monotonic() - self._tick > timeout_s + self._freeze_threshold():
+            self._check_gap(allowed=timeout_s)
+            raise _Frozen(room)
+        self._tick = time.monotonic()
+        if found is None:
+            log.warning("sensor %s in %s: no valid reply within %.1f s", kind, room, timeout_s)
+        return found
 
     def _shutdown(self) -> int:
         """At the outside: report, then keep re-sending until the store has everything."""
@@ -606,6 +616,11 @@ class Agent:
             log.info("shut down at the outside via %s after cost %g: inspected %s", exit_room,
                      r.cost, ",".join(r.inspected) or "nothing")
         return EXIT_OK
+
+
+class _Frozen(Exception):
+    """We were stopped while reading the sensors of a room: the readings may be stale and the
+    room may no longer be ours."""
 
 
 def _walk(robot: str, walk: list, outside: str) -> list[tuple[str, float]]:

@@ -30,3 +30,31 @@ def check_complete_mission(report: dict, mine: Mine) -> None:
         costs.append(robot["cost"])
     assert report["makespan"] == max(costs)
     assert report["lower_bound"] <= report["makespan"] + 1e-9
+
+
+def check_survived_mission(report: dict, mine: Mine, dead: set[str],
+                           allow_duplicates: bool = False) -> None:
+    """Robots in `dead` died; the survivors finished the mission: every room inspected (once,
+    on a healthy network), the dead reported dead, the survivors outside through an exit along
+    real doors, and every result a robot reported is in the report."""
+    assert report["schema"] == "qlacs.report/1"
+    assert report["missed"] == [], report["missed"]
+    assert report["complete"] is True
+    if not allow_duplicates:
+        assert report["duplicates"] == [], report["duplicates"]
+    assert set(report["rooms"]) == set(mine.rooms)
+    for robot in report["robots"]:
+        if robot["id"] in dead:
+            assert robot["status"] == "dead", robot
+            continue
+        assert robot["status"] == "shutdown", robot
+        path = robot["path"]
+        assert path[0] == robot["entrance"] and path[-1] == mine.outside
+        for a, b in zip(path, path[1:]):
+            assert a == b or any({a, b} == {x, y} for x, y, _ in mine.edges), f"{a}-{b}"
+        assert set(robot["inspected"]) <= set(path)
+    for room, info in report["rooms"].items():
+        assert info["inspected_by"], room
+        for rid in info["inspected_by"]:
+            entry = next(r for r in report["robots"] if r["id"] == rid)
+            assert room in entry["inspected"], (room, rid)
