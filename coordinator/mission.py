@@ -175,13 +175,17 @@ class Mission:
         return self.plan.walks.get(rid) if self.plan else None
 
     def taken_over(self, rid: str) -> dict[str, str]:
-        """Rooms of a dead robot's route it had not inspected, and who inspected them."""
+        """Rooms left on a dead robot's route that others inspected after it died, and who."""
         view = self.robots[rid]
         walk = self.planned_walk(rid) or []
+        f = self.failures.get(rid, {})
+        since = min(x for x in (view.died_at, f.get("robots_detected_at"), float("inf"))
+                    if x is not None)
         out: dict[str, str] = {}
         for room, _ in walk[view.step:]:
             recs = self.results.get(room, [])
-            if room in self.mine.rooms and recs and not any(r.robot == rid for r in recs):
+            if room in self.mine.rooms and recs and not any(r.robot == rid for r in recs) and (
+                    recs[0].at >= since):
                 out.setdefault(room, recs[0].robot)
         return out
 
@@ -199,13 +203,20 @@ class Mission:
         return all(self.results.get(room) for room in self.mine.rooms) and not self.mine.unreachable
 
     def finished(self, alive: set[str] = frozenset()) -> bool:  # type: ignore[assignment]
-        """Every planned robot has shut down or died; a robot declared dead whose token is
-        back (it was frozen or cut off) is waited for until it hands over what it holds."""
+        """Every planned robot has shut down (and the store holds every result it reported)
+        or died; a robot declared dead whose token is back (it was frozen or cut off) is
+        waited for until it hands over what it holds."""
         if self.plan is None:
             return False
-        return all(self.robots[r].status == SHUTDOWN or (
-            self.robots[r].status == DEAD and (r not in alive or self.robots[r].final))
-            for r in self.plan.robots)
+        return all(self._settled(r, r in alive) for r in self.plan.robots)
+
+    def _settled(self, rid: str, alive: bool) -> bool:
+        v = self.robots[rid]
+        if v.status == ACTIVE:
+            return False
+        if v.final is None:
+            return v.status == DEAD and not alive
+        return set(v.final.inspected) <= set(self.stored_rooms(rid))
 
     def missed(self) -> list[str]:
         return [room for room in self.mine.rooms if not self.results.get(room)]

@@ -183,7 +183,7 @@ class Progress:
             except ProtocolError:
                 pass  # not ours to count; the coordinator counts rejections
 
-    def _say(self, text: str) -> None:
+    def say(self, text: str) -> None:
         self.emit(f"[{time.monotonic() - self.t0:6.2f}s] {text}")
 
     def _show(self, d: Delivery) -> None:
@@ -192,11 +192,11 @@ class Progress:
             rid = chunks[2]
             if d.put and rid not in self.seen_alive:
                 self.seen_alive.add(rid)
-                self._say(f"{rid} is up")
+                self.say(f"{rid} is up")
             elif d.put:
-                self._say(f"{rid} is reachable again")
+                self.say(f"{rid} is reachable again")
             elif rid not in self.shutdown:
-                self._say(f"{rid} LOST (its liveliness token vanished)")
+                self.say(f"{rid} LOST (its liveliness token vanished)")
         elif d.channel == "plan":
             plan = p.decode(d.payload, expect=p.Plan).msg
             if plan.epoch <= self.epoch:
@@ -204,10 +204,10 @@ class Progress:
             self.epoch = plan.epoch
             if plan.epoch == 1:
                 self.on_plan()
-                self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, "
+                self.say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, "
                           f"lower bound {plan.lower_bound:g}")
             else:
-                self._say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
+                self.say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
                           f"{plan.planning_time_s:.3f} s without {', '.join(plan.dead)}: "
                           f"makespan {plan.makespan:g}")
             for rid in sorted(plan.routes, key=natural_key):
@@ -216,24 +216,24 @@ class Progress:
                 shown = "-".join(rooms) if len(rooms) <= 14 else (
                     "-".join(rooms[:6]) + f"-...({len(rooms) - 12} more)...-"
                     + "-".join(rooms[-6:]))
-                self._say(f"  {rid}: {shown} (cost {walk[-1][1]:g})")
+                self.say(f"  {rid}: {shown} (cost {walk[-1][1]:g})")
         elif d.channel == "control":
-            self._say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
+            self.say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
         elif d.channel == "event" and len(chunks) == 3:
             msg = p.decode(d.payload, sender=chunks[1]).msg
             if isinstance(msg, p.RoomInspected) and msg.room not in self.inspected.get(
                     msg.robot, ()):
                 self.inspected.setdefault(msg.robot, set()).add(msg.room)
                 self.on_inspected(msg.robot)
-                self._say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
+                self.say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
                           f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}")
             elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
                 self.shutdown.add(msg.robot)
                 if msg.status == "recalled":
-                    self._say(f"{msg.robot} is back but was declared dead: recalled, its "
+                    self.say(f"{msg.robot} is back but was declared dead: recalled, its "
                               f"{len(msg.inspected)} result(s) kept")
                 else:
-                    self._say(f"{msg.robot} shut down outside via {msg.exit} "
+                    self.say(f"{msg.robot} shut down outside via {msg.exit} "
                               f"(cost {msg.cost:g})")
 
     def close(self) -> None:
@@ -281,11 +281,12 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             child = current.get(target) or launcher.children.get(target)
             return child.proc.pid if child is not None and child.proc.poll() is None else None
 
+        progress = Progress(keys, session, emit)
         injector = faults.FaultInjector(
-            list(s.faults), pid_of=pid_of, keys=keys, emit=emit,
+            list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say,
             publish=lambda key, payload: reliable_put(session, key, payload))
-        progress = Progress(keys, session, emit, on_plan=lambda: injector.start(time.monotonic()),
-                            on_inspected=injector.inspected)
+        progress.on_plan = lambda: injector.start(time.monotonic())
+        progress.on_inspected = injector.inspected
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
         for rid, room in entrances.items():
@@ -314,7 +315,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                                        f"(log {child.log_path})")
                     break
                 restarts[role] += 1
-                emit(f"{role} process died (exit code {code}): restarting it "
+                progress.say(f"{role} process died (exit code {code}): restarting it "
                      f"({restarts[role]} of {MAX_RESTARTS})"
                      + ("; it recovers the mission from its store" if role == "coordinator"
                         else ""))
@@ -331,7 +332,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 code = child.proc.poll()
                 if code is not None and name not in reported and (code != 0 or name == "router"):
                     reported.add(name)
-                    emit(f"warning: {name} exited with code {code} (log {child.log_path})")
+                    progress.say(f"warning: {name} exited with code {code} "
+                                 f"(log {child.log_path})")
         if progress is not None:
             progress.pump(0.05)
     finally:

@@ -42,6 +42,8 @@ def robots_table(robots: list[dict[str, Any]], live: bool = False) -> Table:
             extra = _mb(r.get("rss_bytes"))
         status = r.get("status", "?")
         style = {"dead": "bold red", "shutdown": "green"}.get(status, "")
+        if r.get("recalled"):
+            status = "dead, back"
         t.add_row(r["id"], str(r.get("pid") or "-"), Text(status, style=style),
                   r.get("entrance") or "-", last, ",".join(r.get("inspected") or []) or "-",
                   ",".join(r.get("ignored") or []) or "-", _num(r.get("cost")), extra)
@@ -81,10 +83,22 @@ def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table:
             readings = info.get("readings") or {}
             row += [_reading(readings.get(name)) for name, _ in _SHOWN]
         if reasons:
-            row.append("; ".join(r.replace(" (unsafe)", "").replace(" (warning)", "")
-                                 for r in info.get("reasons") or []))
+            row.append(_why(info.get("reasons") or []))
         t.add_row(*row)
     return t
+
+
+def _why(reasons: list[str]) -> str:
+    """Reasons, short: readings that fail the same way are named once ("CH4, O2: ...")."""
+    groups: dict[str, list[str]] = {}
+    for r in reasons:
+        r = r.replace(" (unsafe)", "").replace(" (warning)", "").replace(" (inconclusive)", "")
+        label, sep, problem = r.partition(": ")
+        if not sep:
+            label, problem = "", r
+        groups.setdefault(problem, []).append(label.split(" ")[-1] if label else "")
+    return "; ".join(f"{', '.join(x for x in labels if x)}: {problem}" if any(labels)
+                     else problem for problem, labels in groups.items())
 
 
 def headline(report: dict[str, Any]) -> Text:
@@ -121,9 +135,47 @@ def hazard_lines(report: dict[str, Any]) -> list[Text]:
     return out
 
 
+def failure_lines(report: dict[str, Any]) -> list[Text]:
+    """What went wrong and how the mission coped, one line per event."""
+    out = []
+    for f in report.get("failures") or []:
+        how = ("killed" if f.get("killed_at") else "frozen" if f.get("paused_at")
+               else "lost")
+        text = f"{f['robot']} {how}"
+        if f.get("detection_latency_s") is not None:
+            text += f", noticed after {f['detection_latency_s'] * 1000:.0f} ms"
+        if f.get("replan_epoch"):
+            text += (f"; re-planned by {f.get('replan_by')} in {f.get('replan_s') or 0:.3f} s "
+                     f"(plan epoch {f['replan_epoch']})")
+        taken = f.get("taken_over") or {}
+        if taken:
+            by: dict[str, list[str]] = {}
+            for room, who in taken.items():
+                by.setdefault(who, []).append(room)
+            text += "; its rooms taken over: " + ", ".join(
+                f"{','.join(rooms)} by {who}" for who, rooms in by.items())
+        out.append(Text(text, style="yellow"))
+    for r in report.get("robots") or []:
+        if r.get("recalled"):
+            out.append(Text(f"{r['id']} came back after it was declared dead: recalled, its "
+                            f"{len(r.get('inspected') or [])} result(s) kept", style="yellow"))
+    restarts = (report.get("launcher") or {}).get("restarts") or {}
+    for role, n in restarts.items():
+        if n:
+            out.append(Text(f"The {role} process died and was restarted {n} time(s); nothing "
+                            "it had stored was lost.", style="yellow"))
+    bad = report.get("rejected_messages") or {}
+    if bad.get("total"):
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(bad.get("by_kind", {}).items()))
+        out.append(Text(f"Rejected {bad['total']} bad message(s) on the bus ({kinds}); every "
+                        "process went on.", style="yellow"))
+    return out
+
+
 def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     """The whole end-of-mission summary."""
-    lines: list[Any] = [headline(report), *hazard_lines(report), Text("")]
+    lines: list[Any] = [headline(report), *hazard_lines(report), *failure_lines(report),
+                        Text("")]
     lines.append(robots_table(report["robots"]))
     lines.append(rooms_table(report["rooms"]))
     ms, lb = report.get("makespan"), report.get("lower_bound")

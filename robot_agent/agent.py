@@ -372,7 +372,7 @@ class Agent:
                       mine=self.plan.mine, outside=self.plan.outside, rooms=list(b.rooms),
                       routes={r: [[room, cost] for room, cost in w] for r, w in routes.items()},
                       makespan=makespan, lower_bound=bound, planning_time_s=secs,
-                      dead=sorted(b.round.dead, key=natural_key), by=self.s.robot,
+                      dead=sorted(b.round.dead | b.plan_dead, key=natural_key), by=self.s.robot,
                       made_at=time.time(), edges=self.plan.edges, exits=self.plan.exits)
         self._adopt(plan, self.enc.encode(plan))
         self._tick = time.monotonic()  # planning a large mine takes a while: not a freeze
@@ -446,6 +446,8 @@ class Agent:
         while True:
             if self.stop.is_set() or self.run_.aborted:
                 return EXIT_ABORTED
+            if self.brain.declared_dead():
+                self._recall()
             if self.run_.recalled:
                 return self._shutdown()
             step = self.run_.step
@@ -514,10 +516,13 @@ class Agent:
         return True
 
     def _decide(self, step: int) -> bool:
+        if step >= len(self.brain.route):
+            return False  # the plan changed on the way: we were left out (recalled)
         room, cost = self.brain.route[step]
         self.run_.status = "deciding"
         while self._suspect_until or (action := self.brain.next_action(step)) is None:
-            if self.stop.is_set() or self.run_.aborted or self.run_.recalled:
+            if self.stop.is_set() or self.run_.aborted or self.run_.recalled or (
+                    step >= len(self.brain.route)):
                 return False
             self.run_.status = "replanning" if self.brain.round else "deciding"
             self._pump(0.05)

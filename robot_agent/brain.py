@@ -126,7 +126,10 @@ class Brain:
             self.heard_dead(r, at)
 
     def declared_dead(self) -> bool:
-        """Whether the others have left us out: a plan or a commit counts us among the dead."""
+        """Whether the others have left us out: a plan or a commit counts us among the dead,
+        or a re-plan has no route for us."""
+        if self.epoch > 1 and self.robot not in self.routes:
+            return True
         return self.robot in self.plan_dead or any(
             self.robot in c.dead and c.base_epoch >= self.epoch for c in self.commits.values())
 
@@ -149,7 +152,10 @@ class Brain:
 
     def next_action(self, step: int) -> str | None:
         """The action at `step` of our route, or None while we must wait (another robot must
-        decide first, or a re-plan round is open)."""
+        decide first, or a re-plan round is open, or the plan no longer has this visit for us:
+        we were left out)."""
+        if step >= len(self.route):
+            return None
         room, _ = self.route[step]
         if room == self.outside:
             return SHUTDOWN

@@ -10,7 +10,7 @@ import time
 import msgpack
 import pytest
 import zenoh
-from conftest import wait_for
+from conftest import REPO, wait_for
 from invariants import check_survived_mission
 
 from qlacs_kernel import protocol as p
@@ -68,13 +68,18 @@ def test_frozen_robot_is_replaced_and_rejoins_without_redoing_its_rooms(qlacs):
                     "pause:R2:at=0.8,for=3")
     assert run.code == 0, run.stderr
     r = run.report
-    check_survived_mission(r, MINE_2EE, dead={"R2"})
+    check_survived_mission(r, MINE_2EE, dead={"R2"}, allow_duplicates=True)
     r2 = next(x for x in r["robots"] if x["id"] == "R2")
+    # Frozen in the middle of sending a result, it is like a robot behind a partition: a
+    # duplicate of that room is allowed (and counted), nothing else.
+    assert set(r["duplicates"]) <= set(r2["inspected"][-1:])
     assert r2["recalled"] is True  # it came back, learnt it was replaced, handed over
     (failure,) = r["failures"]
     assert 0.3 < failure["detection_latency_s"] < 2.0  # after the lease (1 s), not at once
     for room in r2["inspected"]:
-        assert r["rooms"][room]["inspected_by"] == ["R2"]  # its results kept, not redone
+        assert "R2" in r["rooms"][room]["inspected_by"]  # its results kept
+        if room not in r["duplicates"]:
+            assert r["rooms"][room]["inspected_by"] == ["R2"]  # and not redone
 
 
 def _publish_garbage(endpoint: str, keys: Keys) -> int:
@@ -178,3 +183,49 @@ def test_random_kill_schedules_never_miss_a_room_while_one_robot_survives(qlacs,
     dead = {x["id"] for x in report["robots"] if x["status"] == "dead"}
     assert dead <= set(victims)
     check_survived_mission(report, load_mine(str(mine_path)), dead=dead)
+
+
+def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(qlacs):
+    # Methane (2 %: unsafe) is planted in E; E's gas sensor is stuck low, the dangerous case.
+    mine = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
+    faults = ["E:tg:stuck:value=0.1", "A:tg:nan", "B:rc:range", "C:tg:dropout",
+              "D:rc:drift:rate=-5", "F:tg:spike", "G:tg:flap", "G:rc:slow:delay=0.3"]
+    args = [x for f in faults for x in ("--fault", f"sensor:{f}")]
+    run = qlacs.run("--mine", str(mine), "--robots", "3", "--time-scale", "0", *args)
+    assert run.report is not None, run.stderr
+    report = run.report
+    truth = {room: ("unsafe" if room == "E" else "safe") for room in report["rooms"]}
+    for room, info in report["rooms"].items():
+        assert info["verdict"] in (truth[room], "inconclusive"), (room, info)
+    assert report["rooms"]["E"]["verdict"] != "safe"
+    for room in ("A", "B", "C", "D"):  # no reading of theirs can be trusted
+        assert report["rooms"][room]["verdict"] == "inconclusive", room
+        assert report["reinspect"][room], room  # listed for re-inspection, with the reasons
+    assert set(report["reinspect"]) == set(report["inconclusive"])
+    assert report["missed"] == [] and report["duplicates"] == []
+    assert all(code == 0 for code in report["launcher"]["exit_codes"].values())
+
+
+def test_a_robot_whose_messages_are_dropped_loses_nothing(qlacs):
+    run = qlacs.run("--robots", "2", "--time-scale", "0.3", "--fault", "drop:R2:at=0,for=1.5")
+    assert run.code == 0, run.stderr
+    check_survived_mission(run.report, MINE_2EE, dead=set())
+    r2 = next(x for x in run.report["robots"] if x["id"] == "R2")
+    assert r2["inspected"]  # what it inspected while mute reached the store afterwards
+
+
+def test_the_example_scenario_file_is_reproducible_and_survived(qlacs):
+    scenario = REPO / "docs" / "examples" / "scenario-kill-and-freeze.toml"
+    run = qlacs.run("--robots", "4", "--time-scale", "0.5", "--scenario", str(scenario))
+    assert run.code == 0, run.stderr
+    r = run.report
+    dead = {x["id"] for x in r["robots"] if x["status"] == "dead"}
+    # A robot frozen in the middle of sending a result is like one behind a partition: a
+    # duplicate of that room is allowed (and counted), nothing else.
+    check_survived_mission(r, MINE_2EE, dead=dead, allow_duplicates=True)
+    r1 = next(x for x in r["robots"] if x["id"] == "R1")
+    assert set(r["duplicates"]) <= set(r1["inspected"])
+    assert r1["recalled"] is True  # frozen after its first inspection, then back
+    killed = [f["target"] for f in r["launcher"]["faults"] if f["action"] == "kill"]
+    assert len(killed) == 1 and dead == {"R1", killed[0]}
+    assert r["rooms"]["D"]["verdict"] == "inconclusive" and "D" in r["reinspect"]
