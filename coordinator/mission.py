@@ -67,6 +67,7 @@ class Mission:
         self.plans: list[p.Plan] = []  # every epoch, in order
         self.failures: dict[str, dict[str, Any]] = {}  # robot -> detection, re-plan, kill time
         self.claims: dict[str, list[str]] = {}  # robot -> rooms it claimed
+        self.disagreements = 0  # re-plans survivors computed differently (must stay 0)
         self.phase = "joining"
         self.started = time.time()
         self.plan_at: float | None = None
@@ -337,6 +338,7 @@ class Mission:
                           if v["verdict"] == INCONCLUSIVE},
             "failures": self.failure_entries(),
             "plan_epochs": len(self.plans),
+            "plan_disagreements": self.disagreements,
             "unsafe": [r for r, v in rooms.items() if v["verdict"] == UNSAFE],
             "warning": [r for r, v in rooms.items() if v["verdict"] == WARNING],
             "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},

@@ -212,6 +212,7 @@ class Coordinator:
         self._last_fetch = time.monotonic()
         self._fetch_wanted = False
         best: tuple[p.Plan, bytes] | None = None
+        seen: dict[int, tuple[str, dict]] = {}  # epoch -> (robot, routes) first heard
         for reply in self.session.get(self.keys.robot_plans, timeout=1.0):
             if reply.ok is None:
                 continue
@@ -221,6 +222,7 @@ class Coordinator:
             except ProtocolError as err:
                 self.rejected.add(err, self.keys.robot_plans)
                 continue
+            self._compare(plan, seen)
             if best is None or plan.epoch > best[0].epoch:
                 best = (plan, payload)
         if best is None:
@@ -228,6 +230,15 @@ class Coordinator:
             return
         with self.store.batch():
             self._new_plan(*best)
+
+    def _compare(self, plan: p.Plan, seen: dict[int, tuple[str, dict]]) -> None:
+        """Survivors compute each re-plan separately; they must agree. A disagreement is a bug
+        (or a partition): logged and counted in the report."""
+        first = seen.setdefault(plan.epoch, (plan.by, plan.routes))
+        if first[1] != plan.routes and plan.epoch > 1:
+            self.m.disagreements += 1
+            log.error("survivors disagree on plan epoch %d: %s and %s computed different "
+                      "routes", plan.epoch, first[0], plan.by)
 
     def _new_plan(self, plan: p.Plan, payload: bytes) -> None:
         """Record a survivors' plan and publish it for everyone who follows the mission."""

@@ -126,6 +126,7 @@ class Agent:
         self.inbox.subscribe(k.control, "control")
         self.inbox.subscribe(k.fault(self.s.robot), "fault")
         self.inbox.watch_liveliness(k.alive_all("robot"), "alive")
+        self.inbox.watch_liveliness(k.alive_all("coordinator"), "coordinator-alive")
         self.inbox.serve(k.robot_plan(self.s.robot), "plan-query")
 
     def _handle(self, d: Delivery) -> None:
@@ -141,12 +142,17 @@ class Agent:
                     query.reply(self.keys.robot_plan(self.s.robot), self._plan_payload)
             return
         chunks = self.keys.chunks(d.key)
+        if d.channel == "coordinator-alive":
+            if d.put:  # a (re)started coordinator: send it what it may not have, now
+                self._last_resend = self._last_relay = 0.0
+            return
         if d.channel == "alive":
             if not d.put and len(chunks) == 3:
                 if self._suspect_until:
                     self._suspect_deaths.add(chunks[2])  # checked when the suspicion ends
                 else:
                     self.brain.heard_dead(chunks[2], time.time())
+                    self._last_relay = 0.0  # its unacknowledged results go to the store now
             return
         if d.channel in ("event", "state"):
             if len(chunks) != 3:
@@ -311,6 +317,11 @@ class Agent:
             self._suspicion(now)
         if self.brain.epoch > 0 and not self.run_.recalled:
             self._rounds(now)
+
+    def _holding_for_dead(self) -> bool:
+        """Results of dead robots we hold that the store has not acknowledged: we stay until
+        it has them (we may be the last who heard them)."""
+        return any(rooms and rid in self.brain.dead for rid, rooms in self.held.items())
 
     def _relay(self, now: float) -> None:
         """Send on the unacknowledged results of dead robots (every survivor does: the store
@@ -603,7 +614,7 @@ class Agent:
         self._publish_state()
         deadline = time.monotonic() + self.s.ack_timeout_s
         next_send = time.monotonic() + 0.5
-        while not (r.final_acked and not r.unacked):
+        while not (r.final_acked and not r.unacked and not self._holding_for_dead()):
             if self.stop.is_set():
                 break
             if time.monotonic() > deadline:

@@ -40,6 +40,7 @@ def check_survived_mission(report: dict, mine: Mine, dead: set[str],
     assert report["schema"] == "qlacs.report/1"
     assert report["missed"] == [], report["missed"]
     assert report["complete"] is True
+    assert report["plan_disagreements"] == 0  # every survivor computed the same re-plans
     if not allow_duplicates:
         assert report["duplicates"] == [], report["duplicates"]
     assert set(report["rooms"]) == set(mine.rooms)

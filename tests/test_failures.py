@@ -49,12 +49,16 @@ def test_all_robots_but_one_killed_the_last_finishes_alone(qlacs):
 
 
 def test_coordinator_killed_then_a_robot_restarted_coordinator_reports_everything(qlacs):
+    # R2 dies 0.1 s after the coordinator, well before a new one can start: the survivors
+    # re-plan among themselves.
     run = qlacs.run("--robots", "3", "--time-scale", "0.3", "--fault",
-                    "kill:coordinator:at=0.3", "--fault", "kill:R2:at=1.0")
+                    "kill:coordinator:at=0.9", "--fault", "kill:R2:at=1.0")
     assert run.code == 0, run.stderr
     r = run.report
     check_survived_mission(r, MINE_2EE, dead={"R2"})
     assert r["launcher"]["restarts"]["coordinator"] == 1
+    (failure,) = r["failures"]
+    assert failure["replan_by"] in ("R1", "R3")
     # The report is the restarted coordinator's, and holds every result of every robot,
     # including those the dead robot reported while the coordinator was down.
     assert r["coordinator_pid"] != run.report["launcher"]["processes"]["coordinator"]
@@ -80,6 +84,19 @@ def test_frozen_robot_is_replaced_and_rejoins_without_redoing_its_rooms(qlacs):
         assert "R2" in r["rooms"][room]["inspected_by"]  # its results kept
         if room not in r["duplicates"]:
             assert r["rooms"][room]["inspected_by"] == ["R2"]  # and not redone
+
+
+def test_a_room_claimed_by_a_robot_that_died_before_reporting_it_is_inspected_again(qlacs):
+    # R2 reaches A at cost 3 (0.9 s) and reads A's slow sensors until about 2.5 s: it dies
+    # at 1.5 s, having claimed A but reported nothing.
+    run = qlacs.run("--robots", "3", "--time-scale", "0.3", "--fault",
+                    "sensor:A:*:slow:delay=0.8", "--fault", "kill:R2:at=1.5")
+    assert run.code == 0, run.stderr
+    r = run.report
+    check_survived_mission(r, MINE_2EE, dead={"R2"})
+    r2 = next(x for x in r["robots"] if x["id"] == "R2")
+    assert "A" in r2["claimed"] and "A" not in r2["inspected"]
+    assert r["rooms"]["A"]["inspected_by"] != ["R2"]
 
 
 def _publish_garbage(endpoint: str, keys: Keys) -> int:
