@@ -330,6 +330,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 if name.split("#")[0] in roles:
                     continue
                 code = child.proc.poll()
+                killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
+                if name in killed:
+                    continue  # the fault line said so already
                 if code is not None and name not in reported and (code != 0 or name == "router"):
                     reported.add(name)
                     progress.say(f"warning: {name} exited with code {code} "

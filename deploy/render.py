@@ -182,6 +182,8 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     if ms is not None:
         gap = "" if lb in (None, 0) or not report["complete"] else (
             " (optimal)" if abs(ms - lb) < 1e-9 else f" ({(ms / lb - 1) * 100:.0f}% above)")
+        if report.get("failures"):
+            gap = " before the failures"
         lines.append(Text(f"Makespan {_num(ms)}, lower bound {_num(lb)}{gap}; planner "
                           f"{report['planner']}, seed {report['seed']}, planned in "
                           f"{report.get('planning_time_s') or 0:.3f} s."))

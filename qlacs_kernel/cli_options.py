@@ -21,7 +21,7 @@ Listen = Annotated[Optional[list[str]], typer.Option(
     f"peers (default: {DEFAULT_LISTEN}, a free loopback port). Repeatable.",
     envvar="QLACS_LISTEN")]
 Mission = Annotated[str, typer.Option(
-    "--mission", "-m", help="Mission id: every key is under qlacs/<mission>/.",
+    "--mission", "-m", help="Mission id: every key is under qlacs/MISSION/.",
     envvar="QLACS_MISSION")]
 LeaseMs = Annotated[int, typer.Option(
     "--lease-ms", help="Zenoh lease of this process in ms: how soon others notice it froze "
