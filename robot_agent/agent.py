@@ -235,12 +235,13 @@ class Agent:
     def _fault(self, f: p.Fault) -> None:
         """An injected fault aimed at us: drop or delay our outgoing messages for a while."""
         now = time.monotonic()
-        span = _number(f.params.get("for"), 0.0)
         if f.action == "drop":
+            span = _number(f.params.get("for"))
             self._drop_until = now + span
             log.warning("fault: dropping every outgoing message for %.1f s", span)
         elif f.action == "delay":
-            self._delay_by = _number(f.params.get("by"), 0.0)
+            span = _number(f.params.get("for"))
+            self._delay_by = _number(f.params.get("by"))
             self._delay_until = now + span
             log.warning("fault: delaying every outgoing message by %.2f s for %.1f s",
                         self._delay_by, span)
@@ -373,12 +374,7 @@ class Agent:
             log.error("the plan carries no map of the mine: cannot re-plan; carrying on")
             b.cancel_round()
             return
-        commits = b.round_commits()
         routes, makespan, bound, secs = b.compute_round(self.mine, self.plan.seed)
-        for r, c in commits.items():
-            b.heard_progress(r, c.step)
-            for room in c.inspected:
-                b.heard_q(r, room, max(b.shared_q.get(room, 0.0), 1e-9), inspected=True)
         plan = p.Plan(epoch=b.epoch + 1, planner="minmax", seed=self.plan.seed,
                       mine=self.plan.mine, outside=self.plan.outside, rooms=list(b.rooms),
                       routes={r: [[room, cost] for room, cost in w] for r, w in routes.items()},
@@ -673,11 +669,11 @@ def _show_route(walk: list[tuple[str, float]]) -> str:
         rooms[-4:])
 
 
-def _number(value: object, default: float) -> float:
+def _number(value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
             value) or value < 0:
         raise ProtocolError("shape", f"fault parameter {value!r} is not a non-negative number")
-    return float(value) if value is not None else default
+    return float(value)
 
 
 def run(settings: AgentSettings) -> int:

@@ -31,6 +31,9 @@ from qlacs_kernel.replan import replan
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 
 Walk = list[tuple[str, float]]
+#: Shared Q for a room known inspected only from a commit (its Q-value was not heard): any
+#: value > 0 makes eq 11 ignore the room.
+_HEARD = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,6 +241,13 @@ class Brain:
         starts = {r: (c.room, c.cost) for r, c in commits.items()}
         result = replan(mine, starts, remaining, seed + self.epoch + 1)
         routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
+        # What the commits tell us holds from now on: the route up to each commit point is
+        # decided, and every room a commit lists is inspected (so nobody inspects it again).
+        for r, c in commits.items():
+            self.heard_progress(r, c.step)
+            for room in c.inspected:
+                self.inspected_by.setdefault(room, r)
+                self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
         return routes, result.makespan, result.lower_bound, result.planning_time_s
 
     def cancel_round(self) -> None:
