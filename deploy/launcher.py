@@ -124,9 +124,7 @@ class Launcher:
             if child.proc.poll() is not None:
                 break
             time.sleep(0.02)
-        tail = child.log_path.read_text(errors="replace").strip().splitlines()[-1:]
-        raise ConfigError(f"{child.name} did not start: {tail[0] if tail else 'no output'} "
-                          f"(log {child.log_path})")
+        raise ConfigError(f"{child.name} did not start: {_last_line(child)}")
 
     def close(self, grace_s: float = 3.0) -> dict[str, int | None]:
         """SIGTERM every child's process group, wait, then SIGKILL what is left, and reap."""
@@ -244,6 +242,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     """Run one mission; `emit` receives progress lines. Never leaves a child running."""
     t_start = time.monotonic()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
+    for spec in s.faults:
+        room = spec.params.get("room") if spec.action == "sensor" else None
+        if room not in (None, "*") and room not in mine.rooms:
+            raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine {mine.name}")
     robots = robot_ids(s.robots)
     entrances = resolve_entrances(mine, robots, s.entrances)
     mission = check_id(s.mission or new_mission_id(), "mission id")
@@ -310,6 +312,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 code = child.proc.poll()
                 if code is None:
                     continue
+                if code == 2:  # it refused its arguments: starting it again cannot help
+                    outcome.problem = f"the {role} process refused to start: {_last_line(child)}"
+                    break
                 if restarts[role] >= MAX_RESTARTS:
                     outcome.problem = (f"the {role} process died {MAX_RESTARTS + 1} times "
                                        f"(log {child.log_path})")
@@ -368,6 +373,11 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     else:
         outcome.code = 0 if outcome.report.get("complete") else 1
     return outcome
+
+
+def _last_line(child: Child) -> str:
+    lines = child.log_path.read_text(errors="replace").strip().splitlines()
+    return f"{lines[-1] if lines else 'no output'} (log {child.log_path})"
 
 
 def _read_report(path: Path) -> dict | None:

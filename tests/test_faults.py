@@ -374,6 +374,7 @@ def qlacs(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
     (["--fault", "bogus"], "fault 'bogus': unknown action 'bogus'"),
     (["--fault", "kill:R3:at=1"], "unknown robot 'R3': use one of R1, R2"),
     (["--scenario", "nowhere.toml"], "scenario nowhere.toml"),
+    (["--fault", "sensor:Z:tg:nan"], "room 'Z' is not in mine"),
 ])
 def test_run_with_a_bad_fault_exits_2_on_one_line(args, expected):
     out = qlacs("run", "--robots", "2", *args)
