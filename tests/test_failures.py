@@ -67,6 +67,19 @@ def test_coordinator_killed_then_a_robot_restarted_coordinator_reports_everythin
         assert {(room, robot["id"]) for room in robot["inspected"]} <= reported
 
 
+def test_sensors_killed_are_restarted_and_no_room_comes_out_falsely_safe(qlacs):
+    run = qlacs.run("--robots", "2", "--time-scale", "0.3", "--fault", "kill:sensors:at=0.3")
+    assert run.report is not None, run.stderr
+    r = run.report
+    assert r["launcher"]["restarts"]["sensors"] == 1
+    assert r["missed"] == [] and r["duplicates"] == []
+    for room, info in r["rooms"].items():  # no reading while they were down: inconclusive
+        assert info["verdict"] in ("safe", "inconclusive"), (room, info)
+    assert set(r["reinspect"]) == set(r["inconclusive"])
+    assert all(code == 0 for name, code in r["launcher"]["exit_codes"].items()
+               if name != "sensors"), r["launcher"]["exit_codes"]
+
+
 def test_frozen_robot_is_replaced_and_rejoins_without_redoing_its_rooms(qlacs):
     run = qlacs.run("--robots", "3", "--time-scale", "0.5", "--fault",
                     "pause:R2:at=0.8,for=3")
@@ -178,7 +191,7 @@ def _generated_mine(path, rooms: int, seed: int) -> None:
                                 "rooms": {n: {} for n in names}, "edges": edges}))
 
 
-@pytest.mark.parametrize("seed", [11, 12])
+@pytest.mark.parametrize("seed", [11, 12, 13])
 def test_random_kill_schedules_never_miss_a_room_while_one_robot_survives(qlacs, tmp_path,
                                                                           seed):
     rng = random.Random(seed)
