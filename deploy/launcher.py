@@ -45,6 +45,8 @@ MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
 #: Coordinator exit codes that end the mission (complete, incomplete, bad arguments, aborted);
 #: anything else (killed by a signal, a crash) gets it restarted.
 COORDINATOR_DONE = (0, 1, 2, 3)
+TOPOLOGIES = ("auto", "mesh", "routed")
+ROUTED_FROM = 24  # a full mesh of more robot processes overloads 2 cores (see ZENOH.md)
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,9 @@ class RunSettings:
     verbose: int = 0
     #: Faults to inject (`--fault` specs and the faults of a `--scenario` file, parsed).
     faults: tuple = ()
+    #: mesh: every robot a peer (direct links); routed: robots are clients of the rendezvous
+    #: (a star: n links instead of n(n-1)/2); auto: routed beyond ROUTED_FROM robots.
+    topology: str = "auto"
 
 
 @dataclass
@@ -251,6 +256,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     mission = check_id(s.mission or new_mission_id(), "mission id")
     if s.time_scale < 0:
         raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
+    if s.topology not in TOPOLOGIES:
+        raise ConfigError(f"--topology {s.topology!r}: use one of {', '.join(TOPOLOGIES)}")
     run_dir = s.run_dir or Path("qlacs-runs") / mission
     report_path = s.report or run_dir / "report.json"
     endpoint = s.listen or f"tcp/127.0.0.1:{free_port()}"
@@ -291,8 +298,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         progress.on_inspected = injector.inspected
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
+        routed = s.topology == "routed" or (s.topology == "auto" and s.robots >= ROUTED_FROM)
         for rid, room in entrances.items():
-            launcher.start(rid, "robot_agent", common + [
+            launcher.start(rid, "robot_agent", common + (["--client"] if routed else []) + [
                 "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
                 "--join-timeout", str(s.join_timeout_s)])
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0

@@ -11,7 +11,7 @@ from typing import Annotated, NoReturn, Optional
 import typer
 
 from qlacs_kernel.bus import DEFAULT_LISTEN, BusSettings
-from qlacs_kernel.errors import QlacsError
+from qlacs_kernel.errors import ConfigError, QlacsError
 
 Connect = Annotated[Optional[list[str]], typer.Option(
     "--connect", "-c", metavar="ENDPOINT", help="Zenoh endpoint to connect to (the "
@@ -36,13 +36,22 @@ SkipUnreachable = Annotated[bool, typer.Option(
     "--skip-unreachable",
     help="Leave out rooms that cannot be reached (listed as unreachable; the mine is then "
     "never reported cleared).")]
+Client = Annotated[bool, typer.Option(
+    "--client", help="Join as a Zenoh client of the rendezvous (routed topology, for large "
+    "fleets) instead of a peer that meshes with the others.", envvar="QLACS_CLIENT")]
 Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
                                       help="More log output (-v info, -vv debug).")]
 
 
 def bus_settings(connect: list[str] | None, listen: list[str] | None, lease_ms: int,
                  zenoh_config: str | None, mode: str = "peer") -> BusSettings:
-    return BusSettings(connect=tuple(connect or ()), listen=tuple(listen or (DEFAULT_LISTEN,)),
+    """A client listens on nothing: everything goes through the router it connects to."""
+    if mode == "client":
+        if not connect:
+            raise ConfigError("--client needs --connect: the router to join")
+        listen = None
+    default = () if mode == "client" else (DEFAULT_LISTEN,)
+    return BusSettings(connect=tuple(connect or ()), listen=tuple(listen or default),
                        mode=mode, lease_ms=lease_ms, config_file=zenoh_config)
 
 

@@ -8,6 +8,7 @@ import typer
 
 from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
+    Client,
     Connect,
     LeaseMs,
     Listen,
@@ -36,6 +37,7 @@ def command(
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    client: Client = False,
     verbose: Verbose = 1,
 ) -> None:
     """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
@@ -45,7 +47,8 @@ def command(
         settings = AgentSettings(
             robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
             sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config,
+                             mode="client" if client else "peer"))
         return run(settings)
 
     exit_with(body)
