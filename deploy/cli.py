@@ -33,6 +33,7 @@ from qlacs_kernel.cli_options import (
 )
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.keys import Keys, check_id
+from qlacs_kernel.mine_gen import KINDS, MAX_ROOMS, farthest_room, generate, write_mine
 from qlacs_kernel.mine_io import load_mine
 from robot_agent import cli as agent_cli
 from sensor_sim import cli as sensors_cli
@@ -83,6 +84,9 @@ def run(
     fault: Annotated[Optional[list[str]], typer.Option(
         "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1 or "
         "pause:R1:at=1,for=2 (repeatable; grammar in the README).")] = None,
+    topology: Annotated[str, typer.Option(
+        help="mesh: every robot a Zenoh peer; routed: robots are clients of the rendezvous "
+        f"(for large fleets); auto: routed from {launcher.ROUTED_FROM} robots.")] = "auto",
     scenario: Annotated[Optional[Path], typer.Option(
         metavar="FILE", help="TOML file of seeded faults for a scripted experiment, e.g. "
         "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
@@ -103,7 +107,7 @@ def run(
             mine=mine, robots=robots, entrances=_entrances(entrances), planner=planner,
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
-            timeout_s=timeout, verbose=verbose,
+            timeout_s=timeout, verbose=verbose, topology=topology,
             faults=faults.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
@@ -293,6 +297,36 @@ def mine_check(
     if m.unreachable:
         out.print(f"unreachable, left out: {', '.join(m.unreachable)}")
 
+
+
+@mine_app.command("generate")
+def mine_generate(
+    kind: Annotated[str, typer.Option(
+        help=f"{', '.join(KINDS)}: a room-and-pillar grid, a long main drift with side drifts, "
+        "or irregular chambers and passages.")] = "grid",
+    rooms: Annotated[int, typer.Option(help=f"Number of rooms (1 to {MAX_ROOMS}).")] = 100,
+    exits: Annotated[int, typer.Option(help="Number of exits: rooms with a door to the "
+                                       "outside.")] = 1,
+    seed: Annotated[int, typer.Option(help="Seed: the same arguments give the same file.")
+                    ] = 1,
+    out: Annotated[Optional[Path], typer.Option(
+        metavar="FILE", help="Write the mine to FILE, .json or .toml (default: print the "
+        "JSON).")] = None,
+) -> None:
+    """Generate a mine in our format, with coordinates: a grid, a tunnel or a cave."""
+    try:
+        data = generate(kind, rooms, exits, seed)
+        if out is None:
+            sys.stdout.write(json.dumps(data, indent=2) + "\n")
+            return
+        write_mine(out, data)
+        m = load_mine(out)
+    except QlacsError as err:
+        raise fail(err) from None
+    far, cost = farthest_room(m)
+    typer.echo(f"wrote {out}: {len(m.rooms)} rooms, {len(m.edges)} doors, {len(m.exits)} "
+               f"exits, outside {m.outside}; farthest room from the outside: {far} "
+               f"(cost {cost:g})")
 
 app.command("coordinator")(coordinator_cli.command)
 app.command("sensors")(sensors_cli.command)
