@@ -11,7 +11,13 @@ and the lower bound are exact. A survivor may stand outside (in reserve at the s
 start is then the outside node and it re-enters through the nearest exit.
 
 No time budget is ever used here: a budget would make the plan depend on the machine's speed,
-and survivors computing it separately must agree.
+and survivors computing it separately must agree. The work is bounded by iterations instead
+(`replan_params`): no ant colony, a ruin-and-recreate phase whose length falls with the number
+of rooms left, so a re-plan takes well under a second on mines of a few hundred rooms.
+
+Warm start: given `current` (each survivor's rooms still ahead on the current plan, in order),
+the planner starts from those routes with the rooms nobody holds any more (the dead robots')
+inserted greedily, and improves from there instead of from scratch.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import numpy as np
 
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
-from qlacs_kernel.planning import PlanningProblem, plan_minmax, validate_plan
+from qlacs_kernel.planning import AcsParams, PlanningProblem, plan_minmax, validate_plan
 
 Walk = list[tuple[str, float]]
 
@@ -51,12 +57,20 @@ def expand(mine: Mine, tour: Sequence[str], start_cost: float = 0.0) -> Walk:
     return walk
 
 
+def replan_params(rooms: int) -> AcsParams:
+    """The planner's parameters for a re-plan of `rooms` rooms: bounded work, no colony."""
+    iterations = int(min(200, max(20, 15_000 // max(rooms, 1))))
+    return AcsParams(acs_iterations=0, lns_iterations=iterations, lns_stall=40)
+
+
 def replan(mine: Mine, starts: Mapping[str, tuple[str, float]], remaining: Sequence[str],
-           seed: int) -> Replan:
+           seed: int, current: Mapping[str, Sequence[str]] | None = None) -> Replan:
     """Plan `remaining` rooms among the survivors in `starts` (robot -> (room or outside, cost)).
 
     Robots are taken in natural id order and rooms in the mine's order, so the result does not
-    depend on the order the caller learnt them in.
+    depend on the order the caller learnt them in (the order of `current`'s lists matters:
+    they are routes). current: survivor -> the rooms it is still planned to visit, in order
+    (rooms not in `remaining` are ignored, a survivor left out has none): the warm start.
     """
     t0 = time.perf_counter()
     if not starts:
@@ -85,7 +99,11 @@ def replan(mine: Mine, starts: Mapping[str, tuple[str, float]], remaining: Seque
     problem = PlanningProblem(dist=dist, goal=closure.index[mine.outside],
                               starts=tuple(range(n, n + k)),
                               required=tuple(closure.index[r] for r in rooms))
-    result = plan_minmax(problem, rng=np.random.default_rng(seed))
+    initial = None
+    if current is not None:
+        initial = [[closure.index[x] for x in current.get(r, ()) if x in todo] for r in robots]
+    result = plan_minmax(problem, rng=np.random.default_rng(seed),
+                         params=replan_params(len(rooms)), initial=initial)
     problems = validate_plan(problem, result, full_coverage=False)
     if problems:  # a planner bug must never send survivors out with a plan that misses rooms
         raise RuntimeError(f"re-plan is invalid: {'; '.join(problems)}")

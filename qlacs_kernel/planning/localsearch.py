@@ -21,6 +21,8 @@ the search ends; a move cap guards against float noise anyway.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
 
 MAX_SEG = 3
@@ -154,6 +156,7 @@ class _Others:
         self.P = np.concatenate(parts)
         sizes = np.array([len(q) for q in parts])
         self.offset = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+        self.sizes = sizes
         route = np.repeat(np.arange(len(parts)), sizes)
         self.route = route
         cost = costs[self.ids][route]  # cost of the route each position belongs to
@@ -234,6 +237,94 @@ def _critical_moves(
     return out
 
 
+def _granular_moves(
+    D: np.ndarray, pa: np.ndarray, ca: float, oth: _Others, eps: float, knn: np.ndarray
+) -> list[tuple[float, float, int, tuple]]:
+    """`_critical_moves` pruned by candidate lists (granular neighbourhoods).
+
+    A run of A is only inserted next to a k-nearest neighbour of one of its ends (or at the
+    first or last edge of a receiver, so an empty route can still receive), a visit of A is
+    only swapped with one of its neighbours, and 2-opt* only joins a node of A to one of its
+    neighbours. Each kind is scored as one (rows x candidates) grid of gathers.
+    """
+    out: list[tuple[float, float, int, tuple]] = []
+    la = len(pa) - 2
+    if la < 1:
+        return out
+    P = oth.P
+    L = len(P)
+    pos = np.full(D.shape[0], -1, dtype=np.intp)
+    pos[P] = np.arange(L)
+    short = oth.sizes <= 3  # empty or one-visit receivers: their end edges are always tried
+    ends = np.concatenate((oth.offset[short], oth.offset[short] + oth.sizes[short] - 2))
+    n = D.shape[0]
+    Df = D.reshape(-1)
+
+    def g(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # D[a, b] broadcast, one flat take
+        return Df.take(a * n + b)
+
+    wa = D[pa[:-1], pa[1:]]
+    pre_a = np.concatenate(([0.0], np.cumsum(wa)))
+    nb_all = pos[knn[pa]]  # (la + 2, k): positions of each A node's neighbours, -1 if absent
+
+    def edge_cols(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate edges y (P[y] -> P[y+1]) touching the given neighbour positions, plus the
+        receivers' end edges; returns (columns clamped into range, +inf where invalid)."""
+        c = np.concatenate((nb, nb - 1, np.broadcast_to(ends, (nb.shape[0], ends.size))),
+                           axis=1)
+        bad = (c < 0) | (c > L - 2)
+        c = np.where(bad, 0, c)
+        return c, np.where(bad, np.inf, 0.0)
+
+    for s in range(1, min(MAX_SEG, la) + 1):  # relocate the run pa[i .. i+s-1]
+        i = np.arange(1, la - s + 2)
+        first, last = pa[i], pa[i + s - 1]
+        nb = nb_all[i] if s == 1 else np.concatenate((nb_all[i], nb_all[i + s - 1]), axis=1)
+        C, bad = edge_cols(nb)
+        Pl, Pr = P[C], P[C + 1]
+        fwd = g(first[:, None], Pl) + g(last[:, None], Pr)
+        rev = g(last[:, None], Pl) + g(first[:, None], Pr) if s > 1 else fwd
+        ins = np.minimum(fwd, rev) if s > 1 else fwd
+        inner = pre_a[i + s - 1] - pre_a[i]
+        new_a = ca - (pre_a[i + s] - pre_a[i - 1]) + D[pa[i - 1], pa[i + s]]
+        new_b = ins + oth.reloc_base[C] + bad
+        new_b += inner[:, None]
+        got = _pick(new_a[:, None], new_b, ca, oth.cost_e[C], eps)
+        if got is not None:
+            r, c = divmod(got[2], C.shape[1])
+            out.append((got[0], got[1], int(C[r, c]),
+                        ("relocate", int(i[r]), s, bool(rev[r, c] < fwd[r, c]))))
+    if len(P) >= 3:  # swap visit pa[i] with a neighbour at position y
+        i = np.arange(1, la + 1)
+        Y = nb_all[i]
+        bad = (Y < 1) | (Y > L - 2)
+        Y = np.where(bad, 1, Y)
+        base = oth.swap_base[Y - 1] + np.where(bad, np.inf, 0.0)
+        PY = P[Y]
+        new_a = g(pa[i - 1][:, None], PY) + g(pa[i + 1][:, None], PY)
+        new_a += (ca - wa[i - 1] - wa[i])[:, None]
+        new_b = g(pa[i][:, None], P[Y - 1]) + g(pa[i][:, None], P[Y + 1])
+        new_b += base
+        got = _pick(new_a, new_b, ca, oth.cost_y[Y - 1], eps)
+        if got is not None:
+            r, c = divmod(got[2], Y.shape[1])
+            out.append((got[0], got[1], int(Y[r, c]), ("swap", int(i[r]))))
+    # 2-opt*: A = pa[:i+1] + the tail after y, B = the head up to y + pa[i+1:]
+    i = np.arange(0, la + 1)
+    nb = np.concatenate((nb_all[i], nb_all[i + 1]), axis=1)
+    C, bad = edge_cols(nb)  # y with P[y+1] a neighbour of pa[i], or P[y] one of pa[i+1]
+    suf_a = ca - pre_a
+    new_a = g(pa[i][:, None], P[C + 1]) + oth.suf[C + 1]
+    new_a += pre_a[i][:, None]
+    new_b = g(pa[i + 1][:, None], P[C]) + oth.cross_pre[C] + bad
+    new_b += suf_a[i + 1][:, None]
+    got = _pick(new_a, new_b, ca, oth.cost_e[C], eps)
+    if got is not None:
+        r, c = divmod(got[2], C.shape[1])
+        out.append((got[0], got[1], int(C[r, c]), ("cross", int(i[r]))))
+    return out
+
+
 def _apply(
     pa: np.ndarray, pb: np.ndarray, move: tuple, y: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -259,34 +350,76 @@ def _lex_better(x: tuple[float, float], y: tuple[float, float], eps: float) -> b
     return x[0] <= y[0] + eps and x[1] < y[1] - eps
 
 
+def _receivers(a: int, paths: list[np.ndarray], m: int, near: _Near | None,
+               ok: list[int]) -> list[int]:
+    """The routes worth scoring moves from donor a into: all of `ok`, or with candidate lists
+    only those holding one of the k nearest neighbours of a visit of a (all of `ok` if none)."""
+    if near is None or len(ok) <= 2:
+        return ok
+    visits = paths[a][1:-1]
+    if visits.size == 0:
+        return ok
+    owners = near.owner[near.knn[visits].ravel()]
+    hit = np.zeros(m, dtype=bool)
+    hit[owners[owners >= 0]] = True
+    ids = [b for b in ok if hit[b]]
+    return ids or ok
+
+
+class _Near:
+    """Candidate lists for the inter-route moves: knn[v] are v's nearest required nodes, and
+    owner[v] the route currently holding v (-1 for nodes no route visits)."""
+
+    def __init__(self, knn: np.ndarray, n: int) -> None:
+        self.knn = knn
+        self.owner = np.full(n, -1, dtype=np.intp)
+
+    def refresh(self, paths: list[np.ndarray]) -> None:
+        self.owner[:] = -1
+        for k, p in enumerate(paths):
+            self.owner[p[1:-1]] = k
+
+
+def _moves(D: np.ndarray, pa: np.ndarray, ca: float, oth: _Others, eps: float,
+           near: _Near | None) -> list[tuple[float, float, int, tuple]]:
+    if near is None:
+        return _critical_moves(D, pa, ca, oth, eps)
+    return _granular_moves(D, pa, ca, oth, eps, near.knn)
+
+
 def _best_move(
-    D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, polish: bool
+    D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, polish: bool,
+    near: _Near | None = None,
 ) -> tuple[int, int, int, tuple] | None:
     """The move to make next, as (donor, receiver, position in receiver, move), or None.
 
-    Donors are the critical routes, each scored against every other route. With polish, when
-    no critical route can improve, the other routes are tried as donors too, longest first,
-    each against the routes no longer than itself (the pair criterion needs the donor to be
-    the longer one); this lowers the shorter routes once the makespan is stuck.
+    Donors are the critical routes, each scored against every other route (with candidate
+    lists, every other route near it). With polish, when no critical route can improve, the
+    other routes are tried as donors too, longest first, each against the routes no longer
+    than itself (the pair criterion needs the donor to be the longer one); this lowers the
+    shorter routes once the makespan is stuck.
     """
     m = len(paths)
     top = float(costs.max())
     order = np.argsort(-costs, kind="stable").tolist()
     critical = [a for a in order if costs[a] >= top - eps]
     best: tuple[float, float, int, int, int, tuple] | None = None
+    if near is not None:
+        near.refresh(paths)
     for a in critical:
-        oth = _Others(D, paths, costs, [b for b in range(m) if b != a])
-        for hi, lo, x, mv in _critical_moves(D, paths[a], float(costs[a]), oth, eps):
+        ids = _receivers(a, paths, m, near, [b for b in range(m) if b != a])
+        oth = _Others(D, paths, costs, ids)
+        for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
             if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
                 b, y = oth.locate(x)
                 best = (hi, lo, a, b, y, mv)
     if best is None and polish:
         for a in order[len(critical) :]:
-            ids = [b for b in range(m) if b != a and costs[b] <= costs[a] + eps]
-            if not ids:
+            ok = [b for b in range(m) if b != a and costs[b] <= costs[a] + eps]
+            if not ok:
                 continue
-            oth = _Others(D, paths, costs, ids)
-            for hi, lo, x, mv in _critical_moves(D, paths[a], float(costs[a]), oth, eps):
+            oth = _Others(D, paths, costs, _receivers(a, paths, m, near, ok))
+            for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
                 if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
                     b, y = oth.locate(x)
                     best = (hi, lo, a, b, y, mv)
@@ -296,7 +429,14 @@ def _best_move(
 
 
 def local_search(
-    D: np.ndarray, paths: list[np.ndarray], eps: float, *, polish: bool = False
+    D: np.ndarray,
+    paths: list[np.ndarray],
+    eps: float,
+    *,
+    polish: bool = False,
+    dirty: Iterable[int] | None = None,
+    stop: Callable[[], bool] | None = None,
+    knn: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """Improve a set of routes for min-max until no move helps.
 
@@ -306,18 +446,30 @@ def local_search(
     ends when a round's inter-route phase finds nothing and the intra-route phase then changes
     nothing. polish=True also improves the non-critical routes (see `_best_move`); it is used
     once on the final plan, where it shortens the walks of the robots that finish early.
+
+    dirty: the routes to re-optimise first (default all; the others are known to be 2-opt and
+    Or-opt optimal). stop: polled between moves; when it returns True the routes are returned
+    as they are (every intermediate state is a valid plan). knn: candidate lists, (n, k)
+    nearest required nodes of every node; moves out of a route are then scored only into the
+    routes holding a neighbour of one of its visits.
     """
     m = len(paths)
-    paths = [optimize_route(D, p, eps) for p in paths]
+    todo = range(m) if dirty is None else sorted(set(dirty))
+    paths = list(paths)
+    for r in todo:
+        paths[r] = optimize_route(D, paths[r], eps)
     if m < 2:
         return paths
+    near = None if knn is None else _Near(knn, D.shape[0])
     costs = np.array([path_cost(D, p) for p in paths])
     cap = 50 * (sum(len(p) for p in paths) + m)
     moves = 0
     while moves < cap:
         touched: set[int] = set()
         while moves < cap:
-            found = _best_move(D, paths, costs, eps, polish)
+            if stop is not None and stop():
+                return paths
+            found = _best_move(D, paths, costs, eps, polish, near)
             if found is None:
                 break
             a, b, y, mv = found

@@ -117,6 +117,17 @@ class AcsParams:
 
     iterations bounds the run; stall stops it after that many iterations without a better
     best-so-far solution.
+
+    The min-max planner also uses: acs_iterations, the most ACS iterations it runs (at most
+    `iterations`, and fewer on large problems; 0 skips the colony) before its ruin-and-
+    recreate phase; lns_iterations, the most ruin-and-recreate iterations without a time
+    budget (None: 150000 / required nodes, clamped to 100..1000, so the work grows about
+    linearly with the mine); lns_stall, the iterations without a better plan that end that
+    phase (ten times as many under a budget, which otherwise runs until it is spent);
+    ruin_min..ruin_max, how many visits one ruin removes; noise, the randomisation of
+    insertion costs (0: none); accept, the threshold, as a fraction of the best makespan,
+    within which a worse plan is still taken as the current one (it shrinks linearly to 0
+    over the phase).
     """
 
     ants: int = 10
@@ -129,6 +140,13 @@ class AcsParams:
     iterations: int = 200
     stall: int = 50
     tau0: float | None = None
+    acs_iterations: int = 10
+    lns_iterations: int | None = None
+    lns_stall: int = 300
+    ruin_min: int = 3
+    ruin_max: int = 25
+    noise: float = 0.2
+    accept: float = 0.005
 
     def __post_init__(self) -> None:
         if self.ants < 1:
@@ -145,6 +163,14 @@ class AcsParams:
             raise ValueError("alpha and beta must be >= 0")
         if not self.q > 0:
             raise ValueError("q must be > 0")
+        if self.acs_iterations < 0 or self.lns_stall < 1:
+            raise ValueError("acs_iterations must be >= 0 and lns_stall >= 1")
+        if self.lns_iterations is not None and self.lns_iterations < 0:
+            raise ValueError("lns_iterations must be >= 0 (or None)")
+        if not 1 <= self.ruin_min <= self.ruin_max:
+            raise ValueError("need 1 <= ruin_min <= ruin_max")
+        if self.noise < 0 or self.accept < 0:
+            raise ValueError("noise and accept must be >= 0")
         if self.tau0 is not None and not self.tau0 > 0:
             raise ValueError("tau0 must be > 0 (or None)")
 
