@@ -239,7 +239,10 @@ class Brain:
             inspected.update(c.inspected)
         remaining = [r for r in self.rooms if r not in inspected]
         starts = {r: (c.room, c.cost) for r, c in commits.items()}
-        result = replan(mine, starts, remaining, seed + self.epoch + 1)
+        # Warm start: each survivor's route ahead of its commit point, as every survivor knows
+        # it from the current plan (so all start from the same solution).
+        current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in commits.items()}
+        result = replan(mine, starts, remaining, seed + self.epoch + 1, current=current)
         routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
         # What the commits tell us holds from now on: the route up to each commit point is
         # decided, and every room a commit lists is inspected (so nobody inspects it again).
