@@ -1,7 +1,8 @@
 """`qlacs run`: a whole mission on this machine, every role its own OS process.
 
-Starts the rendezvous on a free loopback port, then the coordinator, the sensors and N robots as
-Zenoh peers (multicast off, explicit endpoints), follows the mission over the bus to show
+Opens the rendezvous on a free loopback port (its own Zenoh session, in router mode), then
+starts the coordinator, the sensors and N robots as Zenoh peers (multicast off, explicit
+endpoints), follows the mission over the bus to show
 progress, and stops and reaps every child however it ends: success, failure or Ctrl-C.
 Children run in their own process groups and log to files in the run directory.
 """
@@ -22,7 +23,6 @@ from pathlib import Path
 
 from coordinator.routes import resolve_entrances, robot_ids
 from deploy import faults
-from deploy.router import READY
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
     BusSettings,
@@ -120,16 +120,6 @@ class Launcher:
         child = Child(name, proc, log_path)
         self.children[name] = child
         return child
-
-    def wait_for_line(self, child: Child, text: str, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if text in child.log_path.read_text(errors="replace"):
-                return
-            if child.proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        raise ConfigError(f"{child.name} did not start: {_last_line(child)}")
 
     def close(self, grace_s: float = 3.0) -> dict[str, int | None]:
         """SIGTERM every child's process group, wait, then SIGKILL what is left, and reap."""
@@ -269,12 +259,13 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     progress = session = injector = None
     restarts: dict[str, int] = {"coordinator": 0, "sensors": 0}
     try:
-        router = launcher.start("router", "deploy", ["router", "--listen", endpoint,
-                                                      "--lease-ms", str(s.lease_ms)])
-        launcher.wait_for_line(router, READY, timeout=15.0)
+        # The rendezvous is this process's own session, in router mode: one process fewer
+        # to start (a Python process takes about a second here), and it lives exactly as
+        # long as the run it belongs to.
+        session = open_session(BusSettings(mode="router", listen=(endpoint,),
+                                           lease_ms=s.lease_ms))
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
-        session = open_session(BusSettings(connect=(endpoint,), lease_ms=s.lease_ms))
         keys = Keys(mission)
         roles = {
             "coordinator": ("coordinator", common + mine_args + [
@@ -346,7 +337,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
                 if name in killed:
                     continue  # the fault line said so already
-                if code is not None and name not in reported and (code != 0 or name == "router"):
+                if code is not None and name not in reported and code != 0:
                     reported.add(name)
                     progress.say(f"warning: {name} exited with code {code} "
                                  f"(log {child.log_path})")
