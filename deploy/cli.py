@@ -12,8 +12,8 @@ from rich.console import Console
 
 from coordinator import cli as coordinator_cli
 from coordinator.routes import PLANNERS, make_plan, plan_json, resolve_entrances, robot_ids
+from deploy import bench, launcher, router, status
 from deploy import faults as injector
-from deploy import launcher, router, status
 from deploy.render import summary
 from qlacs_kernel import faults
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, BusSettings, StopFlag, close_session, open_session
@@ -328,6 +328,7 @@ def mine_generate(
                f"exits, outside {m.outside}; farthest room from the outside: {far} "
                f"(cost {cost:g})")
 
+app.add_typer(bench.app, name="bench")
 app.command("coordinator")(coordinator_cli.command)
 app.command("sensors")(sensors_cli.command)
 app.command("agent")(agent_cli.command)
