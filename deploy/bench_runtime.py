@@ -160,6 +160,7 @@ def _bus_pair(stack: str, messages: int, rate_hz: float, rooms: int) -> dict[str
                 proc.kill()
             if proc is not None:
                 proc.wait()
+        recv.stdout.close()
     if not result:
         raise ConfigError("bench bus receiver gave no result")
     return result
