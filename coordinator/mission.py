@@ -63,6 +63,7 @@ class Mission:
         self.seed = seed
         self.robots: dict[str, RobotView] = {}
         self.results: dict[str, list[Inspection]] = {}
+        self._stored: dict[str, set[str]] = {}  # robot -> rooms of its results kept (an index)
         self.plan: MissionPlan | None = None  # epoch 1: the robots of the mission
         self.plans: list[p.Plan] = []  # every epoch, in order
         self.failures: dict[str, dict[str, Any]] = {}  # robot -> detection, re-plan, kill time
@@ -95,13 +96,20 @@ class Mission:
 
     def on_inspected(self, msg: p.RoomInspected) -> bool:
         """Store a result; False if it was already stored (a re-send)."""
-        records = self.results.setdefault(msg.room, [])
-        if any(r.robot == msg.robot for r in records):
+        return self.add_result(msg.room, Inspection(
+            msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
+            time.time()))
+
+    def add_result(self, room: str, rec: Inspection) -> bool:
+        """Keep one robot's result for a room (also what a restart reads back from the
+        store); False if that robot's result for the room is already kept."""
+        rooms = self._stored.setdefault(rec.robot, set())
+        if room in rooms:
             return False
-        records.append(Inspection(msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings),
-                                  msg.cost, msg.epoch, time.time()))
-        view = self.robot(msg.robot)
-        view.inspected = _grow(view.inspected, [msg.room])
+        rooms.add(room)
+        self.results.setdefault(room, []).append(rec)
+        view = self.robot(rec.robot)
+        view.inspected = _grow(view.inspected, [room])
         return True
 
     def on_ignored(self, msg: p.RoomIgnored) -> None:
@@ -191,8 +199,7 @@ class Mission:
         return out
 
     def stored_rooms(self, rid: str) -> list[str]:
-        return sorted((room for room, recs in self.results.items()
-                       if any(r.robot == rid for r in recs)), key=natural_key)
+        return sorted(self._stored.get(rid, ()), key=natural_key)
 
     # -- questions ----------------------------------------------------------------------------
 
@@ -217,7 +224,7 @@ class Mission:
             return False
         if v.final is None:
             return v.status == DEAD and not alive
-        return set(v.final.inspected) <= set(self.stored_rooms(rid))
+        return set(v.final.inspected) <= self._stored.get(rid, set())
 
     def missed(self) -> list[str]:
         return [room for room in self.mine.rooms if not self.results.get(room)]

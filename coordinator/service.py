@@ -130,10 +130,8 @@ class Coordinator:
             if f.get("final"):
                 v.final = p.RobotShutdown(**f["final"])
         for room, rid, rec in self.store.results():
-            m.results.setdefault(room, []).append(Inspection(
-                rid, rec["verdict"], rec["reasons"], rec["readings"], rec["cost"],
-                rec["epoch"], rec["at"]))
-            m.robot(rid).inspected.append(room)
+            m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
+                                          rec["cost"], rec["epoch"], rec["at"]))
         for kind, _, data in self.store.events():
             if kind == "failure":
                 m.failure(data["robot"]).update(data)
