@@ -330,14 +330,12 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 break
             progress.pump(0.1)
             injector.tick(time.monotonic())
+            killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
             for name, child in launcher.children.items():
-                if name.split("#")[0] in roles:
-                    continue
+                if name.split("#")[0] in roles or name in killed or name in reported:
+                    continue  # supervised above, or the fault line said so, or said already
                 code = child.proc.poll()
-                killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
-                if name in killed:
-                    continue  # the fault line said so already
-                if code is not None and name not in reported and code != 0:
+                if code is not None and code != 0:
                     reported.add(name)
                     progress.say(f"warning: {name} exited with code {code} "
                                  f"(log {child.log_path})")
