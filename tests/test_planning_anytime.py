@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_planning import grid_graph
 
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.planning import AcsParams, PlanningProblem, plan_minmax, validate_plan
@@ -17,17 +18,8 @@ from qlacs_kernel.replan import replan
 
 
 def grid_problem(rows: int, cols: int, robots: int, seed: int = 0) -> PlanningProblem:
-    rng = np.random.default_rng(seed)
+    W = grid_graph(rows, cols, np.random.default_rng(seed))
     n = rows * cols
-    W = np.full((n, n), np.inf)
-    np.fill_diagonal(W, 0.0)
-    for r in range(rows):
-        for c in range(cols):
-            u = r * cols + c
-            for v in ([u + 1] if c + 1 < cols else []) + ([u + cols] if r + 1 < rows else []):
-                W[u, v] = W[v, u] = float(rng.integers(1, 10))
-    for k in range(n):
-        W = np.minimum(W, W[:, k, None] + W[None, k, :])
     starts = tuple(1 + (k % 3) for k in range(robots))
     return PlanningProblem(W, 0, starts, tuple(range(1, n)))
 
