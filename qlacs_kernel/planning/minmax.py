@@ -68,7 +68,6 @@ from .problem import (
     PlanResult,
     Reduced,
     reduce_problem,
-    tour_cost,
 )
 
 # Length of the candidate lists (nearest required nodes) that prune the inter-route moves.
@@ -225,17 +224,8 @@ def plan_minmax(
             if best.paths is None:
                 raise
     assert best.paths is not None
-    tours = tuple(red.to_tour(p) for p in best.paths)
-    costs = tuple(tour_cost(problem.dist, t) for t in tours)
-    return PlanResult(
-        planner="minmax",
-        tours=tours,
-        costs=costs,
-        makespan=max(costs),
-        lower_bound=lb,
-        planning_time_s=time.perf_counter() - t0,
-        iterations=iterations,
-    )
+    return PlanResult.of("minmax", problem, tuple(red.to_tour(p) for p in best.paths), lb, t0,
+                         iterations)
 
 
 def _acs_phase(red: Reduced, params: AcsParams, rng: np.random.Generator, best: _Best,

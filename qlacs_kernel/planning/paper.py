@@ -30,7 +30,7 @@ import numpy as np
 
 from .acs import Pheromone, construct, heuristic
 from .bounds import lower_bound
-from .problem import AcsParams, PlanningProblem, PlanResult, reduce_problem, tour_cost
+from .problem import AcsParams, PlanningProblem, PlanResult, reduce_problem
 
 
 def _colony(
@@ -132,13 +132,4 @@ def plan_paper(
             routes[s] = path.tolist()
             total_it += it
     tours = tuple(red.to_tour(routes[int(s)]) for s in red.starts)
-    costs = tuple(tour_cost(problem.dist, t) for t in tours)
-    return PlanResult(
-        planner="paper",
-        tours=tours,
-        costs=costs,
-        makespan=max(costs),
-        lower_bound=lower_bound(problem),
-        planning_time_s=time.perf_counter() - t0,
-        iterations=total_it,
-    )
+    return PlanResult.of("paper", problem, tours, lower_bound(problem), t0, total_it)

@@ -10,6 +10,7 @@ contract because `dist` is a shortest-path closure, and the lower bound relies o
 from __future__ import annotations
 
 import operator
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,6 +103,16 @@ class PlanResult:
     lower_bound: float
     planning_time_s: float
     iterations: int
+
+    @classmethod
+    def of(cls, planner: str, problem: PlanningProblem, tours: tuple[tuple[int, ...], ...],
+           lower_bound: float, started: float, iterations: int) -> PlanResult:
+        """The result for `tours`, costed on the problem's own matrix; `started` is the
+        `time.perf_counter()` the planner began at."""
+        costs = tuple(tour_cost(problem.dist, t) for t in tours)
+        return cls(planner=planner, tours=tours, costs=costs, makespan=max(costs),
+                   lower_bound=lower_bound, planning_time_s=time.perf_counter() - started,
+                   iterations=iterations)
 
 
 @dataclass(frozen=True)
