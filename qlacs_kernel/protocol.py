@@ -16,7 +16,7 @@ import math
 import time
 import types
 import typing
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, Union
 
 import msgpack
@@ -276,7 +276,9 @@ class Envelope:
 
 
 def _body(msg: Message) -> dict[str, Any]:
-    return asdict(msg)  # type: ignore[call-overload]
+    # Fields hold only builtin scalars, lists and dicts (`_checker` refuses anything else), so
+    # a shallow copy is what msgpack needs: no recursive `asdict` deep copy per message.
+    return {name: getattr(msg, name) for name in _shape(type(msg)).order}
 
 
 def decode(payload: bytes | bytearray | memoryview, *,
@@ -323,31 +325,46 @@ def decode(payload: bytes | bytearray | memoryview, *,
 
 
 def _build(cls: type[Message], body: dict[str, Any]) -> Message:
-    hints = _hints(cls)
-    names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-    extra = set(body) - names
-    if extra:
+    shape = _shape(cls)
+    if not shape.names.issuperset(body):
+        extra = set(body) - shape.names
         raise ProtocolError("shape", f"{cls.TAG}: unknown fields {sorted(map(str, extra))}")
-    kwargs = {}
-    for f in fields(cls):  # type: ignore[arg-type]
-        if f.name not in body:
-            if f.default is not MISSING:
-                continue
-            raise ProtocolError("shape", f"{cls.TAG}: missing field {f.name!r}")
-        value = body[f.name]
-        if not _conforms(value, hints[f.name]):
-            raise ProtocolError("shape", f"{cls.TAG}.{f.name}: wrong type {type(value).__name__}")
-        kwargs[f.name] = value
-    return cls(**kwargs)
+    for name in shape.required:
+        if name not in body:
+            raise ProtocolError("shape", f"{cls.TAG}: missing field {name!r}")
+    for name, value in body.items():
+        if not shape.checks[name](value):
+            raise ProtocolError("shape", f"{cls.TAG}.{name}: wrong type {type(value).__name__}")
+    return cls(**body)
 
 
-_HINTS: dict[type, dict[str, Any]] = {}
+@dataclass(frozen=True, slots=True)
+class _Shape:
+    """What a message body must look like: its field names, the ones without a default, and a
+    compiled type check per field (built once per message type, not once per message)."""
+
+    order: tuple[str, ...]  # the fields in declaration order (the encoder's order)
+    names: frozenset[str]
+    required: tuple[str, ...]
+    checks: dict[str, typing.Callable[[Any], bool]]
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    if cls not in _HINTS:
-        _HINTS[cls] = typing.get_type_hints(cls)
-    return _HINTS[cls]
+_SHAPES: dict[type, _Shape] = {}
+
+
+def _shape(cls: type) -> _Shape:
+    shape = _SHAPES.get(cls)
+    if shape is None:
+        hints = typing.get_type_hints(cls)
+        fs = fields(cls)  # type: ignore[arg-type]
+        shape = _Shape(
+            order=tuple(f.name for f in fs),
+            names=frozenset(f.name for f in fs),
+            required=tuple(f.name for f in fs
+                           if f.default is MISSING and f.default_factory is MISSING),
+            checks={f.name: _checker(hints[f.name]) for f in fs})
+        _SHAPES[cls] = shape
+    return shape
 
 
 def _is_int(v: Any) -> bool:
@@ -358,33 +375,47 @@ def _is_num(v: Any) -> bool:
     return _is_int(v) or isinstance(v, float)
 
 
-def _conforms(value: Any, hint: Any) -> bool:
-    """Whether a decoded msgpack value matches a type hint (recursively)."""
+def _is_str(v: Any) -> bool:
+    return isinstance(v, str)
+
+
+_SCALARS: dict[Any, typing.Callable[[Any], bool]] = {
+    bool: lambda v: isinstance(v, bool),
+    int: _is_int,
+    float: _is_num,
+    str: _is_str,
+    bytes: lambda v: isinstance(v, bytes),
+    type(None): lambda v: v is None,
+}
+
+
+def _checker(hint: Any) -> typing.Callable[[Any], bool]:
+    """A function telling whether a decoded msgpack value matches a type hint (recursively).
+
+    Compiled from the hint once, so that checking a message costs a few calls per field
+    instead of a walk through `typing` introspection per value."""
     if hint is Any:
-        return True
+        return lambda v: True
+    if hint in _SCALARS:
+        return _SCALARS[hint]
     origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
     if origin in (Union, types.UnionType):
-        return any(_conforms(value, h) for h in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return _is_int(value)
-    if hint is float:
-        return _is_num(value)
-    if hint is str:
-        return isinstance(value, str)
-    if hint is bytes:
-        return isinstance(value, bytes)
+        alts = tuple(_checker(h) for h in args)
+        return lambda v: any(c(v) for c in alts)
     if origin is list:
-        (item,) = typing.get_args(hint)
-        return isinstance(value, list) and all(_conforms(v, item) for v in value)
+        item = _checker(args[0])
+        if item is _is_str:
+            return lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)
+        return lambda v: isinstance(v, list) and all(map(item, v))
     if origin is dict:
-        key, item = typing.get_args(hint)
-        return isinstance(value, dict) and all(
-            _conforms(k, key) and _conforms(v, item) for k, v in value.items())
-    return False
+        key, item = _checker(args[0]), _checker(args[1])
+        if key is _is_str:
+            return lambda v: (isinstance(v, dict) and all(isinstance(k, str) for k in v)
+                              and all(map(item, v.values())))
+        return lambda v: (isinstance(v, dict) and all(map(key, v))
+                          and all(map(item, v.values())))
+    raise TypeError(f"no wire check for the type hint {hint!r}")
 
 
 def finite_or_none(x: Any) -> float | None:

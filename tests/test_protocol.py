@@ -67,6 +67,37 @@ def test_rejections(payload, kind):
     assert err.value.kind == kind
 
 
+def _state(**over):
+    body = {"robot": "R1", "pid": 1, "entrance": "F", "status": "moving", "epoch": 1,
+            "room": "F", "step": 1, "cost": 0.0, "inspected": ["F"], "ignored": [],
+            "q": {"F": {"inspect": 50.0}}}
+    body.update(over)
+    return msgpack.packb({"v": 1, "t": "robot.state", "from": "R1", "seq": 1, "ts": 1.0,
+                          "b": body})
+
+
+@pytest.mark.parametrize("over", [
+    {"q": {"F": {"inspect": "50"}}},  # an inner value of the wrong type
+    {"q": {"F": [50.0]}},  # an inner map that is a list
+    {"q": {1: {"inspect": 50.0}}},  # a key that is not a string
+    {"inspected": ["F", 2]},  # one bad item in a list
+    {"step": True},  # a bool is not an int
+    {"step": 1.5},  # nor is a float
+    {"entrance": 3},  # str | None
+    {"cost": None},
+])
+def test_nested_shapes_are_checked(over):
+    assert p.decode(_state()).msg.q == {"F": {"inspect": 50.0}}
+    with pytest.raises(ProtocolError) as err:
+        p.decode(_state(**over))
+    assert err.value.kind in ("shape", "malformed")
+
+
+def test_optional_fields_accept_none_and_ints_pass_as_floats():
+    msg = p.decode(_state(entrance=None, room=None, cost=3)).msg
+    assert msg.entrance is None and msg.room is None and msg.cost == 3
+
+
 def test_sender_must_match_key():
     payload = p.Encoder("R1").encode(SAMPLES[2].__class__(
         robot="R1", room="C", epoch=1, step=3, cost=4, q=100.0))
