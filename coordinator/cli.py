@@ -7,8 +7,6 @@ from typing import Annotated, Optional
 
 import typer
 
-from coordinator.routes import PLANNERS
-from coordinator.service import CoordinatorSettings, run
 from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
     Connect,
@@ -25,6 +23,7 @@ from qlacs_kernel.cli_options import (
     single_command_main,
 )
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.fleet import PLANNERS
 from qlacs_kernel.mine_io import load_mine
 
 
@@ -58,6 +57,8 @@ def command(
     setup_logging(verbose, "coordinator")
 
     def body() -> int:
+        from coordinator.service import CoordinatorSettings, run  # not for --help or `qlacs`
+
         if planner not in PLANNERS:
             raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
         settings = CoordinatorSettings(

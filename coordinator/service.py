@@ -20,7 +20,7 @@ from pathlib import Path
 import zenoh
 
 from coordinator.mission import DEAD, Inspection, Mission
-from coordinator.routes import check_entrances, default_entrances, make_plan, plan_from_message
+from coordinator.routes import make_plan, plan_from_message
 from coordinator.store import MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
@@ -35,6 +35,7 @@ from qlacs_kernel.bus import (
 )
 from qlacs_kernel.errors import ConfigError, ProtocolError, QlacsError
 from qlacs_kernel.files import write_json
+from qlacs_kernel.fleet import check_entrances, default_entrances
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine import Mine
 

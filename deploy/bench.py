@@ -25,28 +25,22 @@ from collections.abc import Callable, Iterator
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
-import numpy as np
 import typer
 from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from coordinator.routes import make_plan, resolve_entrances, robot_ids
-from deploy import bench_runtime as runtime
 from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError, QlacsError
-from qlacs_kernel.mine import Mine
-from qlacs_kernel.mine_gen import generate, generate_mine, write_mine
-from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.planning import (
-    PlanningProblem,
-    lower_bound,
-    plan_minmax,
-    tour_cost,
-    validate_plan,
-)
+from qlacs_kernel.fleet import resolve_entrances, robot_ids
+
+if TYPE_CHECKING:  # the suites import numpy, the planner and the runtime when they run, so
+    import numpy as np  # that `qlacs run` (which registers this app) does not pay for them
+
+    from qlacs_kernel.mine import Mine
+    from qlacs_kernel.planning import PlanningProblem
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 #: SubT maps plan-quality runs by default: every circuit's practice worlds and the finals'.
@@ -118,6 +112,8 @@ def pick(wanted: str, valid: list[str], option: str) -> list[str]:
 
 def load_cities(path: Path) -> np.ndarray:
     """Coordinates from an mtsp `.tsv` (`id x y` a line, city 1 first, the depot)."""
+    import numpy as np
+
     rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
     try:
         ids = [int(row[0]) for row in rows]
@@ -151,6 +147,10 @@ def closed_tour_problem(xy: np.ndarray, robots: int) -> PlanningProblem:
     robot starts on the depot and ends on its copy, which makes each route a closed tour of
     exactly the same length. Distances are unrounded Euclidean, as in the literature.
     """
+    import numpy as np
+
+    from qlacs_kernel.planning import PlanningProblem
+
     points = np.vstack([xy, xy[:1]])
     dist = np.sqrt(((points[:, None, :] - points[None, :, :]) ** 2).sum(axis=2))
     return PlanningProblem(dist=dist, goal=len(xy), starts=(0,) * robots,
@@ -159,6 +159,8 @@ def closed_tour_problem(xy: np.ndarray, robots: int) -> PlanningProblem:
 
 def mine_problem(mine: Mine, robots: int) -> PlanningProblem:
     """The problem `make_plan` builds: robots from the exits in turn, routes out to H."""
+    from qlacs_kernel.planning import PlanningProblem
+
     closure = mine.closure()
     ids = robot_ids(robots)
     entrances = resolve_entrances(mine, ids)
@@ -185,6 +187,10 @@ def run_ours(problem: PlanningProblem, seed: int, budget: float | None) -> dict[
     A crash is recorded as an error like an invalid plan: the planner is under rework and a
     long run must still report every other row.
     """
+    import numpy as np
+
+    from qlacs_kernel.planning import plan_minmax, validate_plan
+
     t0 = time.perf_counter()
     try:
         result = plan_minmax(problem, rng=np.random.default_rng(seed), time_budget_s=budget)
@@ -225,7 +231,10 @@ def solve_ortools(problem: PlanningProblem, budget: float) -> dict[str, Any]:
     integers; the routes are then re-costed in float on the problem's own matrix, so both
     solvers are measured by the same ruler. Model building counts towards its seconds.
     """
+    import numpy as np
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    from qlacs_kernel.planning import tour_cost
 
     t0 = time.perf_counter()
     nodes = list(problem.terminals)
@@ -296,6 +305,8 @@ def gap_pct(makespan: float | None, reference: float | None) -> float | None:
 def compare(problem: PlanningProblem, reference: float | None, seed: int, budget: float,
             ortools: OrTools) -> dict[str, Any]:
     """Ours then OR-Tools on one problem, each with its gap to the reference value."""
+    from qlacs_kernel.planning import lower_bound
+
     row: dict[str, Any] = {"lower_bound": lower_bound(problem),
                            "ours": run_ours(problem, seed, budget),
                            "ortools": ortools.run(problem, budget)}
@@ -329,6 +340,9 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seed: int, budge
     Maps are loaded with skip_unreachable: two of them hold an isolated tile that no robot
     can reach; it is left out and listed in the row.
     """
+    from qlacs_kernel.mine_io import load_mine
+    from qlacs_kernel.planning import lower_bound
+
     todo = [(name, m) for name in chosen for m in robots]
     rows = []
     for k, (name, m) in enumerate(todo, start=1):
@@ -450,6 +464,8 @@ def time_rows(kinds: list[str], sizes: list[int], robots: list[int], exits: int,
     every planner needs it, and it is cached on the mine, so `make_plan` then times planning
     plus the expansion into door-by-door walks, as `qlacs plan` runs it.
     """
+    from qlacs_kernel.mine_gen import generate_mine
+
     total = sum(1 for _ in kinds for s in sizes for m in robots if m <= s)
     rows: list[dict] = []
     for kind in kinds:
@@ -469,6 +485,8 @@ def time_rows(kinds: list[str], sizes: list[int], robots: list[int], exits: int,
 
 def _timed_plan(mine: Mine, robots: int, seed: int, budget: float | None) -> dict[str, Any]:
     """`make_plan` (which validates its plan and raises if it is invalid), timed."""
+    from coordinator.routes import make_plan
+
     t0 = time.perf_counter()
     try:
         plan = make_plan(mine, resolve_entrances(mine, robot_ids(robots)), "minmax", seed,
@@ -545,6 +563,7 @@ def mission(
     """Wall time of `qlacs run --time-scale 0`, split into start-up, planning and
     coordination, beside the paper's reported times (Tables 5-7, 2EE)."""
     options = dict(locals())
+    from deploy import bench_runtime as runtime
     console, say = _consoles()
     try:
         if runs < 1:
@@ -595,6 +614,7 @@ def bus(
     """Latency (p50, p99) and throughput of robot broadcasts between two processes, through
     our stack and through raw Zenoh pub/sub in the same run."""
     options = dict(locals())
+    from deploy import bench_runtime as runtime
     console, _ = _consoles()
     try:
         if messages < 10 or rate <= 0 or rooms < 1:
@@ -635,6 +655,9 @@ def fleet(
     """Many robot processes on one machine: completion, duplicates, RSS per robot process and
     bytes of learning state per robot, on a generated mine."""
     options = dict(locals())
+    from deploy import bench_runtime as runtime
+    from qlacs_kernel.mine_gen import generate, write_mine
+
     console, say = _consoles()
     try:
         pick(kind, list(KINDS), "--kind")
@@ -699,6 +722,8 @@ def show(
 
 def machine() -> dict[str, Any]:
     """What the figures were measured on."""
+    import numpy as np
+
     uname = os.uname()
     return {
         "os": {"sysname": uname.sysname, "nodename": uname.nodename, "release": uname.release,

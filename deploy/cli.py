@@ -11,7 +11,6 @@ import typer
 from rich.console import Console
 
 from coordinator import cli as coordinator_cli
-from coordinator.routes import PLANNERS, make_plan, plan_json, resolve_entrances, robot_ids
 from deploy import bench, launcher, router, status
 from deploy import faults as injector
 from deploy.render import summary
@@ -32,6 +31,7 @@ from qlacs_kernel.cli_options import (
     setup_logging,
 )
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
 from qlacs_kernel.keys import Keys, check_id
 from qlacs_kernel.mine_gen import KINDS, MAX_ROOMS, farthest_room, generate, write_mine
 from qlacs_kernel.mine_io import load_mine
@@ -147,6 +147,8 @@ def plan(
 
     Prints each robot's walk and cost, the makespan and a lower bound.
     """
+    from coordinator.routes import make_plan, plan_json  # numpy and the planner: only here
+
     try:
         m = load_mine(mine, skip_unreachable=skip_unreachable)
         ids = robot_ids(robots)

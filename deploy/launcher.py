@@ -21,7 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator.routes import resolve_entrances, robot_ids
 from deploy import faults
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
@@ -35,6 +34,7 @@ from qlacs_kernel.bus import (
 )
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
+from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
 from qlacs_kernel.mine_io import load_mine
 

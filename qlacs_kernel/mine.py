@@ -15,13 +15,14 @@ import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from qlacs_kernel.errors import MineError
 from qlacs_kernel.hazards import READINGS
 from qlacs_kernel.keys import natural_key
+
+if TYPE_CHECKING:  # numpy is imported when a closure is first computed: robots that never
+    import numpy as np  # re-plan start without it (it is a third of their import time)
 
 #: The name rule, phrased to follow "room 'x': ".
 NAME_RULE = (
@@ -155,6 +156,8 @@ def _adjacency(mine: Mine) -> dict[str, tuple[tuple[str, float], ...]]:
 def _closure(mine: Mine) -> Closure:
     """Dijkstra from every node: on sparse mine graphs of 2,000 nodes it beat a vectorised
     Floyd-Warshall by far (about 5 s against 38 s here), and it breaks ties exactly."""
+    import numpy as np
+
     order = _node_order(mine)
     nodes = (*mine.rooms, mine.outside)
     n = len(nodes)
@@ -301,7 +304,7 @@ def _pair(a: str, b: str) -> tuple[str, str]:
 
 def _real(value: object) -> float | None:
     """The value as a float if it is a real number (bools are not), else None; +-inf if huge."""
-    if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
         try:
             return float(value)
         except OverflowError:

@@ -22,13 +22,14 @@ import os
 import random
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.mine import Mine, build_mine
+
+if TYPE_CHECKING:  # numpy is imported by the functions that generate: `qlacs run` reads the
+    import numpy as np  # constants below (for its help text) without paying for it
 
 KINDS = ("grid", "tunnel", "cave")
 #: The all-pairs tables every planner needs take 16 bytes per pair: 1.6 GB at this size.
@@ -83,6 +84,8 @@ def generate(kind: str, rooms: int, exits: int, seed: int) -> dict[str, Any]:
     outside, so mines that differ only in exits are the same mine otherwise. Raises
     `ConfigError` for an unknown kind or a count out of range.
     """
+    import numpy as np
+
     _check(kind, rooms, exits, seed)
     rooms, exits, seed = int(rooms), int(exits), int(seed)  # numpy integers too
     rng = np.random.default_rng([seed, KINDS.index(kind), rooms])
@@ -179,6 +182,8 @@ def _check(kind: object, rooms: object, exits: object, seed: object) -> None:
 
 
 def _whole(value: object) -> bool:
+    import numpy as np
+
     return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
@@ -190,6 +195,8 @@ def _names(kind: str, rooms: int) -> list[str]:
 def _describe(name: str, names: list[str], layout: _Layout, exits: list[int]) -> dict[str, Any]:
     """The file form. Costs come from the rounded coordinates, so the file is consistent with
     itself; rooms keep the generation order, which planners use to break ties."""
+    import numpy as np
+
     xy = np.round(layout.coords, 2) + 0.0  # + 0.0 turns -0.0 into 0.0
     a, b = layout.pairs.T
     length = np.hypot(*(xy[a] - xy[b]).T)
@@ -207,6 +214,8 @@ def _describe(name: str, names: list[str], layout: _Layout, exits: list[int]) ->
 def _pick_exits(layout: _Layout, count: int) -> list[int]:
     """Farthest-point picks, tier by tier: exits spread out along the portal side (the first
     tier) instead of bunching, and go deeper only when that tier is used up."""
+    import numpy as np
+
     xy = layout.coords
     gap = np.full(len(xy), np.inf)
     picked: list[int] = []
@@ -221,6 +230,8 @@ def _pick_exits(layout: _Layout, count: int) -> list[int]:
 
 def _doors(pairs: np.ndarray) -> np.ndarray:
     """Index pairs as (low, high), each once, sorted."""
+    import numpy as np
+
     if not len(pairs):
         return np.empty((0, 2), dtype=np.int64)
     return np.unique(np.sort(pairs, axis=1), axis=0)
@@ -230,6 +241,8 @@ def _near_pairs(xy: np.ndarray, k: int, reach: float) -> np.ndarray:
     """Each room paired with its k nearest rooms no farther than `reach` (ties to the lower
     index). Rooms are bucketed in cells of side `reach` and only the 3 x 3 cells around a room
     are searched, so the time grows with the rooms, not with their square."""
+    import numpy as np
+
     cell = np.floor(xy / reach).astype(np.int64)
     cell -= cell.min(axis=0) - 1  # a margin of one empty cell all round: no wrapping
     width = int(cell[:, 1].max()) + 2
@@ -259,6 +272,8 @@ def _near_pairs(xy: np.ndarray, k: int, reach: float) -> np.ndarray:
 def _grid(rooms: int, rng: np.random.Generator) -> _Layout:
     """Rooms where entries cross crosscuts on a near-square lattice, doors to the four
     neighbours, a few blocked; the portal side is y = 0, the last row may be short."""
+    import numpy as np
+
     cols = math.ceil(math.sqrt(rooms))
     index = np.arange(rooms)
     row, col = np.divmod(index, cols)
@@ -279,6 +294,8 @@ def _grid(rooms: int, rng: np.random.Generator) -> _Layout:
 def _block(pairs: np.ndarray, rooms: int, share: float, rng: np.random.Generator) -> np.ndarray:
     """Drop `share` of the doors at random, but never one of a random spanning tree, so every
     room stays reachable."""
+    import numpy as np
+
     parent = list(range(rooms))
 
     def root(k: int) -> int:
@@ -308,6 +325,8 @@ class _Drifts:
     face)."""
 
     def __init__(self, rooms: int, rng: np.random.Generator) -> None:
+        import numpy as np
+
         self.rng = rng
         self.xy = np.empty((rooms, 2))
         self.heading = np.empty(rooms)
@@ -318,6 +337,8 @@ class _Drifts:
 
     def lay(self, root: int | None, heading: float, length: int) -> range:
         """`length` rooms along `heading` from the root room (from the portal at 0, 0 if none)."""
+        import numpy as np
+
         steps = self.rng.uniform(*_STEP, length)
         turns = heading + np.clip(np.cumsum(self.rng.normal(0.0, _WANDER, length)),
                                   -_TURN, _TURN)
@@ -339,6 +360,8 @@ def _tunnel(rooms: int, rng: np.random.Generator) -> _Layout:
     """A long main drift east from the portal with side drifts off it, alternately north and
     south, some forking into a spur; a tree, except where two drifts pass close enough to be
     holed through."""
+    import numpy as np
+
     main = rooms if rooms <= 3 else max(3, round(rooms * _MAIN_SHARE))
     drifts = _Drifts(rooms, rng)
     trunk = drifts.lay(None, 0.0, main)
@@ -354,6 +377,8 @@ def _tunnel(rooms: int, rng: np.random.Generator) -> _Layout:
 def _side_drifts(drifts: _Drifts, trunk: range, side: int, rng: np.random.Generator) -> None:
     """`side` rooms in side drifts of random lengths (`_SIDE_MEAN` on average), evenly along the
     main drift `trunk` and alternately to the north and the south."""
+    import numpy as np
+
     count = math.ceil(side / _SIDE_MEAN)
     if not count:
         return
@@ -378,6 +403,8 @@ def _side_drift(drifts: _Drifts, root: int, heading: float, length: int,
 def _holings(xy: np.ndarray, drift: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """Doors between rooms of different drifts that pass within `_HOLING`, except next to a
     junction, where drifts always meet and a door would only cut its corner."""
+    import numpy as np
+
     cross = pairs[drift[pairs[:, 0]] != drift[pairs[:, 1]]]
     junction = np.zeros(len(xy), dtype=bool)
     junction[cross.ravel()] = True
@@ -397,6 +424,8 @@ def _cave(rooms: int, rng: np.random.Generator) -> _Layout:
     growth fills in), never closer than `_GAP`: random but evenly spaced, like a Poisson disc.
     Doors join near neighbours; each room's door to the room it grew from keeps it connected.
     The main entrance is the westernmost room."""
+    import numpy as np
+
     places, grew_from = _accrete(rooms, random.Random(int(rng.integers(2**63))))
     xy = np.array(places)
     tree = np.column_stack([np.array(grew_from[1:], dtype=np.int64), np.arange(1, rooms)])

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
-from qlacs_kernel.replan import replan
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 
 Walk = list[tuple[str, float]]
@@ -242,6 +241,8 @@ class Brain:
         # Warm start: each survivor's route ahead of its commit point, as every survivor knows
         # it from the current plan (so all start from the same solution).
         current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in commits.items()}
+        from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
+
         result = replan(mine, starts, remaining, seed + self.epoch + 1, current=current)
         routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
         # What the commits tell us holds from now on: the route up to each commit point is

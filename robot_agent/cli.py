@@ -20,7 +20,6 @@ from qlacs_kernel.cli_options import (
     setup_logging,
     single_command_main,
 )
-from robot_agent.agent import AgentSettings, run
 
 
 def command(
@@ -44,6 +43,8 @@ def command(
     setup_logging(verbose, f"robot[{robot}]")
 
     def body() -> int:
+        from robot_agent.agent import AgentSettings, run  # not for --help or `qlacs`
+
         settings = AgentSettings(
             robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
             sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout,

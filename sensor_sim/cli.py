@@ -25,7 +25,6 @@ from qlacs_kernel.cli_options import (
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import MODES, parse_sensor_fault
-from sensor_sim.service import SensorSettings, run
 
 Faults = Annotated[Optional[list[str]], typer.Option(
     "--fault", metavar="ROOM:KIND:MODE[:k=v,...]",
@@ -53,6 +52,8 @@ def command(
     setup_logging(verbose, "sensors")
 
     def body() -> int:
+        from sensor_sim.service import SensorSettings, run  # not for --help or `qlacs`
+
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config), faults=faults)

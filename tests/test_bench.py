@@ -188,7 +188,10 @@ def test_plan_quality_without_ortools_fills_its_column_with_dashes(
 @needs_mtsp
 def test_an_invalid_plan_is_reported_loudly_not_as_a_number(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(bench, "validate_plan", lambda problem, result: ["a planted bug"])
+    import qlacs_kernel.planning  # the suite imports the planner when it runs
+
+    monkeypatch.setattr(qlacs_kernel.planning, "validate_plan",
+                        lambda problem, result: ["a planted bug"])
     out = tmp_path / "pq.json"
     result = invoke("plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots",
                     "10", "--subt", "none", "--no-ortools", "--out", str(out))
@@ -199,7 +202,9 @@ def test_an_invalid_plan_is_reported_loudly_not_as_a_number(
 
 
 def test_show_prints_a_saved_run_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(bench, "generate_mine", chain_mine)
+    import qlacs_kernel.mine_gen  # the suite imports the generator when it runs
+
+    monkeypatch.setattr(qlacs_kernel.mine_gen, "generate_mine", chain_mine)
     out = tmp_path / "pt.json"
     assert invoke("plan-time", "--sizes", "6", "--robots", "2", "--kinds", "tunnel", "--out",
                   str(out)).exit_code == 0
@@ -239,7 +244,9 @@ def chain_mine(kind: str, rooms: int, exits: int, seed: int):
 
 def test_plan_time_end_to_end_with_a_stand_in_generator(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(bench, "generate_mine", chain_mine)
+    import qlacs_kernel.mine_gen  # the suite imports the generator when it runs
+
+    monkeypatch.setattr(qlacs_kernel.mine_gen, "generate_mine", chain_mine)
     out = tmp_path / "pt.json"
     result = invoke("plan-time", "--sizes", "5,12", "--robots", "2,8", "--kinds",
                     "grid,cave", "--out", str(out))

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import itertools
 
-from coordinator.routes import make_plan, resolve_entrances, robot_ids
+from coordinator.routes import make_plan
 from qlacs_kernel import protocol as p
+from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.replan import replan
 from robot_agent.brain import Brain
