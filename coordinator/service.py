@@ -69,7 +69,7 @@ class Coordinator:
         self.enc = p.Encoder("coordinator")
         self.m = Mission(s.mission, s.mine, s.robots, s.planner, s.seed)
         self.rejected = Rejections("coordinator")
-        self.inbox = Inbox(session)
+        self.inbox = Inbox(session, stop)
         self.sensors_alive: set[str] = set()
         self.robot_tokens: set[str] = set()
         self.plan_payload: bytes | None = None

@@ -57,6 +57,10 @@ class BusSettings:
         ]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
+        elif self.mode == "router":
+            # A router that connects to no one has no one to wait for: Zenoh's scouting delay
+            # (500 ms) would only hold up its open, and every mission's start with it.
+            settings.append(("scouting/delay", 0))
         if self.listen:
             settings.append(("listen/endpoints", list(self.listen)))
         for key, value in settings:
@@ -129,10 +133,18 @@ class Inbox:
     stalls every subscription of the session.
     """
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, stop: StopFlag | None = None) -> None:
         self._session = session
-        self._queue: queue.Queue[Delivery] = queue.Queue()
+        # SimpleQueue: its put is reentrant, so a signal handler may wake the loop (`wake`)
+        self._queue: queue.SimpleQueue[Delivery | None] = queue.SimpleQueue()
         self._subs: list[Any] = []
+        if stop is not None:
+            stop.on_set(self.wake)
+
+    def wake(self) -> None:
+        """Make a waiting `get` return None now (a stop was asked for: no need to sit out
+        the rest of its timeout)."""
+        self._queue.put(None)
 
     def _handler(self, channel: str) -> Callable[[zenoh.Sample], None]:
         q = self._queue
@@ -170,9 +182,11 @@ class Inbox:
         out = []
         while True:
             try:
-                out.append(self._queue.get_nowait())
+                d = self._queue.get_nowait()
             except queue.Empty:
                 return out
+            if d is not None:
+                out.append(d)
 
     def close(self) -> None:
         """Undeclare every subscriber (before the session closes)."""
@@ -210,6 +224,11 @@ class StopFlag:
     def __init__(self) -> None:
         self._event = threading.Event()
         self.signal: int | None = None
+        self._wakers: list[Callable[[], None]] = []
+
+    def on_set(self, waker: Callable[[], None]) -> None:
+        """Call `waker` (from the signal handler: it must be reentrant) when the stop comes."""
+        self._wakers.append(waker)
 
     def install(self) -> StopFlag:
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -218,10 +237,12 @@ class StopFlag:
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.signal = signum
-        self._event.set()
+        self.set()
 
     def set(self) -> None:
         self._event.set()
+        for waker in self._wakers:
+            waker()
 
     def is_set(self) -> bool:
         return self._event.is_set()

@@ -91,7 +91,7 @@ class Agent:
         self.brain = Brain(settings.robot, outside="H")
         self.run_ = _Run()
         self.rejected = Rejections(f"robot {settings.robot}")
-        self.inbox = Inbox(session)
+        self.inbox = Inbox(session, stop)
         self._last_state = 0.0
         self._last_resend = 0.0
         self._entrance: str | None = settings.entrance

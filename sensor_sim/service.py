@@ -162,7 +162,7 @@ class _Server:
 def serve(settings: SensorSettings, session: zenoh.Session, stop: StopFlag) -> int:
     server = _Server(settings)
     keys = server.keys
-    inbox = Inbox(session)
+    inbox = Inbox(session, stop)
     inbox.serve(keys.sensors_all, "sensor")
     inbox.subscribe(keys.fault(FAULT_TARGET), "fault")
     token = session.liveliness().declare_token(keys.alive("sensors", settings.ident))
