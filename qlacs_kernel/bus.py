@@ -129,15 +129,22 @@ class Delivery:
 class Inbox:
     """Every subscription of a process hands its samples to this one queue; one loop drains it.
 
-    Callbacks only convert and enqueue: Zenoh forbids blocking in them, and a slow callback
-    stalls every subscription of the session.
+    Zenoh delivers each subscription into its own channel (`FifoChannel`, filled by Zenoh's
+    own threads without the GIL) and one small thread per subscription moves the samples to
+    the queue. Python callbacks would make Zenoh's receive thread wait for the GIL: on a
+    loaded machine (dozens of processes on two cores) that wait grew past the lease, so links
+    that were fine timed out and live robots were declared dead.
     """
+
+    #: Samples a subscription may hold before Zenoh waits for its thread to take them.
+    CAPACITY = 100_000
 
     def __init__(self, session: zenoh.Session, stop: StopFlag | None = None) -> None:
         self._session = session
         # SimpleQueue: its put is reentrant, so a signal handler may wake the loop (`wake`)
         self._queue: queue.SimpleQueue[Delivery | None] = queue.SimpleQueue()
         self._subs: list[Any] = []
+        self._pumps: list[threading.Thread] = []
         if stop is not None:
             stop.on_set(self.wake)
 
@@ -146,31 +153,47 @@ class Inbox:
         the rest of its timeout)."""
         self._queue.put(None)
 
-    def _handler(self, channel: str) -> Callable[[zenoh.Sample], None]:
+    def _pump(self, sub: Any, convert: Callable[[Any], Delivery]) -> None:
+        """Keep `sub` and start the daemon thread that moves what Zenoh received for it into
+        the queue, until it is undeclared (then `recv` raises)."""
         q = self._queue
+        handler = sub.handler  # not sub.recv(): a thread blocked in it keeps `sub` borrowed,
+        # and undeclaring it from another thread would then fail ("Already borrowed")
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            q.put(Delivery(channel, str(sample.key_expr), sample.payload.to_bytes(),
-                           sample.kind == zenoh.SampleKind.PUT))
+        def run() -> None:
+            while True:
+                try:
+                    item = handler.recv()  # blocks in Rust, without the GIL
+                except Exception:  # closed: undeclared, or the session ended
+                    return
+                q.put(convert(item))
 
-        return on_sample
+        t = threading.Thread(target=run, name=f"inbox {sub.key_expr}", daemon=True)
+        t.start()
+        self._subs.append(sub)
+        self._pumps.append(t)
+
+    def _channel(self) -> zenoh.handlers.FifoChannel:
+        return zenoh.handlers.FifoChannel(self.CAPACITY)
+
+    @staticmethod
+    def _sample(channel: str) -> Callable[[zenoh.Sample], Delivery]:
+        return lambda sample: Delivery(channel, str(sample.key_expr), sample.payload.to_bytes(),
+                                       sample.kind == zenoh.SampleKind.PUT)
 
     def subscribe(self, key: str, channel: str) -> None:
-        self._subs.append(self._session.declare_subscriber(key, self._handler(channel)))
+        self._pump(self._session.declare_subscriber(key, self._channel()), self._sample(channel))
 
     def serve(self, key: str, channel: str) -> None:
         """Declare a queryable whose queries arrive in this inbox, to be answered by the loop."""
-        q = self._queue
-
-        def on_query(query: zenoh.Query) -> None:
-            q.put(Delivery(channel, str(query.key_expr), b"", True, query))
-
-        self._subs.append(self._session.declare_queryable(key, on_query))
+        self._pump(self._session.declare_queryable(key, self._channel()),
+                   lambda query: Delivery(channel, str(query.key_expr), b"", True, query))
 
     def watch_liveliness(self, key: str, channel: str) -> None:
         """Follow tokens matching `key`, including the ones already there."""
-        self._subs.append(self._session.liveliness().declare_subscriber(
-            key, self._handler(channel), history=True))
+        self._pump(self._session.liveliness().declare_subscriber(key, self._channel(),
+                                                                 history=True),
+                   self._sample(channel))
 
     def get(self, timeout: float | None) -> Delivery | None:
         try:
@@ -189,13 +212,16 @@ class Inbox:
                 out.append(d)
 
     def close(self) -> None:
-        """Undeclare every subscriber (before the session closes)."""
+        """Undeclare every subscriber (before the session closes); their threads end."""
         for sub in self._subs:
             try:
                 sub.undeclare()
             except Exception as exc:
                 log.debug("undeclare: %s", exc)
         self._subs.clear()
+        for t in self._pumps:
+            t.join(timeout=1.0)
+        self._pumps.clear()
 
 
 class Rejections:

@@ -47,7 +47,9 @@ log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_ABORTED = 0, 1, 3, 4
 RESEND_S = 1.0  # how often unconfirmed results are sent again
-JOIN_ANNOUNCE_S = 0.25  # how often a robot announces itself while it waits for a plan
+JOIN_ANNOUNCE_S = 0.25  # how often a robot announces itself while it waits for a plan,
+JOIN_CALM_AFTER_S = 2.0  # for this long; after that
+JOIN_CALM_S = 1.0  # this often
 COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
 FETCH_EVERY_S = 1.0  # how often to look for a newer plan when others follow one
 SUSPECT_S = 2.0  # after a freeze, how long deaths are doubted and nothing is decided
@@ -483,7 +485,8 @@ class Agent:
 
     def _join(self) -> bool:
         """Announce ourselves until a plan arrives (fetching it too, in case we came late)."""
-        deadline = time.monotonic() + self.s.join_timeout_s
+        started = time.monotonic()
+        deadline = started + self.s.join_timeout_s
         next_fetch = 0.0
         self.run_.status = "waiting"
         while self.brain.epoch == 0:
@@ -494,7 +497,11 @@ class Agent:
                           "reachable?", self.s.mission, self.s.join_timeout_s)
                 return False
             if time.monotonic() >= next_fetch:
-                next_fetch = time.monotonic() + JOIN_ANNOUNCE_S
+                # Often at first (a small mission plans in milliseconds), then calmly: while a
+                # large mission is planned, dozens of robots asking 4 times a second would
+                # take the CPU from the planner.
+                calm = time.monotonic() - started > JOIN_CALM_AFTER_S
+                next_fetch = time.monotonic() + (JOIN_CALM_S if calm else JOIN_ANNOUNCE_S)
                 self._publish_state()
                 self._fetch_plans(coordinator_only=True)
             self._pump(0.1)
