@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -24,6 +25,7 @@ from pathlib import Path
 from deploy import faults
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
+    DEFAULT_LEASE_MS,
     BusSettings,
     Delivery,
     Inbox,
@@ -45,6 +47,13 @@ MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
 #: Coordinator exit codes that end the mission (complete, incomplete, bad arguments, aborted);
 #: anything else (killed by a signal, a crash) gets it restarted.
 COORDINATOR_DONE = (0, 1, 2, 3)
+#: Robots run at this lower CPU priority. On one machine the rendezvous, the coordinator and
+#: the sensors stand in for the network and the surface: dozens of busy robot processes must
+#: not starve them (a starved rendezvous lets healthy links time out, a starved sensors
+#: process makes rooms inconclusive). Robots still get every cycle those leave idle.
+ROBOT_NICE = 10
+#: Robot processes per core that one second of lease covers (see `fleet_lease_ms`).
+ROBOTS_PER_LEASE_S = 16
 TOPOLOGIES = ("auto", "mesh", "routed")
 ROUTED_FROM = 24  # a full mesh of more robot processes overloads 2 cores (see ZENOH.md)
 
@@ -62,7 +71,7 @@ class RunSettings:
     report: Path | None = None
     run_dir: Path | None = None
     skip_unreachable: bool = False
-    lease_ms: int = 1000
+    lease_ms: int | None = None  # None: `fleet_lease_ms` for this many robots here
     timeout_s: float = 3600.0
     join_timeout_s: float = 60.0
     verbose: int = 0
@@ -109,12 +118,16 @@ class Launcher:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.children: dict[str, Child] = {}
 
-    def start(self, name: str, module: str, args: list[str], log_name: str | None = None
-              ) -> Child:
+    def start(self, name: str, module: str, args: list[str], log_name: str | None = None,
+              nice: int = 0) -> Child:
+        """Start `python -m module args`, its output in the log; `nice` > 0 runs it at a lower
+        CPU priority (with the `nice` command, so that every thread it starts inherits it)."""
         log_path = self.logs / f"{log_name or name}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        prefix = ["nice", "-n", str(nice)] if nice > 0 and shutil.which("nice") else []
         with open(log_path, "ab") as out:
-            proc = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+            proc = subprocess.Popen([*prefix, sys.executable, "-m", module, *args],
+                                    stdin=subprocess.DEVNULL,
                                     stdout=out, stderr=subprocess.STDOUT, env=env,
                                     start_new_session=True)
         child = Child(name, proc, log_path)
@@ -233,6 +246,15 @@ class Progress:
         self.inbox.close()
 
 
+def fleet_lease_ms(robots: int, cores: int | None = None) -> int:
+    """The lease for a fleet started on one machine: 1 s up to 16 robot processes per core,
+    then 1 s more per 16 robots per core. With 64 robots busy on 2 cores, Zenoh's link
+    threads went unscheduled for over a second and healthy links expired; a frozen robot is
+    then noticed a little later (a killed one still at once: its TCP link closes)."""
+    per = ROBOTS_PER_LEASE_S * max(1, cores or os.cpu_count() or 1)
+    return DEFAULT_LEASE_MS * max(1, -(-robots // per))
+
+
 def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     """Run one mission; `emit` receives progress lines. Never leaves a child running."""
     t_start = time.monotonic()
@@ -252,7 +274,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     report_path = s.report or run_dir / "report.json"
     endpoint = s.listen or f"tcp/127.0.0.1:{free_port()}"
     launcher = Launcher(run_dir)
-    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(s.lease_ms)]
+    lease_ms = s.lease_ms if s.lease_ms is not None else fleet_lease_ms(s.robots)
+    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(lease_ms)]
     mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
@@ -263,7 +286,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         # to start (a Python process takes about a second here), and it lives exactly as
         # long as the run it belongs to.
         session = open_session(BusSettings(mode="router", listen=(endpoint,),
-                                           lease_ms=s.lease_ms))
+                                           lease_ms=lease_ms))
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
         keys = Keys(mission)
@@ -293,7 +316,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         for rid, room in entrances.items():
             launcher.start(rid, "robot_agent", common + (["--client"] if routed else []) + [
                 "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
-                "--join-timeout", str(s.join_timeout_s)])
+                "--join-timeout", str(s.join_timeout_s)], nice=ROBOT_NICE)
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
         while True:

@@ -54,6 +54,10 @@ class BusSettings:
             ("mode", self.mode),
             ("scouting/multicast/enabled", False),
             ("transport/link/tx/lease", self.lease_ms),
+            # Room for bursts: the default 2 batches per priority filled up when dozens of robots
+            # broadcast at once, and a router forwarding BLOCK messages then stopped reading its
+            # other links until their leases ran out.
+            ("transport/link/tx/queue/size/data", TX_QUEUE_BATCHES),
         ]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
@@ -72,6 +76,10 @@ class BusSettings:
         return conf
 
 
+#: Batches (of up to 64 KB) a link may queue per priority; Zenoh allows 1 to 16.
+TX_QUEUE_BATCHES = 16
+
+
 def zenoh_message(exc: BaseException) -> str:
     """Zenoh's error text without the Rust source locations it carries."""
     return re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc)).strip()
@@ -80,12 +88,30 @@ def zenoh_message(exc: BaseException) -> str:
 def open_session(settings: BusSettings) -> zenoh.Session:
     """Open a session, turning Zenoh's refusal (a bad endpoint, a port in use) into ConfigError."""
     conf = settings.zenoh_config()
+    _zenoh_log()
     try:
         return zenoh.open(conf)
     except Exception as exc:
         where = ", ".join(settings.listen) or "(no listen endpoint)"
         raise ConfigError(f"cannot open the Zenoh session (listen {where}; connect "
                           f"{', '.join(settings.connect) or '-'}): {zenoh_message(exc)}") from None
+
+
+_ZENOH_LOG = threading.Lock()
+_zenoh_log_on = False
+
+
+def _zenoh_log() -> None:
+    """Zenoh's own errors (a link it closed, a refused certificate) go to stderr, so into the
+    process's log; RUST_LOG (say zenoh=warn) asks for more."""
+    global _zenoh_log_on
+    with _ZENOH_LOG:
+        if not _zenoh_log_on:
+            _zenoh_log_on = True
+            try:
+                zenoh.init_log_from_env_or("error")
+            except Exception as exc:  # already initialised by the embedding program
+                log.debug("zenoh log: %s", exc)
 
 
 def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
