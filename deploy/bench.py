@@ -494,9 +494,38 @@ def _timed_plan(mine: Mine, robots: int, seed: int, budget: float | None) -> dic
     except Exception as err:  # a failed row, reported; see run_ours
         return {"errors": [f"{type(err).__name__}: {err}"],
                 "total_s": time.perf_counter() - t0}
-    return {"errors": [], "plan_s": plan.planning_time_s, "total_s": time.perf_counter() - t0,
-            "makespan": plan.makespan, "lower_bound": plan.lower_bound,
-            "gap_pct": gap_pct(plan.makespan, plan.lower_bound)}
+    total = time.perf_counter() - t0
+    row = {"errors": [], "plan_s": plan.planning_time_s, "total_s": total,
+           "makespan": plan.makespan, "lower_bound": plan.lower_bound,
+           "gap_pct": gap_pct(plan.makespan, plan.lower_bound), "replan_s": None,
+           "replan_rooms": None}
+    if robots >= 2:
+        try:
+            row.update(_timed_replan(mine, plan, seed))
+        except Exception as err:  # a failed re-plan is a failed row, reported
+            row["errors"] = [f"re-plan: {type(err).__name__}: {err}"]
+    return row
+
+
+def _timed_replan(mine: Mine, plan: Any, seed: int) -> dict[str, Any]:
+    """The re-plan the survivors compute when R1 dies halfway through the planned mission:
+    each survivor stands at the first visit of its walk at or after that moment (where it
+    commits), the rooms walked through before it count as done, and the rest of the current
+    routes is the warm start, as in a real re-plan round (`robot_agent.brain`)."""
+    from qlacs_kernel.replan import replan
+
+    t = plan.makespan / 2
+    done = {room for walk in plan.walks.values() for room, cost in walk if cost < t}
+    starts, current = {}, {}
+    for r, walk in plan.walks.items():
+        if r == "R1":
+            continue
+        k = next((i for i, (_, cost) in enumerate(walk) if cost >= t), len(walk) - 1)
+        starts[r] = walk[k]
+        current[r] = [room for room, _ in walk[k:]]
+    remaining = [room for room in mine.rooms if room not in done]
+    result = replan(mine, starts, remaining, seed + 1, current=current)
+    return {"replan_s": result.planning_time_s, "replan_rooms": len(remaining)}
 
 
 @app.command("plan-time")
@@ -535,17 +564,19 @@ def _time_table(rows: list[dict], budget: float | None) -> Table:
     table = Table(title=f"plan-time: minmax planner, budget {shown}", title_justify="left",
                   **TABLE_STYLE)
     heads = ("kind", "rooms", "m", "closure s", "plan s", "total s", "makespan", "bound",
-             "gap")
+             "gap", "re-plan s")
     for head in heads:
         table.add_column(head, justify="left" if head == "kind" else "right")
     for r in rows:
         if r["errors"]:
             table.add_row(r["kind"], str(r["rooms"]), str(r["robots"]), f"{r['closure_s']:.2f}",
-                          "[bold red]INVALID[/]", f"{r['total_s']:.2f}", "", "", "")
+                          "[bold red]INVALID[/]", f"{r['total_s']:.2f}", "", "", "", "")
             continue
+        replan = r.get("replan_s")  # absent in runs saved before it was measured
         table.add_row(r["kind"], str(r["rooms"]), str(r["robots"]), f"{r['closure_s']:.2f}",
                       f"{r['plan_s']:.2f}", f"{r['total_s']:.2f}", f"{r['makespan']:.1f}",
-                      f"{r['lower_bound']:.1f}", _pct(r["gap_pct"]))
+                      f"{r['lower_bound']:.1f}", _pct(r["gap_pct"]),
+                      "-" if replan is None else f"{replan:.2f}")
     return table
 
 
