@@ -37,7 +37,7 @@ from qlacs_kernel.bus import (
     reliable_put,
 )
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
-from qlacs_kernel.keys import Keys, check_id, natural_key
+from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id, natural_key
 from qlacs_kernel.mine import Mine, build_mine
 from robot_agent.brain import Brain
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN
@@ -116,6 +116,7 @@ class Agent:
         self._delay_until = 0.0
         self._delay_by = 0.0
         self._delayed: list[tuple[float, str, bytes]] = []
+        self._asked: dict[tuple[str, str], object] = {}  # (room, kind) -> replies on their way
 
     # -- bus ----------------------------------------------------------------------------------
 
@@ -549,11 +550,17 @@ class Agent:
         if action == INSPECT:
             self._publish_event(p.RoomClaimed(robot=self.s.robot, room=room,
                                               epoch=self.brain.epoch, step=step, cost=cost))
+            # Ask every sensor at once: the first reading is then waited for only once.
+            self._asked = {(room, kind): self.session.get(self.keys.sensor(room, kind),
+                                                          timeout=self.s.sensor_timeout_s)
+                           for kind in SENSOR_KINDS}
             try:
                 reading = read_room(self._sensor_query, room, timeout_s=self.s.sensor_timeout_s,
                                     attempts=self.s.sensor_attempts)
             except _Frozen:
                 return False  # decided again once we know whether the room is still ours
+            finally:
+                self._asked = {}
             verdict = reading.verdict
             q = self.brain.act(step, INSPECT)
             self.run_.inspected.append(room)
@@ -582,7 +589,8 @@ class Agent:
         key = self.keys.sensor(room, kind)
         self._tick = time.monotonic()  # a slow sensor is not a freeze
         found = None
-        for reply in self.session.get(key, timeout=timeout_s):
+        replies = self._asked.pop((room, kind), None)  # asked already (first attempt)
+        for reply in replies if replies is not None else self.session.get(key, timeout=timeout_s):
             if reply.ok is None or found is not None:
                 continue
             try:
