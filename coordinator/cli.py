@@ -54,7 +54,7 @@ def command(
     Waits for the robots and a sensors process first. Exits 0 if every room was inspected,
     1 if the mission ended incomplete, 3 if it was aborted.
     """
-    setup_logging(verbose, "coordinator")
+    setup_logging(verbose, "coordinator", zenoh=True)
 
     def body() -> int:
         from coordinator.service import CoordinatorSettings, run  # not for --help or `qlacs`

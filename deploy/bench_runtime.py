@@ -38,6 +38,7 @@ def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
     from deploy import launcher  # the launcher needs the whole package; import it late
     from qlacs_kernel.bus import StopFlag
 
+    stop = StopFlag().install()  # Ctrl-C or SIGTERM: the mission's processes stop, then we do
     rows = []
     for mine in mines:
         for n in robots:
@@ -46,7 +47,8 @@ def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
                 settings = launcher.RunSettings(
                     mine=mine, robots=n, time_scale=0.0, skip_unreachable=True,
                     run_dir=work / f"{Path(mine).stem}-{n}-{i}", timeout_s=600.0)
-                out = launcher.run(settings, lambda line: None, StopFlag())
+                out = launcher.run(settings, lambda line: None, stop)
+                _interrupted(out, launcher)
                 if out.report is None or not out.report.get("complete"):
                     raise ConfigError(f"bench mission on {mine} with {n} robots did not complete "
                                       f"(logs in {out.run_dir / 'logs'})")
@@ -84,12 +86,14 @@ def fleet_rows(mine: str, robots: list[int], topology: str, work: Path,
     from deploy import launcher
     from qlacs_kernel.bus import StopFlag
 
+    stop = StopFlag().install()  # Ctrl-C or SIGTERM: the mission's processes stop, then we do
     rows = []
     for n in robots:
         settings = launcher.RunSettings(mine=mine, robots=n, time_scale=0.0, topology=topology,
                                         run_dir=work / f"fleet-{n}", timeout_s=1800.0,
                                         join_timeout_s=300.0)
-        out = launcher.run(settings, lambda line: None, StopFlag())
+        out = launcher.run(settings, lambda line: None, stop)
+        _interrupted(out, launcher)
         r = out.report
         if r is None:
             raise ConfigError(f"bench fleet with {n} robots wrote no report: {out.problem} "
@@ -111,6 +115,12 @@ def fleet_rows(mine: str, robots: list[int], topology: str, work: Path,
         say(f"  fleet x{n} ({topology}): complete {r['complete']}, duplicates "
             f"{len(r['duplicates'])}, {out.wall_time_s:.1f} s")
     return rows
+
+
+def _interrupted(out: Any, launcher: Any) -> None:
+    if out.code == launcher.EXIT_INTERRUPTED:
+        raise ConfigError(f"interrupted: every process of mission {out.mission} stopped "
+                          f"(logs in {out.run_dir / 'logs'})")
 
 
 # -- the bus ---------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ from qlacs_kernel.bus import (
     open_session,
     reliable_put,
 )
+from qlacs_kernel.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
@@ -123,7 +124,7 @@ class Launcher:
         """Start `python -m module args`, its output in the log; `nice` > 0 runs it at a lower
         CPU priority (with the `nice` command, so that every thread it starts inherits it)."""
         log_path = self.logs / f"{log_name or name}.log"
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{LAUNCHER_PID_ENV: str(os.getpid())})
         prefix = ["nice", "-n", str(nice)] if nice > 0 and shutil.which("nice") else []
         with open(log_path, "ab") as out:
             proc = subprocess.Popen([*prefix, sys.executable, "-m", module, *args],

@@ -88,7 +88,6 @@ def zenoh_message(exc: BaseException) -> str:
 def open_session(settings: BusSettings) -> zenoh.Session:
     """Open a session, turning Zenoh's refusal (a bad endpoint, a port in use) into ConfigError."""
     conf = settings.zenoh_config()
-    _zenoh_log()
     try:
         return zenoh.open(conf)
     except Exception as exc:
@@ -97,21 +96,14 @@ def open_session(settings: BusSettings) -> zenoh.Session:
                           f"{', '.join(settings.connect) or '-'}): {zenoh_message(exc)}") from None
 
 
-_ZENOH_LOG = threading.Lock()
-_zenoh_log_on = False
-
-
-def _zenoh_log() -> None:
-    """Zenoh's own errors (a link it closed, a refused certificate) go to stderr, so into the
-    process's log; RUST_LOG (say zenoh=warn) asks for more."""
-    global _zenoh_log_on
-    with _ZENOH_LOG:
-        if not _zenoh_log_on:
-            _zenoh_log_on = True
-            try:
-                zenoh.init_log_from_env_or("error")
-            except Exception as exc:  # already initialised by the embedding program
-                log.debug("zenoh log: %s", exc)
+def zenoh_log() -> None:
+    """Zenoh's own errors (a link it closed, a refused certificate) go to stderr, which is the
+    log file of a process `qlacs run` starts; RUST_LOG (say zenoh=warn) asks for more. Not for
+    console commands: links closing at the end of a mission are logged as errors too."""
+    try:
+        zenoh.init_log_from_env_or("error")
+    except Exception as exc:  # already initialised
+        log.debug("zenoh log: %s", exc)
 
 
 def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> bool:

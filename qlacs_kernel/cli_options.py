@@ -3,14 +3,17 @@ set-up entry points call. Libraries only log; entry points configure."""
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
+import signal
 import sys
 from collections.abc import Callable
 from typing import Annotated, NoReturn, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LISTEN, BusSettings
+from qlacs_kernel.bus import DEFAULT_LISTEN, BusSettings, zenoh_log
 from qlacs_kernel.errors import ConfigError, QlacsError
 
 Connect = Annotated[Optional[list[str]], typer.Option(
@@ -55,12 +58,16 @@ def bus_settings(connect: list[str] | None, listen: list[str] | None, lease_ms: 
                        mode=mode, lease_ms=lease_ms, config_file=zenoh_config)
 
 
-def setup_logging(verbose: int, name: str, default: int = logging.WARNING) -> None:
-    """Log to stderr with the process's name in every line."""
+def setup_logging(verbose: int, name: str, default: int = logging.WARNING,
+                  zenoh: bool = False) -> None:
+    """Log to stderr with the process's name in every line; zenoh: Zenoh's errors too (for
+    the component processes, whose stderr is their log file)."""
     level = default if verbose <= 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
     logging.basicConfig(level=level, stream=sys.stderr, force=True,
                         format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
                         datefmt="%H:%M:%S")
+    if zenoh:
+        zenoh_log()
 
 
 def fail(err: Exception, code: int | None = None) -> typer.Exit:
@@ -79,8 +86,28 @@ def exit_with(body: Callable[[], int]) -> NoReturn:
     raise typer.Exit(code)
 
 
+#: Set by `qlacs run` for the processes it starts: its pid.
+LAUNCHER_PID_ENV = "QLACS_LAUNCHER_PID"
+
+
+def die_with_launcher() -> None:
+    """A process `qlacs run` started gets SIGTERM when the launcher dies, even by SIGKILL, so
+    that nothing is left running (Linux; elsewhere the launcher's own cleanup must do)."""
+    want = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not want.isdigit() or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(want):  # the launcher died before the signal was armed
+        sys.exit(3)
+
+
 def single_command_main(command: Callable[..., None]) -> None:
     """`python -m PACKAGE`: the component's one command as a program of its own."""
+    die_with_launcher()
     app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
                       rich_markup_mode="markdown")
     app.command()(command)

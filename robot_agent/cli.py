@@ -40,7 +40,7 @@ def command(
     verbose: Verbose = 1,
 ) -> None:
     """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
-    setup_logging(verbose, f"robot[{robot}]")
+    setup_logging(verbose, f"robot[{robot}]", zenoh=True)
 
     def body() -> int:
         from robot_agent.agent import AgentSettings, run  # not for --help or `qlacs`

@@ -49,7 +49,7 @@ def command(
         faults = tuple(parse_sensor_fault(text) for text in fault or ())
     except ConfigError as err:
         raise fail(err) from None
-    setup_logging(verbose, "sensors")
+    setup_logging(verbose, "sensors", zenoh=True)
 
     def body() -> int:
         from sensor_sim.service import SensorSettings, run  # not for --help or `qlacs`

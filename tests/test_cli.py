@@ -138,6 +138,27 @@ def test_ctrl_c_stops_everything(qlacs):
     assert any(info["inspected_by"] for info in report["rooms"].values())
 
 
+def test_a_killed_launcher_takes_its_processes_with_it(qlacs):
+    """SIGKILL leaves the launcher no chance to clean up: its processes must stop anyway."""
+    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
+    log = qlacs.tmp / "run.log"
+    # --time-scale 5: the mission would last 35 s, far beyond the wait below
+    run = qlacs.spawn("run", "--robots", "2", "--time-scale", "5", "--mission", mission,
+                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), log=log)
+    try:
+        wait_for(lambda: " inspected " in log.read_text(), 30, "a first inspection")
+        children = processes_mentioning(mission)
+        assert len(children) >= 4  # coordinator, sensors, 2 robots
+        run.kill()
+        run.wait(timeout=10)
+        wait_for(lambda: not processes_mentioning(mission), 15,
+                 f"the launcher's processes {children} to stop")
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+
+
 def test_each_process_on_its_own(qlacs, tmp_path):
     """The roles started one by one, as on several hosts: router, coordinator, sensors, agents."""
     mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
