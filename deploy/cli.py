@@ -79,8 +79,8 @@ def run(
     skip_unreachable: SkipUnreachable = False,
     lease_ms: Annotated[Optional[int], typer.Option(
         "--lease-ms", help="Zenoh lease of every process in ms: how soon a frozen process or "
-        "a cut link is noticed (default: 1000, plus 1000 per 16 robots per CPU core beyond "
-        "the first 16).", envvar="QLACS_LEASE_MS")] = None,
+        "a cut link is noticed (default: 1000, plus 1000 per 8 robots per CPU core beyond "
+        "the first 8).", envvar="QLACS_LEASE_MS")] = None,
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
     verbose: Verbose = 0,

@@ -54,7 +54,7 @@ COORDINATOR_DONE = (0, 1, 2, 3)
 #: process makes rooms inconclusive). Robots still get every cycle those leave idle.
 ROBOT_NICE = 10
 #: Robot processes per core that one second of lease covers (see `fleet_lease_ms`).
-ROBOTS_PER_LEASE_S = 16
+ROBOTS_PER_LEASE_S = 8
 TOPOLOGIES = ("auto", "mesh", "routed")
 ROUTED_FROM = 24  # a full mesh of more robot processes overloads 2 cores (see ZENOH.md)
 
@@ -248,8 +248,8 @@ class Progress:
 
 
 def fleet_lease_ms(robots: int, cores: int | None = None) -> int:
-    """The lease for a fleet started on one machine: 1 s up to 16 robot processes per core,
-    then 1 s more per 16 robots per core. With 64 robots busy on 2 cores, Zenoh's link
+    """The lease for a fleet started on one machine: 1 s up to 8 robot processes per core,
+    then 1 s more per 8 robots per core. With 32-64 robots busy on 2 cores, Zenoh's link
     threads went unscheduled for over a second and healthy links expired; a frozen robot is
     then noticed a little later (a killed one still at once: its TCP link closes)."""
     per = ROBOTS_PER_LEASE_S * max(1, cores or os.cpu_count() or 1)

@@ -52,6 +52,8 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
 FETCH_EVERY_S = 1.0  # how often to look for a newer plan when others follow one
+LEADER_WAIT_S = 30.0  # how long to wait for the round leader's plan before computing it too
+LEADER_FETCH_S = 0.5  # how often to ask the round leader for it meanwhile
 SUSPECT_S = 2.0  # after a freeze, how long deaths are doubted and nothing is decided
 
 
@@ -103,6 +105,7 @@ class Agent:
         self._plan_payload: bytes | None = None
         self._last_commit = 0.0
         self._announced: p.ReplanCommit | None = None
+        self._leader_wait: tuple[object, float, float] | None = None  # (round, since, asked)
         #: Results other robots published that the store has not acknowledged yet, as they
         #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
         self.held: dict[str, dict[str, bytes]] = {}
@@ -355,9 +358,44 @@ class Agent:
         if dead != b.round.dead:
             self._commit(b.open_round(self.run_.step, time.time()))
         elif b.round_ready():
-            self._replan()
+            if b.round_leader() == self.s.robot or self._leader_late(now):
+                self._replan()
+            else:
+                self._ask_leader(b.round_leader(), now)
         elif now - self._last_commit >= COMMIT_RESEND_S:
             self._commit(b.round.commit)
+
+    def _leader_late(self, now: float) -> bool:
+        """The round leader's plan has not come for LEADER_WAIT_S: compute it ourselves (the
+        same plan: it depends only on the commits)."""
+        w = self._leader_wait
+        if w is None or w[0] is not self.brain.round:
+            self._leader_wait = (self.brain.round, now, 0.0)
+            return False
+        if now - w[1] < LEADER_WAIT_S:
+            return False
+        log.warning("no plan from round leader %s within %.0f s: computing it here",
+                    self.brain.round_leader(), LEADER_WAIT_S)
+        return True
+
+    def _ask_leader(self, leader: str, now: float) -> None:
+        """Fetch the round's plan from its leader (the coordinator, when up, republishes it
+        too, and `_adopt` takes whichever comes first)."""
+        assert self._leader_wait is not None
+        rd, since, asked = self._leader_wait
+        if now - asked < LEADER_FETCH_S:
+            return
+        self._leader_wait = (rd, since, now)
+        key = self.keys.robot_plan(leader)
+        for reply in self.session.get(key, timeout=0.5):
+            if reply.ok is None:
+                continue
+            payload = reply.ok.payload.to_bytes()
+            try:
+                self._adopt(p.decode(payload, expect=p.Plan).msg, payload)
+            except ProtocolError as err:
+                self.rejected.add(err, key)
+        self._tick = time.monotonic()  # waiting for the reply is not a freeze
 
     def _commit(self, commit: p.ReplanCommit) -> None:
         """Publish our commit (again: a lost one would stall the round)."""

@@ -224,6 +224,12 @@ class Brain:
                                        and self.commits[r].base_epoch == rd.base_epoch)
                    for r in self.participants())
 
+    def round_leader(self) -> str:
+        """Who computes the round's plan for everyone: the first participant. The plan depends
+        only on the round's commits, so anyone may compute it; one does, so that dozens of
+        survivors on one machine do not all spend the CPU on the same plan."""
+        return self.participants()[0] if self.participants() else self.robot
+
     def round_commits(self) -> dict[str, p.ReplanCommit]:
         assert self.round is not None
         return {r: (self.round.commit if r == self.robot else self.commits[r])

@@ -60,6 +60,17 @@ def test_survivors_compute_the_same_plan_from_the_same_commits():
         assert new[r][: c.step + 1] == walks[r][: c.step + 1]  # history and commit point kept
 
 
+def test_every_survivor_names_the_same_round_leader_and_it_is_alive():
+    brains, _ = _brains(4)
+    survivors = {r: brains[r] for r in ("R2", "R3", "R4")}
+    for b in survivors.values():
+        b.heard_dead("R1", 0.5)
+    assert {b.round_leader() for b in survivors.values()} == {"R2"}  # R1, the first, is dead
+    for b in survivors.values():
+        b.heard_done("R2")  # a robot that shut down computes nothing more
+    assert {b.round_leader() for b in survivors.values()} == {"R3"}
+
+
 def test_a_commit_naming_more_dead_robots_is_believed():
     brains, _ = _brains(4)
     b1, b2 = brains["R1"], brains["R2"]
