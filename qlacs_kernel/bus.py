@@ -58,6 +58,9 @@ class BusSettings:
             # broadcast at once, and a router forwarding BLOCK messages then stopped reading its
             # other links until their leases ran out.
             ("transport/link/tx/queue/size/data", TX_QUEUE_BATCHES),
+            # No shared memory: our messages are small, and with it each robot mapped the
+            # pools of the others (bench fleet: 280-340 MB resident per robot, 60 MB without).
+            ("transport/shared_memory/enabled", False),
         ]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
