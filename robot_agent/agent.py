@@ -362,6 +362,8 @@ class Agent:
                 self._replan()
             else:
                 self._ask_leader(b.round_leader(), now)
+                if b.round is not None and now - self._last_commit >= COMMIT_RESEND_S:
+                    self._commit(b.round.commit)  # the leader may have missed ours
         elif now - self._last_commit >= COMMIT_RESEND_S:
             self._commit(b.round.commit)
 

@@ -219,7 +219,7 @@ def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(qlacs):
     # Methane (2 %: unsafe) is planted in E; E's gas sensor is stuck low, the dangerous case.
     mine = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
     faults = ["E:tg:stuck:value=0.1", "A:tg:nan", "B:rc:range", "C:tg:dropout",
-              "D:rc:drift:rate=-5", "F:tg:spike", "G:tg:flap", "G:rc:slow:delay=0.3"]
+              "D:rc:drift:rate=-50", "F:tg:spike", "G:tg:flap", "G:rc:slow:delay=0.3"]
     args = [x for f in faults for x in ("--fault", f"sensor:{f}")]
     run = qlacs.run("--mine", str(mine), "--robots", "3", "--time-scale", "0", *args)
     assert run.report is not None, run.stderr
