@@ -16,6 +16,7 @@ import queue
 import re
 import signal
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -240,8 +241,9 @@ class Inbox:
             except Exception as exc:
                 log.debug("undeclare: %s", exc)
         self._subs.clear()
+        deadline = time.monotonic() + 1.0  # one second for all (daemon threads: best effort)
         for t in self._pumps:
-            t.join(timeout=1.0)
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
         self._pumps.clear()
 
 

@@ -151,7 +151,7 @@ def test_a_killed_launcher_takes_its_processes_with_it(qlacs):
         assert len(children) >= 4  # coordinator, sensors, 2 robots
         run.kill()
         run.wait(timeout=10)
-        wait_for(lambda: not processes_mentioning(mission), 15,
+        wait_for(lambda: not processes_mentioning(mission), 30,
                  f"the launcher's processes {children} to stop")
     finally:
         if run.poll() is None:

@@ -113,8 +113,12 @@ def test_a_room_claimed_by_a_robot_that_died_before_reporting_it_is_inspected_ag
 
 
 def _publish_garbage(endpoint: str, keys: Keys) -> int:
-    """One bad message of every kind on every key the mission listens to; returns how many."""
-    session = open_session(BusSettings(connect=(endpoint,)))
+    """One bad message of every kind on every key the mission listens to; returns how many.
+
+    A client of the rendezvous: the rendezvous routes its puts with every subscription it
+    knows. (A peer's first puts went nowhere while its direct links to the robots were still
+    being set up, and R1 then counted none of its garbage.)"""
+    session = open_session(BusSettings(mode="client", connect=(endpoint,)))
     good = p.Encoder("R2").encode(p.Ack(robot="R2", rooms=[], final=False))
     bad_payloads = [
         b"\xc1\xff not msgpack",
