@@ -268,10 +268,15 @@ def reliable_put(session: zenoh.Session, key: str, payload: bytes) -> None:
 
 
 class StopFlag:
-    """SIGTERM and SIGINT become a clean stop: the loop sees `is_set()` and withdraws its token."""
+    """SIGTERM and SIGINT become a clean stop: the loop sees `is_set()` and withdraws its token.
+
+    The signal handler takes no lock: it sets a plain flag and puts into SimpleQueues, whose
+    put is reentrant. (`threading.Event.set` takes a lock; a second signal arriving while the
+    first handler held it deadlocked a process that `qlacs run`'s death had signalled.)"""
 
     def __init__(self) -> None:
-        self._event = threading.Event()
+        self._set = False
+        self._woken: queue.SimpleQueue[bool] = queue.SimpleQueue()
         self.signal: int | None = None
         self._wakers: list[Callable[[], None]] = []
 
@@ -285,16 +290,29 @@ class StopFlag:
         return self
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
+        if self._set:
+            return  # stopping already: a second signal changes nothing
         self.signal = signum
         self.set()
 
     def set(self) -> None:
-        self._event.set()
+        if self._set:
+            return
+        self._set = True
+        self._woken.put(True)
         for waker in self._wakers:
             waker()
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        return self._set
 
     def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
+        """Wait up to `timeout` for the stop; whether it came."""
+        if self._set:
+            return True
+        try:
+            self._woken.get(timeout=max(0.0, timeout))
+            self._woken.put(True)  # for any other waiter
+        except queue.Empty:
+            pass
+        return self._set

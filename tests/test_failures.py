@@ -250,7 +250,10 @@ def test_a_robot_whose_messages_are_dropped_loses_nothing(qlacs):
 
 def test_the_example_scenario_file_is_reproducible_and_survived(qlacs):
     scenario = REPO / "docs" / "examples" / "scenario-kill-and-freeze.toml"
-    run = qlacs.run("--robots", "4", "--time-scale", "0.5", "--scenario", str(scenario))
+    # --time-scale 1: the survivors' part of the mission outlasts R1's 2.5 s freeze and the
+    # 2 s it then spends checking, so R1 is back (and recalled) before the mission ends. At
+    # 0.5 it sometimes came back after the end and was stopped with the rest.
+    run = qlacs.run("--robots", "4", "--time-scale", "1", "--scenario", str(scenario))
     assert run.code == 0, run.stderr
     r = run.report
     dead = {x["id"] for x in r["robots"] if x["status"] == "dead"}
