@@ -63,7 +63,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: The code whose figures these are: other files change while benchmarks run, and a run must
 #: say which version of the planner (and of the mine generator) it measured.
 MEASURED = ("qlacs_kernel/planning/*.py", "qlacs_kernel/mine.py", "qlacs_kernel/mine_gen.py",
-            "coordinator/routes.py", "deploy/bench.py", "deploy/bench_runtime.py")
+            "qlacs_kernel/mine_shapes.py", "coordinator/routes.py", "deploy/bench.py",
+            "deploy/bench_runtime.py")
 
 app = typer.Typer(no_args_is_help=True, add_completion=False,
                   help="Benchmarks: plan quality against best known values, the lower bound "
