@@ -47,13 +47,7 @@ def make_plan(mine: Mine, entrances: dict[str, str], planner: str = "minmax", se
         raise ConfigError("no robots to plan for")
     check_entrances(mine, entrances)
     closure = mine.closure()
-    robots = tuple(sorted(entrances, key=natural_key))
-    problem = PlanningProblem(
-        dist=closure.dist,
-        goal=closure.index[mine.outside],
-        starts=tuple(closure.index[entrances[r]] for r in robots),
-        required=tuple(closure.index[room] for room in mine.rooms),
-    )
+    robots, problem = mission_problem(mine, entrances)
     rng = np.random.default_rng(seed)
     solve = plan_minmax if planner == "minmax" else plan_paper
     result: PlanResult = solve(problem, rng=rng, time_budget_s=time_budget_s)
@@ -66,6 +60,20 @@ def make_plan(mine: Mine, entrances: dict[str, str], planner: str = "minmax", se
         planner=planner, seed=seed, robots=robots, entrances=dict(entrances), tours=tours,
         walks=walks, costs={r: walks[r][-1][1] for r in robots}, makespan=result.makespan,
         lower_bound=result.lower_bound, planning_time_s=result.planning_time_s)
+
+
+def mission_problem(mine: Mine, entrances: dict[str, str]
+                    ) -> tuple[tuple[str, ...], PlanningProblem]:
+    """The robots in natural id order, and the problem they pose: from their entrances through
+    every room to the outside, over the mine's shortest-path table."""
+    closure = mine.closure()
+    robots = tuple(sorted(entrances, key=natural_key))
+    return robots, PlanningProblem(
+        dist=closure.dist,
+        goal=closure.index[mine.outside],
+        starts=tuple(closure.index[entrances[r]] for r in robots),
+        required=tuple(closure.index[room] for room in mine.rooms),
+    )
 
 
 def plan_from_message(msg: p.Plan) -> MissionPlan:

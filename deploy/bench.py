@@ -35,6 +35,7 @@ from rich.table import Table
 from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
+from qlacs_kernel.mine_gen import KINDS
 
 if TYPE_CHECKING:  # the suites import numpy, the planner and the runtime when they run, so
     import numpy as np  # that `qlacs run` (which registers this app) does not pay for them
@@ -47,8 +48,6 @@ SHARED = Path(__file__).resolve().parents[2] / "shared"
 DEFAULT_SUBT = tuple(
     f"{circuit}_practice_0{k}" for circuit in ("tunnel_circuit", "cave_circuit",
                                                "urban_circuit", "finals") for k in (1, 2, 3))
-#: Mine kinds `qlacs_kernel.mine_gen.generate_mine` builds.
-KINDS = ("grid", "tunnel", "cave")
 #: OR-Tools works on integers: distances are multiplied by this and rounded.
 ORTOOLS_SCALE = 1000
 #: Weight of the longest route against the sum of all routes in OR-Tools' objective (the
@@ -159,16 +158,10 @@ def closed_tour_problem(xy: np.ndarray, robots: int) -> PlanningProblem:
 
 
 def mine_problem(mine: Mine, robots: int) -> PlanningProblem:
-    """The problem `make_plan` builds: robots from the exits in turn, routes out to H."""
-    from qlacs_kernel.planning import PlanningProblem
+    """The problem `make_plan` poses: robots from the exits in turn, routes out to H."""
+    from coordinator.routes import mission_problem
 
-    closure = mine.closure()
-    ids = robot_ids(robots)
-    entrances = resolve_entrances(mine, ids)
-    return PlanningProblem(
-        dist=closure.dist, goal=closure.index[mine.outside],
-        starts=tuple(closure.index[entrances[r]] for r in ids),
-        required=tuple(closure.index[room] for room in mine.rooms))
+    return mission_problem(mine, resolve_entrances(mine, robot_ids(robots)))[1]
 
 
 # ---- the solvers ---------------------------------------------------------------------------
@@ -304,11 +297,12 @@ def gap_pct(makespan: float | None, reference: float | None) -> float | None:
 
 
 def compare(problem: PlanningProblem, reference: float | None, seed: int, budget: float,
-            ortools: OrTools) -> dict[str, Any]:
-    """Ours then OR-Tools on one problem, each with its gap to the reference value."""
+            ortools: OrTools, bound: float | None = None) -> dict[str, Any]:
+    """Ours then OR-Tools on one problem, each with its gap to the reference value; `bound`
+    is the problem's lower bound if the caller has it already."""
     from qlacs_kernel.planning import lower_bound
 
-    row: dict[str, Any] = {"lower_bound": lower_bound(problem),
+    row: dict[str, Any] = {"lower_bound": lower_bound(problem) if bound is None else bound,
                            "ours": run_ours(problem, seed, budget),
                            "ortools": ortools.run(problem, budget)}
     for solver in ("ours", "ortools"):
@@ -354,7 +348,7 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seed: int, budge
         rows.append({"set": "subt", "name": name, "size": len(mine.rooms), "robots": m,
                      "reference": "lower_bound", "reference_value": bound,
                      "unreachable": list(mine.unreachable),
-                     **compare(problem, bound, seed, budget, ortools)})
+                     **compare(problem, bound, seed, budget, ortools, bound=bound)})
     return rows
 
 
@@ -390,7 +384,7 @@ def plan_quality(
         maps_chosen = pick(subt, _available(maps, ".dot"), "--subt")
         mtsp_m = counts(robots, "--robots") if robots else None
         subt_m = counts(subt_robots, "--subt-robots")
-        started = _now()
+        started = _started()
         ortools = OrTools(not no_ortools, console)
         rows = (mtsp_rows(data, chosen, mtsp_m, seed, budget, ortools, say)
                 + subt_rows(maps, maps_chosen, subt_m, seed, budget, ortools, say))
@@ -552,7 +546,7 @@ def plan_time(
         robot_list = counts(robots, "--robots")
         if budget is not None and not budget > 0:
             raise ConfigError(f"--budget {budget}: must be > 0 seconds")
-        started = _now()
+        started = _started()
         rows = time_rows(kind_list, size_list, robot_list, exits, seed, budget, say)
     except QlacsError as err:
         raise fail(err) from None
@@ -600,7 +594,7 @@ def mission(
     try:
         if runs < 1:
             raise ConfigError(f"--runs {runs}: at least 1")
-        started = _now()
+        started = _started()
         rows = runtime.mission_rows(names(mines), counts(robots, "--robots"), runs,
                                     _runs_dir("mission", out), say)
     except QlacsError as err:
@@ -651,7 +645,7 @@ def bus(
     try:
         if messages < 10 or rate <= 0 or rooms < 1:
             raise ConfigError("--messages >= 10, --rate > 0 and --rooms >= 1, please")
-        started = _now()
+        started = _started()
         results = runtime.bus_rows(messages, rate, rooms)
     except QlacsError as err:
         raise fail(err) from None
@@ -693,7 +687,7 @@ def fleet(
     console, say = _consoles()
     try:
         pick(kind, list(KINDS), "--kind")
-        started = _now()
+        started = _started()
         work = _runs_dir("fleet", out)
         mine_file = work / f"{kind}-{rooms}.json"
         write_mine(mine_file, generate(kind, rooms, exits, seed))
@@ -781,8 +775,15 @@ def code_fingerprint() -> dict[str, dict[str, str]]:
     return out
 
 
-#: Taken when the suites' code is imported, i.e. what this process runs.
-CODE_AT_IMPORT = code_fingerprint()
+_code_at_start: dict[str, dict[str, str]] = {}
+
+
+def _started() -> str:
+    """A suite starts: its time, and the fingerprint of the code it is about to run (taken
+    now, not when `qlacs` imports this module: every `qlacs` command would hash the planner
+    then, and not at the end: the files may change while a long suite runs)."""
+    _code_at_start.update(code_fingerprint())
+    return _now()
 
 
 def _proc_field(path: str, key: str) -> str | None:
@@ -813,7 +814,7 @@ def _finish(suite: str, options: dict, started: str, rows: list[dict], out: Path
     path = out or Path("bench-results") / f"{suite}-{datetime.now():%Y%m%d-%H%M%S}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"schema": "qlacs.bench/1", "suite": suite, "started": started, "finished": _now(),
-           "machine": machine(), "code": CODE_AT_IMPORT,
+           "machine": machine(), "code": dict(_code_at_start),
            "command": {"argv": sys.argv, "options": _plain(options)},
            **extra, "rows": rows, "failures": len(failures)}
     path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
