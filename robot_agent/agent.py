@@ -388,16 +388,7 @@ class Agent:
         if now - asked < LEADER_FETCH_S:
             return
         self._leader_wait = (rd, since, now)
-        key = self.keys.robot_plan(leader)
-        for reply in self.session.get(key, timeout=0.5):
-            if reply.ok is None:
-                continue
-            payload = reply.ok.payload.to_bytes()
-            try:
-                self._adopt(p.decode(payload, expect=p.Plan).msg, payload)
-            except ProtocolError as err:
-                self.rejected.add(err, key)
-        self._tick = time.monotonic()  # waiting for the reply is not a freeze
+        self._adopt_replies(self.keys.robot_plan(leader))
 
     def _commit(self, commit: p.ReplanCommit) -> None:
         """Publish our commit (again: a lost one would stall the round)."""
@@ -438,15 +429,19 @@ class Agent:
         self._last_fetch = time.monotonic()
         keys = (self.keys.plan,) if coordinator_only else (self.keys.plan, self.keys.robot_plans)
         for key in keys:
-            for reply in self.session.get(key, timeout=0.5):
-                if reply.ok is None:
-                    continue
-                payload = reply.ok.payload.to_bytes()
-                try:
-                    self._adopt(p.decode(payload, expect=p.Plan).msg, payload)
-                except ProtocolError as err:
-                    self.rejected.add(err, key)
-        self._tick = time.monotonic()
+            self._adopt_replies(key)
+
+    def _adopt_replies(self, key: str) -> None:
+        """Ask `key` for the plan it serves and follow the newest that comes back."""
+        for reply in self.session.get(key, timeout=0.5):
+            if reply.ok is None:
+                continue
+            payload = reply.ok.payload.to_bytes()
+            try:
+                self._adopt(p.decode(payload, expect=p.Plan).msg, payload)
+            except ProtocolError as err:
+                self.rejected.add(err, key)
+        self._tick = time.monotonic()  # waiting for the replies is not a freeze
 
     def _publish_state(self) -> None:
         self._last_state = time.monotonic()

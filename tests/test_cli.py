@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+from contextlib import contextmanager
 
 import pytest
 from conftest import processes_mentioning, wait_for
@@ -116,20 +117,29 @@ def test_status_once_json_during_a_mission(qlacs):
     assert out.returncode == 1 and "is the mission running?" in out.stderr
 
 
-def test_ctrl_c_stops_everything(qlacs):
+@contextmanager
+def _mission_under_way(qlacs, robots: int, time_scale: float):
+    """`qlacs run` in the background, once its first room is inspected: (process, mission,
+    endpoint, log). The process is killed on the way out if the test left it running."""
     mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
     log = qlacs.tmp / "run.log"
-    run = qlacs.spawn("run", "--robots", "3", "--time-scale", "1", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), log=log)
+    run = qlacs.spawn("run", "--robots", str(robots), "--time-scale", str(time_scale),
+                      "--mission", mission, "--listen", endpoint, "--run-dir",
+                      str(qlacs.tmp / mission), log=log)
     try:
         wait_for(lambda: " inspected " in log.read_text(), 30, "a first inspection")
-        assert len(processes_mentioning(mission)) >= 5  # coordinator, sensors, 3 robots
-        run.send_signal(signal.SIGINT)
-        assert run.wait(timeout=30) == 130
+        yield run, mission, endpoint, log
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
+
+
+def test_ctrl_c_stops_everything(qlacs):
+    with _mission_under_way(qlacs, robots=3, time_scale=1) as (run, mission, endpoint, log):
+        assert len(processes_mentioning(mission)) >= 5  # coordinator, sensors, 3 robots
+        run.send_signal(signal.SIGINT)
+        assert run.wait(timeout=30) == 130
     assert "interrupted" in log.read_text()
     assert processes_mentioning(mission) == [] and processes_mentioning(endpoint) == []
     # What was gathered before Ctrl-C is kept: the coordinator wrote its (aborted) report.
@@ -140,23 +150,14 @@ def test_ctrl_c_stops_everything(qlacs):
 
 def test_a_killed_launcher_takes_its_processes_with_it(qlacs):
     """SIGKILL leaves the launcher no chance to clean up: its processes must stop anyway."""
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    log = qlacs.tmp / "run.log"
     # --time-scale 5: the mission would last 35 s, far beyond the wait below
-    run = qlacs.spawn("run", "--robots", "2", "--time-scale", "5", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), log=log)
-    try:
-        wait_for(lambda: " inspected " in log.read_text(), 30, "a first inspection")
+    with _mission_under_way(qlacs, robots=2, time_scale=5) as (run, mission, _, _log):
         children = processes_mentioning(mission)
         assert len(children) >= 4  # coordinator, sensors, 2 robots
         run.kill()
         run.wait(timeout=10)
         wait_for(lambda: not processes_mentioning(mission), 30,
                  f"the launcher's processes {children} to stop")
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
 
 
 def test_each_process_on_its_own(qlacs, tmp_path):
