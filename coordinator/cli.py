@@ -9,6 +9,7 @@ import typer
 
 from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
+    Clock,
     Connect,
     LeaseMs,
     Listen,
@@ -47,6 +48,7 @@ def command(
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    clock: Clock = "wall",
     verbose: Verbose = 1,
 ) -> None:
     """Run the coordinator: plan the routes, collect every inspection, write the report.
@@ -65,7 +67,7 @@ def command(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable),
             robots=robots, planner=planner, seed=seed, report=report, store=store,
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config))
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config), clock=clock)
         return run(settings)
 
     exit_with(body)

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import zenoh
 
-from coordinator.mission import DEAD, Inspection, Mission
-from coordinator.routes import make_plan, plan_from_message
+from coordinator.mission import DEAD, Mission
+from coordinator.replay import EVENTS_FILE, STATE_FIELDS, recover, write_events
+from coordinator.routes import make_plan
 from coordinator.store import MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
@@ -58,6 +59,7 @@ class CoordinatorSettings:
     time_budget_s: float | None = None
     store: Path | None = None  # the SQLite mission store (default: next to the report)
     recover_grace_s: float = 3.0  # after a restart, how long robots get to show they live
+    clock: str = "wall"  # sim: events are stamped with the mission's simulated time
 
 
 class Coordinator:
@@ -78,6 +80,8 @@ class Coordinator:
         self._fetch_wanted = False
         self._last_fetch = 0.0
         self._acks: set[str] = set()  # robots to acknowledge once the batch is committed
+        self.sim_now: float | None = 0.0 if s.clock == "sim" else None
+        self._ignored: set[tuple[str, str]] = set()  # (robot, room) ignores in the event log
 
     def run(self) -> int:
         k = self.keys
@@ -88,6 +92,8 @@ class Coordinator:
         self.inbox.watch_liveliness(k.alive_all("sensors"), "sensors-alive")
         self.inbox.subscribe(k.fault_notice, "fault-notice")
         self.inbox.subscribe(k.fault("coordinator"), "fault")
+        if self.sim_now is not None:
+            self.inbox.subscribe(k.clock_tick, "tick")
         self.inbox.serve(k.plan, "plan-query")
         self.inbox.serve(k.snapshot, "snapshot-query")
         try:
@@ -109,35 +115,11 @@ class Coordinator:
 
     def _recover(self) -> bool:
         """Rebuild the mission from the store after a restart; False if it is a new one."""
-        plans = self.store.plans()
-        meta = self.store.meta()
-        if not plans or meta is None:
+        if not recover(self.store, self.m):
             return False
         m = self.m
-        m.started = float(meta.get("started_at", m.started))
-        msgs = [p.decode(payload, expect=p.Plan).msg for _, payload, _ in plans]
-        m.plan = plan_from_message(msgs[0])
-        m.plan_at = msgs[0].made_at or None
-        for msg in msgs[1:]:
-            m.on_plan(msg)
-        m.plans = msgs
-        self.plan_payload = plans[-1][1]
-        for rid, f in self.store.robots().items():
-            v = m.robot(rid)
-            for name in ("pid", "host", "entrance", "status", "died_at", "recalled", "step",
-                         "cost", "room"):
-                if name in f:
-                    setattr(v, name, f[name])
-            if f.get("final"):
-                v.final = p.RobotShutdown(**f["final"])
-        for room, rid, rec in self.store.results():
-            m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
-                                          rec["cost"], rec["epoch"], rec["at"]))
-        for kind, _, data in self.store.events():
-            if kind == "failure":
-                m.failure(data["robot"]).update(data)
-            elif kind == "claim":
-                m.claims.setdefault(data["robot"], []).append(data["room"])
+        self.plan_payload = self.store.plans()[-1][1]
+        msgs = m.plans
         m.phase = "running"
         self.recovering_until = time.monotonic() + self.s.recover_grace_s
         self._fetch_wanted = True
@@ -245,6 +227,7 @@ class Coordinator:
             return
         self.store.save_plan(plan.epoch, payload, {"by": plan.by, "dead": plan.dead,
                                                     "at": plan.made_at})
+        self._event("plan", _plan_event(plan))
         for rid in plan.dead:
             self._save_robot(rid)
             self._save_failure(rid)
@@ -264,7 +247,18 @@ class Coordinator:
             "room": v.room, "final": asdict(v.final) if v.final else None})
 
     def _save_failure(self, rid: str) -> None:
-        self.store.add_event("failure", time.time(), dict(self.m.failure(rid)))
+        self._event("failure", dict(self.m.failure(rid)))
+
+    def _event(self, kind: str, data: dict, t: float | None = None) -> None:
+        """Add one event to the mission's event log (the store), stamped with the time on the
+        mission's clock: simulated seconds (the sender's stamp, else the clock's last tick),
+        or wall seconds since the plan."""
+        if t is None:
+            if self.sim_now is not None:
+                t = self.sim_now
+            elif self.m.plan_at is not None:
+                t = round(time.time() - self.m.plan_at, 4)
+        self.store.add_event(kind, time.time(), {**data, "t": t})
 
     def _ready_to_plan(self) -> bool:
         return len(self.m.joined()) >= self.s.robots and bool(self.sensors_alive)
@@ -303,6 +297,7 @@ class Coordinator:
         with self.store.batch():
             self.store.save_plan(1, self.plan_payload, {"by": "coordinator", "dead": [],
                                                          "at": msg.made_at})
+            self._event("plan", _plan_event(msg))
             for r in robots:
                 self._save_robot(r)
         reliable_put(self.session, self.keys.plan, self.plan_payload)
@@ -345,10 +340,13 @@ class Coordinator:
                                         "coordinator takes")
                 log.warning("fault injected: killing this coordinator (SIGKILL)")
                 os.kill(os.getpid(), signal.SIGKILL)
+            elif d.channel == "tick":
+                tick = p.decode(d.payload, expect=p.ClockTick).msg
+                self.sim_now = max(self.sim_now or 0.0, tick.now)
             elif d.channel == "fault-notice":
                 msg = p.decode(d.payload, expect=p.FaultNotice).msg
                 self.m.on_fault(msg)
-                self.store.add_event("fault", msg.at, asdict(msg))
+                self._event("fault", asdict(msg))
                 log.warning("fault injected: %s %s (pid %d)", msg.action, msg.target, msg.pid)
         except ProtocolError as err:
             self.rejected.add(err, d.key)
@@ -371,6 +369,7 @@ class Coordinator:
             v = self.m.robots[rid]
             log.warning("robot %s lost (pid %d) in %s after %d step(s): marked dead", rid,
                         v.pid, v.room, v.step)
+            self._event("lost", {"robot": rid, "room": v.room, "step": v.step})
             self._save_robot(rid)
             self._save_failure(rid)
 
@@ -387,6 +386,8 @@ class Coordinator:
             if new:
                 log.info("robot %s joined (pid %d, host %s, entrance %s)", rid, msg.pid,
                          msg.host or "?", msg.entrance or "any")
+                self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
+                                       "entrance": msg.entrance})
             latest = self.m.plans[-1].epoch if self.m.plans else 0
             if msg.epoch > latest and self.m.robots[rid].status != DEAD:
                 self._fetch_wanted = True
@@ -399,10 +400,14 @@ class Coordinator:
         elif isinstance(msg, p.RoomIgnored):
             if self._check_room(msg.room):
                 self.m.on_ignored(msg)
+                if (rid, msg.room) not in self._ignored:
+                    self._ignored.add((rid, msg.room))
+                    self._event("ignored", {"robot": rid, "room": msg.room, "cost": msg.cost,
+                                            "step": msg.step, "epoch": msg.epoch}, msg.t)
         elif isinstance(msg, p.RoomClaimed):
             if self._check_room(msg.room) and msg.room not in self.m.claims.get(rid, []):
                 self.m.on_claim(msg)
-                self.store.add_event("claim", time.time(), {"robot": rid, "room": msg.room})
+                self._event("claim", {"robot": rid, "room": msg.room}, msg.t)
         elif isinstance(msg, p.ReplanCommit):
             self.m.on_commit(msg)
             self._fetch_wanted = True
@@ -411,6 +416,9 @@ class Coordinator:
             self.m.on_shutdown(msg)
             if first:
                 self._save_robot(rid)
+                self._event("shutdown", {"robot": rid, "status": msg.status, "exit": msg.exit,
+                                         "cost": msg.cost, "inspected": msg.inspected,
+                                         "path": msg.path}, msg.t)
                 if msg.status == "recalled":
                     log.warning("robot %s came back after it was declared dead: recalled, "
                                 "its results kept (inspected %s)", rid,
@@ -430,7 +438,11 @@ class Coordinator:
             self.store.add_result(msg.room, rid, {
                 "verdict": msg.verdict, "reasons": list(msg.reasons),
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
-                "step": msg.step, "at": time.time(), "relayed_by": relayed_by})
+                "step": msg.step, "at": self.m.results[msg.room][-1].at,
+                "relayed_by": relayed_by, "t": msg.t})
+            self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
+                                      "step": msg.step, "epoch": msg.epoch,
+                                      "verdict": msg.verdict, "relayed_by": relayed_by}, msg.t)
         self._acks.add(rid)
 
     def _check_room(self, room: str) -> bool:
@@ -452,9 +464,25 @@ class Coordinator:
         if self.m.phase not in ("finished", "aborted"):
             self.m.phase = "aborted"
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-        report = self.m.report(self.rejected.counts, {
-            "coordinator_pid": os.getpid(), "coordinator_rss_bytes": rss,
-            "store": str(self.store.path)})
+        extra = {"coordinator_pid": os.getpid(), "coordinator_rss_bytes": rss,
+                 "store": str(self.store.path), "clock": self.s.clock}
+        if self.sim_now is not None:
+            # Simulated seconds from the plan until the last robot was outside.
+            ends = [v.final.t for v in self.m.robots.values()
+                    if v.final is not None and v.final.t is not None]
+            extra["sim_time_s"] = round(max([self.sim_now, *ends]), 6)
+        # Everything the report holds beyond the store's plans, robots and results, so that
+        # `qlacs replay` rebuilds the same report from the run directory.
+        self._event("finished", {"phase": self.m.phase, "finished_at": self.m.finished_at,
+                                 "abort_reason": self.m.abort_reason,
+                                 "disagreements": self.m.disagreements,
+                                 "rejected": dict(self.rejected.counts), "extra": extra,
+                                 "unreachable": list(self.s.mine.unreachable),
+                                 "robot_states": {rid: {name: getattr(v, name)
+                                                        for name in STATE_FIELDS}
+                                                  for rid, v in self.m.robots.items()}})
+        report = self.m.report(self.rejected.counts, extra)
+        write_events(self.store, self.store.path.parent / EVENTS_FILE)
         if self.s.report is not None:
             write_json(self.s.report, report)
             log.info("report written to %s", self.s.report)
@@ -474,6 +502,12 @@ class Coordinator:
                            if r in self.m.robots and self.m.robots[r].final is not None}
         while waiting() and time.monotonic() < deadline and not self.stop.is_set():
             self._take(self.inbox.get(timeout=0.1))
+
+
+def _plan_event(plan: p.Plan) -> dict:
+    return {"epoch": plan.epoch, "by": plan.by, "planner": plan.planner,
+            "makespan": plan.makespan, "lower_bound": plan.lower_bound, "dead": plan.dead,
+            "planning_time_s": plan.planning_time_s, "routes": plan.routes}
 
 
 def _store_path(s: CoordinatorSettings) -> Path:

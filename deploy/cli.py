@@ -17,6 +17,7 @@ from deploy.render import summary
 from qlacs_kernel import faults
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.cli_options import (
+    Clock,
     Connect,
     LeaseMs,
     Listen,
@@ -93,6 +94,7 @@ def run(
     scenario: Annotated[Optional[Path], typer.Option(
         metavar="FILE", help="TOML file of seeded faults for a scripted experiment, e.g. "
         "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
+    clock: Clock = "wall",
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -110,7 +112,7 @@ def run(
             mine=mine, robots=robots, entrances=_entrances(entrances), planner=planner,
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
-            timeout_s=timeout, verbose=verbose, topology=topology,
+            timeout_s=timeout, verbose=verbose, topology=topology, clock=clock,
             faults=faults.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:

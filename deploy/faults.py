@@ -12,6 +12,7 @@ import os
 import random
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
@@ -30,6 +31,17 @@ SENDER = "injector"
 def sensor_args(specs: Iterable[FaultSpec]) -> list[str]:
     """The sensors' command-line arguments for the sensor faults active from the start."""
     return [arg for s in specs if s.at_start for arg in ("--fault", sensor_text(s))]
+
+
+def check_sim_faults(specs: Iterable[FaultSpec]) -> None:
+    """On the simulated clock a fault must act at a point of the mission, not in real time:
+    kill and pause (at a simulated time or after an inspection) and sensor faults active from
+    the start do; drop, delay and sensor faults switched on later act on real time."""
+    for spec in specs:
+        if spec.action in ("drop", "delay") or (spec.action == "sensor" and not spec.at_start):
+            raise ConfigError(f"fault {spec.label!r}: needs --clock wall ({spec.action} faults "
+                              "act on real time; on the simulated clock use kill, pause, or a "
+                              "sensor fault active from the start)")
 
 
 @dataclass
@@ -62,6 +74,7 @@ class FaultInjector:
         self._inspections: dict[str, int] = {}
         self._paused: list[_Paused] = []
         self.fired: list[dict] = []
+        self._lock = threading.Lock()  # the simulated clock fires from its own thread
 
     def start(self, now: float) -> None:
         """The plan was published: `at` counts from here (the first call only)."""
@@ -72,33 +85,59 @@ class FaultInjector:
         """A robot reported an inspection: fire what waits for its N-th, right away (the robot
         is about to move on)."""
         n = self._inspections[robot] = self._inspections.get(robot, 0) + 1
-        self._fire([s for s in self._pending if s.target == robot and s.after == n],
-                   self._clock())
+        with self._lock:
+            self._fire([s for s in self._pending if s.target == robot and s.after == n],
+                       self._clock())
 
-    def tick(self, now: float) -> None:
-        """Fire the faults that are due and resume the pauses that are over."""
-        for paused in [x for x in self._paused if x.until <= now]:
-            self._resume(paused)
-        if self._t0 is not None:
-            due = [s for s in self._pending if s.after is None and now >= self._t0 + (s.at or 0)]
-            self._fire(sorted(due, key=lambda s: s.at or 0), now)
+    def tick(self, now: float | None) -> None:
+        """Fire the faults that are due at `now` and resume the pauses that are over. On the
+        simulated clock `now` is None: `fire_sim` fires, and a pause lasts `for` seconds of
+        `clock` (a frozen process is frozen in real time)."""
+        with self._lock:
+            wall = self._clock() if now is None else now
+            for paused in [x for x in self._paused if x.until <= wall]:
+                self._resume(paused)
+            if self._t0 is not None and now is not None:
+                due = [s for s in self._pending
+                       if s.after is None and now >= self._t0 + (s.at or 0)]
+                self._fire(sorted(due, key=lambda s: s.at or 0), now)
+
+    def next_at(self) -> float | None:
+        """Simulated clock: the time of the next timed fault, if any."""
+        with self._lock:
+            times = [s.at or 0.0 for s in self._pending if s.after is None]
+        return min(times) if times else None
+
+    def fire_sim(self, now: float, inspections: dict[str, int]) -> list[str] | None:
+        """Simulated clock, which stands still meanwhile: fire the faults due at `now` and
+        those waiting for an inspection count a robot has reached. Returns the robots killed
+        (the clock waits until their deaths are seen), or None if nothing fired."""
+        with self._lock:
+            due = [s for s in self._pending if (s.after is None and (s.at or 0.0) <= now) or (
+                s.after is not None and inspections.get(s.target, 0) >= s.after)]
+            if not due:
+                return None
+            self._fire(sorted(due, key=lambda s: (s.at or 0.0, s.label)), self._clock())
+            return [s.target for s in due if s.action == "kill" and s.on_robot]
 
     def close(self) -> None:
         """Resume every paused process: a stopped child would ignore SIGTERM at shutdown."""
-        for paused in list(self._paused):
-            self._resume(paused)
+        with self._lock:
+            for paused in list(self._paused):
+                self._resume(paused)
 
     # -- firing -------------------------------------------------------------------------------
 
-    def _fire(self, due: list[FaultSpec], now: float) -> None:
+    def _fire(self, due: list[FaultSpec], wall: float) -> None:
+        """`wall`: the time now on `clock` (a pause ends `for` seconds later)."""
         for spec in due:
             self._pending.remove(spec)
             if spec.action in ("kill", "pause"):
-                self._signal(spec, now)
+                self._signal(spec, wall)
             else:
                 self._send(spec)
 
-    def _signal(self, spec: FaultSpec, now: float) -> None:
+    def _signal(self, spec: FaultSpec, wall: float) -> None:
         pid = self._pid_of(spec.target)
         sig = signal.SIGKILL if spec.action == "kill" else signal.SIGSTOP
         at = time.time()  # before the signal: a survivor may notice the death at once
@@ -107,7 +146,7 @@ class FaultInjector:
                        "it is not running")
             return
         if spec.action == "pause":
-            self._paused.append(_Paused(spec.target, pid, now + spec.duration))
+            self._paused.append(_Paused(spec.target, pid, wall + spec.duration))
             detail = f"paused {spec.target} (pid {pid}) {spec.when()} for {spec.duration:g} s"
         else:
             detail = f"killed {spec.target} (pid {pid}) {spec.when()}"

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from deploy import faults
+from deploy.faults import check_sim_faults
+from deploy.simclock import ClockServer
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
     DEFAULT_LEASE_MS,
@@ -40,6 +42,7 @@ from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
 from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.simclock import CLOCKS, SIM
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +84,9 @@ class RunSettings:
     #: mesh: every robot a peer (direct links); routed: robots are clients of the rendezvous
     #: (a star: n links instead of n(n-1)/2); auto: routed beyond ROUTED_FROM robots.
     topology: str = "auto"
+    #: wall: robots travel in real time (`time_scale` seconds per unit of cost); sim: on a
+    #: discrete-event clock shared over Zenoh (the same seed gives the same run).
+    clock: str = "wall"
 
 
 @dataclass
@@ -173,6 +179,7 @@ class Progress:
         self.on_inspected = on_inspected
         self.epoch = 0
         self.t0 = time.monotonic()
+        self.clock = None  # the simulated clock's server, whose time the lines show
         self.inbox = Inbox(session)
         self.inbox.subscribe(keys.robot_events, "event")
         self.inbox.subscribe(keys.plan, "plan")
@@ -190,8 +197,14 @@ class Progress:
             except ProtocolError:
                 pass  # not ours to count; the coordinator counts rejections
 
-    def say(self, text: str) -> None:
-        self.emit(f"[{time.monotonic() - self.t0:6.2f}s] {text}")
+    def say(self, text: str, t: float | None = None) -> None:
+        """One progress line, stamped with the wall time since start, or on the simulated
+        clock with simulated time (`t`, else the clock's time now)."""
+        if self.clock is not None:
+            t = self.clock.now if t is None else t
+            self.emit(f"[t={t:7.2f}] {text}")
+        else:
+            self.emit(f"[{time.monotonic() - self.t0:6.2f}s] {text}")
 
     def _show(self, d: Delivery) -> None:
         chunks = self.keys.chunks(d.key)
@@ -233,15 +246,16 @@ class Progress:
                 self.inspected.setdefault(msg.robot, set()).add(msg.room)
                 self.on_inspected(msg.robot)
                 self.say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
-                          f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}")
+                         f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}",
+                         msg.t)
             elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
                 self.shutdown.add(msg.robot)
                 if msg.status == "recalled":
                     self.say(f"{msg.robot} is back but was declared dead: recalled, its "
-                              f"{len(msg.inspected)} result(s) kept")
+                             f"{len(msg.inspected)} result(s) kept", msg.t)
                 else:
                     self.say(f"{msg.robot} shut down outside via {msg.exit} "
-                              f"(cost {msg.cost:g})")
+                             f"(cost {msg.cost:g})", msg.t)
 
     def close(self) -> None:
         self.inbox.close()
@@ -269,6 +283,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     mission = check_id(s.mission or new_mission_id(), "mission id")
     if s.time_scale < 0:
         raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
+    if s.clock not in CLOCKS:
+        raise ConfigError(f"--clock {s.clock!r}: use one of {', '.join(CLOCKS)}")
+    if s.clock == SIM:
+        check_sim_faults(s.faults)
     if s.topology not in TOPOLOGIES:
         raise ConfigError(f"--topology {s.topology!r}: use one of {', '.join(TOPOLOGIES)}")
     run_dir = s.run_dir or Path("qlacs-runs") / mission
@@ -276,11 +294,12 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     endpoint = s.listen or f"tcp/127.0.0.1:{free_port()}"
     launcher = Launcher(run_dir)
     lease_ms = s.lease_ms if s.lease_ms is not None else fleet_lease_ms(s.robots)
-    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(lease_ms)]
+    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(lease_ms),
+              "--clock", s.clock]
     mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
-    progress = session = injector = None
+    progress = session = injector = clock = None
     restarts: dict[str, int] = {"coordinator": 0, "sensors": 0}
     try:
         # The rendezvous is this process's own session, in router mode: one process fewer
@@ -309,8 +328,13 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         injector = faults.FaultInjector(
             list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say,
             publish=lambda key, payload: reliable_put(session, key, payload))
-        progress.on_plan = lambda: injector.start(time.monotonic())
-        progress.on_inspected = injector.inspected
+        if s.clock == SIM:
+            # The clock fires the faults while it stands still (see deploy.simclock).
+            clock = ClockServer(session, keys, injector)
+            progress.clock = clock
+        else:
+            progress.on_plan = lambda: injector.start(time.monotonic())
+            progress.on_inspected = injector.inspected
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
         routed = s.topology == "routed" or (s.topology == "auto" and s.robots >= ROUTED_FROM)
@@ -353,7 +377,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             if outcome.problem:
                 break
             progress.pump(0.1)
-            injector.tick(time.monotonic())
+            injector.tick(None if clock is not None else time.monotonic())
             killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
             for name, child in launcher.children.items():
                 if name.split("#")[0] in roles or name in killed or name in reported:
@@ -366,6 +390,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         if progress is not None:
             progress.pump(0.05)
     finally:
+        if clock is not None:
+            clock.close()
         if injector is not None:
             injector.close()  # nothing stays SIGSTOPped
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
@@ -380,7 +406,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         outcome.report["launcher"] = {
             "pid": os.getpid(), "endpoint": endpoint, "run_dir": str(run_dir),
             "wall_time_s": outcome.wall_time_s, "processes": outcome.children,
-            "exit_codes": outcome.exit_codes, "time_scale": s.time_scale,
+            "exit_codes": outcome.exit_codes, "time_scale": s.time_scale, "clock": s.clock,
             "restarts": restarts, "faults": injector.fired if injector is not None else [],
         }
         write_json(report_path, outcome.report)

@@ -42,6 +42,10 @@ SkipUnreachable = Annotated[bool, typer.Option(
 Client = Annotated[bool, typer.Option(
     "--client", help="Join as a Zenoh client of the rendezvous (routed topology, for large "
     "fleets) instead of a peer that meshes with the others.", envvar="QLACS_CLIENT")]
+Clock = Annotated[str, typer.Option(
+    help="wall: robots travel in real time (--time-scale seconds per unit of cost); sim: on "
+    "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
+    "run on any machine).")]
 Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
                                       help="More log output (-v info, -vv debug).")]
 

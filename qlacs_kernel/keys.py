@@ -15,6 +15,8 @@ qlacs/<m>/snapshot              queryable on the coordinator: the mission as it 
 qlacs/<m>/control               coordinator -> all: abort with a reason
 qlacs/<m>/fault/<target>        fault injection commands (robot id, sensors); fault/notice: log
 qlacs/<m>/report                the final report
+qlacs/<m>/clock/tick            simulated clock -> all: the time now (`--clock sim` only)
+qlacs/<m>/clock/wait/<id>       robot -> simulated clock: what it waits for
 ```
 """
 
@@ -124,6 +126,17 @@ class Keys:
     @property
     def report(self) -> str:
         return f"{self.prefix}/report"
+
+    @property
+    def clock_tick(self) -> str:
+        return f"{self.prefix}/clock/tick"
+
+    def clock_wait(self, robot: str) -> str:
+        return f"{self.prefix}/clock/wait/{robot}"
+
+    @property
+    def clock_waits(self) -> str:
+        return f"{self.prefix}/clock/wait/*"
 
     def chunks(self, key: str) -> list[str]:
         """The chunks of `key` after the mission prefix (``robot/R1/state`` -> 3 chunks)."""

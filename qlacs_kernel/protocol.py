@@ -85,6 +85,8 @@ class RoomInspected(Message):
     reasons: list[str]
     readings: dict[str, float | None]
     q: float
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("robot.ignored")
@@ -97,6 +99,8 @@ class RoomIgnored(Message):
     step: int
     cost: float
     q: float
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("robot.shutdown")
@@ -116,6 +120,8 @@ class RobotShutdown(Message):
     learning_bytes: int
     status: str = "shutdown"  # shutdown | recalled (declared dead, came back, work reassigned)
     rejected: dict[str, int] = field(default_factory=dict)  # bad messages it received, per kind
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("robot.claimed")
@@ -128,6 +134,8 @@ class RoomClaimed(Message):
     epoch: int
     step: int
     cost: float
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("robot.commit")
@@ -146,6 +154,8 @@ class ReplanCommit(Message):
     cost: float
     inspected: list[str]
     detected: dict[str, float]
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("robot.relay")
@@ -232,6 +242,35 @@ class FaultNotice(Message):
     target: str
     at: float
     pid: int
+
+
+@message("clock.wait")
+class ClockWait(Message):
+    """Robot -> clock, on the simulated clock (`qlacs_kernel.simclock`): where it stands.
+
+    `seen` is the last tick it took in. `busy`: it is doing something that takes no simulated
+    time (deciding, reading sensors, re-planning) and the clock must not move. Otherwise it
+    waits: for simulated time `until` (travelling), or for nothing the clock brings (None: in
+    reserve, or for another robot's decision). `step` counts the visits it has decided,
+    `heard[r]` the visits of robot r it has heard of; `gone` are the robots whose liveliness
+    it saw vanish; `inspected` counts its inspections (for faults fired after the N-th)."""
+
+    robot: str
+    seen: int
+    busy: bool
+    until: float | None
+    step: int
+    heard: dict[str, int]
+    gone: list[str]
+    inspected: int
+
+
+@message("clock.tick")
+class ClockTick(Message):
+    """Clock -> all: simulated time is now `now` (seconds since the plan); tick number `seq`."""
+
+    now: float
+    seq: int
 
 
 @message("snapshot", large=True)

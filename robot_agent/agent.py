@@ -39,6 +39,7 @@ from qlacs_kernel.bus import (
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id, natural_key
 from qlacs_kernel.mine import Mine, build_mine
+from qlacs_kernel.simclock import CLOCKS, SIM, WALL
 from robot_agent.brain import Brain
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN
 from robot_agent.sensing import read_room
@@ -51,6 +52,7 @@ JOIN_ANNOUNCE_S = 0.25  # how often a robot announces itself while it waits for 
 JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
+CLOCK_RESEND_S = 0.5  # simulated clock: how often an unchanged ClockWait is sent again
 FETCH_EVERY_S = 1.0  # how often to look for a newer plan when others follow one
 LEADER_WAIT_S = 30.0  # how long to wait for the round leader's plan before computing it too
 LEADER_FETCH_S = 0.5  # how often to ask the round leader for it meanwhile
@@ -69,6 +71,7 @@ class AgentSettings:
     join_timeout_s: float = 60.0  # how long to wait for a plan
     ack_timeout_s: float = 300.0  # how long to wait for the store at shutdown (it may restart)
     state_period_s: float = 1.0
+    clock: str = WALL  # wall: travel takes real time; sim: the mission's simulated clock
 
 
 @dataclass
@@ -120,6 +123,15 @@ class Agent:
         self._delay_by = 0.0
         self._delayed: list[tuple[float, str, bytes]] = []
         self._asked: dict[tuple[str, str], object] = {}  # (room, kind) -> replies on their way
+        # The simulated clock (--clock sim): the last tick, what we wait for, what we tell it.
+        self.sim = settings.clock == SIM
+        self._now, self._seen = 0.0, 0
+        self._until: float | None = None
+        self._waiting = False  # waiting for the clock or for others, not busy
+        self._heard: dict[str, int] = {}  # robot -> visits of its route we know it decided
+        self._gone: set[str] = set()  # robots whose liveliness we saw vanish
+        self._told: tuple | None = None
+        self._last_told = 0.0
 
     # -- bus ----------------------------------------------------------------------------------
 
@@ -134,6 +146,8 @@ class Agent:
         self.inbox.watch_liveliness(k.alive_all("robot"), "alive")
         self.inbox.watch_liveliness(k.alive_all("coordinator"), "coordinator-alive")
         self.inbox.serve(k.robot_plan(self.s.robot), "plan-query")
+        if self.sim:
+            self.inbox.subscribe(k.clock_tick, "tick")
 
     def _handle(self, d: Delivery) -> None:
         try:
@@ -152,8 +166,14 @@ class Agent:
             if d.put:  # a (re)started coordinator: send it what it may not have, now
                 self._last_resend = self._last_relay = 0.0
             return
+        if d.channel == "tick":
+            tick = p.decode(d.payload, expect=p.ClockTick).msg
+            if tick.seq > self._seen:
+                self._now, self._seen = tick.now, tick.seq
+            return
         if d.channel == "alive":
             if not d.put and len(chunks) == 3:
+                self._gone.add(chunks[2])
                 if self._suspect_until:
                     self._suspect_deaths.add(chunks[2])  # checked when the suspicion ends
                 else:
@@ -199,6 +219,7 @@ class Agent:
 
     def _learn(self, msg: p.Message) -> None:
         b = self.brain
+        self._heard_step(msg)
         if isinstance(msg, p.RobotState):
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch and msg.robot not in b.dead:
@@ -237,6 +258,48 @@ class Agent:
             log.info("plan epoch %d (by %s): %s", plan.epoch, plan.by,
                      f"route {_show_route(ahead)} (cost {mine[-1][1]:g})" if ahead
                      else "nothing more for us: staying outside in reserve")
+
+    def _heard_step(self, msg: p.Message) -> None:
+        """How far each robot has got: the simulated clock waits until everyone has heard
+        every decision made (`ClockWait.heard`)."""
+        if isinstance(msg, p.RobotState):
+            step = msg.step
+        elif isinstance(msg, (p.RoomInspected, p.RoomIgnored)):
+            step = msg.step + 1
+        else:
+            return
+        if step > self._heard.get(msg.robot, 0):
+            self._heard[msg.robot] = step
+
+    def _tell_clock(self, now: float) -> None:
+        """Simulated clock: say what we wait for, on every change and every CLOCK_RESEND_S.
+        Busy unless waiting (travelling, in reserve, for another robot's decision) with no
+        re-plan round open or due and no doubt about a freeze."""
+        b = self.brain
+        busy = (not self._waiting or b.round is not None or bool(self._suspect_until)
+                or (b.epoch > 0 and not self.run_.recalled and b.needs_round()))
+        told = (self._seen, busy, None if busy else self._until, self.run_.step,
+                tuple(sorted(self._heard.items())), tuple(sorted(self._gone)),
+                len(self.run_.inspected))
+        if told == self._told and now - self._last_told < CLOCK_RESEND_S:
+            return
+        self._told, self._last_told = told, now
+        reliable_put(self.session, self.keys.clock_wait(self.s.robot), self.enc.encode(
+            p.ClockWait(robot=self.s.robot, seen=told[0], busy=busy, until=told[2],
+                        step=told[3], heard=dict(told[4]), gone=list(told[5]),
+                        inspected=told[6])))
+
+    def _sim_wait(self, until: float | None) -> None:
+        """Wait (reading the bus) for one pump: for simulated time `until`, or for others."""
+        self._waiting, self._until = True, until
+        try:
+            self._pump(0.05)
+        finally:
+            self._waiting, self._until = False, None
+
+    def _t(self) -> float | None:
+        """The simulated time to stamp on what we publish (None on the wall clock)."""
+        return self._now if self.sim else None
 
     def _fault(self, f: p.Fault) -> None:
         """An injected fault aimed at us: drop or delay our outgoing messages for a while."""
@@ -324,6 +387,8 @@ class Agent:
             self._suspicion(now)
         if self.brain.epoch > 0 and not self.run_.recalled:
             self._rounds(now)
+        if self.sim and self.brain.epoch > 0:
+            self._tell_clock(now)
 
     def _holding_for_dead(self) -> bool:
         """Results of dead robots we hold that the store has not acknowledged: we stay until
@@ -503,7 +568,10 @@ class Agent:
                 return self._shutdown()
             else:
                 self.run_.status = "reserve"
-                self._pump(0.05)
+                if self.sim:
+                    self._sim_wait(None)
+                else:
+                    self._pump(0.05)
 
     def _reserve_over(self) -> bool:
         """Outside, in reserve: done once every room is inspected, or once nobody is left who
@@ -550,7 +618,15 @@ class Agent:
             return True  # already there (a decision was interrupted)
         route = self.brain.route
         room, arrival = route[step]
-        if step > 0:
+        if self.sim:
+            # Step 0 waits for the first tick (every robot starts at simulated time 0).
+            until = 0.0 if step == 0 else self._now + (
+                arrival - route[step - 1][1]) * self.s.time_scale
+            while not (self._seen >= 1 and self._now >= until):
+                if self.stop.is_set() or self.run_.aborted or self.run_.recalled:
+                    return False
+                self._sim_wait(until)
+        elif step > 0:
             duration = (arrival - route[step - 1][1]) * self.s.time_scale
             end = time.monotonic() + duration
             while True:
@@ -575,7 +651,10 @@ class Agent:
                     step >= len(self.brain.route)):
                 return False
             self.run_.status = "replanning" if self.brain.round else "deciding"
-            self._pump(0.05)
+            if self.sim and not self._suspect_until:
+                self._sim_wait(None)  # for another robot's decision: the clock may move
+            else:
+                self._pump(0.05)
         if room == self.brain.outside and step < len(self.brain.route) - 1:
             # Back from the reserve: passing the outside on the way in is no decision.
             self.run_.step = step + 1
@@ -584,9 +663,10 @@ class Agent:
             return True
         if action == INSPECT:
             self._publish_event(p.RoomClaimed(robot=self.s.robot, room=room,
-                                              epoch=self.brain.epoch, step=step, cost=cost))
+                                              epoch=self.brain.epoch, step=step, cost=cost,
+                                              t=self._t()))
             # Ask every sensor at once: the first reading is then waited for only once.
-            self._asked = {(room, kind): self.session.get(self.keys.sensor(room, kind),
+            self._asked = {(room, kind): self.session.get(self._sensor_selector(room, kind),
                                                           timeout=self.s.sensor_timeout_s)
                            for kind in SENSOR_KINDS}
             try:
@@ -601,7 +681,8 @@ class Agent:
             self.run_.inspected.append(room)
             msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=self.brain.epoch,
                                   step=step, cost=cost, verdict=verdict.verdict,
-                                  reasons=list(verdict.reasons), readings=reading.values, q=q)
+                                  reasons=list(verdict.reasons), readings=reading.values, q=q,
+                                  t=self._t())
             self.run_.unacked[room] = self._publish_event(msg)
             self._last_resend = time.monotonic()
             log.info("inspected %s at cost %g: %s", room, cost, verdict.verdict)
@@ -610,7 +691,8 @@ class Agent:
             if room not in self.run_.ignored and room not in self.run_.inspected:
                 self.run_.ignored.append(room)
             self._publish_event(p.RoomIgnored(robot=self.s.robot, room=room,
-                                              epoch=self.brain.epoch, step=step, cost=cost, q=q))
+                                              epoch=self.brain.epoch, step=step, cost=cost, q=q,
+                                              t=self._t()))
         else:
             self.brain.act(step, SHUTDOWN)
         self.run_.step = step + 1
@@ -625,7 +707,8 @@ class Agent:
         self._tick = time.monotonic()  # a slow sensor is not a freeze
         found = None
         replies = self._asked.pop((room, kind), None)  # asked already (first attempt)
-        for reply in replies if replies is not None else self.session.get(key, timeout=timeout_s):
+        for reply in replies if replies is not None else self.session.get(
+                self._sensor_selector(room, kind), timeout=timeout_s):
             if reply.ok is None or found is not None:
                 continue
             try:
@@ -643,6 +726,12 @@ class Agent:
             log.warning("sensor %s in %s: no valid reply within %.1f s", kind, room, timeout_s)
         return found
 
+    def _sensor_selector(self, room: str, kind: str) -> str:
+        """The sensor's key; on the simulated clock with the time now, which the sensors use
+        for faults that change with time (a drift)."""
+        key = self.keys.sensor(room, kind)
+        return f"{key}?t={self._now!r}" if self.sim else key
+
     def _shutdown(self) -> int:
         """At the outside: report, then keep re-sending until the store has everything."""
         r = self.run_
@@ -655,7 +744,7 @@ class Agent:
             exit=exit_room, path=list(r.path), inspected=list(r.inspected),
             ignored=list(r.ignored), cost=r.cost, q_values=self.brain.table.q, rss_bytes=rss,
             learning_bytes=len(msgpack.packb(self.brain.table.q)), status=r.status,
-            rejected=dict(self.rejected.counts))
+            rejected=dict(self.rejected.counts), t=self._t())
         payload = self._publish_event(final)
         self._publish_state()
         deadline = time.monotonic() + self.s.ack_timeout_s
@@ -670,7 +759,10 @@ class Agent:
             if time.monotonic() >= next_send:
                 next_send = time.monotonic() + 0.5
                 self._put(self.keys.robot_event(self.s.robot), payload)
-            self._pump(0.05)
+            if self.sim:
+                self._sim_wait(None)  # the store's acks take no simulated time
+            else:
+                self._pump(0.05)
         if r.recalled:
             log.info("recalled after cost %g: inspected %s, every result handed over", r.cost,
                      ",".join(r.inspected) or "nothing")
@@ -731,6 +823,8 @@ def run(settings: AgentSettings) -> int:
     check_id(settings.robot, "robot id")
     if settings.time_scale < 0:
         raise ConfigError(f"--time-scale {settings.time_scale}: must be 0 or more")
+    if settings.clock not in CLOCKS:
+        raise ConfigError(f"--clock {settings.clock!r}: use one of {', '.join(CLOCKS)}")
     stop = StopFlag().install()
     session = open_session(settings.bus)
     code = EXIT_FAILED

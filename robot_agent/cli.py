@@ -9,6 +9,7 @@ import typer
 from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
     Client,
+    Clock,
     Connect,
     LeaseMs,
     Listen,
@@ -37,6 +38,7 @@ def command(
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     client: Client = False,
+    clock: Clock = "wall",
     verbose: Verbose = 1,
 ) -> None:
     """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
@@ -47,7 +49,7 @@ def command(
 
         settings = AgentSettings(
             robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
-            sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout,
+            sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout, clock=clock,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
                              mode="client" if client else "peer"))
         return run(settings)

@@ -8,6 +8,7 @@ import typer
 
 from qlacs_kernel.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.cli_options import (
+    Clock,
     Connect,
     LeaseMs,
     Listen,
@@ -42,6 +43,7 @@ def command(
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     fault: Faults = None,
+    clock: Clock = "wall",
     verbose: Verbose = 1,
 ) -> None:
     """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
@@ -56,7 +58,8 @@ def command(
 
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config), faults=faults)
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config), faults=faults,
+            clock=clock)
         return run(settings)
 
     exit_with(body)

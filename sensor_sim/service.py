@@ -13,6 +13,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
+import math
 import os
 import signal
 import time
@@ -53,6 +54,9 @@ class SensorSettings:
     seed: int = 1
     ident: str = "main"
     faults: tuple[SensorFault, ...] = ()
+    #: sim: faults that change with time (a drift) follow the simulated time each robot
+    #: sends with its query (`?t=`), so that the same seed reads the same on any machine.
+    clock: str = "wall"
 
     def __post_init__(self) -> None:
         check_rooms(self.faults, self.mine.rooms)
@@ -66,6 +70,15 @@ def reading(room: str, kind: str, output: Output) -> p.SensorReading:
         reference={n: p.finite_or_none(x) for n, x in output.reference.items()})
 
 
+def _sim_time(query: zenoh.Query, last: float) -> float:
+    """The simulated time a robot sent with its query (`?t=`), else the last one seen."""
+    try:
+        t = float(query.parameters.get("t") or "nan")
+    except (TypeError, ValueError):
+        return last
+    return t if math.isfinite(t) and t >= 0 else last
+
+
 class _Server:
     """Answers queries, holds late replies until due, and takes fault commands."""
 
@@ -73,7 +86,9 @@ class _Server:
         self.keys = Keys(settings.mission)
         self.rooms = list(settings.mine.rooms)
         self.truth = GroundTruth(self.rooms, settings.mine.truth, settings.seed)
-        self.faults = FaultBox(np.random.default_rng([settings.seed, _FAULT_STREAM]))
+        self._sim_now = 0.0
+        clock = (lambda: self._sim_now) if settings.clock == "sim" else time.monotonic
+        self.faults = FaultBox(np.random.default_rng([settings.seed, _FAULT_STREAM]), clock)
         for fault in settings.faults:
             self.faults.add(fault)
         self.enc = p.Encoder(f"sensors-{settings.ident}")
@@ -92,6 +107,7 @@ class _Server:
         if kind not in SENSOR_KINDS or not self.truth.knows(room):
             self._refuse(query, f"no sensor {kind!r} in room {room!r}")
             return
+        self._sim_now = _sim_time(query, self._sim_now)
         fate = self.faults.apply(room, kind, self.truth.sample(room, kind))
         if fate.output is None:
             query.drop()  # the querier's get ends with no reply

@@ -1,0 +1,141 @@
+"""A mission rebuilt from its store: what a restarted coordinator recovers, and what
+`qlacs replay` rebuilds the report from after the mission.
+
+The store holds the plans, the robots, every result and the event log; the coordinator's last
+event ("finished") holds what else the report says (counts of rejected messages, the robots'
+last states, the end). The event log is also written as ``events.jsonl`` beside the report: one
+JSON object per line, ``{"seq", "kind", "at" (unix s), "t" (s on the mission's clock), ...}``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from coordinator.mission import Inspection, Mission
+from coordinator.routes import plan_from_message
+from coordinator.store import MissionStore
+from qlacs_kernel import protocol as p
+from qlacs_kernel.errors import ConfigError, MineError
+from qlacs_kernel.mine import Mine, build_mine
+from qlacs_kernel.mine_io import load_mine
+
+EVENTS_FILE = "events.jsonl"
+STORE_FILE = "mission.db"
+#: What a robot's account holds beyond what the store's robots table keeps.
+ROBOT_FIELDS = ("pid", "host", "entrance", "status", "died_at", "recalled", "step", "cost",
+                "room")
+STATE_FIELDS = ("inspected", "ignored", "q_values", "activity")
+
+
+def recover(store: MissionStore, m: Mission) -> bool:
+    """Fill `m` from the store; False if the store holds no plan yet (a new mission)."""
+    plans = store.plans()
+    meta = store.meta()
+    if not plans or meta is None:
+        return False
+    m.started = float(meta.get("started_at", m.started))
+    msgs = [p.decode(payload, expect=p.Plan).msg for _, payload, _ in plans]
+    m.plan = plan_from_message(msgs[0])
+    m.plan_at = msgs[0].made_at or None
+    for msg in msgs[1:]:
+        m.on_plan(msg)
+    m.plans = msgs
+    for rid, f in store.robots().items():
+        v = m.robot(rid)
+        for name in ROBOT_FIELDS:
+            if name in f:
+                setattr(v, name, f[name])
+        if f.get("final"):
+            v.final = p.RobotShutdown(**f["final"])
+    for room, rid, rec in store.results():
+        m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
+                                      rec["cost"], rec["epoch"], rec["at"]))
+    for kind, _, data in store.events():
+        if kind == "failure":
+            m.failure(data["robot"]).update({k: v for k, v in data.items() if k != "t"})
+        elif kind == "claim" and data["room"] not in m.claims.get(data["robot"], []):
+            m.claims.setdefault(data["robot"], []).append(data["room"])
+    return True
+
+
+def events(store: MissionStore) -> list[dict[str, Any]]:
+    return [{"seq": i, "kind": kind, "at": at, **data}
+            for i, (kind, at, data) in enumerate(store.events(), 1)]
+
+
+def write_events(store: MissionStore, path: Path) -> None:
+    """The event log as JSON lines (written whole, then renamed: never half a file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(e, separators=(",", ":")) + "\n" for e in events(store)))
+    tmp.replace(path)
+
+
+def rebuild(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
+    """The report, the events and the mine of a finished mission, from its run directory.
+
+    Raises ConfigError naming the problem (no store, not a finished mission, ...)."""
+    path = run_dir / STORE_FILE
+    if not path.is_file():
+        raise ConfigError(f"{run_dir}: no mission store ({STORE_FILE}) here: is it the run "
+                          "directory of a mission (qlacs-runs/MISSION)?")
+    mission = _stored_mission_id(path)
+    with MissionStore.open(path, mission) as store:
+        meta = store.meta()
+        plans = store.plans()
+        if meta is None or not plans:
+            raise ConfigError(f"{path}: mission {mission} was never planned: nothing to replay")
+        log = events(store)
+        end = next((e for e in reversed(log) if e["kind"] == "finished"), None)
+        if end is None:
+            raise ConfigError(f"{path}: mission {mission} did not finish (no 'finished' event: "
+                              "interrupted or its coordinator killed at the end)")
+        first = p.decode(plans[0][1], expect=p.Plan).msg
+        mine = _mine(meta, first, end.get("unreachable", []))
+        m = Mission(mission, mine, int(meta["robots"]), meta["planner"], int(meta["seed"]))
+        recover(store, m)
+    for rid, state in end.get("robot_states", {}).items():
+        v = m.robot(rid)
+        for name in STATE_FIELDS:
+            if name in state:
+                setattr(v, name, state[name])
+    m.phase, m.finished_at = end["phase"], end["finished_at"]
+    m.abort_reason, m.disagreements = end["abort_reason"], end["disagreements"]
+    report = m.report(end["rejected"], end["extra"])
+    return report, log, mine
+
+
+def _stored_mission_id(path: Path) -> str:
+    """The mission id the store was made for (read-only, before opening it as its own)."""
+    import sqlite3
+
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            row = db.execute("SELECT id FROM mission").fetchone()
+        finally:
+            db.close()
+    except sqlite3.Error as err:
+        raise ConfigError(f"{path}: not a readable mission store ({err})") from None
+    if row is None:
+        raise ConfigError(f"{path}: the mission store is empty")
+    return str(row[0])
+
+
+def _mine(meta: dict[str, Any], plan: p.Plan, unreachable: list[str]) -> Mine:
+    """The mission's mine: its file again if it still describes the planned rooms (then the
+    plots have its coordinates), else the map the plan carries."""
+    source = str(meta.get("mine_source", ""))
+    spec = source.removeprefix("builtin:")
+    try:
+        mine = load_mine(spec, skip_unreachable=bool(unreachable))
+        if list(mine.rooms) == list(plan.rooms):
+            return mine
+    except (MineError, OSError):
+        pass
+    try:
+        return build_mine(name=plan.mine, source=source or "builtin:plan", edges=plan.edges,
+                          exits=plan.exits, outside=plan.outside, rooms=plan.rooms)
+    except MineError as err:
+        raise ConfigError(f"the mine of this mission cannot be rebuilt: {err}") from None
