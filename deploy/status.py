@@ -1,8 +1,21 @@
-"""`qlacs status`: join a running mission read-only and show it (once, or live)."""
+"""`qlacs status`: join a running mission read-only and show it (once, or live).
+
+The live view is what the coordinator's snapshot queryable says (asked twice a second, in a
+thread of its own), brought up to date by what the bus says in between: the robots' decisions,
+their liveliness tokens (a robot is shown LOST the moment its token vanishes), plans, faults
+and aborts. It ends when the coordinator puts its report, when the coordinator stops answering,
+or on Ctrl-C; it never writes on the bus.
+"""
 
 from __future__ import annotations
 
+import logging
+import queue
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Console, Group
@@ -11,11 +24,31 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from deploy.render import ROOMS_IN_FULL, robots_table, rooms_table
+from deploy.render import (
+    LIVE_EVENTS,
+    ROOMS_IN_FULL,
+    clock,
+    live_view,
+    robots_table,
+    rooms_table,
+    verdict_text,
+)
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Inbox, StopFlag
+from qlacs_kernel.bus import Delivery, Inbox, StopFlag
 from qlacs_kernel.errors import ProtocolError
-from qlacs_kernel.keys import Keys
+from qlacs_kernel.keys import Keys, natural_key
+
+log = logging.getLogger(__name__)
+
+FRAME_S = 0.25  # at most four frames a second
+POLL_S = 0.5  # how often the coordinator is asked for its snapshot
+START_S = 3.0  # how long to wait for a first answer ...
+START_SEEN_S = 30.0  # ... or, while processes of the mission are seen starting, this long
+GONE_S = 3.0  # no answer for this long, and no robot alive: the coordinator is gone
+GONE_WITH_ROBOTS_S = 15.0  # the same while robots are alive (a coordinator restart takes s)
+REPORT_GRACE_S = 1.0  # a snapshot says finished: wait this long for the full report
+_EVENT_TYPES = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed,
+                p.ReplanCommit, p.ResultRelay)
 
 
 def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] | None:
@@ -64,48 +97,507 @@ def from_report(report: dict[str, Any]) -> dict[str, Any]:
     return {"mission": report["mission"], "mine": report["mine"], "planner": report["planner"],
             "phase": "aborted" if report.get("aborted") else "finished",
             "robots": report["robots"], "rooms": report["rooms"],
-            "complete": report["complete"], "missed": report["missed"]}
+            "complete": report["complete"], "missed": report["missed"],
+            "elapsed_s": (report.get("startup_s") or 0) + (report.get("wall_time_s") or 0),
+            "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
+            "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound")}
 
 
-def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = 0.5) -> int:
-    """Refresh until the mission ends (its report arrives), the coordinator goes away, or
-    Ctrl-C; returns 1 if no coordinator answered at all."""
-    inbox = Inbox(session)
-    inbox.subscribe(keys.report, "report")
-    try:
-        snap = fetch_snapshot(session, keys)
-        if snap is None:
-            return 1
-        note = ""
-        missing_since: float | None = None
-        with Live(view(snap), console=console, auto_refresh=False) as screen:
-            while not stop.is_set() and snap["phase"] not in ("finished", "aborted"):
-                d = inbox.get(timeout=period_s)
-                if d is not None:
-                    try:
-                        snap = from_report(p.decode(d.payload, expect=p.Report).msg.report)
-                    except (ProtocolError, KeyError):
-                        pass
-                    else:
-                        screen.update(view(snap), refresh=True)
-                        break
-                new = fetch_snapshot(session, keys, timeout=1.0)
-                if new is None:
-                    missing_since = missing_since or time.monotonic()
-                    if time.monotonic() - missing_since > 3.0:
-                        note = ("the coordinator stopped answering: the mission has ended or "
-                                "the coordinator is down")
-                        break
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One line of the event list: when status heard it (unix seconds) and what."""
+
+    at: float
+    text: Text
+    kind: str = ""
+    names: tuple[str, ...] = ()
+
+
+def _q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
+    if "q_entries" in robot:
+        return robot.get("q_entries"), robot.get("q_max")
+    q = robot.get("q_values")
+    if not isinstance(q, dict):
+        return None, None
+    values = [v for acts in q.values() if isinstance(acts, dict) for v in acts.values()]
+    return len(values), (max(values) if values else None)
+
+
+class Watch:
+    """What the live view knows: the coordinator's last snapshot (or its final report), brought
+    up to date by what the bus said since. No I/O: `live` feeds it; `frame` is what to draw.
+
+    A snapshot lags the bus by up to a poll; what the bus said only adds to it (a room heard
+    inspected stays inspected, a robot whose token vanished shows LOST at once)."""
+
+    def __init__(self, keys: Keys, now: Callable[[], float] = time.time) -> None:
+        self.keys = keys
+        self.now = now
+        self.started = now()
+        self.snap: dict[str, Any] | None = None
+        self.final: dict[str, Any] | None = None
+        self.mission_start: float | None = None  # by our clock
+        self.events: deque[Event] = deque(maxlen=LIVE_EVENTS)
+        self.alive: dict[str, bool] = {}  # robot -> its token is there (robots seen)
+        self.processes: dict[str, bool] = {}  # coordinator / sensors -> token there
+        self.inspected: dict[str, tuple[str, str]] = {}  # room -> (robot, verdict), heard
+        self.heard: dict[str, set[str]] = {}  # robot -> rooms heard it inspected
+        self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
+        self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
+        self.shutdown: set[str] = set()
+        self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
+        self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
+        self.epoch = 0  # newest plan heard on the bus
+        self.aborted: str | None = None
+        self.note: str | None = None
+        self.changed = True
+        self._seen: set[tuple[Any, ...]] = set()
+
+    # -- feeding ------------------------------------------------------------------------------
+
+    def on_snapshot(self, snap: dict[str, Any]) -> None:
+        if self.final is not None or not isinstance(snap, dict):
+            return
+        if self.mission_start is None and isinstance(snap.get("elapsed_s"), int | float):
+            self.mission_start = self.now() - snap["elapsed_s"]
+        old = {k: v for k, v in (self.snap or {}).items() if k != "elapsed_s"}
+        if old != {k: v for k, v in snap.items() if k != "elapsed_s"}:
+            self.changed = True
+        self.snap = snap
+
+    def on_report(self, report: dict[str, Any]) -> None:
+        final = from_report(report)
+        self.final = final
+        self.claims.clear()
+        self._say(f"report: mission {final['phase']}, "
+                  f"{'complete' if final['complete'] else 'NOT complete'}",
+                  "bold green" if final["complete"] else "bold red")
+
+    def on_delivery(self, d: Delivery) -> None:
+        """Take one delivery; anything that does not decode, or is not what its key says, is
+        ignored (the coordinator counts rejections: a monitor only looks)."""
+        try:
+            self._take(d)
+        except (ProtocolError, KeyError, TypeError, ValueError, AttributeError) as err:
+            log.debug("ignored a delivery on %s: %s", d.key, err)
+
+    def set_note(self, note: str | None) -> None:
+        if note != self.note:
+            self.note, self.changed = note, True
+
+    def _take(self, d: Delivery) -> None:
+        chunks = self.keys.chunks(d.key)
+        if d.channel == "alive" and len(chunks) == 3:
+            if chunks[1] == "robot":
+                self._robot_token(chunks[2], d.put)
+            else:
+                self._process_token(chunks[1], d.put)
+        elif d.channel == "event" and len(chunks) == 3:
+            self._robot_event(p.decode(d.payload, expect=_EVENT_TYPES, sender=chunks[1]).msg)
+        elif d.channel == "plan":
+            self._plan(p.decode(d.payload, expect=p.Plan).msg)
+        elif d.channel == "control":
+            reason = p.decode(d.payload, expect=p.Abort).msg.reason
+            if self.aborted is None:
+                self.aborted = reason
+                self._say(f"ABORT: {reason}", "bold red")
+        elif d.channel == "fault":
+            self._fault(p.decode(d.payload, expect=(p.Fault, p.FaultNotice)).msg)
+        elif d.channel == "report" and self.final is None:
+            self.on_report(p.decode(d.payload, expect=p.Report).msg.report)
+
+    def _say(self, text: str | Text, style: str = "", kind: str = "",
+             names: tuple[str, ...] = ()) -> None:
+        line = text if isinstance(text, Text) else Text(text, style=style)
+        self.events.append(Event(self.now(), line, kind, names))
+        self.changed = True
+
+    def _once(self, *key: Any) -> bool:
+        """True the first time `key` is seen: robots re-send results until they are stored."""
+        if key in self._seen:
+            return False
+        self._seen.add(key)
+        return True
+
+    def _robot_token(self, rid: str, up: bool) -> None:
+        before = self.alive.get(rid)
+        self.alive[rid] = up
+        self.changed = True
+        if up and before is None:
+            last = self.events[-1] if self.events else None
+            names = tuple(sorted((*last.names, rid), key=natural_key)) if (
+                last is not None and last.kind == "up") else (rid,)
+            if last is not None and last.kind == "up":
+                self.events.pop()
+            text = f"{names[0]} is up" if len(names) == 1 else (
+                f"{len(names)} robots are up: {', '.join(names)}")
+            self._say(text, "", "up", names)
+        elif up and before is False:
+            self._say(f"{rid} is reachable again", "yellow")
+        elif not up and before and not self._out(rid):
+            self._drop_claims(rid)
+            self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
+
+    def _process_token(self, role: str, up: bool) -> None:
+        before = self.processes.get(role)
+        self.processes[role] = up
+        if not up and before and not self.over():
+            self._say(f"the {role} process is gone (its liveliness token vanished)", "bold red")
+        elif up and before is False:
+            self._say(f"the {role} process is back", "yellow")
+
+    def _robot_event(self, msg: p.Message) -> None:
+        if isinstance(msg, p.RoomClaimed):
+            if msg.room not in self.inspected and self.claims.get(msg.room) != msg.robot:
+                self.claims[msg.room] = msg.robot
+                self.changed = True
+        elif isinstance(msg, p.RoomInspected):
+            if not self._once("inspected", msg.robot, msg.room):
+                return
+            self.inspected.setdefault(msg.room, (msg.robot, msg.verdict))
+            self.heard.setdefault(msg.robot, set()).add(msg.room)
+            self.claims.pop(msg.room, None)
+            self.last_q[msg.robot] = msg.q
+            why = f" - {msg.reasons[0]}" if msg.reasons and msg.verdict != "safe" else ""
+            self._say(Text.assemble(f"{msg.robot} inspected {msg.room}: ",
+                                    verdict_text(msg.verdict), f" (Q {msg.q:g}){why}"))
+        elif isinstance(msg, p.RoomIgnored):
+            self.last_q[msg.robot] = msg.q
+            self.changed = True
+            if self._once("ignored", msg.robot, msg.room, msg.step):
+                by = self._inspector(msg.room)
+                self._say(f"{msg.robot} ignored {msg.room}: inspected "
+                          f"{f'by {by}' if by else 'already'} (Q {msg.q:g})", "dim")
+        elif isinstance(msg, p.RobotShutdown):
+            if not self._once("shutdown", msg.robot):
+                return
+            self.shutdown.add(msg.robot)
+            if msg.status == "recalled":
+                self._say(f"{msg.robot} is back but was declared dead: recalled, its "
+                          f"{len(msg.inspected)} result(s) kept", "yellow")
+            else:
+                self._say(f"{msg.robot} shut down outside via {msg.exit} (cost {msg.cost:g})",
+                          "green")
+        elif isinstance(msg, p.ReplanCommit):
+            if msg.dead and self._once("commit", msg.base_epoch, tuple(sorted(msg.dead))):
+                for rid in msg.dead:
+                    self.dead.add(rid)
+                    self._drop_claims(rid)
+                self._say(f"{msg.robot} starts a re-plan without {', '.join(msg.dead)}",
+                          "yellow")
+        elif isinstance(msg, p.ResultRelay):
+            if self._once("relay", msg.robot, msg.of, len(msg.results)):
+                self._say(f"{msg.robot} relays {len(msg.results)} result(s) of {msg.of}",
+                          "yellow")
+            for payload in msg.results:
+                try:
+                    self._robot_event(p.decode(payload, expect=p.RoomInspected,
+                                               sender=msg.of).msg)
+                except ProtocolError:
                     continue
-                missing_since, snap = None, new
-                screen.update(view(snap), refresh=True)
-        if snap["phase"] in ("finished", "aborted"):
-            done = "complete" if snap.get("complete") else "NOT complete"
-            note = f"mission {snap['mission']} {snap['phase']}: {done}"
-        if note:
-            if not console.is_terminal:
-                console.print()  # a non-terminal Live leaves its last line open
-            console.print(note)
+
+    def _plan(self, plan: p.Plan) -> None:
+        if plan.epoch <= self.epoch:
+            return
+        self.epoch = plan.epoch
+        self.routes = {rid: len(walk) for rid, walk in plan.routes.items()}
+        for rid in plan.dead:
+            self.dead.add(rid)
+            self._drop_claims(rid)
+        if plan.epoch == 1:
+            self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, lower "
+                      f"bound {plan.lower_bound:g}")
+        else:
+            self._say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
+                      f"{plan.planning_time_s:.3f} s without {', '.join(plan.dead) or '-'}: "
+                      f"makespan {plan.makespan:g}", "yellow")
+
+    def _fault(self, msg: p.Message) -> None:
+        if isinstance(msg, p.FaultNotice):
+            if self._once("notice", msg.action, msg.target, msg.at):
+                self._say(f"fault: {msg.action} {msg.target}"
+                          + (f" (pid {msg.pid})" if msg.pid else ""), "yellow")
+        elif isinstance(msg, p.Fault):
+            params = ", ".join(f"{k}={v}" for k, v in sorted(msg.params.items()))
+            self._say(f"fault: {msg.action} {msg.target}" + (f" ({params})" if params else ""),
+                      "yellow")
+
+    def _drop_claims(self, rid: str) -> None:
+        """A robot that died before reporting a room does not hold it: it goes back to the
+        pool."""
+        for room in [r for r, who in self.claims.items() if who == rid]:
+            del self.claims[room]
+
+    # -- questions ----------------------------------------------------------------------------
+
+    def _robots(self) -> dict[str, dict[str, Any]]:
+        snap = self.final or self.snap or {}
+        return {r["id"]: r for r in snap.get("robots") or []
+                if isinstance(r, dict) and isinstance(r.get("id"), str)}
+
+    def _inspector(self, room: str) -> str | None:
+        if room in self.inspected:
+            return self.inspected[room][0]
+        info = ((self.final or self.snap or {}).get("rooms") or {}).get(room) or {}
+        return ",".join(info.get("inspected_by") or []) or None
+
+    def _out(self, rid: str) -> bool:
+        return rid in self.shutdown or self._robots().get(rid, {}).get("status") == "shutdown"
+
+    def _gone(self, rid: str) -> bool:
+        return (rid in self.dead or self.alive.get(rid) is False
+                or self._robots().get(rid, {}).get("status") == "dead")
+
+    def phase(self) -> str:
+        snap = self.final or self.snap or {}
+        return snap.get("phase") or "joining"
+
+    def over(self) -> bool:
+        return self.final is not None or self.phase() in ("finished", "aborted")
+
+    def robots_alive(self) -> bool:
+        return any(self.alive.values())
+
+    def seen_mission(self) -> bool:
+        """Some process of the mission is on the bus (it may still be starting)."""
+        return any(self.alive.values()) or any(self.processes.values())
+
+    def elapsed(self) -> float | None:
+        snap = self.final or self.snap or {}
+        if self.final is not None or self.phase() in ("finished", "aborted"):
+            return snap.get("elapsed_s")
+        start = self.mission_start if self.mission_start is not None else self.started
+        return self.now() - start
+
+    def clock_text(self) -> str:
+        return clock(self.elapsed())
+
+    def frame(self) -> dict[str, Any]:
+        """What to draw, for `deploy.render.live_view`."""
+        snap = self.final or self.snap or {}
+        robots = self._robots()
+        ids = list(robots) + sorted((r for r in self.alive if r not in robots), key=natural_key)
+        rows = [self._robot_row(rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
+        claimed = {room: rid for room, rid in (snap.get("claimed_rooms") or {}).items()
+                   if not self._gone(rid)} if self.final is None else {}
+        claimed.update({room: rid for room, rid in self.claims.items() if not self._gone(rid)})
+        rooms = []
+        for room, info in (snap.get("rooms") or {}).items():
+            by, verdict = list(info.get("inspected_by") or []), info.get("verdict")
+            if not by and room in self.inspected:
+                by, verdict = [self.inspected[room][0]], self.inspected[room][1]
+            if by:
+                rooms.append((room, "inspected", ",".join(by), verdict))
+            elif room in claimed:
+                rooms.append((room, "claimed", claimed[room], None))
+            else:
+                rooms.append((room, "not inspected", "", None))
+        start = self.mission_start if self.mission_start is not None else self.started
+        return {
+            "mission": snap.get("mission") or self.keys.mission,
+            "phase": self.phase(),
+            "mine": snap.get("mine"),
+            "planner": snap.get("planner"),
+            "elapsed_s": self.elapsed(),
+            "epoch": max(self.epoch, snap.get("plan_epoch") or 0),
+            "makespan": snap.get("planned_makespan"),
+            "lower_bound": snap.get("lower_bound"),
+            "up": sum(1 for r in rows if r["alive"] == "yes"),
+            "robots": rows,
+            "rooms": rooms,
+            "complete": snap.get("complete"),
+            "events": [(clock(e.at - start), e.text) for e in self.events],
+            "note": self.note,
+        }
+
+    def _robot_row(self, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
+        status, token = r.get("status"), self.alive.get(rid)
+        if self._out(rid):
+            alive, doing = "-", "shut down"
+        elif status == "dead" or rid in self.dead:
+            alive, doing = ("back", "recalled") if token else ("dead", "-")
+        elif token is False:
+            alive, doing = "LOST", "-"
+        elif token or status == "active":
+            alive, doing = "yes", r.get("activity") or "joining"
+        else:
+            alive, doing = "?", "-"
+        route = r.get("route_length") or 0
+        if self.epoch > (snap.get("plan_epoch") or 0) and rid in self.routes:
+            route = self.routes[rid]
+        entries, qmax = _q_summary(r)
+        return {"id": rid, "alive": alive, "doing": doing, "room": r.get("room"),
+                "step": r.get("step", 0), "route_length": route,
+                "inspected": len(set(r.get("inspected") or []) | self.heard.get(rid, set())),
+                "cost": r.get("cost"), "q_entries": entries, "q_max": qmax,
+                "q_last": self.last_q.get(rid)}
+
+
+class _Poller:
+    """Asks the coordinator for its snapshot every `period_s`, in a thread of its own, so that
+    a slow or missing coordinator (a query waits up to a second) never holds up the view."""
+
+    def __init__(self, session, keys: Keys, wake: Callable[[], None], period_s: float) -> None:
+        self.results: queue.SimpleQueue[tuple[float, dict[str, Any] | None]] = (
+            queue.SimpleQueue())
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(session, keys, wake, period_s),
+                                        name="status snapshot", daemon=True)
+        self._thread.start()
+
+    def _run(self, session, keys: Keys, wake: Callable[[], None], period_s: float) -> None:
+        while not self._quit.is_set():
+            try:
+                snap = fetch_snapshot(session, keys, timeout=1.0)
+            except Exception as exc:  # the session closing under it: we are stopping
+                log.debug("snapshot query: %s", exc)
+                snap = None
+            if self._quit.is_set():
+                return
+            self.results.put((time.monotonic(), snap))
+            wake()
+            self._quit.wait(period_s)
+
+    def take(self) -> list[tuple[float, dict[str, Any] | None]]:
+        out = []
+        while True:
+            try:
+                out.append(self.results.get_nowait())
+            except queue.Empty:
+                return out
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._quit.set()
+        self._thread.join(timeout_s)
+
+
+def fit(console: Console, frame: dict[str, Any]) -> Group:
+    """The fullest view that fits the terminal's height: a row per room, then a summary of
+    the rooms, then fewer events (the robots always stay). A frame taller than the terminal
+    would scroll on every redraw; off a terminal, everything is shown."""
+    if not console.is_terminal:
+        return live_view(frame)
+    height = console.size.height - 1
+    view = live_view(frame)
+    for rooms_full, events in ((True, LIVE_EVENTS), (False, LIVE_EVENTS), (False, 5),
+                               (False, 3)):
+        view = live_view(frame, rooms_full=rooms_full, events=events)
+        if len(console.render_lines(view, console.options, pad=False)) <= height:
+            break
+    return view
+
+
+def _pump(inbox: Inbox, watch: Watch, timeout: float) -> None:
+    first = inbox.get(timeout)
+    for d in ([first] if first is not None else []) + inbox.drain():
+        watch.on_delivery(d)
+
+
+def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = POLL_S) -> int:
+    """Show the mission live until it ends (its report arrives), the coordinator goes away,
+    or Ctrl-C (SIGINT or SIGTERM, through `stop`); returns 1 if no coordinator answered at
+    all, else 0.
+
+    One `rich.live.Live`, refreshed by hand: only when something changed or the clock's
+    second did, and at most every FRAME_S. It hides the cursor while it runs and shows it
+    again however the view ends."""
+    watch = Watch(keys)
+    inbox = Inbox(session, stop)
+    for key, channel in ((keys.report, "report"), (keys.robot_events, "event"),
+                         (keys.plan, "plan"), (keys.control, "control"),
+                         (keys.fault("*"), "fault")):
+        inbox.subscribe(key, channel)
+    inbox.watch_liveliness(keys.alive_all("*"), "alive")
+    poller = _Poller(session, keys, inbox.wake, period_s)
+    try:
+        if not _first_answer(watch, inbox, poller, console, stop):
+            return 0 if stop.is_set() else 1
+        outcome = _follow(watch, inbox, poller, console, stop)
+        if not console.is_terminal:
+            console.print()  # a non-terminal Live leaves its last line open
+        console.print(_last_line(watch, outcome), highlight=False)
         return 0
     finally:
+        poller.stop()
         inbox.close()
+
+
+def _first_answer(watch: Watch, inbox: Inbox, poller: _Poller, console: Console,
+                  stop: StopFlag) -> bool:
+    """Wait for the coordinator's first snapshot (or its report): START_S, or START_SEEN_S
+    while processes of the mission are seen (a mission that is starting)."""
+    t0 = time.monotonic()
+    told = False
+    while not stop.is_set():
+        _pump(inbox, watch, 0.1)
+        for _, snap in poller.take():
+            if snap is not None:
+                watch.on_snapshot(snap)
+        if watch.snap is not None or watch.final is not None:
+            return True
+        waited = time.monotonic() - t0
+        if waited > (START_SEEN_S if watch.seen_mission() else START_S):
+            return False
+        if waited > 1.0 and watch.seen_mission() and not told:
+            console.print(f"waiting for the coordinator of mission {watch.keys.mission} ...",
+                          style="dim", highlight=False)
+            told = True
+    return False
+
+
+def _follow(watch: Watch, inbox: Inbox, poller: _Poller, console: Console,
+            stop: StopFlag) -> str:
+    """The live loop; returns why it ended: over, gone or stopped."""
+    last_answer = time.monotonic()
+    over_since: float | None = None
+    outcome = "over"
+    with Live(fit(console, watch.frame()), console=console, auto_refresh=False) as screen:
+        drawn_at, drawn = time.monotonic(), watch.clock_text()
+        watch.changed = False
+        while True:
+            if stop.is_set():
+                outcome = "stopped"
+                break
+            _pump(inbox, watch, 0.1)
+            now = time.monotonic()
+            for at, snap in poller.take():
+                if snap is not None:
+                    last_answer = at
+                    watch.on_snapshot(snap)
+            if watch.final is not None:
+                break
+            if watch.over():  # a snapshot said so: its report is on the way
+                over_since = over_since or now
+                if now - over_since > REPORT_GRACE_S:
+                    break
+            silent = now - last_answer
+            if silent > (GONE_WITH_ROBOTS_S if watch.robots_alive() else GONE_S):
+                outcome = "gone"
+                watch.set_note("the coordinator stopped answering")
+                break
+            watch.set_note(f"the coordinator has not answered for {silent:.0f} s"
+                           if silent >= 2.0 else None)
+            if (watch.changed or watch.clock_text() != drawn) and now - drawn_at >= FRAME_S:
+                screen.update(fit(console, watch.frame()), refresh=True)
+                drawn_at, drawn, watch.changed = now, watch.clock_text(), False
+        # The final state, in full (a row per room, every event kept): Live draws it once
+        # more as it stops, and it stays on the screen above the last line.
+        screen.update(live_view(watch.frame()))
+    return outcome
+
+
+def _last_line(watch: Watch, outcome: str) -> str:
+    mission = watch.keys.mission
+    if outcome == "stopped":
+        return f"stopped watching mission {mission} ({watch.phase()} when left)"
+    if outcome == "gone":
+        return ("the coordinator stopped answering: the mission has ended or the coordinator "
+                "is down")
+    frame = watch.frame()
+    done = sum(1 for r in frame["rooms"] if r[1] == "inspected")
+    snap = watch.final or watch.snap or {}
+    reason = snap.get("aborted") or watch.aborted
+    return (f"mission {mission} {frame['phase']}: "
+            f"{'complete' if frame.get('complete') else 'NOT complete'}, {done}/"
+            f"{len(frame['rooms'])} rooms inspected" + (f" ({reason})" if reason and
+                                                        frame["phase"] == "aborted" else ""))
