@@ -1,0 +1,483 @@
+"""`qlacs experiment`: the paper's Tables 5-7 for any mine, planners and team sizes.
+
+Runs every (planner, team size, run) mission in turn with the launcher, each in its own run
+directory `OUT/runs/<planner>-<n>r-<k>` with its own mission id; run k uses seed `seed + k - 1`
+(for every planner and team size alike), so the same `--seed` gives the same experiment. A run
+that fails is recorded with its problem and the experiment goes on; Ctrl-C stops the current
+mission and writes what the finished runs gathered.
+
+It writes `runs.csv` and `runs.json` (one row per run), `report.md` (per team size the paper's
+table per planner, statistics, the planners side by side) and `plots/`.
+
+Reproducibility: `report.md` keeps everything that depends on the machine's speed, on process
+ids or on the date (wall times, peak RSS, mission ids, dates, the scaling figure) in its last
+section, "## Measured on this machine". Above that heading every value is a function of the
+command line: two experiments run with the same command (same seed) on the sim clock give
+byte-identical text there. On the wall clock the mission times ("Time (s)") are measured too,
+so only the rest above the heading is reproducible.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import os
+import platform
+import shlex
+import statistics
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from deploy import launcher
+from qlacs_kernel import faults
+from qlacs_kernel.bus import StopFlag
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.files import write_json
+from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
+from qlacs_kernel.keys import natural_key, new_mission_id
+from qlacs_kernel.mine import Mine
+from qlacs_kernel.mine_io import load_mine
+
+log = logging.getLogger(__name__)
+
+SCHEMA = "qlacs.experiment/1"
+CLOCKS = ("sim", "wall")
+MEASURED = "## Measured on this machine"
+#: The per-run fields, in the order of runs.csv (`inspected` becomes one column per robot).
+FIELDS = ("planner", "robots", "run", "seed", "mission", "complete", "makespan", "lower_bound",
+          "mission_time_s", "wall_time_s", "learning_bytes", "peak_rss_mb", "inspected",
+          "duplicates", "missed", "failures", "deaths", "run_dir", "problem")
+#: What the statistics tables summarise: (row field, label).
+STATS = (("makespan", "Makespan"), ("mission_time_s", "Time (s)"),
+         ("learning_bytes", "Memory (bytes)"), ("duplicates", "Duplicates"))
+
+
+@dataclass(frozen=True)
+class Settings:
+    out: Path
+    robots: tuple[int, ...] = (2, 3, 4)
+    runs: int = 10
+    planners: tuple[str, ...] = ("paper", "minmax")
+    mine: str = "2ee"
+    faults: tuple[str, ...] = ()
+    scenario: Path | None = None
+    clock: str = "wall"
+    time_scale: float = 0.1
+    seed: int = 1
+    skip_unreachable: bool = False
+    timeout_s: float = 3600.0
+    command: tuple[str, ...] = ()
+
+
+@dataclass
+class Result:
+    data: dict[str, Any]  # what runs.json holds
+    interrupted: bool
+
+
+def parse_robots(text: str) -> tuple[int, ...]:
+    """"2,3,4" -> (2, 3, 4); anything else is a ConfigError naming the bad part."""
+    sizes: list[int] = []
+    for part in (x.strip() for x in text.split(",")):
+        if not part.isdecimal():
+            raise ConfigError(f"--robots {text!r}: {part!r} is not a team size; give "
+                              "whole numbers like 2,3,4")
+        n = int(part)
+        if n < 1:
+            raise ConfigError(f"--robots {text!r}: a team needs at least 1 robot")
+        if n in sizes:
+            raise ConfigError(f"--robots {text!r}: {n} is given twice")
+        sizes.append(n)
+    return tuple(sizes)
+
+
+def parse_planners(text: str) -> tuple[str, ...]:
+    names = [x.strip() for x in text.split(",")]
+    for name in names:
+        if name not in PLANNERS:
+            raise ConfigError(f"--planner {text!r}: {name!r} is not a planner; use "
+                              f"{', '.join(PLANNERS)} (comma-separated)")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--planner {text!r}: a planner is given twice")
+    return tuple(names)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Checked settings: the mine, and the faults of every (team size, seed)."""
+
+    s: Settings
+    mine: Mine
+    faults: dict[tuple[int, int], tuple]
+
+    @property
+    def total(self) -> int:
+        return len(self.s.planners) * len(self.s.robots) * self.s.runs
+
+
+def prepare(s: Settings) -> Prepared:
+    """Check everything a user can get wrong before any process starts (ConfigError)."""
+    if s.runs < 1:
+        raise ConfigError(f"--runs {s.runs}: at least 1 run is needed")
+    if s.clock not in CLOCKS:
+        raise ConfigError(f"--clock {s.clock!r}: use one of {', '.join(CLOCKS)}")
+    if s.time_scale < 0:
+        raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
+    if s.out.exists() and not s.out.is_dir():
+        raise ConfigError(f"--out {s.out}: is a file, not a directory")
+    if (s.out / "runs.json").exists() or (s.out / "runs").exists():
+        raise ConfigError(f"--out {s.out}: already holds an experiment; give a new directory")
+    mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
+    specs: dict[tuple[int, int], tuple] = {}
+    for n in s.robots:
+        resolve_entrances(mine, robot_ids(n), ())
+        for k in range(1, s.runs + 1):
+            seed = s.seed + k - 1
+            specs[n, seed] = faults.collect(list(s.faults), s.scenario, robot_ids(n), seed)
+            for spec in specs[n, seed]:
+                room = spec.params.get("room") if spec.action == "sensor" else None
+                if room not in (None, "*") and room not in mine.rooms:
+                    raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine "
+                                      f"{mine.name}")
+    try:
+        s.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out {s.out}: cannot create it: {err.strerror}") from None
+    return Prepared(s, mine, specs)
+
+
+def run(p: Prepared, stop: StopFlag, step: Callable[[int, str], None],
+        note: Callable[[str], None]) -> Result:
+    """Run every mission in turn, then write the files: also after Ctrl-C, or an error that
+    ends the experiment early, with what the finished runs gathered.
+
+    `step(done, label)` is told before each run and at the end; `note(text)` gets a line per
+    failed run (with the mission's last progress lines)."""
+    s = p.s
+    started = time.time()
+    rows: list[dict[str, Any]] = []
+    reports: dict[tuple[str, int], tuple[dict, Path]] = {}  # the run to draw per team
+    interrupted = True  # until the missions say otherwise
+    try:
+        interrupted = _missions(p, stop, step, note, rows, reports)
+    finally:
+        data = {"schema": SCHEMA, "command": list(s.command), "settings": settings_json(s),
+                "interrupted": interrupted, "started_at": _iso(started), "finished_at": None,
+                "host": platform.node(), "cpus": os.cpu_count(), "runs": rows}
+        (s.out / "runs.csv").write_text(runs_csv(rows))
+        plots = draw_plots(p, rows, reports, note)
+        data["plots"] = [str(x.relative_to(s.out)) for x in plots]
+        data["finished_at"] = _iso(time.time())
+        write_json(s.out / "runs.json", data)
+        (s.out / "report.md").write_text(report_markdown(data, p.mine.name, plots, s.out))
+    return Result(data, interrupted)
+
+
+def _missions(p: Prepared, stop: StopFlag, step: Callable[[int, str], None],
+              note: Callable[[str], None], rows: list[dict[str, Any]],
+              reports: dict[tuple[str, int], tuple[dict, Path]]) -> bool:
+    """Run the missions, appending a row each; whether a stop cut the experiment short."""
+    s = p.s
+    prefix = new_mission_id()
+    todo = [(pl, n, k) for pl in s.planners for n in s.robots for k in range(1, s.runs + 1)]
+    for done, (planner, n, k) in enumerate(todo):
+        if stop.is_set():
+            return True
+        step(done, f"{planner}, {n} robots, run {k}/{s.runs}")
+        seed = s.seed + k - 1
+        name = f"{planner}-{n}r-{k}"
+        lines: deque[str] = deque(maxlen=5)  # the mission's last progress lines
+        outcome = launcher.run(launcher.RunSettings(
+            mine=s.mine, robots=n, planner=planner, time_scale=s.time_scale, seed=seed,
+            mission=f"{prefix}-{name}", run_dir=s.out / "runs" / name,
+            skip_unreachable=s.skip_unreachable, timeout_s=s.timeout_s,
+            faults=p.faults[n, seed], clock=s.clock), lines.append, stop)
+        if outcome.code == launcher.EXIT_INTERRUPTED:
+            return True  # that mission is not finished: it is left out
+        row = run_row(planner, n, k, seed, outcome)
+        rows.append(row)
+        if row["problem"]:
+            note(f"run {name} failed: {row['problem']}"
+                 + "".join(f"\n  {line}" for line in lines))
+        report = outcome.report
+        if report is not None and ((planner, n) not in reports or (
+                row["complete"] and not reports[planner, n][0].get("complete"))):
+            reports[planner, n] = (report, outcome.run_dir)  # the first completed, if any
+    step(len(todo), "done")
+    return False
+
+
+def settings_json(s: Settings) -> dict[str, Any]:
+    d = asdict(s)
+    d.pop("command")
+    return d | {"out": str(s.out), "scenario": str(s.scenario) if s.scenario else None,
+                "robots": list(s.robots), "planners": list(s.planners),
+                "faults": list(s.faults)}
+
+
+def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
+            ) -> dict[str, Any]:
+    """One run's row (FIELDS) from the launcher's outcome."""
+    r = outcome.report or {}
+    robots = r.get("robots") or []
+    learning = [x["learning_bytes"] for x in robots if x.get("learning_bytes") is not None]
+    rss = [x["rss_bytes"] for x in robots if x.get("rss_bytes")]
+    problem = outcome.problem
+    if problem is None and outcome.report is None:
+        problem = f"no report (exit code {outcome.code})"
+    elif problem is None and outcome.code != 0:
+        problem = (f"aborted: {r['aborted']}" if r.get("aborted") else
+                   f"not every room was inspected: missed {','.join(r.get('missed') or [])}")
+    return {
+        "planner": planner, "robots": n, "run": k, "seed": seed, "mission": outcome.mission,
+        "complete": bool(r.get("complete")), "makespan": r.get("makespan"),
+        "lower_bound": r.get("lower_bound"),
+        "mission_time_s": (r["sim_time_s"] if r.get("sim_time_s") is not None
+                           else r.get("wall_time_s")),
+        "wall_time_s": outcome.wall_time_s,
+        "learning_bytes": sum(learning) if learning else None,
+        "peak_rss_mb": round(max(rss) / 2**20, 1) if rss else None,
+        "inspected": {x["id"]: list(x.get("inspected") or []) for x in robots},
+        "duplicates": len(r["duplicates"]) if "duplicates" in r else None,
+        "missed": len(r["missed"]) if "missed" in r else None,
+        "failures": len(r["failures"]) if "failures" in r else None,
+        "deaths": sum(x.get("status") == "dead" for x in robots) if robots else None,
+        "run_dir": str(outcome.run_dir), "problem": problem,
+    }
+
+
+def runs_csv(rows: list[dict[str, Any]]) -> str:
+    """One line per run; `inspected` as one column per robot (R1..Rn), rooms joined by ","."""
+    ids = sorted({rid for row in rows for rid in row["inspected"]}, key=natural_key)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    head = [f for f in FIELDS if f != "inspected"]
+    w.writerow(head + [f"inspected_{rid}" for rid in ids])
+    for row in rows:
+        w.writerow(["" if row[f] is None else row[f] for f in head]
+                   + [",".join(row["inspected"].get(rid, [])) for rid in ids])
+    return buf.getvalue()
+
+
+def stats(values: list[float]) -> dict[str, float | None]:
+    """Mean, median, min, max and sample standard deviation (None for fewer than 2)."""
+    if not values:
+        return dict.fromkeys(("mean", "median", "min", "max", "stdev"))
+    return {"mean": statistics.mean(values), "median": statistics.median(values),
+            "min": min(values), "max": max(values),
+            "stdev": statistics.stdev(values) if len(values) > 1 else None}
+
+
+def num(x: Any) -> str:
+    """A table cell: '-' for nothing, whole numbers bare, others to 4 decimals."""
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int) or float(x).is_integer():
+        return str(int(x))
+    return f"{x:.4f}".rstrip("0").rstrip(".")
+
+
+def _table(head: list[str], body: list[list[str]]) -> list[str]:
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+    return [line(head), "|" + "|".join("---" for _ in head) + "|", *map(line, body), ""]
+
+
+def _values(rows: list[dict[str, Any]], key: str) -> list[float]:
+    return [row[key] for row in rows if row[key] is not None]
+
+
+def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out: Path) -> str:
+    """report.md: the paper's tables per team size and planner, statistics, the planners side
+    by side; then, under MEASURED, what the machine decides (see the module docstring)."""
+    s, rows = data["settings"], data["runs"]
+    links = {x.stem: str(x.relative_to(out)) for x in plots if x.suffix == ".png"}
+    seeds = f"{s['seed']}" + (f"-{s['seed'] + s['runs'] - 1}" if s["runs"] > 1 else "")
+    time_note = ("simulated, on the sim clock" if s["clock"] == "sim" else
+                 "measured on the wall clock, so they vary from run to run")
+    md = [f"# Experiment: {', '.join(s['planners'])} on {mine_name}, "
+          f"{_and([str(n) for n in s['robots']])} robots, {s['runs']} run(s) each", "",
+          f"Command: `{shlex.join(data['command'])}`", "",
+          f"Mine {mine_name}; clock {s['clock']}, time scale {num(s['time_scale'])} s per unit "
+          f"of cost; seeds {seeds} (run k has seed {s['seed']} + k - 1); faults: "
+          f"{', '.join(s['faults']) or 'none'}"
+          + (f"; scenario {s['scenario']}" if s["scenario"] else "") + ".", "",
+          "Time (s) is the mission time, from the plan to the last robot's shutdown "
+          f"({time_note}); Memory (bytes) is the robots' learning state (their Q-tables), "
+          "summed over the team, as in the paper's \"Memory usage (bytes)\"; makespan is the "
+          "largest cost a robot travelled.", ""]
+    faulty = bool(s["faults"] or s["scenario"])
+    if faulty:
+        md += ["With faults, Memory (bytes) counts the robots that shut down (a dead robot "
+               "never reports its learning state).", ""]
+    done = len(rows)
+    total = len(s["planners"]) * len(s["robots"]) * s["runs"]
+    ok = sum(not r["problem"] for r in rows)
+    md += [f"{ok} of {total} runs completed"
+           + (f"; interrupted after {done} run(s)" if data["interrupted"] else "") + ".", ""]
+    for n in s["robots"]:
+        md += [f"## {n} robots", ""]
+        ids = robot_ids(n)
+        for planner in s["planners"]:
+            mine_rows = [r for r in rows if r["robots"] == n and r["planner"] == planner]
+            md += [f"### {planner}", ""]
+            if not mine_rows:
+                md += ["No run finished.", ""]
+                continue
+            md += _table(
+                ["Run", "Time (s)", "Memory (bytes)",
+                 *[f"Inspected states ({rid})" for rid in ids],
+                 "Makespan", "Duplicates", "Missed", *(["Deaths"] if faulty else [])],
+                [[str(r["run"]), num(r["mission_time_s"]), num(r["learning_bytes"]),
+                  *[",".join(r["inspected"].get(rid, [])) or "-" for rid in ids],
+                  num(r["makespan"]), num(r["duplicates"]), num(r["missed"]),
+                  *([num(r["deaths"])] if faulty else [])]
+                 for r in mine_rows])
+            md += [f"Run {r['run']} failed: {r['problem']}" for r in mine_rows if r["problem"]]
+            md += [""] if any(r["problem"] for r in mine_rows) else []
+            completed = [r for r in mine_rows if not r["problem"]]
+            if completed:
+                md += [f"Statistics over the {len(completed)} completed run(s):", ""]
+                md += _table(["", "Mean", "Median", "Min", "Max", "Std dev"],
+                             [[label, *map(num, stats(_values(completed, key)).values())]
+                              for key, label in STATS])
+            else:
+                md += ["No run completed: no statistics.", ""]
+            md += _figures(links, f"mission-{planner}-{n}r", f"{planner}, {n} robots")
+            md += _figures(links, f"timeline-{planner}-{n}r", f"{planner}, {n} robots: faults")
+    md += ["## Planners side by side", ""]
+    md += _table(["Robots", "Planner", "Runs completed", "Median makespan", "Median time (s)",
+                  "Duplicates", "Missed"], [
+        [str(n), planner, f"{sum(not r['problem'] for r in sel)}/{len(sel)}",
+         num(_median(_values(sel, "makespan"))), num(_median(_values(sel, "mission_time_s"))),
+         num(sum(_values(sel, "duplicates"))), num(sum(_values(sel, "missed")))]
+        for n in s["robots"] for planner in s["planners"]
+        for sel in [[r for r in rows if r["robots"] == n and r["planner"] == planner]]])
+    md += [MEASURED, "",
+           "These depend on the machine's speed and load, on process ids and on the date: they "
+           "differ between two runs of the same experiment. Wall time is a whole run's, from "
+           "starting its processes to having stopped them all; peak RSS is the largest robot "
+           "process's.", "",
+           f"Started {data['started_at']}, finished {data['finished_at']} on host "
+           f"{data['host']} ({data['cpus']} CPUs, Python {platform.python_version()}).", ""]
+    md += _table(["Robots", "Planner", "Median wall time (s)", "Min", "Max",
+                  "Median peak RSS (MB)"], [
+        [str(n), planner, num(_median(w := _values(sel, "wall_time_s"))),
+         num(min(w) if w else None), num(max(w) if w else None),
+         num(_median(_values(sel, "peak_rss_mb")))]
+        for n in s["robots"] for planner in s["planners"]
+        for sel in [[r for r in rows if r["robots"] == n and r["planner"] == planner]]])
+    md += _table(["Planner", "Robots", "Run", "Mission", "Wall time (s)", "Peak RSS (MB)",
+                  "Run dir"],
+                 [[r["planner"], str(r["robots"]), str(r["run"]), r["mission"],
+                   num(r["wall_time_s"]), num(r["peak_rss_mb"]), _rel(r["run_dir"], out)]
+                  for r in rows])
+    md += _figures(links, "scaling", "makespan, wall time and memory against team size")
+    return "\n".join(md).rstrip("\n") + "\n"
+
+
+def _figures(links: dict[str, str], stem: str, title: str) -> list[str]:
+    if stem not in links:
+        return []
+    png = links[stem]
+    return [f"![{title}]({png}) ([SVG]({png[:-4]}.svg))", ""]
+
+
+def _median(values: list[float]) -> float | None:
+    return statistics.median(values) if values else None
+
+
+def _and(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _rel(path: str, out: Path) -> str:
+    try:
+        return str(Path(path).relative_to(out))
+    except ValueError:
+        return path
+
+
+def _iso(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+
+
+def draw_plots(p: Prepared, rows: list[dict[str, Any]],
+               reports: dict[tuple[str, int], tuple[dict, Path]],
+               note: Callable[[str], None]) -> list[Path]:
+    """OUT/plots: scaling (every run), per (planner, team) a mission figure and, with faults,
+    a timeline. A figure that cannot be drawn is a note, never the loss of the tables."""
+    try:
+        from deploy import plots  # matplotlib: only here
+    except ImportError as err:
+        note(f"no plots: {err}")
+        return []
+    folder = p.s.out / "plots"
+    folder.mkdir(parents=True, exist_ok=True)
+    made: list[Path] = []
+
+    def draw(what: str, fn: Callable[[], list[Path]]) -> None:
+        try:
+            made.extend(fn())
+        except Exception as err:  # noqa: BLE001 - a broken figure must not cost the tables
+            log.warning("plot %s failed", what, exc_info=True)
+            note(f"plot {what} failed: {err}")
+
+    scaling = [{"robots": r["robots"], "planner": r["planner"], "makespan": r["makespan"],
+                "wall_time_s": r["wall_time_s"], "memory_mb": r["peak_rss_mb"]}
+               for r in rows if r["makespan"] is not None]
+    if scaling:
+        draw("scaling", lambda: plots.scaling_figure(scaling, folder / "scaling"))
+    for (planner, n), (report, run_dir) in reports.items():
+        stem = f"{planner}-{n}r"
+        draw(f"mission-{stem}", lambda r=report, st=stem: plots.mission_figure(
+            r, p.mine, folder / f"mission-{st}"))
+        if p.s.faults or p.s.scenario:
+            events = _events(run_dir / "events.jsonl")
+            if events is not None:
+                draw(f"timeline-{stem}", lambda e=events, st=stem, t=f"{planner}, {n} robots":
+                     plots.timeline_figure(e, folder / f"timeline-{st}", title=t))
+    return sorted(made)
+
+
+def _events(path: Path) -> list[dict] | None:
+    """The run's event log (one JSON object a line), or None if it has none."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return None
+    events = []
+    for line in text.splitlines():
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue  # a line cut short by a crash
+        if isinstance(event, dict):
+            events.append(event)
+    return events
+
+
+@contextmanager
+def progress_bar(console: Any, total: int, enabled: bool
+                 ) -> Iterator[tuple[Callable[[int, str], None], Callable[[str], None]]]:
+    """(step, note) for `run`: a rich bar on `console` (runs done / total and the current
+    one), notes printed above it; with `enabled` False, nothing at all."""
+    if not enabled:
+        yield (lambda done, label: None), (lambda text: None)
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console) as bar:
+        task = bar.add_task("starting", total=total)
+        yield ((lambda done, label: bar.update(task, completed=done, description=label)),
+               (lambda text: bar.console.print(text, markup=False, highlight=False)))

@@ -1,0 +1,199 @@
+"""`qlacs history`: the missions run here, from their stores (`mission.db`) and reports.
+
+Every `mission.db` under a directory (recursively, so an experiment's OUT works too) is opened
+read-only: listing never creates, migrates or locks a store, and a mission still running keeps
+writing to its own. The report beside a store (`report.json`), when there is one, says how
+the mission ended; a store without one belongs to a mission interrupted or crashed (or still
+running). A file that is not a readable store is listed as unreadable, with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+from rich import box
+from rich.table import Table
+from rich.text import Text
+
+from coordinator.store import APPLICATION_ID, SCHEMA_VERSION, MissionStore
+from qlacs_kernel.errors import ConfigError
+
+STORE_NAME = "mission.db"
+
+
+def open_read_only(path: Path) -> MissionStore:
+    """The store at `path`, opened read-only (nothing is created); ConfigError with the reason
+    if it is not a QLACS mission store this version reads."""
+    uri = f"file:{quote(str(path.resolve()))}?mode=ro"
+    db = None
+    try:
+        db = sqlite3.connect(uri, uri=True, timeout=1.0)
+        app_id = db.execute("PRAGMA application_id").fetchone()[0]
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        if app_id != APPLICATION_ID:
+            raise ConfigError("an SQLite database, but not a QLACS mission store")
+        if version != SCHEMA_VERSION:
+            raise ConfigError(f"store schema version {version}, this QLACS reads version "
+                              f"{SCHEMA_VERSION}")
+        row = db.execute("SELECT id FROM mission").fetchone()
+        if row is None:
+            raise ConfigError("a mission store without its mission")
+    except sqlite3.Error as err:
+        if db is not None:
+            db.close()
+        raise ConfigError(_describe(err)) from None
+    except ConfigError:
+        if db is not None:
+            db.close()
+        raise
+    return MissionStore(db, path, row[0])
+
+
+def _describe(err: sqlite3.Error) -> str:
+    name = getattr(err, "sqlite_errorname", None) or ""
+    if name == "SQLITE_NOTADB":
+        return "not an SQLite database"
+    if name.startswith("SQLITE_CORRUPT"):
+        return "a corrupt SQLite database"
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")):
+        return "locked by another process"
+    if name.startswith("SQLITE_CANTOPEN"):
+        return "cannot open it (no permission?)"
+    return str(err)
+
+
+def entry(db_path: Path) -> dict[str, Any]:
+    """What `qlacs history` shows of one store (and the report beside it)."""
+    base: dict[str, Any] = {"store": str(db_path), "run_dir": str(db_path.parent)}
+    try:
+        store = open_read_only(db_path)
+        try:
+            meta = store.meta() or {}
+            results = store.results()
+        finally:
+            store.close()
+    except (ConfigError, sqlite3.Error, ValueError) as err:
+        reason = err if isinstance(err, ConfigError) else _describe_any(err)
+        return base | {"outcome": "unreadable", "reason": str(reason), "started_at": None,
+                       "sort_at": _mtime(db_path), "mission": None, "mine": None,
+                       "robots": None, "planner": None, "makespan": None, "duplicates": None,
+                       "missed": None, "inspected": None, "report": None}
+    if not isinstance(meta, dict):
+        meta = {}
+    started = meta.get("started_at")
+    started = float(started) if isinstance(started, int | float) else None
+    by_room: dict[str, set[str]] = {}
+    for room, robot, _ in results:
+        by_room.setdefault(room, set()).add(robot)
+    out = base | {
+        "mission": store.mission, "started_at": started,
+        "sort_at": started or _mtime(db_path), "mine": meta.get("mine"),
+        "robots": meta.get("robots"), "planner": meta.get("planner"), "makespan": None,
+        "duplicates": sum(len(robots) > 1 for robots in by_room.values()), "missed": None,
+        "inspected": len(by_room), "outcome": "unfinished",
+        "reason": "no report: interrupted or crashed (or still running)", "report": None}
+    report = _report(db_path.parent / "report.json", store.mission)
+    if report is not None:
+        missed = report.get("missed") or []
+        out |= {"makespan": report.get("makespan"), "missed": len(missed),
+                "duplicates": len(report.get("duplicates") or []), "reason": None,
+                "report": str(db_path.parent / "report.json")}
+        if report.get("complete"):
+            out["outcome"] = "complete"
+        elif report.get("aborted"):
+            out |= {"outcome": "aborted", "reason": str(report["aborted"])}
+        else:
+            out["outcome"] = "incomplete"
+    return out
+
+
+def _describe_any(err: Exception) -> str:
+    return _describe(err) if isinstance(err, sqlite3.Error) else f"bad contents: {err}"
+
+
+def _report(path: Path, mission: str) -> dict[str, Any] | None:
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(report, dict) or report.get("mission") != mission:
+        return None  # someone else's report (a --report of another mission)
+    return report
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return 0.0
+
+
+def find(root: Path, limit: int | None = None) -> list[dict[str, Any]]:
+    """Every store under `root`, newest first (`limit`: only that many)."""
+    stores = sorted(root.rglob(STORE_NAME)) if root.is_dir() else []
+    entries = [entry(p) for p in stores if p.is_file()]
+    entries.sort(key=lambda e: (e["sort_at"], e["store"]), reverse=True)
+    for e in entries:
+        e.pop("sort_at")
+    return entries[:limit] if limit is not None else entries
+
+
+def outcome_text(e: dict[str, Any]) -> str:
+    if e["outcome"] in ("incomplete", "aborted") and e["missed"]:
+        return f"{e['outcome']} ({e['missed']} missed)"
+    if e["outcome"] == "unreadable":
+        return f"unreadable: {e['reason']}"
+    return e["outcome"]
+
+
+def local_time(t: float | None) -> str:
+    return "-" if t is None else time.strftime("%Y-%m-%d %H:%M", time.localtime(t))
+
+
+def table(entries: list[dict[str, Any]], cwd: Path | None = None) -> Table:
+    """The missions as a rich table that fits 80 columns: each cell holds a few short lines
+    (the mission, its mine and run directory; the team; the outcome and its figures)."""
+    t = Table(box=box.SIMPLE_HEAD, pad_edge=False, leading=1)
+    t.add_column("started", no_wrap=True)
+    t.add_column("mission, mine, run dir", overflow="fold")
+    t.add_column("team", overflow="fold")
+    t.add_column("outcome", overflow="fold", max_width=20)
+    for e in entries:
+        style = {"complete": "green", "incomplete": "yellow", "aborted": "red",
+                 "unreadable": "magenta"}.get(e["outcome"], "")
+        what = Text(e["mission"] or "?")
+        if e["mine"]:
+            what.append("\n" + e["mine"], style="dim")
+        what.append("\n" + _shown(e["run_dir"], cwd), style="dim")
+        team = "-" if e["robots"] is None else (
+            f"{e['robots']} robot{'s' if e['robots'] != 1 else ''}")
+        if e["planner"]:
+            team += "\n" + e["planner"]
+        outcome = Text(outcome_text(e), style=style)
+        if e["makespan"] is not None:
+            outcome.append(f"\nmakespan {_cell(e['makespan'])}")
+        if e["duplicates"] is not None:
+            outcome.append(f"\n{e['duplicates'] or 'no'} duplicate"
+                           f"{'' if e['duplicates'] == 1 else 's'}")
+        t.add_row(local_time(e["started_at"]).replace(" ", "\n"), what, team, outcome)
+    return t
+
+
+def _cell(x: Any) -> str:
+    if x is None:
+        return "-"
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def _shown(path: str, cwd: Path | None) -> str:
+    if cwd is None:
+        return path
+    try:
+        return str(Path(path).resolve().relative_to(cwd.resolve()))
+    except ValueError:
+        return path
