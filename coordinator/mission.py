@@ -50,6 +50,7 @@ class Inspection:
     cost: float
     epoch: int
     at: float
+    t: float | None = None  # on the simulated clock: when, in simulated seconds
 
 
 class Mission:
@@ -68,6 +69,8 @@ class Mission:
         self.plans: list[p.Plan] = []  # every epoch, in order
         self.failures: dict[str, dict[str, Any]] = {}  # robot -> detection, re-plan, kill time
         self.claims: dict[str, list[str]] = {}  # robot -> rooms it claimed
+        #: On the simulated clock: when each dead robot's death was taken in (simulated s).
+        self.death_t: dict[str, float] = {}
         self.disagreements = 0  # re-plans survivors computed differently (must stay 0)
         self.phase = "joining"
         self.started = time.time()
@@ -98,7 +101,7 @@ class Mission:
         """Store a result; False if it was already stored (a re-send)."""
         return self.add_result(msg.room, Inspection(
             msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
-            time.time()))
+            time.time(), msg.t))
 
     def add_result(self, room: str, rec: Inspection) -> bool:
         """Keep one robot's result for a room (also what a restart reads back from the
@@ -130,6 +133,9 @@ class Mission:
         view.pid = msg.pid
         view.cost = msg.cost
         view.room = msg.path[-1] if msg.path else view.room
+        # Every visit of its walk is decided (its last state, saying so, may come after this:
+        # states and events are separate subscriptions).
+        view.step = max(view.step, len(msg.path))
 
     def on_lost(self, rid: str, at: float | None = None) -> bool:
         """A robot's liveliness token vanished (or a plan left it out); True if that makes it
@@ -190,11 +196,17 @@ class Mission:
         f = self.failures.get(rid, {})
         since = min(x for x in (view.died_at, f.get("robots_detected_at"), float("inf"))
                     if x is not None)
+        died_t = self.death_t.get(rid)
         out: dict[str, str] = {}
         for room, _ in walk[view.step:]:
             recs = self.results.get(room, [])
-            if room in self.mine.rooms and recs and not any(r.robot == rid for r in recs) and (
-                    recs[0].at >= since):
+            if not (room in self.mine.rooms and recs and not any(r.robot == rid for r in recs)):
+                continue
+            # On the simulated clock "after it died" is decided by simulated time (arrival
+            # order on the bus is not the order things happened in).
+            after = (recs[0].t >= died_t if died_t is not None and recs[0].t is not None
+                     else recs[0].at >= since)
+            if after:
                 out.setdefault(room, recs[0].robot)
         return out
 
@@ -277,8 +289,20 @@ class Mission:
         }
 
     def snapshot(self) -> dict[str, Any]:
-        """The live state, in the report's field names (what `qlacs status` shows)."""
+        """The live state, in the report's field names (what `qlacs status` shows).
+
+        Beside them, for the live view: per robot the size and the largest value of its
+        Q-table (`q_entries`, `q_max`); the rooms claimed by a live robot and not inspected
+        yet (`claimed_rooms`, room -> robot); the newest plan epoch and its makespan; and the
+        seconds since the mission started, by the coordinator's clock (`elapsed_s`)."""
         robots = sorted(self.robots, key=natural_key)
+        entries = {r: self.robot_entry(r) for r in robots}
+
+        def q_summary(q: dict[str, dict[str, float]]) -> dict[str, Any]:
+            values = [v for acts in (q or {}).values() for v in acts.values()]
+            return {"q_entries": len(values), "q_max": max(values) if values else None}
+
+        latest = self.plans[-1] if self.plans else None
         return {
             "mission": self.mission,
             "phase": self.phase,
@@ -286,15 +310,21 @@ class Mission:
             "planner": self.planner,
             "expected_robots": self.expected,
             "complete": self.complete(),
-            "robots": [{k: self.robot_entry(r)[k] for k in (
+            "robots": [{k: entries[r][k] for k in (
                 "id", "pid", "host", "status", "room", "step", "route_length", "inspected",
                 "ignored", "cost", "entrance")} | {"activity": self.robots[r].activity}
-                for r in robots],
+                | q_summary(entries[r]["q_values"]) for r in robots],
             "rooms": {room: {k: v for k, v in self.room_view(room).items()
                              if k in ("inspected_by", "verdict")} for room in self.mine.rooms},
             "missed": self.missed(),
             "makespan": self.makespan(),
             "lower_bound": self.plan.lower_bound if self.plan else None,
+            "claimed_rooms": {room: rid for rid in robots if self.robots[rid].status == ACTIVE
+                              for room in self.claims.get(rid, [])
+                              if not self.results.get(room)},
+            "plan_epoch": latest.epoch if latest else 0,
+            "planned_makespan": latest.makespan if latest else None,
+            "elapsed_s": round(time.time() - self.started, 3),
         }
 
     def failure_entries(self) -> list[dict[str, Any]]:

@@ -18,6 +18,7 @@ from coordinator.routes import plan_from_message
 from coordinator.store import MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError
+from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine, build_mine
 from qlacs_kernel.mine_io import load_mine
 
@@ -26,7 +27,9 @@ STORE_FILE = "mission.db"
 #: What a robot's account holds beyond what the store's robots table keeps.
 ROBOT_FIELDS = ("pid", "host", "entrance", "status", "died_at", "recalled", "step", "cost",
                 "room")
-STATE_FIELDS = ("inspected", "ignored", "q_values", "activity")
+#: A robot's account as the report gives it, kept whole in the "finished" event (states that
+#: came after the store's last robot row, e.g. its last state after it shut down, count).
+STATE_FIELDS = ROBOT_FIELDS + ("inspected", "ignored", "q_values", "activity")
 
 
 def recover(store: MissionStore, m: Mission) -> bool:
@@ -51,8 +54,10 @@ def recover(store: MissionStore, m: Mission) -> bool:
             v.final = p.RobotShutdown(**f["final"])
     for room, rid, rec in store.results():
         m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
-                                      rec["cost"], rec["epoch"], rec["at"]))
+                                      rec["cost"], rec["epoch"], rec["at"], rec.get("t")))
     for kind, _, data in store.events():
+        if kind == "lost" and data.get("t") is not None:
+            m.death_t.setdefault(data["robot"], data["t"])
         if kind == "failure":
             m.failure(data["robot"]).update({k: v for k, v in data.items() if k != "t"})
         elif kind == "claim" and data["room"] not in m.claims.get(data["robot"], []):
@@ -60,9 +65,31 @@ def recover(store: MissionStore, m: Mission) -> bool:
     return True
 
 
+#: At one instant, the order things happen in: decisions, then the faults the clock fires
+#: (it fires them once everyone has decided), the deaths they cause, the re-plans.
+_RANK = {k: i for i, k in enumerate(("joined", "plan", "claim", "inspected", "ignored",
+                                     "shutdown", "fault", "lost", "failure", "replan",
+                                     "finished"))}
+
+
+def _rank(e: dict[str, Any]) -> int:
+    kind = "replan" if e["kind"] == "plan" and e.get("epoch", 1) > 1 else e["kind"]
+    return _RANK.get(kind, len(_RANK))
+
+
 def events(store: MissionStore) -> list[dict[str, Any]]:
-    return [{"seq": i, "kind": kind, "at": at, **data}
-            for i, (kind, at, data) in enumerate(store.events(), 1)]
+    """The event log in the order things happened on the mission's clock: by time, then (for
+    things at the same simulated instant, which the coordinator may hear in any order) by
+    kind and robot; `seq` numbers them in that order."""
+    # "failure" rows are the coordinator's running account of a death (for its recovery);
+    # the report holds the final one, and the deaths themselves are "fault" and "lost".
+    log = [{"kind": kind, "at": at, **data} for kind, at, data in store.events()
+           if kind != "failure"]
+    order = sorted(range(len(log)), key=lambda i: (
+        -1.0 if log[i].get("t") is None else log[i]["t"],  # None: before the plan
+        _rank(log[i]), natural_key(str(log[i].get("robot") or log[i].get("target") or "")),
+        i))
+    return [{"seq": n, **log[i]} for n, i in enumerate(order, 1)]
 
 
 def write_events(store: MissionStore, path: Path) -> None:
@@ -100,6 +127,7 @@ def rebuild(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
         for name in STATE_FIELDS:
             if name in state:
                 setattr(v, name, state[name])
+    m.failures = end.get("failures", m.failures)
     m.phase, m.finished_at = end["phase"], end["finished_at"]
     m.abort_reason, m.disagreements = end["abort_reason"], end["disagreements"]
     report = m.report(end["rejected"], end["extra"])

@@ -82,6 +82,8 @@ class Coordinator:
         self._acks: set[str] = set()  # robots to acknowledge once the batch is committed
         self.sim_now: float | None = 0.0 if s.clock == "sim" else None
         self._ignored: set[tuple[str, str]] = set()  # (robot, room) ignores in the event log
+        self._lost: set[str] = set()  # robots whose death is in the event log
+        self._epochs: dict[str, int] = {}  # robot -> newest plan epoch it said it follows
 
     def run(self) -> int:
         k = self.keys
@@ -157,7 +159,7 @@ class Coordinator:
                     self._after_recovery()
                 if mission_deadline is None:
                     mission_deadline = time.monotonic() + self.s.mission_timeout_s
-                if self.m.finished(self.robot_tokens):
+                if self.m.finished(self.robot_tokens) and not self._plan_behind():
                     self.m.phase = "finished"
                     return EXIT_COMPLETE if self.m.complete() else EXIT_INCOMPLETE
                 if mission_deadline is not None and time.monotonic() > mission_deadline:
@@ -227,8 +229,9 @@ class Coordinator:
             return
         self.store.save_plan(plan.epoch, payload, {"by": plan.by, "dead": plan.dead,
                                                     "at": plan.made_at})
-        self._event("plan", _plan_event(plan))
+        self._event("plan", _plan_event(plan), plan.t)
         for rid in plan.dead:
+            self._event_lost(rid, plan.t)
             self._save_robot(rid)
             self._save_failure(rid)
         # Republished under our name: the plan key is the coordinator's.
@@ -260,6 +263,23 @@ class Coordinator:
                 t = round(time.time() - self.m.plan_at, 4)
         self.store.add_event(kind, time.time(), {**data, "t": t})
 
+    def _plan_behind(self) -> bool:
+        """A robot still up follows a newer plan than we hold (the survivors re-planned and we
+        have not fetched it yet): the report must have it, so the mission is not over yet."""
+        latest = self.m.plans[-1].epoch if self.m.plans else 0
+        return any(e > latest for rid, e in self._epochs.items() if rid in self.robot_tokens)
+
+    def _event_lost(self, rid: str, t: float | None = None) -> None:
+        """A robot's death in the event log, once, whether its token vanished first or a
+        survivors' plan told us (at simulated time `t`)."""
+        if rid not in self._lost and rid in self.m.robots:
+            self._lost.add(rid)
+            if self.sim_now is not None:
+                t = self.sim_now if t is None else t
+                self.m.death_t.setdefault(rid, t)
+            v = self.m.robots[rid]
+            self._event("lost", {"robot": rid, "room": v.room, "step": v.step}, t)
+
     def _ready_to_plan(self) -> bool:
         return len(self.m.joined()) >= self.s.robots and bool(self.sensors_alive)
 
@@ -284,13 +304,13 @@ class Coordinator:
         plan = make_plan(self.s.mine, entrances, self.s.planner, self.s.seed,
                          time_budget_s=self.s.time_budget_s)
         self.m.plan = plan
-        self.m.plan_at = time.time()
+        self.m.plan_at = time.time()  # also the plan's made_at: a replay reads it from there
         mine = self.s.mine
         msg = p.Plan(epoch=1, planner=plan.planner, seed=plan.seed, mine=mine.name,
                      outside=mine.outside, rooms=list(mine.rooms),
                      routes={r: [[room, cost] for room, cost in plan.walks[r]] for r in robots},
                      makespan=plan.makespan, lower_bound=plan.lower_bound,
-                     planning_time_s=plan.planning_time_s, made_at=time.time(),
+                     planning_time_s=plan.planning_time_s, made_at=self.m.plan_at,
                      edges=[[a, b, w] for a, b, w in mine.edges], exits=list(mine.exits))
         self.plan_payload = self.enc.encode(msg)
         self.m.plans = [msg]
@@ -369,7 +389,7 @@ class Coordinator:
             v = self.m.robots[rid]
             log.warning("robot %s lost (pid %d) in %s after %d step(s): marked dead", rid,
                         v.pid, v.room, v.step)
-            self._event("lost", {"robot": rid, "room": v.room, "step": v.step})
+            self._event_lost(rid)
             self._save_robot(rid)
             self._save_failure(rid)
 
@@ -378,6 +398,9 @@ class Coordinator:
             p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
             p.ResultRelay)
         msg = p.decode(d.payload, expect=expect, sender=rid).msg
+        t = getattr(msg, "t", None)
+        if self.sim_now is not None and t is not None and t > self.sim_now:
+            self.sim_now = t  # what a robot did at t may come before the tick that says t
         if self.m.plan is not None and rid not in self.m.plan.robots and rid not in self.m.robots:
             raise ProtocolError("unknown-robot", f"robot {rid!r} is not part of this mission")
         if isinstance(msg, p.RobotState):
@@ -389,6 +412,7 @@ class Coordinator:
                 self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
                                        "entrance": msg.entrance})
             latest = self.m.plans[-1].epoch if self.m.plans else 0
+            self._epochs[rid] = max(self._epochs.get(rid, 0), msg.epoch)
             if msg.epoch > latest and self.m.robots[rid].status != DEAD:
                 self._fetch_wanted = True
         elif isinstance(msg, p.RoomInspected):
@@ -453,7 +477,10 @@ class Coordinator:
     def _ack(self, rid: str) -> None:
         view = self.m.robots.get(rid)
         stored = self.m.stored_rooms(rid)
-        final = bool(view and view.final and set(view.final.inspected) <= set(stored))
+        latest = self.m.plans[-1].epoch if self.m.plans else 0
+        # Not final before we hold the plan it followed: once it leaves, its plan is gone.
+        final = bool(view and view.final and set(view.final.inspected) <= set(stored)
+                     and self._epochs.get(rid, 0) <= latest)
         reliable_put(self.session, self.keys.ack(rid),
                      self.enc.encode(p.Ack(robot=rid, rooms=stored, final=final)))
 
@@ -478,6 +505,7 @@ class Coordinator:
                                  "disagreements": self.m.disagreements,
                                  "rejected": dict(self.rejected.counts), "extra": extra,
                                  "unreachable": list(self.s.mine.unreachable),
+                                 "failures": self.m.failures,
                                  "robot_states": {rid: {name: getattr(v, name)
                                                         for name in STATE_FIELDS}
                                                   for rid, v in self.m.robots.items()}})

@@ -32,6 +32,7 @@ from qlacs_kernel.cli_options import (
     setup_logging,
 )
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
 from qlacs_kernel.keys import Keys, check_id
 from qlacs_kernel.mine_gen import KINDS, MAX_ROOMS, farthest_room, generate, write_mine
@@ -192,7 +193,12 @@ def status_cmd(
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
 ) -> None:
-    """Watch a running mission (read-only): robots and rooms, live or --once."""
+    """Watch a running mission (read-only): robots and rooms, live or --once.
+
+    Live: header, progress, robots, rooms and the last events, redrawn as they change; it
+    ends when the mission does (exit 0), or on Ctrl-C (exit 0)."""
+    # Live: Ctrl-C is a clean stop from the start (no traceback while the session opens).
+    stop = None if once else StopFlag().install()
     try:
         keys = Keys(check_id(mission, "mission id"))
         session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config))
@@ -210,7 +216,7 @@ def status_cmd(
             else:
                 console.print(status.view(snap))
             return
-        code = status.live(session, keys, console, StopFlag().install())
+        code = status.live(session, keys, console, stop or StopFlag().install())
         if code:
             raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                    f"{', '.join(connect)}: is the mission running?"), 1)
@@ -339,6 +345,144 @@ app.add_typer(bench.app, name="bench")
 app.command("coordinator")(coordinator_cli.command)
 app.command("sensors")(sensors_cli.command)
 app.command("agent")(agent_cli.command)
+
+
+@app.command()
+def experiment(
+    out: Annotated[Path, typer.Option(
+        "--out", metavar="DIR", help="Directory for runs.csv, runs.json, report.md, plots/ and "
+        "every run's directory (must not hold an experiment already).")],
+    robots: Annotated[str, typer.Option(
+        help="Team sizes, comma-separated, e.g. 2,3,4 (the paper's Tables 5-7).")] = "2,3,4",
+    runs: Annotated[int, typer.Option(help="Runs per planner and team size; run k has seed "
+                                      "SEED + k - 1.")] = 10,
+    mine: MineSpec = "2ee",
+    planner: Annotated[str, typer.Option(
+        help="Planners to compare, comma-separated: paper, minmax.")] = "paper,minmax",
+    fault: Annotated[Optional[list[str]], typer.Option(
+        "--fault", metavar="SPEC", help="A fault injected in every run, e.g. kill:R2:after=1 "
+        "(repeatable; grammar as `qlacs run`).")] = None,
+    scenario: Annotated[Optional[Path], typer.Option(
+        metavar="FILE", help="TOML file of seeded faults, as `qlacs run --scenario`.")] = None,
+    clock: Annotated[str, typer.Option(
+        help="wall: robots travel in real time; sim: on a shared discrete-event clock (the "
+        "same seed gives the same report.md).")] = "wall",
+    time_scale: Annotated[float, typer.Option(
+        help="Seconds an edge of cost 1 takes (0: as fast as possible).")] = 0.1,
+    seed: SeedOpt = 1,
+    skip_unreachable: SkipUnreachable = False,
+    timeout: Annotated[float, typer.Option(help="Seconds each mission may last.")] = 3600.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print runs.json on stdout.")
+                       ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    verbose: Verbose = 0,
+) -> None:
+    """Compare planners and team sizes over many missions, like the paper's Tables 5-7.
+
+    Runs every (planner, robots, run) mission in turn and writes OUT/runs.csv, runs.json,
+    report.md (the paper's tables, statistics, the planners side by side) and plots/. Exits
+    0 if every run completed, 1 if one did not, 130 on Ctrl-C (the finished runs are written).
+    """
+    from deploy import experiment as exp  # only this command needs it
+
+    setup_logging(verbose, "qlacs")
+    err_console = Console(stderr=True, highlight=False)
+    try:
+        prepared = exp.prepare(exp.Settings(
+            out=out, robots=exp.parse_robots(robots), runs=runs,
+            planners=exp.parse_planners(planner), mine=mine, faults=tuple(fault or ()),
+            scenario=scenario, clock=clock, time_scale=time_scale, seed=seed,
+            skip_unreachable=skip_unreachable, timeout_s=timeout,
+            command=("qlacs", *sys.argv[1:])))
+        stop = StopFlag().install()
+        with exp.progress_bar(err_console, prepared.total, not quiet) as (step, note):
+            result = exp.run(prepared, stop, step, note)
+    except QlacsError as err:
+        raise fail(err) from None
+    rows = result.data["runs"]
+    failed = [r for r in rows if r["problem"]]
+    if as_json:
+        sys.stdout.write(json.dumps(result.data, indent=2) + "\n")
+    else:
+        typer.echo(f"{len(rows) - len(failed)} of {prepared.total} runs completed; wrote "
+                   f"{out / 'report.md'}, {out / 'runs.csv'}, {out / 'runs.json'} and "
+                   f"{len(result.data['plots'])} plot file(s) in {out / 'plots'}")
+    for r in failed if quiet else []:  # without --quiet, each was shown as it happened
+        err_console.print(f"run {r['planner']}-{r['robots']}r-{r['run']} failed: "
+                          f"{r['problem']}", markup=False)
+    if result.interrupted:
+        err_console.print(f"interrupted after {len(rows)} of {prepared.total} runs: every "
+                          f"process stopped; what the finished runs gathered is in {out}",
+                          markup=False)
+        raise typer.Exit(launcher.EXIT_INTERRUPTED)
+    raise typer.Exit(1 if failed or len(rows) < prepared.total else 0)
+
+
+@app.command()
+def history(
+    directory: Annotated[Path, typer.Option(
+        "--dir", metavar="DIR", help="Where to look for mission stores (mission.db), "
+        "recursively: qlacs-runs, or an experiment's --out.")] = Path("qlacs-runs"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the missions as a JSON "
+                                          "list.")] = False,
+    limit: Annotated[Optional[int], typer.Option(help="Show only the N newest.")] = None,
+) -> None:
+    """List past missions, newest first: when, mine, robots, planner, outcome, makespan."""
+    from deploy import history as hist  # only this command needs it
+
+    if limit is not None and limit < 1:
+        raise fail(ConfigError(f"--limit {limit}: show at least 1 mission"))
+    entries = hist.find(directory, limit)
+    if as_json:
+        sys.stdout.write(json.dumps(entries, indent=2) + "\n")
+        return
+    if not entries:
+        typer.echo(f"no missions found under {directory}")
+        return
+    console = Console(highlight=False, width=min(Console().width, 80))
+    console.print(hist.table(entries, Path.cwd()))
+    if any(e["outcome"] == "unfinished" for e in entries):
+        console.print("unfinished: no report (interrupted or crashed, or still running)")
+
+
+@app.command()
+def replay(
+    run_dir: Annotated[Path, typer.Argument(
+        metavar="RUN_DIR", help="A mission's run directory, e.g. qlacs-runs/MISSION.")],
+    out: Annotated[Optional[Path], typer.Option(
+        help="Where to write the rebuilt report and plots (default: RUN_DIR/replay).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print only the rebuilt report "
+                                          "JSON.")] = False,
+) -> None:
+    """Rebuild a finished mission's report and plots from its run directory.
+
+    Reads the mission store and its event log (nothing else: not report.json), writes
+    report.json, events.jsonl, the mine with each robot's path (mission.png/.svg) and, if
+    robots died, the timeline (timeline.png/.svg), and prints the summary.
+    """
+    from coordinator import replay as rebuilt  # the coordinator's own recovery
+    from deploy import plots
+
+    try:
+        report, events, mine = rebuilt.rebuild(run_dir)
+        where = out or run_dir / "replay"
+        where.mkdir(parents=True, exist_ok=True)
+        write_json(where / "report.json", report)
+        (where / rebuilt.EVENTS_FILE).write_text(
+            "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in events))
+        files = plots.mission_figure(report, mine, where / "mission")
+        files += plots.timeline_figure(events, where / "timeline",
+                                       title=f"mission {report['mission']}")
+    except (QlacsError, ValueError, OSError) as err:
+        raise fail(err if isinstance(err, QlacsError) else ConfigError(
+            f"cannot replay {run_dir}: {err}")) from None
+    if as_json:
+        sys.stdout.write(json.dumps(report, indent=2) + "\n")
+        return
+    Console(highlight=False).print(summary(report, [
+        f"Rebuilt from {run_dir / rebuilt.STORE_FILE} and its {len(events)} events.",
+        f"Written to {where}: report.json, {rebuilt.EVENTS_FILE}, "
+        + ", ".join(f.name for f in files)]))
 
 
 def main() -> None:

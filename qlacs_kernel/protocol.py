@@ -191,6 +191,8 @@ class Plan(Message):
     #: can re-plan without the coordinator and without the mine file.
     edges: list[list[Any]] = field(default_factory=list)
     exits: list[str] = field(default_factory=list)
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
 
 
 @message("ack")

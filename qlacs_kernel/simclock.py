@@ -30,6 +30,9 @@ from qlacs_kernel import protocol as p
 
 WALL, SIM = "wall", "sim"
 CLOCKS = (WALL, SIM)
+#: Simulated times are rounded to this many decimals wherever they are computed (robots and
+#: clock alike), so that 0.1 + 0.2 is 0.3 on both sides.
+SIM_DIGITS = 9
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +101,7 @@ class ClockCore:
         return max(self.now, min(times)) if times else None
 
     def advance(self, t: float) -> Tick:
-        self.now = max(self.now, t)
+        self.now = round(max(self.now, t), SIM_DIGITS)
         self.seq += 1
         return Tick(self.now, self.seq)
 

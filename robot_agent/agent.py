@@ -39,7 +39,7 @@ from qlacs_kernel.bus import (
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.keys import SENSOR_KINDS, Keys, check_id, natural_key
 from qlacs_kernel.mine import Mine, build_mine
-from qlacs_kernel.simclock import CLOCKS, SIM, WALL
+from qlacs_kernel.simclock import CLOCKS, SIM, SIM_DIGITS, WALL
 from robot_agent.brain import Brain
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN
 from robot_agent.sensing import read_room
@@ -220,6 +220,11 @@ class Agent:
     def _learn(self, msg: p.Message) -> None:
         b = self.brain
         self._heard_step(msg)
+        t = getattr(msg, "t", None)
+        if t is not None and t > self._now:
+            # What another robot did at simulated time t may reach us before the tick that
+            # says it is t: it is t at least, for what we do because of it.
+            self._now = t
         if isinstance(msg, p.RobotState):
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch and msg.robot not in b.dead:
@@ -479,7 +484,8 @@ class Agent:
                       routes={r: [[room, cost] for room, cost in w] for r, w in routes.items()},
                       makespan=makespan, lower_bound=bound, planning_time_s=secs,
                       dead=sorted(b.round.dead | b.plan_dead, key=natural_key), by=self.s.robot,
-                      made_at=time.time(), edges=self.plan.edges, exits=self.plan.exits)
+                      made_at=time.time(), edges=self.plan.edges, exits=self.plan.exits,
+                      t=self._t())
         self._adopt(plan, self.enc.encode(plan))
         self._tick = time.monotonic()  # planning a large mine takes a while: not a freeze
 
@@ -620,8 +626,8 @@ class Agent:
         room, arrival = route[step]
         if self.sim:
             # Step 0 waits for the first tick (every robot starts at simulated time 0).
-            until = 0.0 if step == 0 else self._now + (
-                arrival - route[step - 1][1]) * self.s.time_scale
+            until = 0.0 if step == 0 else round(self._now + (
+                arrival - route[step - 1][1]) * self.s.time_scale, SIM_DIGITS)
             while not (self._seen >= 1 and self._now >= until):
                 if self.stop.is_set() or self.run_.aborted or self.run_.recalled:
                     return False
