@@ -584,6 +584,9 @@ def mission(
                      ] = "2ee",
     robots: Annotated[str, typer.Option(help="Robot counts.")] = "2,3,4",
     runs: Annotated[int, typer.Option(help="Missions per (mine, robots); medians shown.")] = 3,
+    clock: Annotated[str, typer.Option(
+        help="wall: --time-scale 0; sim: the simulated clock at 1 s per unit of cost (the "
+        "paper's times), to measure what the clock costs.")] = "wall",
     out: OutOpt = None,
 ) -> None:
     """Wall time of `qlacs run --time-scale 0`, split into start-up, planning and
@@ -595,8 +598,10 @@ def mission(
         if runs < 1:
             raise ConfigError(f"--runs {runs}: at least 1")
         started = _started()
+        if clock not in ("wall", "sim"):
+            raise ConfigError(f"--clock {clock!r}: use wall or sim")
         rows = runtime.mission_rows(names(mines), counts(robots, "--robots"), runs,
-                                    _runs_dir("mission", out), say)
+                                    _runs_dir("mission", out), say, clock)
     except QlacsError as err:
         raise fail(err) from None
     rows = [dict(r, name=r["mine"], errors=[]) for r in rows]

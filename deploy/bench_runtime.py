@@ -33,8 +33,9 @@ PAPER_TIMES = {
 
 
 def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
-                 say) -> list[dict[str, Any]]:
-    """Run each (mine, robots) `runs` times with `qlacs run --time-scale 0`; one row each."""
+                 say, clock: str = "wall") -> list[dict[str, Any]]:
+    """Run each (mine, robots) `runs` times with `qlacs run --time-scale 0` (on the simulated
+    clock `--clock sim --time-scale 1`: the paper's times, simulated); one row each."""
     from deploy import launcher  # the launcher needs the whole package; import it late
     from qlacs_kernel.bus import StopFlag
 
@@ -45,8 +46,9 @@ def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
             times: list[dict[str, float]] = []
             for i in range(runs):
                 settings = launcher.RunSettings(
-                    mine=mine, robots=n, time_scale=0.0, skip_unreachable=True,
-                    run_dir=work / f"{Path(mine).stem}-{n}-{i}", timeout_s=600.0)
+                    mine=mine, robots=n, time_scale=1.0 if clock == "sim" else 0.0,
+                    skip_unreachable=True, run_dir=work / f"{Path(mine).stem}-{n}-{i}",
+                    timeout_s=600.0, clock=clock)
                 out = launcher.run(settings, lambda line: None, stop)
                 _interrupted(out, launcher)
                 if out.report is None or not out.report.get("complete"):

@@ -365,10 +365,11 @@ def experiment(
     scenario: Annotated[Optional[Path], typer.Option(
         metavar="FILE", help="TOML file of seeded faults, as `qlacs run --scenario`.")] = None,
     clock: Annotated[str, typer.Option(
-        help="wall: robots travel in real time; sim: on a shared discrete-event clock (the "
-        "same seed gives the same report.md).")] = "wall",
+        help="sim: on a shared discrete-event clock, as fast as the processes go (the same "
+        "seed gives the same report.md); wall: robots travel in real time.")] = "sim",
     time_scale: Annotated[float, typer.Option(
-        help="Seconds an edge of cost 1 takes (0: as fast as possible).")] = 0.1,
+        help="Seconds an edge of cost 1 takes (1: times read like the paper's Tables 5-7; on "
+        "the wall clock a run then lasts its makespan in seconds).")] = 1.0,
     seed: SeedOpt = 1,
     skip_unreachable: SkipUnreachable = False,
     timeout: Annotated[float, typer.Option(help="Seconds each mission may last.")] = 3600.0,

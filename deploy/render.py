@@ -203,7 +203,7 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
 
 
 # ---------------------------------------------------------------------------------------------
-# The live view of `qlacs status`: one frame, built from what `deploy.status.Watch` knows.
+# The live view of `qlacs status`: one frame, built from what `deploy.monitor.Watch` knows.
 
 LIVE_EVENTS = 8
 #: A mine with more rooms than this is summed up in a few lines instead of a row per room.
@@ -340,7 +340,7 @@ def live_view(frame: dict[str, Any], rooms_full: bool = True, events: int = LIVE
               ) -> Group:
     """One frame of `qlacs status`: header, progress, robots, rooms, the last events.
 
-    `frame` is what `deploy.status.Watch.frame` builds; `rooms_full` asks for a row per room
+    `frame` is what `deploy.monitor.Watch.frame` builds; `rooms_full` asks for a row per room
     (granted up to LIVE_ROOMS_IN_FULL rooms), `events` how many of the last events to show.
     Every line fits the console's width: long lines are cut, tables fold."""
     rooms = frame.get("rooms") or []

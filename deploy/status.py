@@ -4,7 +4,8 @@ The live view is what the coordinator's snapshot queryable says (asked twice a s
 thread of its own), brought up to date by what the bus says in between: the robots' decisions,
 their liveliness tokens (a robot is shown LOST the moment its token vanishes), plans, faults
 and aborts. It ends when the coordinator puts its report, when the coordinator stops answering,
-or on Ctrl-C; it never writes on the bus.
+or on Ctrl-C; it never writes on the bus. What it knows is kept by `deploy.monitor.Watch`;
+this module asks the coordinator, feeds the watch and draws it.
 """
 
 from __future__ import annotations
@@ -13,9 +14,7 @@ import logging
 import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Console, Group
@@ -24,19 +23,19 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.monitor import Watch
+from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
 from deploy.render import (
     LIVE_EVENTS,
     ROOMS_IN_FULL,
-    clock,
     live_view,
     robots_table,
     rooms_table,
-    verdict_text,
 )
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Delivery, Inbox, StopFlag
+from qlacs_kernel.bus import Inbox, StopFlag
 from qlacs_kernel.errors import ProtocolError
-from qlacs_kernel.keys import Keys, natural_key
+from qlacs_kernel.keys import Keys
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +46,6 @@ START_SEEN_S = 30.0  # ... or, while processes of the mission are seen starting,
 GONE_S = 3.0  # no answer for this long, and no robot alive: the coordinator is gone
 GONE_WITH_ROBOTS_S = 15.0  # the same while robots are alive (a coordinator restart takes s)
 REPORT_GRACE_S = 1.0  # a snapshot says finished: wait this long for the full report
-_EVENT_TYPES = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed,
-                p.ReplanCommit, p.ResultRelay)
 
 
 def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] | None:
@@ -90,347 +87,6 @@ def view(snap: dict[str, Any]) -> Group:
         parts.append(Text(f"{len(left)} room(s) left: " + ", ".join(left[:40])
                           + (" ..." if len(left) > 40 else "")))
     return Group(*parts)
-
-
-def from_report(report: dict[str, Any]) -> dict[str, Any]:
-    """A final snapshot built from the coordinator's report."""
-    return {"mission": report["mission"], "mine": report["mine"], "planner": report["planner"],
-            "phase": "aborted" if report.get("aborted") else "finished",
-            "robots": report["robots"], "rooms": report["rooms"],
-            "complete": report["complete"], "missed": report["missed"],
-            "elapsed_s": (report.get("startup_s") or 0) + (report.get("wall_time_s") or 0),
-            "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
-            "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound")}
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """One line of the event list: when status heard it (unix seconds) and what."""
-
-    at: float
-    text: Text
-    kind: str = ""
-    names: tuple[str, ...] = ()
-
-
-def _q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
-    if "q_entries" in robot:
-        return robot.get("q_entries"), robot.get("q_max")
-    q = robot.get("q_values")
-    if not isinstance(q, dict):
-        return None, None
-    values = [v for acts in q.values() if isinstance(acts, dict) for v in acts.values()]
-    return len(values), (max(values) if values else None)
-
-
-class Watch:
-    """What the live view knows: the coordinator's last snapshot (or its final report), brought
-    up to date by what the bus said since. No I/O: `live` feeds it; `frame` is what to draw.
-
-    A snapshot lags the bus by up to a poll; what the bus said only adds to it (a room heard
-    inspected stays inspected, a robot whose token vanished shows LOST at once)."""
-
-    def __init__(self, keys: Keys, now: Callable[[], float] = time.time) -> None:
-        self.keys = keys
-        self.now = now
-        self.started = now()
-        self.snap: dict[str, Any] | None = None
-        self.final: dict[str, Any] | None = None
-        self.mission_start: float | None = None  # by our clock
-        self.events: deque[Event] = deque(maxlen=LIVE_EVENTS)
-        self.alive: dict[str, bool] = {}  # robot -> its token is there (robots seen)
-        self.processes: dict[str, bool] = {}  # coordinator / sensors -> token there
-        self.inspected: dict[str, tuple[str, str]] = {}  # room -> (robot, verdict), heard
-        self.heard: dict[str, set[str]] = {}  # robot -> rooms heard it inspected
-        self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
-        self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
-        self.shutdown: set[str] = set()
-        self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
-        self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
-        self.epoch = 0  # newest plan heard on the bus
-        self.aborted: str | None = None
-        self.note: str | None = None
-        self.changed = True
-        self._seen: set[tuple[Any, ...]] = set()
-
-    # -- feeding ------------------------------------------------------------------------------
-
-    def on_snapshot(self, snap: dict[str, Any]) -> None:
-        if self.final is not None or not isinstance(snap, dict):
-            return
-        if self.mission_start is None and isinstance(snap.get("elapsed_s"), int | float):
-            self.mission_start = self.now() - snap["elapsed_s"]
-        old = {k: v for k, v in (self.snap or {}).items() if k != "elapsed_s"}
-        if old != {k: v for k, v in snap.items() if k != "elapsed_s"}:
-            self.changed = True
-        self.snap = snap
-
-    def on_report(self, report: dict[str, Any]) -> None:
-        final = from_report(report)
-        self.final = final
-        self.claims.clear()
-        self._say(f"report: mission {final['phase']}, "
-                  f"{'complete' if final['complete'] else 'NOT complete'}",
-                  "bold green" if final["complete"] else "bold red")
-
-    def on_delivery(self, d: Delivery) -> None:
-        """Take one delivery; anything that does not decode, or is not what its key says, is
-        ignored (the coordinator counts rejections: a monitor only looks)."""
-        try:
-            self._take(d)
-        except (ProtocolError, KeyError, TypeError, ValueError, AttributeError) as err:
-            log.debug("ignored a delivery on %s: %s", d.key, err)
-
-    def set_note(self, note: str | None) -> None:
-        if note != self.note:
-            self.note, self.changed = note, True
-
-    def _take(self, d: Delivery) -> None:
-        chunks = self.keys.chunks(d.key)
-        if d.channel == "alive" and len(chunks) == 3:
-            if chunks[1] == "robot":
-                self._robot_token(chunks[2], d.put)
-            else:
-                self._process_token(chunks[1], d.put)
-        elif d.channel == "event" and len(chunks) == 3:
-            self._robot_event(p.decode(d.payload, expect=_EVENT_TYPES, sender=chunks[1]).msg)
-        elif d.channel == "plan":
-            self._plan(p.decode(d.payload, expect=p.Plan).msg)
-        elif d.channel == "control":
-            reason = p.decode(d.payload, expect=p.Abort).msg.reason
-            if self.aborted is None:
-                self.aborted = reason
-                self._say(f"ABORT: {reason}", "bold red")
-        elif d.channel == "fault":
-            self._fault(p.decode(d.payload, expect=(p.Fault, p.FaultNotice)).msg)
-        elif d.channel == "report" and self.final is None:
-            self.on_report(p.decode(d.payload, expect=p.Report).msg.report)
-
-    def _say(self, text: str | Text, style: str = "", kind: str = "",
-             names: tuple[str, ...] = ()) -> None:
-        line = text if isinstance(text, Text) else Text(text, style=style)
-        self.events.append(Event(self.now(), line, kind, names))
-        self.changed = True
-
-    def _once(self, *key: Any) -> bool:
-        """True the first time `key` is seen: robots re-send results until they are stored."""
-        if key in self._seen:
-            return False
-        self._seen.add(key)
-        return True
-
-    def _robot_token(self, rid: str, up: bool) -> None:
-        before = self.alive.get(rid)
-        self.alive[rid] = up
-        self.changed = True
-        if up and before is None:
-            last = self.events[-1] if self.events else None
-            names = tuple(sorted((*last.names, rid), key=natural_key)) if (
-                last is not None and last.kind == "up") else (rid,)
-            if last is not None and last.kind == "up":
-                self.events.pop()
-            text = f"{names[0]} is up" if len(names) == 1 else (
-                f"{len(names)} robots are up: {', '.join(names)}")
-            self._say(text, "", "up", names)
-        elif up and before is False:
-            self._say(f"{rid} is reachable again", "yellow")
-        elif not up and before and not self._out(rid):
-            self._drop_claims(rid)
-            self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
-
-    def _process_token(self, role: str, up: bool) -> None:
-        before = self.processes.get(role)
-        self.processes[role] = up
-        if not up and before and not self.over():
-            self._say(f"the {role} process is gone (its liveliness token vanished)", "bold red")
-        elif up and before is False:
-            self._say(f"the {role} process is back", "yellow")
-
-    def _robot_event(self, msg: p.Message) -> None:
-        if isinstance(msg, p.RoomClaimed):
-            if msg.room not in self.inspected and self.claims.get(msg.room) != msg.robot:
-                self.claims[msg.room] = msg.robot
-                self.changed = True
-        elif isinstance(msg, p.RoomInspected):
-            if not self._once("inspected", msg.robot, msg.room):
-                return
-            self.inspected.setdefault(msg.room, (msg.robot, msg.verdict))
-            self.heard.setdefault(msg.robot, set()).add(msg.room)
-            self.claims.pop(msg.room, None)
-            self.last_q[msg.robot] = msg.q
-            why = f" - {msg.reasons[0]}" if msg.reasons and msg.verdict != "safe" else ""
-            self._say(Text.assemble(f"{msg.robot} inspected {msg.room}: ",
-                                    verdict_text(msg.verdict), f" (Q {msg.q:g}){why}"))
-        elif isinstance(msg, p.RoomIgnored):
-            self.last_q[msg.robot] = msg.q
-            self.changed = True
-            if self._once("ignored", msg.robot, msg.room, msg.step):
-                by = self._inspector(msg.room)
-                self._say(f"{msg.robot} ignored {msg.room}: inspected "
-                          f"{f'by {by}' if by else 'already'} (Q {msg.q:g})", "dim")
-        elif isinstance(msg, p.RobotShutdown):
-            if not self._once("shutdown", msg.robot):
-                return
-            self.shutdown.add(msg.robot)
-            if msg.status == "recalled":
-                self._say(f"{msg.robot} is back but was declared dead: recalled, its "
-                          f"{len(msg.inspected)} result(s) kept", "yellow")
-            else:
-                self._say(f"{msg.robot} shut down outside via {msg.exit} (cost {msg.cost:g})",
-                          "green")
-        elif isinstance(msg, p.ReplanCommit):
-            if msg.dead and self._once("commit", msg.base_epoch, tuple(sorted(msg.dead))):
-                for rid in msg.dead:
-                    self.dead.add(rid)
-                    self._drop_claims(rid)
-                self._say(f"{msg.robot} starts a re-plan without {', '.join(msg.dead)}",
-                          "yellow")
-        elif isinstance(msg, p.ResultRelay):
-            if self._once("relay", msg.robot, msg.of, len(msg.results)):
-                self._say(f"{msg.robot} relays {len(msg.results)} result(s) of {msg.of}",
-                          "yellow")
-            for payload in msg.results:
-                try:
-                    self._robot_event(p.decode(payload, expect=p.RoomInspected,
-                                               sender=msg.of).msg)
-                except ProtocolError:
-                    continue
-
-    def _plan(self, plan: p.Plan) -> None:
-        if plan.epoch <= self.epoch:
-            return
-        self.epoch = plan.epoch
-        self.routes = {rid: len(walk) for rid, walk in plan.routes.items()}
-        for rid in plan.dead:
-            self.dead.add(rid)
-            self._drop_claims(rid)
-        if plan.epoch == 1:
-            self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, lower "
-                      f"bound {plan.lower_bound:g}")
-        else:
-            self._say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
-                      f"{plan.planning_time_s:.3f} s without {', '.join(plan.dead) or '-'}: "
-                      f"makespan {plan.makespan:g}", "yellow")
-
-    def _fault(self, msg: p.Message) -> None:
-        if isinstance(msg, p.FaultNotice):
-            if self._once("notice", msg.action, msg.target, msg.at):
-                self._say(f"fault: {msg.action} {msg.target}"
-                          + (f" (pid {msg.pid})" if msg.pid else ""), "yellow")
-        elif isinstance(msg, p.Fault):
-            params = ", ".join(f"{k}={v}" for k, v in sorted(msg.params.items()))
-            self._say(f"fault: {msg.action} {msg.target}" + (f" ({params})" if params else ""),
-                      "yellow")
-
-    def _drop_claims(self, rid: str) -> None:
-        """A robot that died before reporting a room does not hold it: it goes back to the
-        pool."""
-        for room in [r for r, who in self.claims.items() if who == rid]:
-            del self.claims[room]
-
-    # -- questions ----------------------------------------------------------------------------
-
-    def _robots(self) -> dict[str, dict[str, Any]]:
-        snap = self.final or self.snap or {}
-        return {r["id"]: r for r in snap.get("robots") or []
-                if isinstance(r, dict) and isinstance(r.get("id"), str)}
-
-    def _inspector(self, room: str) -> str | None:
-        if room in self.inspected:
-            return self.inspected[room][0]
-        info = ((self.final or self.snap or {}).get("rooms") or {}).get(room) or {}
-        return ",".join(info.get("inspected_by") or []) or None
-
-    def _out(self, rid: str) -> bool:
-        return rid in self.shutdown or self._robots().get(rid, {}).get("status") == "shutdown"
-
-    def _gone(self, rid: str) -> bool:
-        return (rid in self.dead or self.alive.get(rid) is False
-                or self._robots().get(rid, {}).get("status") == "dead")
-
-    def phase(self) -> str:
-        snap = self.final or self.snap or {}
-        return snap.get("phase") or "joining"
-
-    def over(self) -> bool:
-        return self.final is not None or self.phase() in ("finished", "aborted")
-
-    def robots_alive(self) -> bool:
-        return any(self.alive.values())
-
-    def seen_mission(self) -> bool:
-        """Some process of the mission is on the bus (it may still be starting)."""
-        return any(self.alive.values()) or any(self.processes.values())
-
-    def elapsed(self) -> float | None:
-        snap = self.final or self.snap or {}
-        if self.final is not None or self.phase() in ("finished", "aborted"):
-            return snap.get("elapsed_s")
-        start = self.mission_start if self.mission_start is not None else self.started
-        return self.now() - start
-
-    def clock_text(self) -> str:
-        return clock(self.elapsed())
-
-    def frame(self) -> dict[str, Any]:
-        """What to draw, for `deploy.render.live_view`."""
-        snap = self.final or self.snap or {}
-        robots = self._robots()
-        ids = list(robots) + sorted((r for r in self.alive if r not in robots), key=natural_key)
-        rows = [self._robot_row(rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
-        claimed = {room: rid for room, rid in (snap.get("claimed_rooms") or {}).items()
-                   if not self._gone(rid)} if self.final is None else {}
-        claimed.update({room: rid for room, rid in self.claims.items() if not self._gone(rid)})
-        rooms = []
-        for room, info in (snap.get("rooms") or {}).items():
-            by, verdict = list(info.get("inspected_by") or []), info.get("verdict")
-            if not by and room in self.inspected:
-                by, verdict = [self.inspected[room][0]], self.inspected[room][1]
-            if by:
-                rooms.append((room, "inspected", ",".join(by), verdict))
-            elif room in claimed:
-                rooms.append((room, "claimed", claimed[room], None))
-            else:
-                rooms.append((room, "not inspected", "", None))
-        start = self.mission_start if self.mission_start is not None else self.started
-        return {
-            "mission": snap.get("mission") or self.keys.mission,
-            "phase": self.phase(),
-            "mine": snap.get("mine"),
-            "planner": snap.get("planner"),
-            "elapsed_s": self.elapsed(),
-            "epoch": max(self.epoch, snap.get("plan_epoch") or 0),
-            "makespan": snap.get("planned_makespan"),
-            "lower_bound": snap.get("lower_bound"),
-            "up": sum(1 for r in rows if r["alive"] == "yes"),
-            "robots": rows,
-            "rooms": rooms,
-            "complete": snap.get("complete"),
-            "events": [(clock(e.at - start), e.text) for e in self.events],
-            "note": self.note,
-        }
-
-    def _robot_row(self, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
-        status, token = r.get("status"), self.alive.get(rid)
-        if self._out(rid):
-            alive, doing = "-", "shut down"
-        elif status == "dead" or rid in self.dead:
-            alive, doing = ("back", "recalled") if token else ("dead", "-")
-        elif token is False:
-            alive, doing = "LOST", "-"
-        elif token or status == "active":
-            alive, doing = "yes", r.get("activity") or "joining"
-        else:
-            alive, doing = "?", "-"
-        route = r.get("route_length") or 0
-        if self.epoch > (snap.get("plan_epoch") or 0) and rid in self.routes:
-            route = self.routes[rid]
-        entries, qmax = _q_summary(r)
-        return {"id": rid, "alive": alive, "doing": doing, "room": r.get("room"),
-                "step": r.get("step", 0), "route_length": route,
-                "inspected": len(set(r.get("inspected") or []) | self.heard.get(rid, set())),
-                "cost": r.get("cost"), "q_entries": entries, "q_max": qmax,
-                "q_last": self.last_q.get(rid)}
 
 
 class _Poller:

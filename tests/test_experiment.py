@@ -18,6 +18,7 @@ import pytest
 from conftest import processes_mentioning, wait_for
 
 from deploy import experiment as exp
+from deploy import experiment_report as exp_report
 from deploy.launcher import Outcome
 from qlacs_kernel.errors import ConfigError
 
@@ -34,7 +35,7 @@ def _cells(line: str) -> list[str]:
 def parse_report(text: str) -> dict:
     """{"teams": {(n, planner): {"runs": [row dicts], "stats": {label: {col: text}}}},
     "side": [row dicts], "above": text above the measured heading}."""
-    above, _, _ = text.partition(exp.MEASURED)
+    above, _, _ = text.partition(exp_report.MEASURED)
     teams: dict = {}
     side: list[dict] = []
     n = planner = None
@@ -73,7 +74,7 @@ def _num(text: str) -> float | None:
 
 
 def check_stats(stats_rows: dict, runs: list[dict]) -> None:
-    for key, label in exp.STATS:
+    for key, label in exp_report.STATS:
         values = [r[key] for r in runs if r[key] is not None]
         row = stats_rows[label]
         assert _num(row["Mean"]) == pytest.approx(statistics.mean(values), abs=1e-4)
@@ -116,7 +117,7 @@ def test_experiment_on_2ee_tables_statistics_and_plots(qlacs, tmp_path):
     """The issue's CI requirement: 2EE, --runs 2, 2 and 3 robots (both planners)."""
     out = tmp_path / "exp"
     qlacs.missions.append(str(out))  # every child names its run dir: the cleanup finds them
-    proc = qlacs.call("experiment", "--robots", "2,3", "--runs", "2", "--time-scale", "0",
+    proc = qlacs.call("experiment", "--robots", "2,3", "--runs", "2",  # sim clock, 1 s/cost
                       "--out", str(out), "--quiet", timeout=240)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -189,7 +190,7 @@ def test_same_seed_on_the_sim_clock_gives_the_same_report(qlacs, tmp_path):
             stdin=subprocess.DEVNULL)
         assert proc.returncode == 0, proc.stderr
         texts.append((tmp_path / where / out / "report.md").read_text())
-    assert texts[0].partition(exp.MEASURED)[0] == texts[1].partition(exp.MEASURED)[0]
+    assert texts[0].partition(exp_report.MEASURED)[0] == texts[1].partition(exp_report.MEASURED)[0]
     parsed = parse_report(texts[0])
     (row,) = parsed["teams"][3, "minmax"]["runs"]
     assert row["Deaths"] == "1" and row["Missed"] == "0" and row["Duplicates"] == "0"
@@ -206,7 +207,8 @@ def test_a_failed_run_is_recorded_and_the_experiment_goes_on(qlacs, tmp_path):
     qlacs.missions.append(str(out))
     # 1 s is too short for a mission at one second per unit of cost: each run is aborted
     proc = qlacs.call("experiment", "--planner", "minmax", "--robots", "2", "--runs", "2",
-                      "--time-scale", "1", "--timeout", "1", "--out", str(out), "--quiet",
+                      "--clock", "wall", "--time-scale", "1", "--timeout", "1",
+                      "--out", str(out), "--quiet",
                       timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -225,7 +227,8 @@ def test_ctrl_c_writes_the_finished_runs(qlacs, tmp_path):
     qlacs.missions.append(str(out))
     log = tmp_path / "experiment.log"
     proc = qlacs.spawn("experiment", "--planner", "minmax", "--robots", "2", "--runs", "3",
-                       "--time-scale", "0.5", "--out", str(out), "--quiet", log=log)
+                       "--clock", "wall", "--time-scale", "0.5", "--out", str(out),
+                       "--quiet", log=log)
     try:
         wait_for(lambda: (out / "runs" / "minmax-2r-2" / "logs").is_dir(), 60,
                  "the second run to start")
@@ -339,14 +342,14 @@ def test_markdown_tables_and_statistics_parse_back():
     rows = [_row("paper", n, k) for n in (2, 3) for k in (1, 2, 3)]
     rows[4] |= {"duplicates": 1, "learning_bytes": 14936}
     data = _data(rows)
-    text = exp.report_markdown(data, "paper 2EE (Table 4)", [], Path("/o"))
+    text = exp_report.report_markdown(data, "paper 2EE (Table 4)", [], Path("/o"))
     parsed = parse_report(text)
     check_tables_against_runs(parsed, data)
     assert "| Run | Time (s) | Memory (bytes) | Inspected states (R1) | Inspected states (R2) "\
            "| Inspected states (R3) |" in text
     stats = parsed["teams"][3, "paper"]["stats"]
     assert stats["Duplicates"]["Max"] == "1" and stats["Memory (bytes)"]["Max"] == "14936"
-    assert text.index("## Planners side by side") < text.index(exp.MEASURED)
+    assert text.index("## Planners side by side") < text.index(exp_report.MEASURED)
 
 
 def test_markdown_above_measured_depends_only_on_the_command():
@@ -358,11 +361,11 @@ def test_markdown_above_measured_depends_only_on_the_command():
     a, b = _data(rows), _data(other)
     b |= {"started_at": "2027-05-05T05:05:05Z", "finished_at": "2027-05-05T06:00:00Z",
           "host": "elsewhere", "cpus": 64}
-    text_a = exp.report_markdown(a, "m", [], Path("/o"))
-    text_b = exp.report_markdown(b, "m", [], Path("/o"))
+    text_a = exp_report.report_markdown(a, "m", [], Path("/o"))
+    text_b = exp_report.report_markdown(b, "m", [], Path("/o"))
     assert text_a != text_b
-    assert text_a.partition(exp.MEASURED)[0] == text_b.partition(exp.MEASURED)[0]
-    assert "m-x-1-2-later" in text_b.partition(exp.MEASURED)[2]
+    assert text_a.partition(exp_report.MEASURED)[0] == text_b.partition(exp_report.MEASURED)[0]
+    assert "m-x-1-2-later" in text_b.partition(exp_report.MEASURED)[2]
 
 
 def test_single_run_has_no_stdev_and_failed_runs_are_named():
@@ -370,7 +373,7 @@ def test_single_run_has_no_stdev_and_failed_runs_are_named():
             _row("paper", 3, 1, complete=False, makespan=None, mission_time_s=None,
                  learning_bytes=None, inspected={}, duplicates=None, missed=None,
                  problem="the coordinator wrote no report")]
-    text = exp.report_markdown(_data(rows, runs=1), "m", [], Path("/o"))
+    text = exp_report.report_markdown(_data(rows, runs=1), "m", [], Path("/o"))
     parsed = parse_report(text)
     assert parsed["teams"][2, "paper"]["stats"]["Makespan"]["Std dev"] == "-"
     assert "Run 1 failed: the coordinator wrote no report" in text
@@ -384,22 +387,23 @@ def test_single_run_has_no_stdev_and_failed_runs_are_named():
 
 def test_stats_and_numbers():
     values = [7.0004, 10.0006, 10.0006, 11.0007]
-    got = exp.stats(values)
+    got = exp_report.stats(values)
     assert got == {"mean": statistics.mean(values), "median": statistics.median(values),
                    "min": 7.0004, "max": 11.0007, "stdev": statistics.stdev(values)}
-    assert exp.stats([3.0])["stdev"] is None
-    assert exp.num(None) == "-" and exp.num(7.0) == "7" and exp.num(10304) == "10304"
-    assert exp.num(0.123456) == "0.1235" and exp.num(2.5) == "2.5"
+    assert exp_report.stats([3.0])["stdev"] is None
+    assert exp_report.num(None) == "-" and exp_report.num(7.0) == "7"
+    assert exp_report.num(10304) == "10304"
+    assert exp_report.num(0.123456) == "0.1235" and exp_report.num(2.5) == "2.5"
 
 
 def test_csv_has_a_column_per_robot():
     rows = [_row("paper", 2, 1), _row("minmax", 3, 1, problem="x, \"quoted\"")]
-    table = list(csv.DictReader(io.StringIO(exp.runs_csv(rows))))
+    table = list(csv.DictReader(io.StringIO(exp_report.runs_csv(rows))))
     assert list(table[0])[-3:] == ["inspected_R1", "inspected_R2", "inspected_R3"]
     assert table[0]["inspected_R1"] == "F,G,E,D" and table[0]["inspected_R3"] == ""
     assert table[1]["inspected_R3"] == "B,A,G" and table[1]["problem"] == "x, \"quoted\""
-    assert [list(t)[: len(exp.FIELDS) - 1] for t in table][0] == [
-        f for f in exp.FIELDS if f != "inspected"]
+    assert [list(t)[: len(exp_report.FIELDS) - 1] for t in table][0] == [
+        f for f in exp_report.FIELDS if f != "inspected"]
 
 
 def _outcome(report: dict | None, code: int = 0, problem: str | None = None) -> Outcome:
@@ -421,7 +425,7 @@ def test_run_row_from_an_outcome():
     assert row["learning_bytes"] == 100 and row["peak_rss_mb"] == 2.0
     assert row["deaths"] == 1 and row["failures"] == 1 and row["problem"] is None
     assert row["inspected"] == {"R1": ["F"], "R2": []} and row["wall_time_s"] == 1.25
-    assert set(row) == set(exp.FIELDS)
+    assert set(row) == set(exp_report.FIELDS)
     report.pop("sim_time_s")
     assert exp.run_row("minmax", 2, 3, 7, _outcome(report))["mission_time_s"] == 0.04
     failed = exp.run_row("paper", 2, 1, 1, _outcome(None, 1, "the coordinator wrote no report"))

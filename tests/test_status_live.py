@@ -23,7 +23,7 @@ from conftest import processes_mentioning, wait_for
 from rich.cells import cell_len
 from rich.console import Console
 
-from deploy import status
+from deploy import monitor, status
 from deploy.render import live_view
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import Delivery
@@ -68,10 +68,10 @@ def _enc(sender: str, msg: p.Message) -> bytes:
     return p.Encoder(sender).encode(msg)
 
 
-def _busy_watch(robots: int, rooms: list[str], inspected: int) -> status.Watch:
+def _busy_watch(robots: int, rooms: list[str], inspected: int) -> monitor.Watch:
     """A watch that has heard a bit of everything, with long texts."""
     keys = Keys("m-20261214-222427-3e2919")
-    w = status.Watch(keys, now=_Clock())
+    w = monitor.Watch(keys, now=_Clock())
     w.on_snapshot(_snapshot(robots, rooms, inspected))
     for i in range(robots):
         w.on_delivery(Delivery("alive", keys.alive("robot", f"R{i + 1}"), b"", True))
@@ -148,7 +148,7 @@ def test_the_watch_overlays_the_bus_on_the_snapshot():
 
 def test_the_watch_ignores_what_does_not_decode():
     keys = Keys("m1")
-    w = status.Watch(keys, now=_Clock())
+    w = monitor.Watch(keys, now=_Clock())
     w.on_snapshot(_snapshot(2, ROOMS_2EE, 0))
     before = w.frame()
     good_other = _enc("R2", p.RoomIgnored(robot="R2", room="F", epoch=1, step=1, cost=0, q=1))
@@ -164,7 +164,7 @@ def test_the_watch_ignores_what_does_not_decode():
 
 def test_a_robot_that_shuts_down_is_not_lost():
     keys = Keys("m1")
-    w = status.Watch(keys, now=_Clock())
+    w = monitor.Watch(keys, now=_Clock())
     w.on_snapshot(_snapshot(2, ROOMS_2EE, 0))
     w.on_delivery(Delivery("alive", keys.alive("robot", "R1"), b"", True))
     w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RobotShutdown(
