@@ -17,14 +17,14 @@ from coordinator.mission import Inspection, Mission
 from coordinator.routes import plan_from_message
 from coordinator.store import MissionStore
 from qlacs_kernel import protocol as p
-from qlacs_kernel.errors import ConfigError, MineError
+from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine, build_mine
 from qlacs_kernel.mine_io import load_mine
 
 EVENTS_FILE = "events.jsonl"
 STORE_FILE = "mission.db"
-#: What a robot's account holds beyond what the store's robots table keeps.
+#: The fields of a robot the store's robots table keeps (beside its final account).
 ROBOT_FIELDS = ("pid", "host", "entrance", "status", "died_at", "recalled", "step", "cost",
                 "room")
 #: A robot's account as the report gives it, kept whole in the "finished" event (states that
@@ -108,6 +108,14 @@ def rebuild(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
         raise ConfigError(f"{run_dir}: no mission store ({STORE_FILE}) here: is it the run "
                           "directory of a mission (qlacs-runs/MISSION)?")
     mission = _stored_mission_id(path)
+    try:
+        return _rebuild(path, mission)
+    except (KeyError, TypeError, ValueError, ProtocolError) as err:
+        raise ConfigError(f"{path}: cannot rebuild mission {mission} from it ({err}): the store "
+                          "is damaged or was written by another version") from None
+
+
+def _rebuild(path: Path, mission: str) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
     with MissionStore.open(path, mission) as store:
         meta = store.meta()
         plans = store.plans()
