@@ -309,6 +309,7 @@ def timeline_figure(events: list[dict], out: Path, *, title: str = "") -> list[P
     fig, ax = _figure(10.0, min(2.0 + 0.32 * len(lanes), 18.0))
     seen: dict[str, list[float]] = {}
     killed: set[str] = set()
+    labelled: dict[float, int] = {}  # re-plan labels at one time go side by side
     for e in evs:
         t, kind, who = float(e["t"]), e.get("kind"), e.get("robot") or e.get("target")
         y = row.get(who) if isinstance(who, str) else None
@@ -316,9 +317,11 @@ def timeline_figure(events: list[dict], out: Path, *, title: str = "") -> list[P
             epoch = _number(e.get("epoch")) or 0
             ax.axvline(t, color=_REPLAN if epoch > 1 else "#999999", ls="--" if epoch > 1
                        else ":", lw=1.2, zorder=1)
-            ax.annotate(f"plan {epoch:g}" + (f" by {e['by']}" if e.get("by") else ""), (t, 1),
-                        xycoords=("data", "axes fraction"), xytext=(2, -2), fontsize=7,
-                        textcoords="offset points", rotation=90, va="top")
+            if epoch > 1:  # the first plan is the axis' origin: no label to crowd the others
+                k = labelled[t] = labelled.get(t, -1) + 1
+                ax.annotate(f"plan {epoch:g}" + (f" by {e['by']}" if e.get("by") else ""),
+                            (t, 1), xycoords=("data", "axes fraction"), xytext=(2 + 9 * k, -2),
+                            fontsize=7, textcoords="offset points", rotation=90, va="top")
         if y is None:
             continue
         seen.setdefault(who, []).append(t)
@@ -345,10 +348,12 @@ def timeline_figure(events: list[dict], out: Path, *, title: str = "") -> list[P
     keys = [_key("inspected a room", marker="|", ms=9, mew=1.5, color="grey"),
             _key("death (killed, or lost)", marker="X", ms=9, color=_DEATH, mec="black"),
             _key("lost (liveliness gone)", marker="D", mfc="white", mec=_DEATH),
-            _key("failure detected (bar: latency)", marker="v", mfc="white", mec=_DEATH),
             _key("other fault", marker="P", color=_ALARM, mec="black"),
             _key("shut down", marker="s", ms=5, color="black"),
             _key("re-plan", ls="--", color=_REPLAN)]
+    if any(e.get("kind") == "failure" for e in evs):
+        keys.insert(3, _key("failure detected (bar: latency)", marker="v", mfc="white",
+                            mec=_DEATH))
     fig.legend(handles=keys, loc="outside lower center", ncols=4, fontsize=8, frameon=False)
     ax.set_title(title or "faults, detections and re-plans", fontsize=10)
     return _save(fig, out)
