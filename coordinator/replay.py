@@ -107,29 +107,29 @@ def rebuild(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
     if not path.is_file():
         raise ConfigError(f"{run_dir}: no mission store ({STORE_FILE}) here: is it the run "
                           "directory of a mission (qlacs-runs/MISSION)?")
-    mission = _stored_mission_id(path)
-    try:
-        return _rebuild(path, mission)
-    except (KeyError, TypeError, ValueError, ProtocolError) as err:
-        raise ConfigError(f"{path}: cannot rebuild mission {mission} from it ({err}): the store "
-                          "is damaged or was written by another version") from None
+    with MissionStore.open_read_only(path) as store:
+        try:
+            return _rebuild(store)
+        except (KeyError, TypeError, ValueError, ProtocolError) as err:
+            raise ConfigError(f"{path}: cannot rebuild mission {store.mission} from it ({err}): "
+                              "the store is damaged or was written by another version") from None
 
 
-def _rebuild(path: Path, mission: str) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
-    with MissionStore.open(path, mission) as store:
-        meta = store.meta()
-        plans = store.plans()
-        if meta is None or not plans:
-            raise ConfigError(f"{path}: mission {mission} was never planned: nothing to replay")
-        log = events(store)
-        end = next((e for e in reversed(log) if e["kind"] == "finished"), None)
-        if end is None:
-            raise ConfigError(f"{path}: mission {mission} did not finish (no 'finished' event: "
-                              "interrupted or its coordinator killed at the end)")
-        first = p.decode(plans[0][1], expect=p.Plan).msg
-        mine = _mine(meta, first, end.get("unreachable", []))
-        m = Mission(mission, mine, int(meta["robots"]), meta["planner"], int(meta["seed"]))
-        recover(store, m)
+def _rebuild(store: MissionStore) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:
+    path, mission = store.path, store.mission
+    meta = store.meta()
+    plans = store.plans()
+    if meta is None or not plans:
+        raise ConfigError(f"{path}: mission {mission} was never planned: nothing to replay")
+    log = events(store)
+    end = next((e for e in reversed(log) if e["kind"] == "finished"), None)
+    if end is None:
+        raise ConfigError(f"{path}: mission {mission} did not finish (no 'finished' event: "
+                          "interrupted or its coordinator killed at the end)")
+    first = p.decode(plans[0][1], expect=p.Plan).msg
+    mine = _mine(meta, first, end.get("unreachable", []))
+    m = Mission(mission, mine, int(meta["robots"]), meta["planner"], int(meta["seed"]))
+    recover(store, m)
     for rid, state in end.get("robot_states", {}).items():
         v = m.robot(rid)
         for name in STATE_FIELDS:
@@ -140,23 +140,6 @@ def _rebuild(path: Path, mission: str) -> tuple[dict[str, Any], list[dict[str, A
     m.abort_reason, m.disagreements = end["abort_reason"], end["disagreements"]
     report = m.report(end["rejected"], end["extra"])
     return report, log, mine
-
-
-def _stored_mission_id(path: Path) -> str:
-    """The mission id the store was made for (read-only, before opening it as its own)."""
-    import sqlite3
-
-    try:
-        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-        try:
-            row = db.execute("SELECT id FROM mission").fetchone()
-        finally:
-            db.close()
-    except sqlite3.Error as err:
-        raise ConfigError(f"{path}: not a readable mission store ({err})") from None
-    if row is None:
-        raise ConfigError(f"{path}: the mission store is empty")
-    return str(row[0])
 
 
 def _mine(meta: dict[str, Any], plan: p.Plan, unreachable: list[str]) -> Mine:

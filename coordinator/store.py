@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from qlacs_kernel.errors import ConfigError
 
@@ -72,12 +73,39 @@ class MissionStore:
             db = sqlite3.connect(path, timeout=timeout, isolation_level=None)
             problem = _adopt(db, mission)
         except sqlite3.Error as err:
-            problem = _describe(err)
+            problem = describe_error(err)
         if problem is not None:
             if db is not None:
                 db.close()  # also rolls back: a file that is not ours is left untouched
             raise ConfigError(f"mission store {path}: {problem}")
         return cls(db, path, mission)
+
+    @classmethod
+    def open_read_only(cls, path: Path) -> MissionStore:
+        """Open an existing store to read it (`qlacs history`, `qlacs replay`): nothing is
+        created, migrated or locked, and a mission still running keeps writing to it.
+        ConfigError naming the file and the reason if it is not a store this version reads."""
+        uri = f"file:{quote(str(path.resolve()))}?mode=ro"
+        db = None
+        try:
+            db = sqlite3.connect(uri, uri=True, timeout=1.0)
+            app_id = db.execute("PRAGMA application_id").fetchone()[0]
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            if app_id != APPLICATION_ID:
+                problem = "an SQLite database, but not a QLACS mission store"
+            elif version != SCHEMA_VERSION:
+                problem = (f"store schema version {version}, this QLACS reads version "
+                           f"{SCHEMA_VERSION}")
+            else:
+                row = db.execute("SELECT id FROM mission").fetchone()
+                problem = None if row is not None else "a mission store without its mission"
+        except sqlite3.Error as err:
+            problem = describe_error(err)
+        if problem is not None:
+            if db is not None:
+                db.close()
+            raise ConfigError(f"mission store {path}: {problem}")
+        return cls(db, path, row[0])
 
     def close(self) -> None:
         self._db.close()
@@ -208,7 +236,7 @@ def _adopt(db: sqlite3.Connection, mission: str) -> str | None:
     return None
 
 
-def _describe(err: sqlite3.Error) -> str:
+def describe_error(err: sqlite3.Error) -> str:
     """What an SQLite error at open means, in the user's terms."""
     name = getattr(err, "sqlite_errorname", None) or ""
     if name == "SQLITE_NOTADB":

@@ -58,8 +58,8 @@ class Settings:
     mine: str = "2ee"
     faults: tuple[str, ...] = ()
     scenario: Path | None = None
-    clock: str = "wall"
-    time_scale: float = 0.1
+    clock: str = "sim"
+    time_scale: float = 1.0  # the paper's times: 1 s per unit of cost
     seed: int = 1
     skip_unreachable: bool = False
     timeout_s: float = 3600.0
@@ -241,8 +241,6 @@ def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
         "deaths": sum(x.get("status") == "dead" for x in robots) if robots else None,
         "run_dir": str(outcome.run_dir), "problem": problem,
     }
-
-
 
 
 def _iso(t: float) -> str:

@@ -14,57 +14,20 @@ import sqlite3
 import time
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
 
 from rich import box
 from rich.table import Table
 from rich.text import Text
 
-from coordinator.store import APPLICATION_ID, SCHEMA_VERSION, MissionStore
+from coordinator.store import MissionStore, describe_error
 from qlacs_kernel.errors import ConfigError
 
 STORE_NAME = "mission.db"
 
 
 def open_read_only(path: Path) -> MissionStore:
-    """The store at `path`, opened read-only (nothing is created); ConfigError with the reason
-    if it is not a QLACS mission store this version reads."""
-    uri = f"file:{quote(str(path.resolve()))}?mode=ro"
-    db = None
-    try:
-        db = sqlite3.connect(uri, uri=True, timeout=1.0)
-        app_id = db.execute("PRAGMA application_id").fetchone()[0]
-        version = db.execute("PRAGMA user_version").fetchone()[0]
-        if app_id != APPLICATION_ID:
-            raise ConfigError("an SQLite database, but not a QLACS mission store")
-        if version != SCHEMA_VERSION:
-            raise ConfigError(f"store schema version {version}, this QLACS reads version "
-                              f"{SCHEMA_VERSION}")
-        row = db.execute("SELECT id FROM mission").fetchone()
-        if row is None:
-            raise ConfigError("a mission store without its mission")
-    except sqlite3.Error as err:
-        if db is not None:
-            db.close()
-        raise ConfigError(_describe(err)) from None
-    except ConfigError:
-        if db is not None:
-            db.close()
-        raise
-    return MissionStore(db, path, row[0])
-
-
-def _describe(err: sqlite3.Error) -> str:
-    name = getattr(err, "sqlite_errorname", None) or ""
-    if name == "SQLITE_NOTADB":
-        return "not an SQLite database"
-    if name.startswith("SQLITE_CORRUPT"):
-        return "a corrupt SQLite database"
-    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")):
-        return "locked by another process"
-    if name.startswith("SQLITE_CANTOPEN"):
-        return "cannot open it (no permission?)"
-    return str(err)
+    """The store at `path`, read-only (`MissionStore.open_read_only`)."""
+    return MissionStore.open_read_only(path)
 
 
 def entry(db_path: Path) -> dict[str, Any]:
@@ -78,7 +41,9 @@ def entry(db_path: Path) -> dict[str, Any]:
         finally:
             store.close()
     except (ConfigError, sqlite3.Error, ValueError) as err:
-        reason = err if isinstance(err, ConfigError) else _describe_any(err)
+        # The table names the store already: the reason alone.
+        reason = (str(err).removeprefix(f"mission store {db_path}: ")
+                  if isinstance(err, ConfigError) else _describe_any(err))
         return base | {"outcome": "unreadable", "reason": str(reason), "started_at": None,
                        "sort_at": _mtime(db_path), "mission": None, "mine": None,
                        "robots": None, "planner": None, "makespan": None, "duplicates": None,
@@ -113,7 +78,7 @@ def entry(db_path: Path) -> dict[str, Any]:
 
 
 def _describe_any(err: Exception) -> str:
-    return _describe(err) if isinstance(err, sqlite3.Error) else f"bad contents: {err}"
+    return describe_error(err) if isinstance(err, sqlite3.Error) else f"bad contents: {err}"
 
 
 def _report(path: Path, mission: str) -> dict[str, Any] | None:
