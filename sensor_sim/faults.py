@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -52,7 +53,10 @@ class FaultBox:
 
     def __init__(self, rng: np.random.Generator,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        self._rng = rng
+        # Each dropout draw comes from its own generator, seeded by the query it decides
+        # (room, kind, how many came before): the same seed drops the same queries whatever
+        # order the robots ask in (the simulated clock relies on it).
+        self._base = int(rng.integers(2**62))
         self._clock = clock
         self._active: list[_Active] = []
 
@@ -76,7 +80,10 @@ class FaultBox:
             params = active.fault.params
             mode = active.fault.mode
             if mode == "dropout":
-                silent |= bool(self._rng.random() < params["p"])
+                draw = np.random.default_rng(
+                    [self._base, zlib.crc32(room.encode()), zlib.crc32(kind.encode()),
+                     track.queries]).random()
+                silent |= bool(draw < params["p"])
             elif mode == "flap":
                 silent |= (track.queries // int(params["period"])) % 2 == 0
             elif mode == "slow":
