@@ -62,6 +62,12 @@ class BusSettings:
             # No shared memory: our messages are small, and with it each robot mapped the
             # pools of the others (bench fleet: 280-340 MB resident per robot, 60 MB without).
             ("transport/shared_memory/enabled", False),
+            # A put with congestion control BLOCK towards a link that stopped moving (a cut
+            # cable: no reset, the queue fills) waits this long before Zenoh closes the link.
+            # The default 5 s held every survivor's re-plan commit 10 s after a robot's host
+            # was cut; a link silent for a lease is dead anyway.
+            ("transport/link/tx/queue/congestion_control/block/wait_before_close",
+             self.lease_ms * 1000),
         ]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
