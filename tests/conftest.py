@@ -49,6 +49,23 @@ def kill_all(text: str) -> None:
             pass
 
 
+def stop_group(proc: subprocess.Popen, grace_s: float = 20.0) -> None:
+    """Stop a process we started in its own group, and what it started: SIGTERM the group,
+    wait up to `grace_s`, then SIGKILL; always reaped."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=grace_s)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+
+
 def wait_for(condition, timeout: float, what: str, every: float = 0.05):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -113,6 +130,16 @@ class Qlacs:
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         out.close()
         return proc
+
+    def spawn_run(self, *args: str, log: Path | None = None
+                  ) -> tuple[subprocess.Popen, str, str, Path]:
+        """`qlacs run ARGS` in the background on a fresh mission id and rendezvous endpoint:
+        (process, mission, endpoint, log)."""
+        mission, endpoint = self.mission_id(), self.endpoint()
+        log = log or self.tmp / "run.log"
+        proc = self.spawn("run", *args, "--mission", mission, "--listen", endpoint,
+                          "--run-dir", str(self.tmp / mission), log=log)
+        return proc, mission, endpoint, log
 
     def cleanup(self) -> list[int]:
         """Kill and report whatever of ours is still running."""

@@ -18,6 +18,8 @@ import sys
 import uuid
 from pathlib import Path
 
+from conftest import stop_group
+
 
 def available() -> str | None:
     """Why namespaces cannot be used here, or None if they can."""
@@ -107,20 +109,7 @@ class Hosts:
         that were still running when it was called."""
         left = self.running()
         for proc in self.procs:
-            if proc.poll() is None:
-                try:
-                    os.killpg(proc.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                proc.wait(timeout=5)
+            stop_group(proc, grace_s=5)
         for pid in self.running():  # anything that left our process groups
             try:
                 os.kill(pid, signal.SIGKILL)

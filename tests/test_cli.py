@@ -84,11 +84,8 @@ def test_plan_human_output(qlacs):
 
 
 def test_status_once_json_during_a_mission(qlacs):
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    log = qlacs.tmp / "run.log"
-    run = qlacs.spawn("run", "--robots", "2", "--time-scale", "1", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), "--quiet",
-                      log=log)
+    run, mission, endpoint, log = qlacs.spawn_run("--robots", "2", "--time-scale", "1",
+                                                  "--quiet")
     try:
         def snapshot():
             out = qlacs.call("status", "--connect", endpoint, "--mission", mission, "--once",
@@ -121,11 +118,8 @@ def test_status_once_json_during_a_mission(qlacs):
 def _mission_under_way(qlacs, robots: int, time_scale: float):
     """`qlacs run` in the background, once its first room is inspected: (process, mission,
     endpoint, log). The process is killed on the way out if the test left it running."""
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    log = qlacs.tmp / "run.log"
-    run = qlacs.spawn("run", "--robots", str(robots), "--time-scale", str(time_scale),
-                      "--mission", mission, "--listen", endpoint, "--run-dir",
-                      str(qlacs.tmp / mission), log=log)
+    run, mission, endpoint, log = qlacs.spawn_run("--robots", str(robots),
+                                                  "--time-scale", str(time_scale))
     try:
         wait_for(lambda: " inspected " in log.read_text(), 30, "a first inspection")
         yield run, mission, endpoint, log

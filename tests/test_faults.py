@@ -403,10 +403,8 @@ def proc_state(pid: int) -> str:
 
 @pytest.mark.processes
 def test_fault_command_pauses_and_kills_robots_of_a_running_mission(qlacs):
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    run = qlacs.spawn("run", "--robots", "3", "--time-scale", "2", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), "--quiet",
-                      log=qlacs.tmp / "run.log")
+    run, mission, endpoint, _ = qlacs.spawn_run("--robots", "3", "--time-scale", "2",
+                                                "--quiet")
     where = ["--mission", mission, "--connect", endpoint]
     try:
         def pids():

@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from conftest import processes_mentioning, wait_for
+from conftest import processes_mentioning, stop_group, wait_for
 from rich.cells import cell_len
 from rich.console import Console
 
@@ -238,12 +238,7 @@ class Terminal:
         return code
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self.proc.wait()
+        stop_group(self.proc, grace_s=0)
         self._reader.join(10)
         os.close(self.master)
 
@@ -255,23 +250,6 @@ def _status_in_terminal(qlacs, endpoint: str, mission: str):
         yield term
     finally:
         term.close()
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """Stop a `qlacs` process we started (and what it started): SIGTERM its group, then
-    SIGKILL."""
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=20)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            pass
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait()
 
 
 def _coordinator_started(mission: str) -> bool:
@@ -297,10 +275,8 @@ def _check_screen(term: Terminal) -> str:
 
 @pytest.mark.processes
 def test_live_status_follows_a_mission_to_its_end(qlacs):
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    run = qlacs.spawn("run", "--robots", "3", "--time-scale", "1", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), "--quiet",
-                      log=qlacs.tmp / "run.log")
+    run, mission, endpoint, _ = qlacs.spawn_run("--robots", "3", "--time-scale", "1",
+                                                "--quiet")
     try:
         wait_for(lambda: _coordinator_started(mission), 30, "the coordinator's process")
         with _status_in_terminal(qlacs, endpoint, mission) as term:
@@ -316,7 +292,7 @@ def test_live_status_follows_a_mission_to_its_end(qlacs):
         assert "7/7 rooms inspected" in final and "not inspected" not in final
         assert run.wait(timeout=60) == 0
     finally:
-        _stop(run)
+        stop_group(run)
 
 
 @pytest.mark.processes
@@ -347,16 +323,13 @@ def test_live_status_started_before_the_plan(qlacs, tmp_path):
             f"mission {mission} finished: complete, 7/7 rooms inspected")
     finally:
         for proc in reversed(procs):
-            _stop(proc)
+            stop_group(proc)
 
 
 @pytest.mark.processes
 def test_ctrl_c_leaves_the_live_status_cleanly(qlacs):
-    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
-    log = qlacs.tmp / "run.log"
     # --time-scale 4: the mission lasts about 30 s, far beyond the wait below
-    run = qlacs.spawn("run", "--robots", "3", "--time-scale", "4", "--mission", mission,
-                      "--listen", endpoint, "--run-dir", str(qlacs.tmp / mission), log=log)
+    run, mission, endpoint, log = qlacs.spawn_run("--robots", "3", "--time-scale", "4")
     try:
         wait_for(lambda: " inspected " in log.read_text(), 30, "a first inspection")
         with _status_in_terminal(qlacs, endpoint, mission) as term:  # started late
@@ -372,4 +345,4 @@ def test_ctrl_c_leaves_the_live_status_cleanly(qlacs):
         assert text.strip().splitlines()[-1].startswith(f"stopped watching mission {mission}")
         assert run.poll() is None  # watching stopped, the mission goes on
     finally:
-        _stop(run)
+        stop_group(run)
