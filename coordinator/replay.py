@@ -15,7 +15,7 @@ from typing import Any
 
 from coordinator.mission import Inspection, Mission
 from coordinator.routes import plan_from_message
-from coordinator.store import MissionStore
+from coordinator.store import STORE_FILE, MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.keys import natural_key
@@ -23,7 +23,6 @@ from qlacs_kernel.mine import Mine, build_mine
 from qlacs_kernel.mine_io import load_mine
 
 EVENTS_FILE = "events.jsonl"
-STORE_FILE = "mission.db"
 #: The fields of a robot the store's robots table keeps (beside its final account).
 ROBOT_FIELDS = ("pid", "host", "entrance", "status", "died_at", "recalled", "step", "cost",
                 "room")
@@ -92,11 +91,29 @@ def events(store: MissionStore) -> list[dict[str, Any]]:
     return [{"seq": n, **log[i]} for n, i in enumerate(order, 1)]
 
 
-def write_events(store: MissionStore, path: Path) -> None:
+def write_events(log: list[dict[str, Any]], path: Path) -> None:
     """The event log as JSON lines (written whole, then renamed: never half a file)."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(e, separators=(",", ":")) + "\n" for e in events(store)))
+    tmp.write_text("".join(json.dumps(e, separators=(",", ":")) + "\n" for e in log))
     tmp.replace(path)
+
+
+def read_events(path: Path) -> list[dict[str, Any]] | None:
+    """An event log written by `write_events`, or None if there is none; a line that is not
+    an event (cut short by a crash) is skipped."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return None
+    log = []
+    for line in text.splitlines():
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(event, dict):
+            log.append(event)
+    return log
 
 
 def rebuild(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Mine]:

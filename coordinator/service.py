@@ -20,9 +20,16 @@ from pathlib import Path
 import zenoh
 
 from coordinator.mission import DEAD, Mission
-from coordinator.replay import EVENTS_FILE, STATE_FIELDS, recover, write_events
+from coordinator.replay import (
+    EVENTS_FILE,
+    ROBOT_FIELDS,
+    STATE_FIELDS,
+    events,
+    recover,
+    write_events,
+)
 from coordinator.routes import make_plan
-from coordinator.store import MissionStore
+from coordinator.store import STORE_FILE, MissionStore
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
     BusSettings,
@@ -244,10 +251,8 @@ class Coordinator:
 
     def _save_robot(self, rid: str) -> None:
         v = self.m.robots[rid]
-        self.store.save_robot(rid, {
-            "pid": v.pid, "host": v.host, "entrance": v.entrance, "status": v.status,
-            "died_at": v.died_at, "recalled": v.recalled, "step": v.step, "cost": v.cost,
-            "room": v.room, "final": asdict(v.final) if v.final else None})
+        self.store.save_robot(rid, {name: getattr(v, name) for name in ROBOT_FIELDS}
+                              | {"final": asdict(v.final) if v.final else None})
 
     def _save_failure(self, rid: str) -> None:
         self._event("failure", dict(self.m.failure(rid)))
@@ -510,7 +515,7 @@ class Coordinator:
                                                         for name in STATE_FIELDS}
                                                   for rid, v in self.m.robots.items()}})
         report = self.m.report(self.rejected.counts, extra)
-        write_events(self.store, self.store.path.parent / EVENTS_FILE)
+        write_events(events(self.store), self.store.path.parent / EVENTS_FILE)
         if self.s.report is not None:
             write_json(self.s.report, report)
             log.info("report written to %s", self.s.report)
@@ -542,8 +547,8 @@ def _store_path(s: CoordinatorSettings) -> Path:
     if s.store is not None:
         return s.store
     if s.report is not None:
-        return s.report.parent / "mission.db"
-    return Path("qlacs-runs") / s.mission / "mission.db"
+        return s.report.parent / STORE_FILE
+    return Path("qlacs-runs") / s.mission / STORE_FILE
 
 
 def run(settings: CoordinatorSettings) -> int:

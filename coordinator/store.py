@@ -22,6 +22,7 @@ from urllib.parse import quote
 
 from qlacs_kernel.errors import ConfigError
 
+STORE_FILE = "mission.db"  # a mission store's name in its run directory
 SCHEMA_VERSION = 1  # PRAGMA user_version; bump it (and migrate) whenever the tables change
 APPLICATION_ID = 0x514C4353  # PRAGMA application_id, "QLCS": tells our files from other SQLite
 

@@ -469,8 +469,7 @@ def replay(
         where = out or run_dir / "replay"
         where.mkdir(parents=True, exist_ok=True)
         write_json(where / "report.json", report)
-        (where / rebuilt.EVENTS_FILE).write_text(
-            "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in events))
+        rebuilt.write_events(events, where / rebuilt.EVENTS_FILE)
         files = plots.mission_figure(report, mine, where / "mission")
         files += plots.timeline_figure(events, where / "timeline",
                                        title=f"mission {report['mission']}")

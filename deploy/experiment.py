@@ -20,7 +20,6 @@ so only the rest above the heading is reproducible.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import platform
@@ -32,6 +31,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from coordinator.replay import EVENTS_FILE, read_events
 from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
 from qlacs_kernel import faults
@@ -278,28 +278,11 @@ def draw_plots(p: Prepared, rows: list[dict[str, Any]],
         draw(f"mission-{stem}", lambda r=report, st=stem: plots.mission_figure(
             r, p.mine, folder / f"mission-{st}"))
         if p.s.faults or p.s.scenario:
-            events = _events(run_dir / "events.jsonl")
+            events = read_events(run_dir / EVENTS_FILE)
             if events is not None:
                 draw(f"timeline-{stem}", lambda e=events, st=stem, t=f"{planner}, {n} robots":
                      plots.timeline_figure(e, folder / f"timeline-{st}", title=t))
     return sorted(made)
-
-
-def _events(path: Path) -> list[dict] | None:
-    """The run's event log (one JSON object a line), or None if it has none."""
-    try:
-        text = path.read_text()
-    except OSError:
-        return None
-    events = []
-    for line in text.splitlines():
-        try:
-            event = json.loads(line)
-        except ValueError:
-            continue  # a line cut short by a crash
-        if isinstance(event, dict):
-            events.append(event)
-    return events
 
 
 @contextmanager

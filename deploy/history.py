@@ -19,22 +19,15 @@ from rich import box
 from rich.table import Table
 from rich.text import Text
 
-from coordinator.store import MissionStore, describe_error
+from coordinator.store import STORE_FILE, MissionStore, describe_error
 from qlacs_kernel.errors import ConfigError
-
-STORE_NAME = "mission.db"
-
-
-def open_read_only(path: Path) -> MissionStore:
-    """The store at `path`, read-only (`MissionStore.open_read_only`)."""
-    return MissionStore.open_read_only(path)
 
 
 def entry(db_path: Path) -> dict[str, Any]:
     """What `qlacs history` shows of one store (and the report beside it)."""
     base: dict[str, Any] = {"store": str(db_path), "run_dir": str(db_path.parent)}
     try:
-        store = open_read_only(db_path)
+        store = MissionStore.open_read_only(db_path)
         try:
             meta = store.meta() or {}
             results = store.results()
@@ -100,7 +93,7 @@ def _mtime(path: Path) -> float:
 
 def find(root: Path, limit: int | None = None) -> list[dict[str, Any]]:
     """Every store under `root`, newest first (`limit`: only that many)."""
-    stores = sorted(root.rglob(STORE_NAME)) if root.is_dir() else []
+    stores = sorted(root.rglob(STORE_FILE)) if root.is_dir() else []
     entries = [entry(p) for p in stores if p.is_file()]
     entries.sort(key=lambda e: (e["sort_at"], e["store"]), reverse=True)
     for e in entries:

@@ -81,7 +81,7 @@ def test_every_store_listed_newest_first_with_its_outcome(runs):
 
 def test_reading_creates_nothing(tmp_path):
     with pytest.raises(ConfigError):
-        history.open_read_only(tmp_path / "mission.db")
+        MissionStore.open_read_only(tmp_path / "mission.db")
     assert list(tmp_path.iterdir()) == []
     assert history.find(tmp_path / "nowhere") == []
 
