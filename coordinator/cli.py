@@ -15,6 +15,7 @@ from qlacs_kernel.cli_options import (
     Listen,
     MineSpec,
     Mission,
+    Secure,
     SkipUnreachable,
     Verbose,
     ZenohConfig,
@@ -49,6 +50,7 @@ def command(
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     clock: Clock = "wall",
+    secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
     """Run the coordinator: plan the routes, collect every inspection, write the report.
@@ -56,7 +58,7 @@ def command(
     Waits for the robots and a sensors process first. Exits 0 if every room was inspected,
     1 if the mission ended incomplete, 3 if it was aborted.
     """
-    setup_logging(verbose, "coordinator", zenoh=True)
+    setup_logging(verbose, "coordinator", zenoh=True, secure=secure is not None)
 
     def body() -> int:
         from coordinator.service import CoordinatorSettings, run  # not for --help or `qlacs`
@@ -67,7 +69,8 @@ def command(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable),
             robots=robots, planner=planner, seed=seed, report=report, store=store,
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config), clock=clock)
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config, secure=secure,
+                             name="coordinator"), clock=clock)
         return run(settings)
 
     exit_with(body)

@@ -23,6 +23,7 @@ from qlacs_kernel.cli_options import (
     Listen,
     MineSpec,
     Mission,
+    Secure,
     SkipUnreachable,
     Verbose,
     ZenohConfig,
@@ -96,6 +97,7 @@ def run(
         metavar="FILE", help="TOML file of seeded faults for a scripted experiment, e.g. "
         "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
     clock: Clock = "wall",
+    secure: Secure = None,
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -103,7 +105,7 @@ def run(
     progress, prints the summary and writes the report. Exits 0 only if every room was
     inspected.
     """
-    setup_logging(verbose, "qlacs")
+    setup_logging(verbose, "qlacs", secure=secure is not None)
     err_console = Console(stderr=True, highlight=False)
     emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
     try:
@@ -113,7 +115,7 @@ def run(
             mine=mine, robots=robots, entrances=_entrances(entrances), planner=planner,
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
-            timeout_s=timeout, verbose=verbose, topology=topology, clock=clock,
+            timeout_s=timeout, verbose=verbose, topology=topology, clock=clock, secure=secure,
             faults=faults.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
@@ -192,6 +194,7 @@ def status_cmd(
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    secure: Secure = None,
 ) -> None:
     """Watch a running mission (read-only): robots and rooms, live or --once.
 
@@ -199,9 +202,11 @@ def status_cmd(
     ends when the mission does (exit 0), or on Ctrl-C (exit 0)."""
     # Live: Ctrl-C is a clean stop from the start (no traceback while the session opens).
     stop = None if once else StopFlag().install()
+    setup_logging(0, "qlacs", secure=secure is not None)
     try:
         keys = Keys(check_id(mission, "mission id"))
-        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config))
+        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config,
+                                            secure=secure))
     except QlacsError as err:
         raise fail(err) from None
     console = Console(highlight=False)
@@ -233,6 +238,7 @@ def fault_cmd(
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    secure: Secure = None,
 ) -> None:
     """Inject one fault into a running mission (grammar as `qlacs run --fault`).
 
@@ -245,7 +251,9 @@ def fault_cmd(
             raise ConfigError("give --connect ENDPOINT: the mission's rendezvous, e.g. "
                               "tcp/127.0.0.1:7447")
         keys = Keys(check_id(mission, "mission id"))
-        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config))
+        setup_logging(0, "qlacs", secure=secure is not None)
+        session = open_session(bus_settings(connect, listen, lease_ms, zenoh_config,
+                                            secure=secure))
     except QlacsError as err:
         raise fail(err) from None
     try:
@@ -263,18 +271,62 @@ def fault_cmd(
 def router_cmd(
     listen: Annotated[Optional[list[str]], typer.Option(
         "--listen", "-l", metavar="ENDPOINT",
-        help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447).")
+        help="Endpoint(s) to listen on (default: tcp/127.0.0.1:7447, or tls/127.0.0.1:7447 "
+        "with --secure).")
     ] = None,
     connect: Connect = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
+    secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
     """Run a rendezvous (a Zenoh router; no daemon to install) until stopped."""
-    setup_logging(verbose, "router")
+    setup_logging(verbose, "router", zenoh=secure is not None, secure=secure is not None)
+    default = "tls/127.0.0.1:7447" if secure else "tcp/127.0.0.1:7447"
     exit_with(lambda: router.run(BusSettings(
-        mode="router", listen=tuple(listen or ["tcp/127.0.0.1:7447"]),
-        connect=tuple(connect or ()), lease_ms=lease_ms, config_file=zenoh_config)))
+        mode="router", listen=tuple(listen or [default]), connect=tuple(connect or ()),
+        lease_ms=lease_ms, config_file=zenoh_config,
+        identity=bus_settings(None, None, lease_ms, None, secure=secure,
+                              name="rendezvous").identity)))
+
+
+certs_app = typer.Typer(no_args_is_help=True, help="Certificates for the secure profile "
+                        "(--secure DIR).")
+app.add_typer(certs_app, name="certs")
+
+
+@certs_app.command("init")
+def certs_init(
+    directory: Annotated[Path, typer.Argument(metavar="DIR", help="Directory to write "
+                                              "(created if missing).")],
+    robots: Annotated[int, typer.Option(help="Certificates for robots R1..RN.")] = 2,
+    name: Annotated[Optional[list[str]], typer.Option(
+        "--name", metavar="NAME", help="A certificate for one more process name, e.g. a "
+        "robot id of your own (repeatable).")] = None,
+) -> None:
+    """Make a development CA and a certificate per process: rendezvous, coordinator,
+    sensors, operator (status and fault) and each robot.
+
+    Run it again with more robots or names to add certificates signed by the same CA.
+    Copy DIR to every host of the mission (each process needs ca.pem, its own NAME.pem and
+    NAME.key, users.txt and fleet.json; ca.key only stays where certificates are made)."""
+    from deploy import certs  # the cryptography package: only this command needs it
+
+    try:
+        if robots < 0:
+            raise ConfigError(f"--robots {robots}: must be 0 or more")
+        issued, kept = certs.init(directory, robots, list(name or []))
+    except (QlacsError, OSError) as err:
+        raise fail(err) from None
+    console = Console(highlight=False)
+    if issued:
+        console.print(f"issued {len(issued)} certificate(s) in {directory}: "
+                      f"{', '.join(issued)}", markup=False)
+    if kept:
+        console.print(f"kept {len(kept)} already there: {', '.join(kept)}", markup=False)
+    console.print(f"CA: {directory / 'ca.pem'} (its key {directory / 'ca.key'} signs new "
+                  "certificates: keep it off the robots)", markup=False)
+    console.print(f"use: qlacs run --secure {directory}", markup=False)
 
 
 mine_app = typer.Typer(no_args_is_help=True, help="Look at mine files.")

@@ -42,6 +42,7 @@ from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
 from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.security import AccessWatch, Identity, read_fleet
 from qlacs_kernel.simclock import CLOCKS, SIM
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,9 @@ class RunSettings:
     #: wall: robots travel in real time (`time_scale` seconds per unit of cost); sim: on a
     #: discrete-event clock shared over Zenoh (the same seed gives the same run).
     clock: str = "wall"
+    #: The secure profile's directory (`qlacs certs init`): every process then uses mutual
+    #: TLS, user/password and access control.
+    secure: Path | None = None
 
 
 @dataclass
@@ -291,11 +295,23 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         raise ConfigError(f"--topology {s.topology!r}: use one of {', '.join(TOPOLOGIES)}")
     run_dir = s.run_dir or Path("qlacs-runs") / mission
     report_path = s.report or run_dir / "report.json"
-    endpoint = s.listen or f"tcp/127.0.0.1:{free_port()}"
+    endpoint = s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}"
+    identity = None
+    if s.secure is not None:
+        identity = Identity(s.secure.resolve(), "rendezvous")
+        names = read_fleet(identity.directory) if identity.directory.is_dir() else []
+        missing = [r for r in robot_ids(s.robots) if r not in names]
+        identity.check()
+        if missing:
+            raise ConfigError(f"--secure {s.secure}: no certificate for robot(s) "
+                              f"{', '.join(missing)} (make them with: qlacs certs init "
+                              f"{s.secure} --robots {s.robots})")
     launcher = Launcher(run_dir)
     lease_ms = s.lease_ms if s.lease_ms is not None else fleet_lease_ms(s.robots)
     common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(lease_ms),
               "--clock", s.clock]
+    if identity is not None:
+        common += ["--secure", str(identity.directory)]
     mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
@@ -306,7 +322,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         # to start (a Python process takes about a second here), and it lives exactly as
         # long as the run it belongs to.
         session = open_session(BusSettings(mode="router", listen=(endpoint,),
-                                           lease_ms=lease_ms))
+                                           lease_ms=lease_ms, identity=identity))
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
         keys = Keys(mission)
@@ -409,6 +425,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             "exit_codes": outcome.exit_codes, "time_scale": s.time_scale, "clock": s.clock,
             "restarts": restarts, "faults": injector.fired if injector is not None else [],
         }
+        if identity is not None:
+            outcome.report["launcher"]["secure"] = {"directory": str(identity.directory)}
+            _add_rejections(outcome.report, "rendezvous", AccessWatch.counts())
         write_json(report_path, outcome.report)
     if outcome.problem == "interrupted":
         outcome.code = EXIT_INTERRUPTED
@@ -420,6 +439,19 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     else:
         outcome.code = 0 if outcome.report.get("complete") else 1
     return outcome
+
+
+def _add_rejections(report: dict, process: str, counts: dict[str, int]) -> None:
+    """Count what `process` rejected into the report's totals (the rendezvous is this one,
+    which the coordinator cannot ask)."""
+    if not counts:
+        return
+    bad = report.setdefault("rejected_messages", {"total": 0, "by_kind": {}, "by_process": {}})
+    bad.setdefault("by_process", {})[process] = dict(counts)
+    kinds = bad.setdefault("by_kind", {})
+    for kind, n in counts.items():
+        kinds[kind] = kinds.get(kind, 0) + n
+    bad["total"] = sum(kinds.values())
 
 
 def _last_line(child: Child) -> str:

@@ -166,11 +166,25 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
             out.append(Text(f"The {role} process died and was restarted {n} time(s); nothing "
                             "it had stored was lost.", style="yellow"))
     bad = report.get("rejected_messages") or {}
-    if bad.get("total"):
-        kinds = ", ".join(f"{k} {n}" for k, n in sorted(bad.get("by_kind", {}).items()))
-        out.append(Text(f"Rejected {bad['total']} bad message(s) on the bus ({kinds}); every "
-                        "process went on.", style="yellow"))
+    denied = {k.removeprefix(DENIED): n for k, n in (bad.get("by_kind") or {}).items()
+              if k.startswith(DENIED)}
+    rest = {k: n for k, n in (bad.get("by_kind") or {}).items() if not k.startswith(DENIED)}
+    if denied:
+        where = ", ".join(f"{p} {sum(n for k, n in c.items() if k.startswith(DENIED))}"
+                          for p, c in sorted((bad.get("by_process") or {}).items())
+                          if any(k.startswith(DENIED) for k in c))
+        out.append(Text(f"Access control refused {sum(denied.values())} message(s) ("
+                        + ", ".join(f"{k} {n}" for k, n in sorted(denied.items()))
+                        + f"; refused by {where}): a process sent under keys it may not "
+                        "use, and none of it reached the mission.", style="red"))
+    if rest:
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(rest.items()))
+        out.append(Text(f"Rejected {sum(rest.values())} bad message(s) on the bus ({kinds}); "
+                        "every process went on.", style="yellow"))
     return out
+
+
+DENIED = "access-denied "
 
 
 def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:

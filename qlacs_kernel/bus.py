@@ -24,10 +24,12 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.security import ACL_LOG_TARGET, AccessWatch, Identity
 
 log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+SECURE_LISTEN = "tls/127.0.0.1:0"
 DEFAULT_LEASE_MS = 1000
 
 
@@ -40,6 +42,8 @@ class BusSettings:
     mode: str = "peer"
     lease_ms: int = DEFAULT_LEASE_MS
     config_file: str | None = None
+    #: `--secure`: mutual TLS, user/password and access control as this process name.
+    identity: Identity | None = None
 
     def zenoh_config(self) -> zenoh.Config:
         """The Zenoh configuration; raises ConfigError naming the setting Zenoh refused."""
@@ -77,6 +81,12 @@ class BusSettings:
             settings.append(("scouting/delay", 0))
         if self.listen:
             settings.append(("listen/endpoints", list(self.listen)))
+        if self.identity is not None:
+            plain = [e for e in (*self.listen, *self.connect) if not e.startswith("tls/")]
+            if plain:
+                raise ConfigError(f"--secure takes tls/ endpoints only, not {plain[0]} (the "
+                                  "secure profile refuses every other link)")
+            settings += self.identity.settings()
         for key, value in settings:
             try:
                 conf.insert_json5(key, json.dumps(value))
@@ -106,14 +116,26 @@ def open_session(settings: BusSettings) -> zenoh.Session:
                           f"{', '.join(settings.connect) or '-'}): {zenoh_message(exc)}") from None
 
 
-def zenoh_log() -> None:
-    """Zenoh's own errors (a link it closed, a refused certificate) go to stderr, which is the
-    log file of a process `qlacs run` starts; RUST_LOG (say zenoh=warn) asks for more. Not for
-    console commands: links closing at the end of a mission are logged as errors too."""
+def zenoh_log(access_watch: bool = False, console: bool = False) -> None:
+    """Zenoh's own errors (a link it closed, a refused certificate) go to standard output,
+    which is the log file of a process `qlacs run` starts; RUST_LOG (say zenoh=warn) asks for
+    more. Not for console commands (`console`): links closing at the end of a mission are
+    logged as errors too. `access_watch` (the secure profile): also count what access control
+    refuses (see `AccessWatch`), which needs Zenoh's decisions in its log."""
+    level = "off" if console else "error"
+    if access_watch:
+        AccessWatch.start(passthrough=not console)
+        level = f"{os.environ.get('RUST_LOG') or level},{ACL_LOG_TARGET}=trace"
+    elif console:
+        return
+    saved = os.environ.pop("RUST_LOG", None) if access_watch else None
     try:
-        zenoh.init_log_from_env_or("error")
+        zenoh.init_log_from_env_or(level)  # RUST_LOG, if set, wins: it is in `level` already
     except Exception as exc:  # already initialised
         log.debug("zenoh log: %s", exc)
+    finally:
+        if saved is not None:  # as it was: the processes this one starts choose their own
+            os.environ["RUST_LOG"] = saved
 
 
 def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
@@ -258,11 +280,16 @@ class Rejections:
 
     def __init__(self, who: str) -> None:
         self.who = who
-        self.counts: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Per kind; with the secure profile, what access control refused comes in too."""
+        return {**self._counts, **AccessWatch.counts()}
 
     def add(self, err: ProtocolError, key: str) -> None:
-        n = self.counts.get(err.kind, 0) + 1
-        self.counts[err.kind] = n
+        n = self._counts.get(err.kind, 0) + 1
+        self._counts[err.kind] = n
         if n == 1:
             log.warning("%s rejected a message on %s: %s (further %s rejections are counted, "
                         "not logged)", self.who, key, err, err.kind)

@@ -9,12 +9,14 @@ import os
 import signal
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, NoReturn, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LISTEN, BusSettings, zenoh_log
+from qlacs_kernel.bus import DEFAULT_LISTEN, SECURE_LISTEN, BusSettings, zenoh_log
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.security import Identity
 
 Connect = Annotated[Optional[list[str]], typer.Option(
     "--connect", "-c", metavar="ENDPOINT", help="Zenoh endpoint to connect to (the "
@@ -46,31 +48,44 @@ Clock = Annotated[str, typer.Option(
     help="wall: robots travel in real time (--time-scale seconds per unit of cost); sim: on "
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
+Secure = Annotated[Optional[Path], typer.Option(
+    "--secure", metavar="DIR", help="Secure profile: mutual TLS, user/password and access "
+    "control with the certificates in DIR (make them with `qlacs certs init DIR`). Endpoints "
+    "are then tls/HOST:PORT; plain TCP is refused.", envvar="QLACS_SECURE")]
 Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
                                       help="More log output (-v info, -vv debug).")]
 
 
 def bus_settings(connect: list[str] | None, listen: list[str] | None, lease_ms: int,
-                 zenoh_config: str | None, mode: str = "peer") -> BusSettings:
-    """A client listens on nothing: everything goes through the router it connects to."""
+                 zenoh_config: str | None, mode: str = "peer", secure: Path | None = None,
+                 name: str = "operator") -> BusSettings:
+    """A client listens on nothing: everything goes through the router it connects to.
+    `secure`: the security directory, in which this process is `name`."""
     if mode == "client":
         if not connect:
             raise ConfigError("--client needs --connect: the router to join")
         listen = None
-    default = () if mode == "client" else (DEFAULT_LISTEN,)
+    default = () if mode == "client" else (SECURE_LISTEN if secure else DEFAULT_LISTEN,)
+    identity = Identity(secure, name) if secure else None
+    if identity is not None:
+        identity.check()
     return BusSettings(connect=tuple(connect or ()), listen=tuple(listen or default),
-                       mode=mode, lease_ms=lease_ms, config_file=zenoh_config)
+                       mode=mode, lease_ms=lease_ms, config_file=zenoh_config,
+                       identity=identity)
 
 
 def setup_logging(verbose: int, name: str, default: int = logging.WARNING,
-                  zenoh: bool = False) -> None:
+                  zenoh: bool = False, secure: bool = False) -> None:
     """Log to stderr with the process's name in every line; zenoh: Zenoh's errors too (for
-    the component processes, whose stderr is their log file)."""
+    the component processes, whose stderr is their log file); secure: count what access
+    control refuses (see `AccessWatch`)."""
+    if secure:
+        zenoh_log(access_watch=True, console=not zenoh)
     level = default if verbose <= 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
     logging.basicConfig(level=level, stream=sys.stderr, force=True,
                         format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
                         datefmt="%H:%M:%S")
-    if zenoh:
+    if zenoh and not secure:
         zenoh_log()
 
 

@@ -14,6 +14,7 @@ from qlacs_kernel.cli_options import (
     LeaseMs,
     Listen,
     Mission,
+    Secure,
     Verbose,
     ZenohConfig,
     bus_settings,
@@ -39,10 +40,11 @@ def command(
     zenoh_config: ZenohConfig = None,
     client: Client = False,
     clock: Clock = "wall",
+    secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
     """Run one robot: join the mission, follow its route, inspect, shut down at the exit."""
-    setup_logging(verbose, f"robot[{robot}]", zenoh=True)
+    setup_logging(verbose, f"robot[{robot}]", zenoh=True, secure=secure is not None)
 
     def body() -> int:
         from robot_agent.agent import AgentSettings, run  # not for --help or `qlacs`
@@ -51,7 +53,8 @@ def command(
             robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
             sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout, clock=clock,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
-                             mode="client" if client else "peer"))
+                             mode="client" if client else "peer", secure=secure,
+                             name=robot))
         return run(settings)
 
     exit_with(body)

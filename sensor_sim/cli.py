@@ -14,6 +14,7 @@ from qlacs_kernel.cli_options import (
     Listen,
     MineSpec,
     Mission,
+    Secure,
     SkipUnreachable,
     Verbose,
     ZenohConfig,
@@ -44,6 +45,7 @@ def command(
     zenoh_config: ZenohConfig = None,
     fault: Faults = None,
     clock: Clock = "wall",
+    secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
     """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
@@ -51,14 +53,15 @@ def command(
         faults = tuple(parse_sensor_fault(text) for text in fault or ())
     except ConfigError as err:
         raise fail(err) from None
-    setup_logging(verbose, "sensors", zenoh=True)
+    setup_logging(verbose, "sensors", zenoh=True, secure=secure is not None)
 
     def body() -> int:
         from sensor_sim.service import SensorSettings, run  # not for --help or `qlacs`
 
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config), faults=faults,
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config, secure=secure,
+                             name="sensors"), faults=faults,
             clock=clock)
         return run(settings)
 

@@ -101,9 +101,9 @@ class Qlacs:
     def cmd(self, *args: str) -> list[str]:
         return [sys.executable, "-m", "deploy", *args]
 
-    def endpoint(self) -> str:
+    def endpoint(self, scheme: str = "tcp") -> str:
         """A fresh rendezvous endpoint; the cleanup also kills anything that mentions it."""
-        ep = f"tcp/127.0.0.1:{free_port()}"
+        ep = f"{scheme}/127.0.0.1:{free_port()}"
         self.missions.append(ep)
         return ep
 
@@ -131,11 +131,11 @@ class Qlacs:
         out.close()
         return proc
 
-    def spawn_run(self, *args: str, log: Path | None = None
+    def spawn_run(self, *args: str, log: Path | None = None, scheme: str = "tcp"
                   ) -> tuple[subprocess.Popen, str, str, Path]:
         """`qlacs run ARGS` in the background on a fresh mission id and rendezvous endpoint:
         (process, mission, endpoint, log)."""
-        mission, endpoint = self.mission_id(), self.endpoint()
+        mission, endpoint = self.mission_id(), self.endpoint(scheme)
         log = log or self.tmp / "run.log"
         proc = self.spawn("run", *args, "--mission", mission, "--listen", endpoint,
                           "--run-dir", str(self.tmp / mission), log=log)

@@ -1,0 +1,160 @@
+"""The secure profile (`--secure DIR`): mutual TLS, user/password and access control, with
+the certificates `qlacs certs init` makes. The mission runs as real processes over Zenoh; the
+intruders are sessions opened here, each the way an intruder would try."""
+
+from __future__ import annotations
+
+import json
+import stat
+import time
+
+import pytest
+import zenoh
+from conftest import stop_group, wait_for
+
+from qlacs_kernel import protocol as p
+from qlacs_kernel.bus import BusSettings, close_session, open_session
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.keys import Keys
+from qlacs_kernel.security import FLEET, Identity, acl, read_fleet
+
+pytestmark = pytest.mark.processes
+
+FORGED_CH4 = 99.5  # no real reading is anywhere near: a forged result would show
+
+
+def _certs(qlacs, directory, *args: str) -> None:
+    out = qlacs.call("certs", "init", str(directory), *args)
+    assert out.returncode == 0, out.stderr
+
+
+def _links(session: zenoh.Session) -> int:
+    return len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
+
+
+def _plain(endpoint: str) -> zenoh.Session:
+    """A session with no certificate at all (or plain TCP, given a tcp/ endpoint)."""
+    conf = zenoh.Config()
+    for key, value in (("mode", "peer"), ("scouting/multicast/enabled", False),
+                       ("connect/endpoints", [endpoint]), ("listen/endpoints", [])):
+        conf.insert_json5(key, json.dumps(value))
+    return zenoh.open(conf)
+
+
+def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
+    ca, other = tmp_path / "ca", tmp_path / "other-ca"
+    _certs(qlacs, ca, "--robots", "2")
+    _certs(qlacs, other, "--robots", "2")
+    proc, mission, endpoint, log = qlacs.spawn_run(
+        "--secure", str(ca), "--robots", "2", "--time-scale", "0.8", scheme="tls")
+    keys = Keys(mission)
+    opened: list[zenoh.Session] = []
+
+    def secure(directory, name: str) -> zenoh.Session:
+        s = open_session(BusSettings(connect=(endpoint,), listen=("tls/127.0.0.1:0",),
+                                     identity=Identity(directory, name)))
+        opened.append(s)
+        return s
+
+    try:
+        wait_for(lambda: "plan epoch 1" in log.read_text(), 60, "the plan")
+        # Someone of ours (the operator's certificate) gets in: the check below can tell.
+        operator = secure(ca, "operator")
+        wait_for(lambda: _links(operator) > 0, 10, "the operator's links")
+        # A certificate from another CA, none at all, plain TCP: no link, whatever the wait.
+        outsiders = {"another CA": secure(other, "R1"), "no certificate": _plain(endpoint),
+                     "plain TCP": _plain(endpoint.replace("tls/", "tcp/"))}
+        opened += [outsiders["no certificate"], outsiders["plain TCP"]]
+        time.sleep(2.5)  # several connection attempts of each
+        assert {name: _links(s) for name, s in outsiders.items()} == dict.fromkeys(
+            outsiders, 0)
+        # A robot (R2's certificate) that claims R1's rooms, and publishes a plan.
+        rogue = secure(ca, "R2")
+        wait_for(lambda: _links(rogue) >= 2, 10, "the rogue's links")
+        time.sleep(0.5)  # its subscriptions known: puts go out only to subscribers
+        enc = p.Encoder("R1")
+        for room in ("E", "G"):
+            rogue.put(keys.robot_event("R1"), enc.encode(p.RoomInspected(
+                robot="R1", room=room, epoch=1, step=1, cost=0.0, verdict="unsafe",
+                reasons=["forged"], readings={"ch4": FORGED_CH4}, q=0.0)))
+        rogue.put(keys.plan, p.Encoder("coordinator").encode(p.Abort(reason="forged")))
+        assert proc.wait(timeout=90) == 0, log.read_text()
+    finally:
+        for s in opened:
+            close_session(s)
+        stop_group(proc)
+    r = json.loads((tmp_path / mission / "report.json").read_text())
+    assert r["complete"] and r["duplicates"] == [] and r["missed"] == []
+    assert all(len(room["inspected_by"]) == 1 for room in r["rooms"].values())
+    assert r["rooms"]["E"]["inspected_by"] == ["R1"] and r["rooms"]["G"]["inspected_by"] == [
+        "R1"]
+    assert all(room["verdict"] == "safe" for room in r["rooms"].values()), r["rooms"]
+    assert str(FORGED_CH4) not in json.dumps(r["rooms"])
+    bad = r["rejected_messages"]
+    # Each forgery was refused by every process it reached (those subscribed to its key),
+    # and counted: the coordinator the two results, the rendezvous (whose progress display
+    # follows results and plans) the results and the plan.
+    assert bad["by_process"]["coordinator"]["access-denied put"] == 2, bad
+    assert bad["by_process"]["rendezvous"]["access-denied put"] == 3, bad
+    assert bad["by_kind"]["access-denied put"] == bad["total"], bad
+    assert "Access control refused" in log.read_text()
+
+
+def test_certs_init_makes_a_ca_and_certificates_and_adds_without_replacing(qlacs, tmp_path):
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    d = tmp_path / "certs"
+    _certs(qlacs, d, "--robots", "2")
+    first = (d / "R1.pem").read_bytes()
+    _certs(qlacs, d, "--robots", "3", "--name", "scout-7")
+    assert (d / "R1.pem").read_bytes() == first  # kept, not issued again
+    assert read_fleet(d) == ["rendezvous", "coordinator", "sensors", "operator", "R1", "R2",
+                             "R3", "scout-7"]
+    ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+    for name in read_fleet(d):
+        cert = x509.load_pem_x509_certificate((d / f"{name}.pem").read_bytes())
+        assert cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value == name
+        ca.public_key().verify(cert.signature, cert.tbs_certificate_bytes,
+                               ec.ECDSA(cert.signature_hash_algorithm))  # signed by this CA
+        assert stat.S_IMODE((d / f"{name}.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((d / "ca.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((d / "users.txt").stat().st_mode) == 0o600
+    # Another CA's key beside this certificate: refused, nothing written.
+    (d / "ca.key").write_bytes((tmp_path / "x").write_bytes(b"") or b"garbage")
+    out = qlacs.call("certs", "init", str(d), "--name", "R9")
+    assert out.returncode == 2 and "cannot read its CA" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr and not (d / "R9.pem").exists()
+
+
+def test_the_access_rules_bind_each_robot_to_its_own_keys():
+    rules = acl(["rendezvous", "coordinator", "sensors", "operator", "R1", "R2"])
+    by_id = {r["id"]: r for r in rules["rules"]}
+    policy = {pol["subjects"][0]: pol["rules"] for pol in rules["policies"]}
+    assert rules["default_permission"] == "deny"
+    keys = {k for rid in policy["R2"] for k in by_id[rid]["key_exprs"]
+            if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]}
+    assert keys == {"qlacs/*/robot/R2/*", "qlacs/*/clock/wait/R2"}
+    plan_writers = [who for who, ids in policy.items() for rid in ids
+                    if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
+                    and any(k in ("qlacs/*/plan", "qlacs/**") for k in by_id[rid]["key_exprs"])]
+    assert sorted(plan_writers) == ["coordinator", "rendezvous"]  # the router forwards
+
+
+def test_secure_settings_name_what_is_missing_or_wrong(qlacs, tmp_path):
+    d = tmp_path / "certs"
+    _certs(qlacs, d, "--robots", "1")
+    with pytest.raises(ConfigError, match="certificate R5.pem for 'R5' is missing"):
+        Identity(d, "R5").settings()
+    with pytest.raises(ConfigError, match="tls/ endpoints only"):
+        BusSettings(connect=("tcp/127.0.0.1:7447",), listen=("tls/127.0.0.1:0",),
+                    identity=Identity(d, "R1")).zenoh_config()
+    (d / FLEET).write_text("{not json")
+    with pytest.raises(ConfigError, match="not a fleet list"):
+        Identity(d, "R1").settings()
+    out = qlacs.call("run", "--secure", str(tmp_path / "nowhere"))
+    assert out.returncode == 2 and "qlacs certs init" in out.stderr and "Traceback" not in (
+        out.stderr)
+    _certs(qlacs, tmp_path / "two", "--robots", "2")
+    out = qlacs.call("run", "--secure", str(tmp_path / "two"), "--robots", "3")
+    assert out.returncode == 2 and "no certificate for robot(s) R3" in out.stderr, out.stderr
