@@ -118,6 +118,8 @@ class Agent:
         self._tick = time.monotonic()
         self._suspect_until = 0.0  # after a freeze: decide nothing, doubt deaths, until then
         self._suspect_deaths: set[str] = set()
+        self._cut_off = False  # no sensor nor coordinator answers: a cut link, not a fault
+        self._cut_since = 0.0
         self._drop_until = 0.0
         self._delay_until = 0.0
         self._delay_by = 0.0
@@ -356,11 +358,26 @@ class Agent:
         return max(0.75 * self.s.bus.lease_ms / 1000.0, 0.25)
 
     def _suspicion(self, now: float) -> None:
-        """While suspect: fetch plans; at the end, keep only the deaths liveliness confirms."""
+        """While suspect: fetch plans; at the end, keep only the deaths liveliness confirms.
+        Cut off: suspect until the coordinator answers again."""
         if now - self._last_fetch >= 0.5:
             self._fetch_plans()
         if now < self._suspect_until:
             return
+        if self._cut_off:
+            if not self._reachable():
+                if time.monotonic() - self._cut_since > self.s.join_timeout_s:
+                    log.error("no contact for %.0f s: giving up, handing over what this "
+                              "robot holds", time.monotonic() - self._cut_since)
+                    self._cut_off = False
+                    self._recall()
+                    return
+                self._suspect_until = time.monotonic() + SUSPECT_S
+                return
+            self._cut_off = False
+            log.warning("the coordinator answers again: checking whether this robot's work "
+                        "was reassigned meanwhile")
+            self._fetch_plans()
         self._suspect_until = 0.0
         alive: set[str] = set()
         for reply in self.session.liveliness().get(self.keys.alive_all("robot"), timeout=1.0):
@@ -730,7 +747,26 @@ class Agent:
         self._tick = time.monotonic()
         if found is None:
             log.warning("sensor %s in %s: no valid reply within %.1f s", kind, room, timeout_s)
+            if not self._reachable():
+                # Neither the sensors nor the coordinator: our link is cut, and the others
+                # will soon count us dead and take our rooms. Decide nothing until they are
+                # back; then, as after a freeze, find out whether this room is still ours.
+                log.warning("the coordinator does not answer either: this robot is cut off; "
+                            "deciding nothing until it is back in contact")
+                self._cut_off, self._cut_since = True, time.monotonic()
+                self._suspect_until = time.monotonic() + SUSPECT_S
+                self._last_fetch = 0.0
+                raise _Frozen(room)
         return found
+
+    def _reachable(self) -> bool:
+        """Whether the coordinator answers (its plan queryable) within a lease."""
+        self._tick = time.monotonic()  # waiting for the answer is not a freeze
+        try:
+            replies = self.session.get(self.keys.plan, timeout=self.s.bus.lease_ms / 1000.0)
+            return any(reply.ok is not None for reply in replies)
+        finally:
+            self._tick = time.monotonic()
 
     def _sensor_selector(self, room: str, kind: str) -> str:
         """The sensor's key; on the simulated clock with the time now, which the sensors use

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import time
 import uuid
 
 import pytest
@@ -73,3 +74,56 @@ def test_a_mission_across_four_hosts_completes(hosts, tmp_path):
         os.killpg(proc.pid, signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
 
+
+
+def _clock(t: float) -> float:
+    """Seconds since local midnight, as the processes' log lines stamp them."""
+    lt = time.localtime(t)
+    return lt.tm_hour * 3600 + lt.tm_min * 60 + lt.tm_sec + t % 1
+
+
+def _when(line: str) -> float:
+    hms, ms = line.split()[0].split(".")
+    h, m, sec = map(int, hms.split(":"))
+    return h * 3600 + m * 60 + sec + int(ms) / 1000
+
+
+def _lines(path, text: str) -> list[str]:
+    return [line for line in path.read_text().splitlines() if text in line]
+
+
+def test_a_cut_robot_host_is_replanned_and_on_healing_does_no_duplicate_work(hosts, tmp_path):
+    """R2 alone on host `b`: its link is cut after its second inspection. The others notice
+    within the lease and take over its rooms; when the link heals, R2 finds its work was
+    reassigned and is recalled, having decided nothing while cut off."""
+    h = hosts(["rdv", "surface", "a", "b"])
+    coordinator, sensors, agents, report = _mission(
+        h, tmp_path, {"R1": "a", "R2": "b", "R3": "a"}, time_scale=1.0)
+    coord_log = tmp_path / "coordinator.log"
+    wait_for(lambda: len(_lines(coord_log, "R2 inspected")) >= 2, 60, "R2's second result")
+    h.cut("b")
+    cut_at = _clock(time.time())
+    wait_for(lambda: _lines(coord_log, "robot R2 lost"), 10, "the coordinator to notice the cut")
+    wait_for(lambda: _lines(tmp_path / "R1.log", "plan epoch 2"), 20, "the survivors' re-plan")
+    wait_for(lambda: _lines(tmp_path / "R2.log", "cut off"), 20, "R2 to find itself cut off")
+    h.heal("b")
+    assert coordinator.wait(timeout=120) == 0, coord_log.read_text()
+    for rid, proc in agents.items():
+        assert proc.wait(timeout=60) == 0, (tmp_path / f"{rid}.log").read_text()
+    for proc in (sensors, h.procs[0]):
+        os.killpg(proc.pid, signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    r = json.loads(report.read_text())
+    # The survivors, who re-plan, notice within the lease (1 s; a little for the log line).
+    for rid in ("R1", "R3"):
+        noticed = _when(_lines(tmp_path / f"{rid}.log", "R2 lost")[0]) - cut_at
+        assert noticed < 1.5, (rid, noticed)
+    assert r["complete"] and r["duplicates"] == [] and r["missed"] == [], r
+    assert all(len(v["inspected_by"]) == 1 for v in r["rooms"].values()), r["rooms"]
+    assert all(v["verdict"] != "inconclusive" for v in r["rooms"].values()), r["rooms"]
+    robots = {x["id"]: x for x in r["robots"]}
+    assert robots["R2"]["recalled"], robots["R2"]
+    assert r["plan_epochs"] >= 2
+    # What R2 had inspected before the cut stays its own; its other rooms went to the others.
+    taken = {room for room, v in r["rooms"].items() if v["inspected_by"] != ["R2"]}
+    assert taken and set(robots["R2"]["inspected"]).isdisjoint(taken)
