@@ -290,6 +290,60 @@ def router_cmd(
                               name="rendezvous").identity)))
 
 
+@app.command()
+def launch(
+    inventory: Annotated[Path, typer.Option(
+        metavar="FILE", help="hosts.toml: the hosts (ssh target, address, python), which "
+        "host runs the rendezvous, the coordinator and the sensors, and the robots.")],
+    mission: Annotated[Optional[str], typer.Option(help="Mission id (default: a new one).")
+                       ] = None,
+    run_dir: Annotated[Optional[Path], typer.Option(
+        help="Directory here for the report and every process's log (default: "
+        "qlacs-runs/MISSION).")] = None,
+    timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON.")
+                       ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
+    verbose: Verbose = 0,
+) -> None:
+    """Run a mission on many hosts over SSH: each process on the host the inventory names.
+
+    Needs OpenSSH on every host, a key that logs in without a prompt, and qlacs-fleet
+    installed there. Stops every remote process however it ends (Ctrl-C included), then
+    prints the summary and writes the report here. Exits 0 only if every room was inspected.
+    """
+    from deploy import remote
+
+    err_console = Console(stderr=True, highlight=False)
+    emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
+    try:
+        inv = remote.load_inventory(inventory)
+        setup_logging(verbose, "qlacs", secure=inv.secure is not None)
+        outcome = remote.launch(inv, emit, StopFlag().install(), mission=mission,
+                                run_dir=run_dir, timeout_s=timeout)
+    except QlacsError as err:
+        raise fail(err) from None
+    for host, lines in outcome.left_running.items():
+        err_console.print(f"warning: processes of mission {outcome.mission} were still running "
+                          f"on {host} and were stopped: {'; '.join(lines)}", markup=False)
+    if outcome.code == launcher.EXIT_INTERRUPTED:
+        err_console.print(f"interrupted: every process of mission {outcome.mission} stopped on "
+                          f"every host; logs in {outcome.run_dir / 'logs'}", markup=False)
+        raise typer.Exit(outcome.code)
+    if outcome.problem:
+        err_console.print(f"qlacs: error: {outcome.problem}", markup=False)
+    if outcome.report is None:
+        raise typer.Exit(outcome.code or 1)
+    if as_json:
+        sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
+    else:
+        Console(highlight=False).print(summary(outcome.report, [
+            f"Wall time {outcome.wall_time_s:.2f} s in all (processes started on "
+            f"{len(inv.hosts)} host(s), mission run, everything stopped).",
+            f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
+    raise typer.Exit(outcome.code)
+
+
 certs_app = typer.Typer(no_args_is_help=True, help="Certificates for the secure profile "
                         "(--secure DIR).")
 app.add_typer(certs_app, name="certs")

@@ -66,14 +66,16 @@ def stop_group(proc: subprocess.Popen, grace_s: float = 20.0) -> None:
         proc.wait()
 
 
-def wait_for(condition, timeout: float, what: str, every: float = 0.05):
+def wait_for(condition, timeout: float, what, every: float = 0.05):
+    """Poll `condition` until true; `what` (text, or a function giving it) names it."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = condition()
         if value:
             return value
         time.sleep(every)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout} s waiting for "
+                         f"{what() if callable(what) else what}")
 
 
 @dataclass

@@ -80,9 +80,13 @@ class Hosts:
         return f"tcp/{self.addr[name]}:{port}"
 
     def start(self, host: str, label: str, *args: str) -> subprocess.Popen:
-        """`python -m ARGS` in `host`'s namespace, its output in logs/LABEL.log."""
+        """`python ARGS` in `host`'s namespace, its output in logs/LABEL.log."""
+        return self.command(host, label, sys.executable, *args)
+
+    def command(self, host: str, label: str, *argv: str) -> subprocess.Popen:
+        """Any command in `host`'s namespace, its output in logs/LABEL.log."""
         log = open(self.logs / f"{label}.log", "wb")
-        proc = subprocess.Popen(["ip", "netns", "exec", self.ns[host], sys.executable, *args],
+        proc = subprocess.Popen(["ip", "netns", "exec", self.ns[host], *argv],
                                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
         log.close()
