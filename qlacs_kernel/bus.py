@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD
 from qlacs_kernel.security import ACL_LOG_TARGET, AccessWatch, Identity
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,9 @@ class BusSettings:
             # No shared memory: our messages are small, and with it each robot mapped the
             # pools of the others (bench fleet: 280-340 MB resident per robot, 60 MB without).
             ("transport/shared_memory/enabled", False),
+            # A peer may not make us take in more than this at once (Zenoh's default is
+            # 1 GiB); our own largest message, a plan, is refused beyond MAX_LARGE_PAYLOAD.
+            ("transport/link/rx/max_message_size", MAX_MESSAGE_BYTES),
             # A put with congestion control BLOCK towards a link that stopped moving (a cut
             # cable: no reset, the queue fills) waits this long before Zenoh closes the link.
             # The default 5 s held every survivor's re-plan commit 10 s after a robot's host
@@ -96,6 +100,8 @@ class BusSettings:
         return conf
 
 
+#: The largest message Zenoh takes in from a link: twice what the decoder accepts.
+MAX_MESSAGE_BYTES = 2 * MAX_LARGE_PAYLOAD
 #: Batches (of up to 64 KB) a link may queue per priority; Zenoh allows 1 to 16.
 TX_QUEUE_BATCHES = 16
 

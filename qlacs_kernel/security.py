@@ -122,7 +122,11 @@ class Identity:
 
 def read_users(path: Path) -> dict[str, str]:
     users: dict[str, str] = {}
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the user/password dictionary ({exc})") from None
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         user, sep, password = line.partition(":")
