@@ -215,7 +215,7 @@ def status_cmd(
             snap = status.fetch_snapshot(session, keys, timeout=3.0)
             if snap is None:
                 raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
-                                       f"{', '.join(connect)}: is the mission running?"), 1)
+                                       f"{', '.join(connect)}: {_running_hint(secure)}"), 1)
             if as_json:
                 sys.stdout.write(json.dumps(snap, indent=2) + "\n")
             else:
@@ -224,9 +224,14 @@ def status_cmd(
         code = status.live(session, keys, console, stop or StopFlag().install())
         if code:
             raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
-                                   f"{', '.join(connect)}: is the mission running?"), 1)
+                                   f"{', '.join(connect)}: {_running_hint(secure)}"), 1)
     finally:
         close_session(session)
+
+
+def _running_hint(secure: Path | None) -> str:
+    return "is the mission running?" + ("" if secure else " (a mission run with --secure "
+                                        "needs --secure DIR and its tls/ endpoint)")
 
 
 @app.command("fault")
