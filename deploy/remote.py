@@ -81,13 +81,19 @@ class Inventory:
     rendezvous_port: int = RENDEZVOUS_PORT
     ssh_options: tuple[str, ...] = ()
     source: str = ""
+    #: The hosts that run a rendezvous (one per site; the first is roles["rendezvous"]).
+    #: Each connects to those before it; every process connects to all of them.
+    sites: tuple[str, ...] = ()
 
     def scheme(self) -> str:
         return "tls" if self.secure else "tcp"
 
-    def rendezvous(self) -> str:
-        return f"{self.scheme()}/{self.hosts[self.roles['rendezvous']].address}:" \
+    def rendezvous(self, host: str | None = None) -> str:
+        return f"{self.scheme()}/{self.hosts[host or self.roles['rendezvous']].address}:" \
                f"{self.rendezvous_port}"
+
+    def rendezvous_all(self) -> list[str]:
+        return [self.rendezvous(site) for site in self.sites or (self.roles["rendezvous"],)]
 
     def listen(self, host: str) -> str:
         return f"{self.scheme()}/{self.hosts[host].address}:0"
@@ -119,6 +125,12 @@ def load_inventory(path: Path) -> Inventory:
         raise ConfigError(f"inventory {where}: no [hosts.NAME] table")
     roles = _table(data, "roles", where)
     _only(roles, set(ROLES) | {"rendezvous_port"}, "[roles]", where)
+    sites = roles.get("rendezvous")
+    sites = sites if isinstance(sites, list) and sites else [sites]
+    if len(set(map(str, sites))) != len(sites) or not all(site in hosts for site in sites):
+        raise ConfigError(f"inventory {where}: [roles] rendezvous = {roles.get('rendezvous')!r}: "
+                          f"a host, or a list of different hosts, of {', '.join(hosts)}")
+    roles = {**roles, "rendezvous": sites[0]}
     for role in ROLES:
         if roles.get(role) not in hosts:
             raise ConfigError(f"inventory {where}: [roles] {role} = {roles.get(role)!r} is not "
@@ -151,6 +163,7 @@ def load_inventory(path: Path) -> Inventory:
             secure=str(m["secure"]) if m.get("secure") else None,
             workdir=str(m.get("workdir", "qlacs-runs")),
             rendezvous_port=int(roles.get("rendezvous_port", RENDEZVOUS_PORT)),
+            sites=tuple(sites),
             ssh_options=tuple(options), source=where)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"inventory {where}: [mission]: {exc}") from None
@@ -291,33 +304,25 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     rl = RemoteLauncher(inv, mission, run_dir)
     outcome = LaunchOutcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                             mission=mission, wall_time_s=0.0)
-    rdv = inv.rendezvous()
+    rdvs = inv.rendezvous_all()
     secure = ["--secure", inv.secure] if inv.secure else []
-    common = ["--connect", rdv, "--mission", mission, "--lease-ms", str(inv.lease_ms),
-              *secure]
+    common = [*(x for ep in rdvs for x in ("--connect", ep)), "--mission", mission,
+              "--lease-ms", str(inv.lease_ms), *secure]
     remote_report = "report.json"  # in the coordinator's remote directory
     session = progress = None
     report_msg: list[dict] = []
     try:
+        sites = inv.sites or (inv.roles["rendezvous"],)
         emit(f"mission {mission}: {len(inv.robots)} robot(s) on {len(inv.hosts)} host(s) from "
-             f"{inv.source}; rendezvous {rdv} on {inv.roles['rendezvous']}; logs in "
+             f"{inv.source}; rendezvous {', '.join(rdvs)} on {', '.join(sites)}; logs in "
              f"{rl.logs}")
-        router = rl.start("rendezvous", inv.roles["rendezvous"], "deploy",
-                          ["router", "--listen", rdv, "--lease-ms", str(inv.lease_ms),
-                           *secure])
-        deadline = time.monotonic() + ready_timeout_s
-        while READY not in router.log_path.read_text(errors="replace"):
-            if router.proc.poll() is not None:
-                raise ConfigError(f"the rendezvous on {router.host.name} ({router.host.ssh}) "
-                                  f"did not start: {_tail(router.log_path)}")
-            if stop.is_set():
-                break
-            if time.monotonic() > deadline:
-                raise ConfigError(f"the rendezvous on {router.host.name} was not ready within "
-                                  f"{ready_timeout_s:g} s (log {router.log_path})")
-            time.sleep(0.1)
-        emit(f"rendezvous ready on {inv.roles['rendezvous']}")
-        session = open_session(BusSettings(mode="client", connect=(rdv,), listen=(),
+        for i, site in enumerate(sites):
+            router = rl.start("rendezvous" if i == 0 else f"rendezvous-{site}", site, "deploy",
+                              ["router", "--listen", rdvs[i], "--lease-ms", str(inv.lease_ms),
+                               *(x for ep in rdvs[:i] for x in ("--connect", ep)), *secure])
+            _wait_ready(router, ready_timeout_s, stop)
+        emit(f"rendezvous ready on {', '.join(sites)}")
+        session = open_session(BusSettings(mode="client", connect=tuple(rdvs), listen=(),
                                            lease_ms=inv.lease_ms, identity=identity))
         keys = Keys(mission)
         progress = Progress(keys, session, emit)
@@ -396,6 +401,21 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     else:
         outcome.code = 0 if outcome.report.get("complete") else 1
     return outcome
+
+
+def _wait_ready(router: RemoteChild, timeout_s: float, stop: StopFlag) -> None:
+    """Until the rendezvous says it is ready; ConfigError if it exits or takes too long."""
+    deadline = time.monotonic() + timeout_s
+    while READY not in router.log_path.read_text(errors="replace"):
+        if router.proc.poll() is not None:
+            raise ConfigError(f"the rendezvous on {router.host.name} ({router.host.ssh}) "
+                              f"did not start: {_tail(router.log_path)}")
+        if stop.is_set():
+            return
+        if time.monotonic() > deadline:
+            raise ConfigError(f"the rendezvous on {router.host.name} was not ready within "
+                              f"{timeout_s:g} s (log {router.log_path})")
+        time.sleep(0.1)
 
 
 def _take_report(d, found: list[dict]) -> None:

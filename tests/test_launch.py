@@ -105,9 +105,19 @@ def _launch(h: Hosts, inventory: Path, tmp_path: Path, *extra: str):
     return proc, mission, tmp_path / "launch.log"
 
 
+@pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
 def test_launch_over_ssh_runs_the_mission_to_its_report_and_leaves_nothing(ssh_hosts,
-                                                                            tmp_path):
+                                                                            tmp_path, secure):
     h, inventory = ssh_hosts
+    if secure:  # every process on its host with mutual TLS and access control
+        certs = tmp_path / "certs"
+        out = subprocess.run([sys.executable, "-m", "deploy", "certs", "init", str(certs),
+                              "--robots", "3"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        # and a rendezvous on two sites (each process connects to both)
+        inventory.write_text(inventory.read_text().replace(
+            "[mission]\n", f'[mission]\nsecure = "{certs}"\n').replace(
+            'rendezvous = "rdv"', 'rendezvous = ["rdv", "surface"]'))
     proc, mission, log = _launch(h, inventory, tmp_path)
     assert proc.wait(timeout=180) == 0, log.read_text()
     r = json.loads((tmp_path / "run" / "report.json").read_text())
@@ -120,8 +130,12 @@ def test_launch_over_ssh_runs_the_mission_to_its_report_and_leaves_nothing(ssh_h
     assert where["R1"] == where["R2"] == f"root@{h.addr['a']}"  # as the inventory says
     assert where["R3"] == f"root@{h.addr['b']}" and where["rendezvous"] == f"root@{h.addr['rdv']}"
     assert set(r["launcher"]["exit_codes"]) == {"rendezvous", "coordinator", "sensors", "R1",
-                                                "R2", "R3"}
+                                                "R2", "R3"} | (
+        {"rendezvous-surface"} if secure else set())
     assert r["launcher"]["left_running"] == {}
+    assert ("secure" in r["launcher"]) == secure
+    if secure:
+        assert "tls/" in log.read_text() and r["rejected_messages"]["total"] == 0
     assert all(code == 0 for code in r["launcher"]["exit_codes"].values()), r["launcher"]
     text = log.read_text()
     assert "rendezvous ready on rdv" in text and "COMPLETE" in text and "Traceback" not in text

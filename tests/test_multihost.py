@@ -103,7 +103,7 @@ def test_a_cut_robot_host_is_replanned_and_on_healing_does_no_duplicate_work(hos
     wait_for(lambda: len(_lines(coord_log, "R2 inspected")) >= 2, 60, "R2's second result")
     h.cut("b")
     cut_at = _clock(time.time())
-    wait_for(lambda: _lines(coord_log, "robot R2 lost"), 10, "the coordinator to notice the cut")
+    wait_for(lambda: _lines(tmp_path / "R1.log", "R2 lost"), 10, "the survivors to notice")
     wait_for(lambda: _lines(tmp_path / "R1.log", "plan epoch 2"), 20, "the survivors' re-plan")
     wait_for(lambda: _lines(tmp_path / "R2.log", "cut off"), 20, "R2 to find itself cut off")
     h.heal("b")
