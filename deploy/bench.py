@@ -32,7 +32,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from qlacs_kernel.cli_options import fail
+from qlacs_kernel.cli_options import Secure, fail
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.mine_gen import KINDS
@@ -587,10 +587,12 @@ def mission(
     clock: Annotated[str, typer.Option(
         help="wall: --time-scale 0; sim: the simulated clock at 1 s per unit of cost (the "
         "paper's times), to measure what the clock costs.")] = "wall",
+    secure: Secure = None,
     out: OutOpt = None,
 ) -> None:
     """Wall time of `qlacs run --time-scale 0`, split into start-up, planning and
-    coordination, beside the paper's reported times (Tables 5-7, 2EE)."""
+    coordination, beside the paper's reported times (Tables 5-7, 2EE). --secure DIR: every
+    process with mutual TLS and access control, to measure what they cost."""
     options = dict(locals())
     from deploy import bench_runtime as runtime
     console, say = _consoles()
@@ -601,7 +603,7 @@ def mission(
         if clock not in ("wall", "sim"):
             raise ConfigError(f"--clock {clock!r}: use wall or sim")
         rows = runtime.mission_rows(names(mines), counts(robots, "--robots"), runs,
-                                    _runs_dir("mission", out), say, clock)
+                                    _runs_dir("mission", out), say, clock, secure)
     except QlacsError as err:
         raise fail(err) from None
     rows = [dict(r, name=r["mine"], errors=[]) for r in rows]

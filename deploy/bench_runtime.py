@@ -33,7 +33,7 @@ PAPER_TIMES = {
 
 
 def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
-                 say, clock: str = "wall") -> list[dict[str, Any]]:
+                 say, clock: str = "wall", secure: Path | None = None) -> list[dict[str, Any]]:
     """Run each (mine, robots) `runs` times with `qlacs run --time-scale 0` (on the simulated
     clock `--clock sim --time-scale 1`: the paper's times, simulated); one row each."""
     from deploy import launcher  # the launcher needs the whole package; import it late
@@ -48,7 +48,7 @@ def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
                 settings = launcher.RunSettings(
                     mine=mine, robots=n, time_scale=1.0 if clock == "sim" else 0.0,
                     skip_unreachable=True, run_dir=work / f"{Path(mine).stem}-{n}-{i}",
-                    timeout_s=600.0, clock=clock)
+                    timeout_s=600.0, clock=clock, secure=secure)
                 out = launcher.run(settings, lambda line: None, stop)
                 _interrupted(out, launcher)
                 if out.report is None or not out.report.get("complete"):
