@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import shlex
+import shutil
 import subprocess
 import time
 import tomllib
@@ -126,6 +127,9 @@ def load_inventory(path: Path) -> Inventory:
     roles = _table(data, "roles", where)
     _only(roles, set(ROLES) | {"rendezvous_port"}, "[roles]", where)
     sites = roles.get("rendezvous")
+    if sites is None:
+        raise ConfigError(f"inventory {where}: [roles] needs rendezvous = \"HOST\" (one of "
+                          f"{', '.join(hosts)})")
     sites = sites if isinstance(sites, list) and sites else [sites]
     if len(set(map(str, sites))) != len(sites) or not all(site in hosts for site in sites):
         raise ConfigError(f"inventory {where}: [roles] rendezvous = {roles.get('rendezvous')!r}: "
@@ -285,8 +289,11 @@ class RemoteLauncher:
         return found
 
     def fetch(self, host_name: str, path: str) -> bytes | None:
-        out = subprocess.run(self.ssh(self.inv.hosts[host_name], f"cat {shlex.quote(path)}"),
-                             capture_output=True, timeout=30, stdin=subprocess.DEVNULL)
+        try:
+            out = subprocess.run(self.ssh(self.inv.hosts[host_name], f"cat {shlex.quote(path)}"),
+                                 capture_output=True, timeout=30, stdin=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired:
+            return None
         return out.stdout if out.returncode == 0 else None
 
 
@@ -295,6 +302,8 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
            timeout_s: float = 3600.0, ready_timeout_s: float = 60.0) -> LaunchOutcome:
     """Run one mission on the inventory's hosts; never leaves a process of it running."""
     t0 = time.monotonic()
+    if shutil.which("ssh") is None:
+        raise ConfigError("qlacs launch needs the OpenSSH client (ssh) on this machine")
     mission = check_id(mission or new_mission_id(), "mission id")
     run_dir = run_dir or Path("qlacs-runs") / mission
     report_path = run_dir / "report.json"
@@ -350,7 +359,10 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
                 break
             code = coordinator.proc.poll()
             if code is not None:
-                if code not in COORDINATOR_DONE:
+                if code == 2:
+                    outcome.problem = (f"the coordinator on {coordinator.host.name} refused to "
+                                       f"start: {_tail(coordinator.log_path)}")
+                elif code not in COORDINATOR_DONE:
                     outcome.problem = (f"the coordinator on {coordinator.host.name} exited with "
                                        f"code {code}: {_tail(coordinator.log_path)}")
                 break
@@ -370,6 +382,8 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
         for d in reports.drain():
             _take_report(d, report_msg)
         reports.close()
+    except _Interrupted:
+        outcome.problem = "interrupted"
     finally:
         outcome.exit_codes = rl.close()
         outcome.left_running = rl.sweep()
@@ -403,6 +417,10 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     return outcome
 
 
+class _Interrupted(Exception):
+    """Ctrl-C before the mission's processes were all started."""
+
+
 def _wait_ready(router: RemoteChild, timeout_s: float, stop: StopFlag) -> None:
     """Until the rendezvous says it is ready; ConfigError if it exits or takes too long."""
     deadline = time.monotonic() + timeout_s
@@ -411,7 +429,7 @@ def _wait_ready(router: RemoteChild, timeout_s: float, stop: StopFlag) -> None:
             raise ConfigError(f"the rendezvous on {router.host.name} ({router.host.ssh}) "
                               f"did not start: {_tail(router.log_path)}")
         if stop.is_set():
-            return
+            raise _Interrupted
         if time.monotonic() > deadline:
             raise ConfigError(f"the rendezvous on {router.host.name} was not ready within "
                               f"{timeout_s:g} s (log {router.log_path})")
