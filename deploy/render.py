@@ -205,6 +205,14 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     dups = report.get("duplicates") or []
     lines.append(Text(f"Duplicates: {', '.join(dups) if dups else 'none'}; missed: "
                       f"{', '.join(report['missed']) if report['missed'] else 'none'}."))
+    secure = (report.get("launcher") or {}).get("secure")
+    if secure:
+        refused = sum(n for k, n in ((report.get("rejected_messages") or {}).get("by_kind")
+                                     or {}).items() if k.startswith(DENIED))
+        lines.append(Text(f"Secure: every link mutual TLS with access control (certificates "
+                          f"in {secure['directory']}); "
+                          + (f"{refused} message(s) refused." if refused
+                             else "nothing was refused.")))
     rss = [r["rss_bytes"] for r in report["robots"] if r.get("rss_bytes")]
     if rss:
         each = _mb(min(rss)) if _mb(min(rss)) == _mb(max(rss)) else (

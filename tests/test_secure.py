@@ -97,7 +97,9 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
     assert bad["by_process"]["coordinator"]["access-denied put"] == 2, bad
     assert bad["by_process"]["rendezvous"]["access-denied put"] == 3, bad
     assert bad["by_kind"]["access-denied put"] == bad["total"], bad
-    assert "Access control refused" in log.read_text()
+    text = " ".join(log.read_text().split())  # the summary wraps at the terminal's width
+    assert "Access control refused" in text and "Secure: every link mutual TLS" in text
+    assert f"{bad['total']} message(s) refused." in text
 
 
 def test_certs_init_makes_a_ca_and_certificates_and_adds_without_replacing(qlacs, tmp_path):
