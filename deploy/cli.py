@@ -367,16 +367,19 @@ def certs_init(
     sensors, operator (status and fault) and each robot.
 
     Run it again with more robots or names to add certificates signed by the same CA.
-    Copy DIR to every host of the mission (each process needs ca.pem, its own NAME.pem and
-    NAME.key, users.txt and fleet.json; ca.key only stays where certificates are made)."""
+    Copy DIR, without ca.key, to every host of the mission (each process needs ca.pem, its
+    own NAME.pem and NAME.key, users.txt and fleet.json; ca.key stays where certificates are
+    made)."""
     from deploy import certs  # the cryptography package: only this command needs it
 
     try:
         if robots < 0:
             raise ConfigError(f"--robots {robots}: must be 0 or more")
         issued, kept = certs.init(directory, robots, list(name or []))
-    except (QlacsError, OSError) as err:
+    except QlacsError as err:
         raise fail(err) from None
+    except OSError as err:
+        raise fail(ConfigError(f"{err.filename or directory}: {err.strerror or err}")) from None
     console = Console(highlight=False)
     if issued:
         console.print(f"issued {len(issued)} certificate(s) in {directory}: "
