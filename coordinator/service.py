@@ -103,7 +103,7 @@ class Coordinator:
         self.inbox.subscribe(k.fault("coordinator"), "fault")
         if self.sim_now is not None:
             self.inbox.subscribe(k.clock_tick, "tick")
-        self.inbox.serve(k.plan, "plan-query")
+        self.inbox.serve(k.plan, "plan-query", answer=lambda: self.plan_payload)
         self.inbox.serve(k.snapshot, "snapshot-query")
         try:
             if not self._recover():
@@ -377,10 +377,7 @@ class Coordinator:
             self.rejected.add(err, d.key)
 
     def _answer(self, channel: str, query: zenoh.Query) -> None:
-        if channel == "plan-query":
-            if self.plan_payload is not None:
-                query.reply(self.keys.plan, self.plan_payload)
-        elif channel == "snapshot-query":
+        if channel == "snapshot-query":
             snap = p.Snapshot(mission=self.s.mission, phase=self.m.phase,
                               state=self.m.snapshot())
             query.reply(self.keys.snapshot, self.enc.encode(snap))

@@ -209,7 +209,7 @@ class Inbox:
         the rest of its timeout)."""
         self._queue.put(None)
 
-    def _pump(self, sub: Any, convert: Callable[[Any], Delivery]) -> None:
+    def _pump(self, sub: Any, convert: Callable[[Any], Delivery | None]) -> None:
         """Keep `sub` and start the daemon thread that moves what Zenoh received for it into
         the queue, until it is undeclared (then `recv` raises)."""
         q = self._queue
@@ -222,7 +222,9 @@ class Inbox:
                     item = handler.recv()  # blocks in Rust, without the GIL
                 except Exception:  # closed: undeclared, or the session ended
                     return
-                q.put(convert(item))
+                delivery = convert(item)
+                if delivery is not None:  # None: answered here (see `serve`)
+                    q.put(delivery)
 
         t = threading.Thread(target=run, name=f"inbox {sub.key_expr}", daemon=True)
         t.start()
@@ -240,10 +242,24 @@ class Inbox:
     def subscribe(self, key: str, channel: str) -> None:
         self._pump(self._session.declare_subscriber(key, self._channel()), self._sample(channel))
 
-    def serve(self, key: str, channel: str) -> None:
-        """Declare a queryable whose queries arrive in this inbox, to be answered by the loop."""
-        self._pump(self._session.declare_queryable(key, self._channel()),
-                   lambda query: Delivery(channel, str(query.key_expr), b"", True, query))
+    def serve(self, key: str, channel: str,
+              answer: Callable[[], bytes | None] | None = None) -> None:
+        """Declare a queryable whose queries arrive in this inbox, to be answered by the loop;
+        or, given `answer` (what to reply now, None for nothing), answered at once by its
+        thread: a loop that is busy (a put held up by a cut link) then still answers, and
+        others can tell a busy process from an unreachable one."""
+        if answer is None:
+            self._pump(self._session.declare_queryable(key, self._channel()),
+                       lambda query: Delivery(channel, str(query.key_expr), b"", True, query))
+            return
+
+        def reply(query: zenoh.Query) -> None:
+            with query:
+                payload = answer()
+                if payload is not None:
+                    query.reply(key, payload)
+
+        self._pump(self._session.declare_queryable(key, self._channel()), reply)
 
     def watch_liveliness(self, key: str, channel: str) -> None:
         """Follow tokens matching `key`, including the ones already there."""

@@ -119,6 +119,7 @@ class Agent:
         self._suspect_until = 0.0  # after a freeze: decide nothing, doubt deaths, until then
         self._suspect_deaths: set[str] = set()
         self._cut_off = False  # no sensor nor coordinator answers: a cut link, not a fault
+        self._coordinator_up = self._sensors_up = False  # their liveliness tokens are there
         self._cut_since = 0.0
         self._drop_until = 0.0
         self._delay_until = 0.0
@@ -147,7 +148,9 @@ class Agent:
         self.inbox.subscribe(k.fault(self.s.robot), "fault")
         self.inbox.watch_liveliness(k.alive_all("robot"), "alive")
         self.inbox.watch_liveliness(k.alive_all("coordinator"), "coordinator-alive")
-        self.inbox.serve(k.robot_plan(self.s.robot), "plan-query")
+        self.inbox.watch_liveliness(k.alive_all("sensors"), "sensors-alive")
+        self.inbox.serve(k.robot_plan(self.s.robot), "plan-query",
+                         answer=lambda: self._plan_payload)
         if self.sim:
             self.inbox.subscribe(k.clock_tick, "tick")
 
@@ -158,13 +161,12 @@ class Agent:
             self.rejected.add(err, d.key)
 
     def _dispatch(self, d: Delivery) -> None:
-        if d.query is not None:
-            with d.query as query:
-                if self._plan_payload is not None:
-                    query.reply(self.keys.robot_plan(self.s.robot), self._plan_payload)
-            return
         chunks = self.keys.chunks(d.key)
+        if d.channel == "sensors-alive":
+            self._sensors_up = d.put
+            return
         if d.channel == "coordinator-alive":
+            self._coordinator_up = d.put
             if d.put:  # a (re)started coordinator: send it what it may not have, now
                 self._last_resend = self._last_relay = 0.0
             return
@@ -375,8 +377,8 @@ class Agent:
                 self._suspect_until = time.monotonic() + SUSPECT_S
                 return
             self._cut_off = False
-            log.warning("the coordinator answers again: checking whether this robot's work "
-                        "was reassigned meanwhile")
+            log.warning("back in contact: checking whether this robot's work was reassigned "
+                        "meanwhile")
             self._fetch_plans()
         self._suspect_until = 0.0
         alive: set[str] = set()
@@ -387,6 +389,8 @@ class Agent:
                     alive.add(chunks[2])
         for rid in sorted(self._suspect_deaths - alive):
             self.brain.heard_dead(rid, time.time())
+        for rid in sorted(alive):  # counted dead before we knew we were cut off
+            self.brain.heard_alive(rid)
         self._suspect_deaths.clear()
 
     def _housekeeping(self) -> None:
@@ -432,6 +436,8 @@ class Agent:
         if b.declared_dead():
             self._recall()
             return
+        if self._cut_off:
+            return  # nothing is decided while cut off, rounds included
         if b.round is None:
             if b.needs_round():
                 self._commit(b.open_round(self.run_.step, time.time()))
@@ -445,7 +451,14 @@ class Agent:
         if dead != b.round.dead:
             self._commit(b.open_round(self.run_.step, time.time()))
         elif b.round_ready():
-            if b.round_leader() == self.s.robot or self._leader_late(now):
+            if b.participants() == [self.s.robot] and not (
+                    self._coordinator_up or self._sensors_up):
+                # Everyone else gone at once, the coordinator and the sensors too: our link is
+                # cut (our side of a cut closes links late, one by one), and alone, without
+                # sensors, there is nothing to plan for.
+                b.cancel_round()
+                self._enter_cut_off("every other process vanished")
+            elif b.round_leader() == self.s.robot or self._leader_late(now):
                 self._replan()
             else:
                 self._ask_leader(b.round_leader(), now)
@@ -751,20 +764,28 @@ class Agent:
                 # Neither the sensors nor the coordinator: our link is cut, and the others
                 # will soon count us dead and take our rooms. Decide nothing until they are
                 # back; then, as after a freeze, find out whether this room is still ours.
-                log.warning("the coordinator does not answer either: this robot is cut off; "
-                            "deciding nothing until it is back in contact")
-                self._cut_off, self._cut_since = True, time.monotonic()
-                self._suspect_until = time.monotonic() + SUSPECT_S
-                self._last_fetch = 0.0
+                self._enter_cut_off(f"sensor {kind} in {room} did not answer")
                 raise _Frozen(room)
         return found
 
+    def _enter_cut_off(self, why: str) -> None:
+        log.warning("%s, and neither the coordinator nor any robot answers: this robot is "
+                    "cut off; deciding nothing until it is back in contact", why)
+        self._cut_off, self._cut_since = True, time.monotonic()
+        self._suspect_until = time.monotonic() + SUSPECT_S
+        self._last_fetch = 0.0
+
     def _reachable(self) -> bool:
-        """Whether the coordinator answers (its plan queryable) within a lease."""
+        """Whether the coordinator or another robot answers within a lease (their plan
+        queryables, which their inbox threads answer even while their loops are busy)."""
         self._tick = time.monotonic()  # waiting for the answer is not a freeze
+        timeout = self.s.bus.lease_ms / 1000.0
+        own = self.keys.robot_plan(self.s.robot)
         try:
-            replies = self.session.get(self.keys.plan, timeout=self.s.bus.lease_ms / 1000.0)
-            return any(reply.ok is not None for reply in replies)
+            asked = [self.session.get(key, timeout=timeout)
+                     for key in (self.keys.plan, self.keys.robot_plans)]
+            return any(reply.ok is not None and str(reply.ok.key_expr) != own
+                       for replies in asked for reply in replies)
         finally:
             self._tick = time.monotonic()
 

@@ -114,6 +114,13 @@ class Brain:
             self.dead.add(robot)
             self.detected.setdefault(robot, at)
 
+    def heard_alive(self, robot: str) -> None:
+        """A robot we counted dead is there after all (what we saw was our own link cut),
+        unless a plan already left it out."""
+        if robot in self.dead and robot not in self.plan_dead:
+            self.dead.discard(robot)
+            self.detected.pop(robot, None)
+
     def heard_done(self, robot: str) -> None:
         self.done.add(robot)
 
