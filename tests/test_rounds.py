@@ -144,3 +144,20 @@ def test_a_reserve_robot_outside_goes_back_in():
     assert "A" in [room for room, _ in walk]
     idle = replan(MINE, {"R1": (MINE.outside, 7.0)}, [], 1)
     assert idle.walks["R1"] == [(MINE.outside, 7.0)]
+
+
+def test_robots_counted_dead_while_cut_off_are_alive_again_unless_a_plan_left_them_out():
+    """A cut-off robot sees the others vanish one by one; back in contact, those it sees are
+    alive: no round for them. One a plan already left out stays out."""
+    brains, _ = _brains(3)
+    b = brains["R2"]
+    b.heard_dead("R1", 0.5)
+    b.heard_dead("R3", 0.6)
+    assert b.participants() == ["R2"] and b.needs_round()
+    b.heard_alive("R1")
+    b.heard_alive("R3")
+    assert b.participants() == ["R1", "R2", "R3"] and not b.needs_round()
+    b.plan_dead.add("R3")
+    b.dead.add("R3")
+    b.heard_alive("R3")
+    assert "R3" in b.dead
