@@ -6,12 +6,13 @@ Every process of a secure mission opens its session with:
 
 - mutual TLS on every link, plain TCP refused (`transport/link/protocols: ["tls"]`): a process
   without a certificate from this CA cannot open a link;
-- user/password authentication (a second factor: a stolen key alone does not let in);
+- user/password authentication (a second factor: a certificate and key alone do not let in;
+  every process holds the dictionary, as each checks who connects to it);
 - access control (ACL) on what it receives, by the certificate's common name: a robot may only
   publish, serve and hold tokens under its own keys, only the coordinator publishes plans,
   acks, the report and aborts, only the sensors serve readings. Every process enforces it on
-  what arrives over each of its links, so a forged message is dropped by the first process it
-  reaches, and each drop is logged by Zenoh (`access_control`) in that process's log.
+  what arrives over each of its links, so a forged message is dropped by every process it
+  reaches, and each drop is counted there (`AccessWatch`, from Zenoh's own log).
 
 Names: `rendezvous` (the router, which forwards for everyone; `qlacs run` is one), `coordinator`,
 `sensors`, `operator` (the console commands: status, fault), and one per robot id.
