@@ -299,9 +299,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     identity = None
     if s.secure is not None:
         identity = Identity(s.secure.resolve(), "rendezvous")
-        names = read_fleet(identity.directory) if identity.directory.is_dir() else []
-        missing = [r for r in robot_ids(s.robots) if r not in names]
         identity.check()
+        names = read_fleet(identity.directory)
+        missing = [r for r in robot_ids(s.robots) if r not in names]
         if missing:
             raise ConfigError(f"--secure {s.secure}: no certificate for robot(s) "
                               f"{', '.join(missing)} (make them with: qlacs certs init "
@@ -429,16 +429,20 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             outcome.report["launcher"]["secure"] = {"directory": str(identity.directory)}
             _add_rejections(outcome.report, "rendezvous", AccessWatch.counts())
         write_json(report_path, outcome.report)
-    if outcome.problem == "interrupted":
-        outcome.code = EXIT_INTERRUPTED
-    elif outcome.problem is not None:
-        outcome.code = 1
-    elif outcome.report is None:
+    if outcome.problem is None and outcome.report is None:
         outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"
-        outcome.code = 1
-    else:
-        outcome.code = 0 if outcome.report.get("complete") else 1
+    outcome.code = mission_code(outcome.problem, outcome.report)
     return outcome
+
+
+def mission_code(problem: str | None, report: dict | None) -> int:
+    """The exit code of a mission run or launch: 130 interrupted, 1 a problem or incomplete,
+    0 every room inspected."""
+    if problem == "interrupted":
+        return EXIT_INTERRUPTED
+    if problem is not None or report is None:
+        return 1
+    return 0 if report.get("complete") else 1
 
 
 def _add_rejections(report: dict, process: str, counts: dict[str, int]) -> None:
@@ -454,13 +458,26 @@ def _add_rejections(report: dict, process: str, counts: dict[str, int]) -> None:
     bad["total"] = sum(kinds.values())
 
 
+def log_tail(path: Path) -> str:
+    """The last line a process wrote to its log (what it said before it stopped)."""
+    lines = path.read_text(errors="replace").strip().splitlines()
+    return lines[-1] if lines else "no output"
+
+
 def _last_line(child: Child) -> str:
-    lines = child.log_path.read_text(errors="replace").strip().splitlines()
-    return f"{lines[-1] if lines else 'no output'} (log {child.log_path})"
+    return f"{log_tail(child.log_path)} (log {child.log_path})"
+
+
+def parse_report(raw: str | bytes | None) -> dict | None:
+    """A report's JSON, or None if there is none or it is not JSON."""
+    try:
+        return json.loads(raw) if raw else None
+    except ValueError:
+        return None
 
 
 def _read_report(path: Path) -> dict | None:
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        return parse_report(path.read_bytes())
+    except OSError:
         return None

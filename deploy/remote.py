@@ -15,7 +15,6 @@ client session of the rendezvous (no address of this machine needs to be reachab
 
 from __future__ import annotations
 
-import json
 import logging
 import shlex
 import shutil
@@ -25,9 +24,14 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-from deploy.launcher import COORDINATOR_DONE, EXIT_INTERRUPTED, Progress, _read_report
+from deploy.launcher import (
+    COORDINATOR_DONE,
+    Progress,
+    log_tail,
+    mission_code,
+    parse_report,
+)
 from deploy.router import READY
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import BusSettings, Inbox, StopFlag, close_session, open_session
@@ -361,10 +365,10 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
             if code is not None:
                 if code == 2:
                     outcome.problem = (f"the coordinator on {coordinator.host.name} refused to "
-                                       f"start: {_tail(coordinator.log_path)}")
+                                       f"start: {log_tail(coordinator.log_path)}")
                 elif code not in COORDINATOR_DONE:
                     outcome.problem = (f"the coordinator on {coordinator.host.name} exited with "
-                                       f"code {code}: {_tail(coordinator.log_path)}")
+                                       f"code {code}: {log_tail(coordinator.log_path)}")
                 break
             if time.monotonic() > deadline:
                 outcome.problem = "the coordinator did not finish in time"
@@ -372,7 +376,7 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
             for name, child in rl.children.items():
                 if name != "coordinator" and child.proc.poll() == 255:
                     outcome.problem = (f"ssh to {child.host.name} ({child.host.ssh}) failed for "
-                                       f"{name}: {_tail(child.log_path)}")
+                                       f"{name}: {log_tail(child.log_path)}")
             if outcome.problem:
                 break
             progress.pump(0.1)
@@ -394,7 +398,7 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     report = report_msg[0] if report_msg else None
     if report is None and outcome.problem != "interrupted":
         raw = rl.fetch(inv.roles["coordinator"], f"{rl.remote_dir()}/{remote_report}")
-        report = _parse(raw)
+        report = parse_report(raw)
     if report is not None:
         report["launcher"] = {"inventory": inv.source, "hosts": {
             n: {"host": c.host.name, "ssh": c.host.ssh} for n, c in rl.children.items()},
@@ -404,16 +408,11 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
         if inv.secure:
             report["launcher"]["secure"] = {"directory": inv.secure}
         write_json(report_path, report)
-    outcome.report = report or _read_report(report_path)
+    outcome.report = report
     outcome.wall_time_s = round(time.monotonic() - t0, 3)
-    if outcome.problem == "interrupted":
-        outcome.code = EXIT_INTERRUPTED
-    elif outcome.problem is not None:
-        outcome.code = 1
-    elif outcome.report is None:
+    if outcome.problem is None and report is None:
         outcome.problem = f"no report came back (see {rl.logs}/coordinator.log)"
-    else:
-        outcome.code = 0 if outcome.report.get("complete") else 1
+    outcome.code = mission_code(outcome.problem, report)
     return outcome
 
 
@@ -427,13 +426,13 @@ def _wait_ready(router: RemoteChild, timeout_s: float, stop: StopFlag) -> None:
     while READY not in router.log_path.read_text(errors="replace"):
         if router.proc.poll() is not None:
             raise ConfigError(f"the rendezvous on {router.host.name} ({router.host.ssh}) "
-                              f"did not start: {_tail(router.log_path)}")
+                              f"did not start: {log_tail(router.log_path)}")
         if stop.is_set():
             raise _Interrupted
         if time.monotonic() > deadline:
             raise ConfigError(f"the rendezvous on {router.host.name} was not ready within "
                               f"{timeout_s:g} s (log {router.log_path})")
-        time.sleep(0.1)
+        stop.wait(0.1)  # Ctrl-C wakes it at once
 
 
 def _take_report(d, found: list[dict]) -> None:
@@ -441,17 +440,5 @@ def _take_report(d, found: list[dict]) -> None:
         found.append(p.decode(d.payload, expect=p.Report).msg.report)
     except ProtocolError as err:
         log.warning("a report that is not one was ignored: %s", err)
-
-
-def _parse(raw: bytes | None) -> dict[str, Any] | None:
-    try:
-        return json.loads(raw) if raw else None
-    except ValueError:
-        return None
-
-
-def _tail(path: Path) -> str:
-    lines = [line for line in path.read_text(errors="replace").splitlines() if line.strip()]
-    return lines[-1] if lines else "no output"
 
 
