@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -120,20 +120,27 @@ def run(
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
         raise fail(err) from None
+    saved = f"; what was gathered is in {outcome.report_path}" if outcome.report else ""
+    _end_of_mission(outcome, err_console, as_json, f"stopped{saved}", "processes started")
+
+
+def _end_of_mission(outcome, err_console: Console, as_json: bool, stopped: str,
+                    started: str) -> NoReturn:
+    """The end of `qlacs run` and `qlacs launch`: the interruption, the problem, then the
+    report (JSON, or the summary); exits with the mission's code."""
     if outcome.code == launcher.EXIT_INTERRUPTED:
-        saved = (f"; what was gathered is in {outcome.report_path}" if outcome.report else "")
-        err_console.print(f"interrupted: every process of mission {outcome.mission} stopped"
-                          f"{saved}; logs in {outcome.run_dir / 'logs'}")
+        err_console.print(f"interrupted: every process of mission {outcome.mission} {stopped}"
+                          f"; logs in {outcome.run_dir / 'logs'}", markup=False)
         raise typer.Exit(outcome.code)
-    if outcome.report is None or outcome.problem:
-        err_console.print(f"qlacs: error: {outcome.problem}")
-        if outcome.report is None:
-            raise typer.Exit(outcome.code)
+    if outcome.problem:
+        err_console.print(f"qlacs: error: {outcome.problem}", markup=False)
+    if outcome.report is None:
+        raise typer.Exit(outcome.code or 1)
     if as_json:
         sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
     else:
         Console(highlight=False).print(summary(outcome.report, [
-            f"Wall time {outcome.wall_time_s:.2f} s in all (processes started, mission run, "
+            f"Wall time {outcome.wall_time_s:.2f} s in all ({started}, mission run, "
             f"everything stopped).",
             f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
     raise typer.Exit(outcome.code)
@@ -331,22 +338,8 @@ def launch(
     for host, lines in outcome.left_running.items():
         err_console.print(f"warning: processes of mission {outcome.mission} were still running "
                           f"on {host} and were stopped: {'; '.join(lines)}", markup=False)
-    if outcome.code == launcher.EXIT_INTERRUPTED:
-        err_console.print(f"interrupted: every process of mission {outcome.mission} stopped on "
-                          f"every host; logs in {outcome.run_dir / 'logs'}", markup=False)
-        raise typer.Exit(outcome.code)
-    if outcome.problem:
-        err_console.print(f"qlacs: error: {outcome.problem}", markup=False)
-    if outcome.report is None:
-        raise typer.Exit(outcome.code or 1)
-    if as_json:
-        sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
-    else:
-        Console(highlight=False).print(summary(outcome.report, [
-            f"Wall time {outcome.wall_time_s:.2f} s in all (processes started on "
-            f"{len(inv.hosts)} host(s), mission run, everything stopped).",
-            f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
-    raise typer.Exit(outcome.code)
+    _end_of_mission(outcome, err_console, as_json, "stopped on every host",
+                    f"processes started on {len(inv.hosts)} host(s)")
 
 
 certs_app = typer.Typer(no_args_is_help=True, help="Certificates for the secure profile "
