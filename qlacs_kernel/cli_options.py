@@ -66,9 +66,7 @@ def bus_settings(connect: list[str] | None, listen: list[str] | None, lease_ms: 
             raise ConfigError("--client needs --connect: the router to join")
         listen = None
     default = () if mode == "client" else (SECURE_LISTEN if secure else DEFAULT_LISTEN,)
-    identity = Identity(secure, name) if secure else None
-    if identity is not None:
-        identity.check()
+    identity = Identity(secure, name) if secure else None  # checked with the Zenoh config
     return BusSettings(connect=tuple(connect or ()), listen=tuple(listen or default),
                        mode=mode, lease_ms=lease_ms, config_file=zenoh_config,
                        identity=identity)

@@ -95,7 +95,8 @@ class Identity:
                               f"{self.name!r} (make it with: qlacs certs init {self.directory} "
                               f"--name {self.name})")
         names = read_fleet(self.directory)
-        ca, cert, key = (str(self.files()[k].resolve()) for k in
+        files = self.files()
+        ca, cert, key = (str(files[k].resolve()) for k in
                          ("CA certificate", "certificate", "private key"))
         return [
             ("transport/link/protocols", ["tls"]),
