@@ -65,13 +65,14 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
         outsiders = {"another CA": secure(other, "R1"), "no certificate": _plain(endpoint),
                      "plain TCP": _plain(endpoint.replace("tls/", "tcp/"))}
         opened += [outsiders["no certificate"], outsiders["plain TCP"]]
-        time.sleep(2.5)  # several connection attempts of each
+        time.sleep(2.5)  # an absence, so a wait: several connection attempts of each
         assert {name: _links(s) for name, s in outsiders.items()} == dict.fromkeys(
             outsiders, 0)
         # A robot (R2's certificate) that claims R1's rooms, and publishes a plan.
         rogue = secure(ca, "R2")
-        wait_for(lambda: _links(rogue) >= 2, 10, "the rogue's links")
-        time.sleep(0.5)  # its subscriptions known: puts go out only to subscribers
+        # Linked to the rendezvous, the coordinator, the sensors and both robots: their
+        # subscriptions come with the links (a put goes out only to subscribers).
+        wait_for(lambda: _links(rogue) >= 5, 10, lambda: f"the rogue's links ({_links(rogue)})")
         enc = p.Encoder("R1")
         for room in ("E", "G"):
             rogue.put(keys.robot_event("R1"), enc.encode(p.RoomInspected(
