@@ -267,6 +267,11 @@ class Inbox:
                                                                  history=True),
                    self._sample(channel))
 
+    def push(self, item: Any) -> None:
+        """Hand the loop something that did not come through a subscription (a query's
+        replies, from the thread that waits on them)."""
+        self._queue.put(item)
+
     def get(self, timeout: float | None) -> Delivery | None:
         try:
             return self._queue.get(timeout=timeout)

@@ -1,0 +1,26 @@
+"""Every default a mission's processes share, written once: the command line of each role,
+`qlacs run`, `qlacs launch`, `qlacs sim` and the settings of each core read them from here."""
+
+from __future__ import annotations
+
+MINE = "2ee"
+ROBOTS = 2
+PLANNER = "minmax"
+SEED = 1
+#: Seconds an edge of cost 1 takes to travel (0: as fast as possible).
+TIME_SCALE = 0.1
+#: Seconds to wait for one sensor reply, and how many queries per sensor at most.
+SENSOR_TIMEOUT_S = 1.0
+SENSOR_ATTEMPTS = 3
+#: Seconds the robots wait for a plan, and the coordinator for the robots.
+JOIN_TIMEOUT_S = 60.0
+#: Seconds a mission may last once planned.
+MISSION_TIMEOUT_S = 3600.0
+#: Seconds a robot waits at the exit for the store to confirm its results (it may restart).
+ACK_TIMEOUT_S = 300.0
+#: Seconds between a robot's periodic state broadcasts.
+STATE_PERIOD_S = 1.0
+#: Zenoh lease of every process, in ms: how soon a frozen process or a cut link is noticed.
+LEASE_MS = 1000
+#: After a restart, how long the coordinator gives robots to show they are alive.
+RECOVER_GRACE_S = 3.0

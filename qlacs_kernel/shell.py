@@ -1,0 +1,200 @@
+"""The Zenoh shell every process runs its sans-IO core in (`qlacs_kernel.effects`).
+
+It turns what arrives on the bus (samples, liveliness changes, queries, replies), timers and
+a stop signal into events, hands them to the core with the monotonic time, and carries out
+the actions the core returns: puts, queries, replies, tokens, log lines, store writes. The core
+decides everything; this module only moves bytes and time.
+
+Everything arrives through one `Inbox` queue (see `qlacs_kernel.bus`): subscriptions and
+liveliness watches through their Zenoh FIFO channels, the replies of each query from a small
+thread that waits on it, so that the loop never blocks on the network except in a put.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from qlacs_kernel import effects as fx
+from qlacs_kernel.bus import Delivery, Inbox, StopFlag, reliable_put
+
+log = logging.getLogger(__name__)
+
+#: The longest the loop sleeps when the core asks for no wake-up (it looks in anyway).
+IDLE_S = 1.0
+
+
+class Shell:
+    """Runs one core over one Zenoh session until the core exits or the stop is asked.
+
+    Args:
+        store: what `Persist` actions write to (an object with the named methods and a
+            `batch()` context manager, e.g. `coordinator.store.MissionStore`).
+        logger: where `Log` actions go (the role's own logger).
+        now: the clock (monotonic seconds); tests may pass their own.
+    """
+
+    def __init__(self, session: zenoh.Session, stop: StopFlag, *, store: Any = None,
+                 logger: logging.Logger = log, now: Callable[[], float] = time.monotonic) -> None:
+        self.session = session
+        self.stop = stop
+        self.inbox = Inbox(session, stop)
+        self.store = store
+        self.log = logger
+        self.now = now
+        self._fixed: dict[str, bytes | None] = {}
+        self._tokens: dict[str, Any] = {}
+        self._asked: dict[int, zenoh.Query] = {}
+        self._qids = itertools.count(1)
+        self._interrupted = False
+        self._code: int | None = None
+
+    # -- the loop ------------------------------------------------------------------------
+
+    def run(self, core: fx.Core) -> int:
+        """Start the core and feed it until it exits; returns its exit code."""
+        try:
+            self.execute(core.start(self.now()))
+            while self._code is None:
+                wake = core.wake_at
+                wait = IDLE_S if wake is None else min(IDLE_S, max(0.0, wake - self.now()))
+                first = self.inbox.get(timeout=wait)
+                events = [e for e in map(self._event, [first, *self.inbox.drain()]) if e]
+                if self.stop.is_set() and not self._interrupted:
+                    self._interrupted = True
+                    events.append(fx.Interrupt())
+                if not events:
+                    events = [fx.Wake()]
+                actions: list = []
+                for event in events:
+                    actions += core.handle(event, self.now())
+                    if any(isinstance(a, fx.Exit) for a in actions):
+                        break
+                self.execute(actions)
+        finally:
+            self.close()
+        return self._code if self._code is not None else 1
+
+    def execute(self, actions: list) -> None:
+        """Carry out actions: every `Persist` first, in one store transaction, then the rest
+        in order."""
+        writes = [a for a in actions if isinstance(a, fx.Persist)]
+        if writes:
+            with self.store.batch():
+                for w in writes:
+                    getattr(self.store, w.op)(*w.args)
+        for a in actions:
+            if not isinstance(a, fx.Persist):
+                self._do(a)
+
+    def _do(self, a: Any) -> None:
+        if isinstance(a, fx.Put):
+            reliable_put(self.session, a.key, a.payload)
+        elif isinstance(a, fx.Log):
+            self.log.log(a.level, "%s", a.text)
+        elif isinstance(a, fx.Query):
+            self._query(a)
+        elif isinstance(a, fx.Serve):
+            self._fixed[a.key] = a.payload
+        elif isinstance(a, fx.Answer):
+            query = self._asked.pop(a.qid, None)
+            if query is not None:
+                with query:
+                    query.reply(a.key, a.payload)
+        elif isinstance(a, fx.Decline):
+            query = self._asked.pop(a.qid, None)
+            if query is not None:
+                if a.error is None:
+                    query.drop()  # the querier's get ends with no reply
+                else:
+                    with query:
+                        query.reply_err(a.error)
+        elif isinstance(a, fx.Subscribe):
+            self.inbox.subscribe(a.key, "sub")
+        elif isinstance(a, fx.Watch):
+            self.inbox.watch_liveliness(a.key, "live")
+        elif isinstance(a, fx.Offer):
+            if a.fixed:
+                self.inbox.serve(a.key, "fixed", answer=lambda k=a.key: self._fixed.get(k))
+            else:
+                self.inbox.serve(a.key, "ask")
+        elif isinstance(a, fx.Declare):
+            if a.key not in self._tokens:
+                self._tokens[a.key] = self.session.liveliness().declare_token(a.key)
+        elif isinstance(a, fx.Undeclare):
+            token = self._tokens.pop(a.key, None)
+            if token is not None:
+                token.undeclare()
+        elif isinstance(a, fx.Exit):
+            self._code = a.code
+        elif isinstance(a, fx.Crash):
+            self.log.warning("fault injected: killing this process (SIGKILL)")
+            logging.shutdown()
+            os.kill(os.getpid(), signal.SIGKILL)
+        else:
+            raise TypeError(f"not an action: {a!r}")
+
+    def _event(self, d: Delivery | Any) -> Any:
+        if d is None or isinstance(d, (fx.Reply, fx.QueryDone)):
+            return d
+        if d.channel == "sub":
+            return fx.Received(d.key, d.payload)
+        if d.channel == "live":
+            return fx.Liveliness(d.key, d.put)
+        if d.channel == "ask":
+            qid = next(self._qids)
+            self._asked[qid] = d.query
+            return fx.Asked(qid, d.key, _params(d.query))
+        return None
+
+    def _query(self, q: fx.Query) -> None:
+        """Ask, and let a thread hand the replies (then the end) to the inbox."""
+        if q.liveliness:
+            replies = self.session.liveliness().get(q.key, timeout=q.timeout_s)
+        else:
+            selector = q.key + ("?" + ";".join(f"{k}={v}" for k, v in q.params)
+                                if q.params else "")
+            replies = self.session.get(selector, timeout=q.timeout_s)
+        push = self.inbox.push
+
+        def run() -> None:
+            try:
+                for reply in replies:
+                    if reply.ok is None:
+                        push(fx.Reply(q.tag, "", None))
+                    else:
+                        push(fx.Reply(q.tag, str(reply.ok.key_expr),
+                                      reply.ok.payload.to_bytes()))
+            except Exception as exc:  # the session closed under us
+                log.debug("query %s: %s", q.key, exc)
+            push(fx.QueryDone(q.tag))
+
+        threading.Thread(target=run, name=f"query {q.key}", daemon=True).start()
+
+    def close(self) -> None:
+        """End what is open: queries waiting for an answer, subscriptions, tokens."""
+        for query in self._asked.values():
+            with contextlib.suppress(Exception):
+                query.drop()
+        self._asked.clear()
+        self.inbox.close()
+        for token in self._tokens.values():
+            with contextlib.suppress(Exception):
+                token.undeclare()
+        self._tokens.clear()
+
+
+def _params(query: Any) -> dict[str, str]:
+    try:
+        return {str(k): str(v) for k, v in dict(query.parameters).items()}
+    except Exception:  # parameters that do not parse are no parameters
+        return {}
