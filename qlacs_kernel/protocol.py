@@ -301,10 +301,12 @@ class Encoder:
     sender: str
     seq: int = field(default=0)
 
-    def encode(self, msg: Message) -> bytes:
+    def encode(self, msg: Message, ts: float | None = None) -> bytes:
+        """One envelope, stamped `ts` (unix seconds; a sans-IO core passes its own wall time,
+        None reads the clock)."""
         self.seq += 1
         env = {"v": VERSION, "t": msg.TAG, "from": self.sender, "seq": self.seq,
-               "ts": time.time(), "b": _body(msg)}
+               "ts": time.time() if ts is None else ts, "b": _body(msg)}
         return msgpack.packb(env, use_bin_type=True)
 
 
