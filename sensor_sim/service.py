@@ -37,7 +37,7 @@ from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.keys import SENSOR_KINDS, Keys
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
-from sensor_sim.faults import FaultBox, check_rooms
+from sensor_sim.corruption import FaultBox, check_rooms
 from sensor_sim.truth import GroundTruth, Output
 
 log = logging.getLogger(__name__)
@@ -87,10 +87,10 @@ class _Server:
         self.rooms = list(settings.mine.rooms)
         self.truth = GroundTruth(self.rooms, settings.mine.truth, settings.seed)
         self._sim_now = 0.0
-        clock = (lambda: self._sim_now) if settings.clock == "sim" else time.monotonic
-        self.faults = FaultBox(np.random.default_rng([settings.seed, _FAULT_STREAM]), clock)
+        self._sim = settings.clock == "sim"
+        self.faults = FaultBox(np.random.default_rng([settings.seed, _FAULT_STREAM]))
         for fault in settings.faults:
-            self.faults.add(fault)
+            self.faults.add(fault, self._now())
         self.enc = p.Encoder(f"sensors-{settings.ident}")
         self.rejected = Rejections("sensors")
         self.served = 0
@@ -108,7 +108,7 @@ class _Server:
             self._refuse(query, f"no sensor {kind!r} in room {room!r}")
             return
         self._sim_now = _sim_time(query, self._sim_now)
-        fate = self.faults.apply(room, kind, self.truth.sample(room, kind))
+        fate = self.faults.apply(room, kind, self.truth.sample(room, kind), self._now())
         if fate.output is None:
             query.drop()  # the querier's get ends with no reply
             return
@@ -118,6 +118,10 @@ class _Server:
             heapq.heappush(self._late, (due, next(self._seq), query, key, payload))
             return
         self._reply(query, key, payload)
+
+    def _now(self) -> float:
+        """The time faults follow: the simulated one robots send, or the monotonic clock."""
+        return self._sim_now if self._sim else time.monotonic()
 
     def wait_s(self) -> float:
         """How long the loop may wait for the next delivery without delaying a late reply."""
@@ -156,7 +160,7 @@ class _Server:
                 check_rooms([fault], self.rooms)
             except ConfigError as err:
                 raise ProtocolError("fault", str(err)) from None
-            self.faults.add(fault)
+            self.faults.add(fault, self._now())
             log.warning("sensor fault installed: %s", fault)
         elif msg.action == "kill":  # `qlacs fault kill:sensors` from another host
             log.warning("fault injected: killing this sensors process (SIGKILL)")

@@ -28,7 +28,7 @@ from qlacs_kernel.hazards import (
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import MODES, SensorFault, parse_sensor_fault
 from robot_agent.sensing import read_room
-from sensor_sim.faults import FaultBox, check_rooms
+from sensor_sim.corruption import FaultBox, check_rooms
 from sensor_sim.service import reading
 from sensor_sim.truth import GroundTruth
 
@@ -43,14 +43,14 @@ class FakeSensors:
     def __init__(self, truth: GroundTruth, faults: list[SensorFault], seed: int = 0) -> None:
         self.truth = truth
         self.now = 0.0
-        self.box = FaultBox(np.random.default_rng(seed), clock=lambda: self.now)
+        self.box = FaultBox(np.random.default_rng(seed))
         for fault in faults:
-            self.box.add(fault)
+            self.box.add(fault, self.now)
         self.calls: list[tuple[str, str]] = []
 
     def query(self, room: str, kind: str, timeout_s: float) -> p.SensorReading | None:
         self.calls.append((room, kind))
-        fate = self.box.apply(room, kind, self.truth.sample(room, kind))
+        fate = self.box.apply(room, kind, self.truth.sample(room, kind), self.now)
         if fate.output is None or fate.delay_s > timeout_s:
             self.now += timeout_s
             return None
@@ -167,7 +167,7 @@ def _outputs(spec: str | None, seed: int = 1, queries: int = 1, room: str = "r")
     for _ in range(queries):
         for kind in ("rc", "tg"):
             sensors.now += 1.0
-            fate = sensors.box.apply(room, kind, truth.sample(room, kind))
+            fate = sensors.box.apply(room, kind, truth.sample(room, kind), sensors.now)
             out.append((kind, fate))
     return truth.truth[room], out
 
@@ -424,19 +424,17 @@ def test_samples_are_what_the_reply_carries():
 
 def test_stuck_drift_and_spike_act_on_the_element_over_time():
     truth = GroundTruth(["A"], {}, 1)
-    clock = [0.0]
-    box = FaultBox(np.random.default_rng(0), clock=lambda: clock[0])
+    box = FaultBox(np.random.default_rng(0))
     box.add(parse_sensor_fault("A:rc:stuck"))
     first = box.apply("A", "rc", truth.sample("A", "rc")).output
     again = box.apply("A", "rc", truth.sample("A", "rc")).output
     stuck = first.samples["rc_mm"][0]
     assert first.samples["rc_mm"] == again.samples["rc_mm"] == [stuck] * SAMPLES
     assert first.reference["rc_mm"] == stuck
-    box = FaultBox(np.random.default_rng(0), clock=lambda: clock[0])
-    box.add(parse_sensor_fault("A:rc:drift:rate=0.5"))
-    clock[0] = 4.0
+    box = FaultBox(np.random.default_rng(0))
+    box.add(parse_sensor_fault("A:rc:drift:rate=0.5"), now=1.0)
     healthy = truth.sample("A", "rc")
-    drifted = box.apply("A", "rc", healthy).output
+    drifted = box.apply("A", "rc", healthy, now=5.0).output
     assert drifted.reference["rc_mm"] == pytest.approx(healthy.reference["rc_mm"] + 2.0)
     box = FaultBox(np.random.default_rng(0))
     box.add(parse_sensor_fault("A:rc:spike:every=2,factor=10"))

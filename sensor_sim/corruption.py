@@ -1,14 +1,17 @@
-"""Sensor faults as the simulator applies them. Pure: an injected Generator and clock, no I/O.
+"""Sensor faults applied to the sensors' outputs. Pure: an injected Generator, the time passed
+in with each call, no I/O.
 
 Each fault acts on every sensor it matches and keeps, per sensor, what it has done so far (the
 queries and outputs it has seen, the value it is stuck at). Faults apply in the order they were
 installed. The modes and their parameters are described in `qlacs_kernel.sensor_faults`.
+
+Time is what the caller says it is (`now`, seconds): the sensors core passes its own time, or the
+simulated time a robot sends with its query, so that a drift reads the same on any machine.
 """
 
 from __future__ import annotations
 
 import math
-import time
 import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -44,34 +47,33 @@ class _Track:
 @dataclass(slots=True)
 class _Active:
     fault: SensorFault
-    since: float  # clock time it was installed (drift grows from here)
+    since: float  # the time it was installed (drift grows from here)
     tracks: dict[tuple[str, str], _Track] = field(default_factory=dict)
 
 
 class FaultBox:
     """The faults in force on the sensors of one mine."""
 
-    def __init__(self, rng: np.random.Generator,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, rng: np.random.Generator) -> None:
         # Each dropout draw comes from its own generator, seeded by the query it decides
         # (room, kind, how many came before): the same seed drops the same queries whatever
         # order the robots ask in (the simulated clock relies on it).
         self._base = int(rng.integers(2**62))
-        self._clock = clock
         self._active: list[_Active] = []
 
     @property
     def faults(self) -> list[SensorFault]:
         return [a.fault for a in self._active]
 
-    def add(self, fault: SensorFault) -> None:
-        self._active.append(_Active(fault, self._clock()))
+    def add(self, fault: SensorFault, now: float = 0.0) -> None:
+        """Install `fault` at time `now` (a drift grows from then)."""
+        self._active.append(_Active(fault, now))
 
     def clear(self) -> None:
         self._active.clear()
 
-    def apply(self, room: str, kind: str, output: Output) -> Fate:
-        """What the faults make of one query's healthy `output`."""
+    def apply(self, room: str, kind: str, output: Output, now: float = 0.0) -> Fate:
+        """What the faults make of one query's healthy `output`, asked at time `now`."""
         silent, delay = False, 0.0
         for active in self._active:
             if not active.fault.matches(room, kind):
@@ -89,7 +91,7 @@ class FaultBox:
             elif mode == "slow":
                 delay = max(delay, params["delay"])
             else:
-                corruption = _CORRUPTIONS[mode](active, track, self._clock())
+                corruption = _CORRUPTIONS[mode](active, track, now)
                 output = _corrupt(output, track, corruption)
             track.queries += 1
         return Fate(None if silent else output, delay)
