@@ -11,10 +11,9 @@ import typer
 from rich.console import Console
 
 from coordinator import cli as coordinator_cli
-from deploy import bench, launcher, router, status
-from deploy import faults as injector
+from deploy import bench, injector, launcher, router, status
 from deploy.render import summary
-from qlacs_kernel import faults
+from qlacs_kernel import fault_specs
 from qlacs_kernel.bus import DEFAULT_LEASE_MS, BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.cli_options import (
     Clock,
@@ -116,7 +115,7 @@ def run(
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
             timeout_s=timeout, verbose=verbose, topology=topology, clock=clock, secure=secure,
-            faults=faults.collect(fault or [], scenario, robot_ids(robots), seed))
+            faults=fault_specs.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
         raise fail(err) from None

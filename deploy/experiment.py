@@ -34,7 +34,7 @@ from typing import Any
 from coordinator.replay import EVENTS_FILE, read_events
 from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
-from qlacs_kernel import faults
+from qlacs_kernel import fault_specs
 from qlacs_kernel.bus import StopFlag
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
@@ -130,7 +130,7 @@ def prepare(s: Settings) -> Prepared:
         resolve_entrances(mine, robot_ids(n), ())
         for k in range(1, s.runs + 1):
             seed = s.seed + k - 1
-            specs[n, seed] = faults.collect(list(s.faults), s.scenario, robot_ids(n), seed)
+            specs[n, seed] = fault_specs.collect(list(s.faults), s.scenario, robot_ids(n), seed)
             for spec in specs[n, seed]:
                 room = spec.params.get("room") if spec.action == "sensor" else None
                 if room not in (None, "*") and room not in mine.rooms:

@@ -22,8 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy import faults
-from deploy.faults import check_sim_faults
+from deploy import injector as fault_injector
+from deploy.injector import check_sim_faults
 from deploy.simclock import ClockServer
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import (
@@ -332,7 +332,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 "--report", str(report_path), "--timeout", str(s.timeout_s),
                 "--join-timeout", str(s.join_timeout_s)]),
             "sensors": ("sensor_sim", common + mine_args + ["--seed", str(s.seed)]
-                        + faults.sensor_args(list(s.faults))),
+                        + fault_injector.sensor_args(list(s.faults))),
         }
         current: dict[str, Child] = {}
 
@@ -341,7 +341,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             return child.proc.pid if child is not None and child.proc.poll() is None else None
 
         progress = Progress(keys, session, emit)
-        injector = faults.FaultInjector(
+        injector = fault_injector.FaultInjector(
             list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say,
             publish=lambda key, payload: reliable_put(session, key, payload))
         if s.clock == SIM:

@@ -228,7 +228,7 @@ class Abort(Message):
 class Fault(Message):
     """A fault to inject, sent on ``fault/<target>``: the target applies it to itself.
     `action` is drop | delay (a robot's outgoing messages), sensor (the sensors process) or
-    clear; `params` holds the action's numbers and names (see `qlacs_kernel.faults`)."""
+    clear; `params` holds the action's numbers and names (see `qlacs_kernel.fault_specs`)."""
 
     action: str
     target: str

@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 from conftest import REPO, wait_for
 
-from deploy.faults import FaultInjector, sensor_args
+from deploy.injector import FaultInjector, sensor_args
 from deploy.launcher import free_port
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.faults import FaultSpec, collect, load_scenario, parse_fault, resolve
+from qlacs_kernel.fault_specs import FaultSpec, collect, load_scenario, parse_fault, resolve
 from qlacs_kernel.keys import Keys
 
 ROBOTS = ["R1", "R2", "R3"]

@@ -15,7 +15,7 @@ from test_protocol import SAMPLES
 from deploy.remote import load_inventory
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
-from qlacs_kernel.faults import parse_fault
+from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.security import read_fleet, read_users
 from qlacs_kernel.sensor_faults import parse_sensor_fault
