@@ -3,21 +3,23 @@ has done, every inspection result, completion, and the report.
 
 Inspected sets only grow: a result, once stored, is never replaced (a second inspection of a room
 is added beside the first and counted as a duplicate).
+
+It reads no clock: `Mission.wall` is the unix time now as its driver (the coordinator core)
+last set it, and stamps what happens (a result kept, a death noticed, the report's end).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from coordinator.report import mission_report
 from coordinator.routes import MissionPlan
 from qlacs_kernel import protocol as p
-from qlacs_kernel.hazards import INCONCLUSIVE, UNSAFE, VERDICTS, WARNING
+from qlacs_kernel.hazards import VERDICTS
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
 
-REPORT_SCHEMA = "qlacs.report/1"
 ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
 _WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
 
@@ -56,7 +58,8 @@ class Inspection:
 class Mission:
     """What the coordinator knows; every update comes from a decoded message."""
 
-    def __init__(self, mission: str, mine: Mine, expected: int, planner: str, seed: int) -> None:
+    def __init__(self, mission: str, mine: Mine, expected: int, planner: str, seed: int,
+                 started: float = 0.0) -> None:
         self.mission = mission
         self.mine = mine
         self.expected = expected
@@ -73,7 +76,9 @@ class Mission:
         self.death_t: dict[str, float] = {}
         self.disagreements = 0  # re-plans survivors computed differently (must stay 0)
         self.phase = "joining"
-        self.started = time.time()
+        self.started = started  # unix s
+        #: The unix time now, as the driver last set it (a Mission reads no clock).
+        self.wall = started
         self.plan_at: float | None = None
         self.finished_at: float | None = None
         self.abort_reason: str | None = None
@@ -101,7 +106,7 @@ class Mission:
         """Store a result; False if it was already stored (a re-send)."""
         return self.add_result(msg.room, Inspection(
             msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
-            time.time(), msg.t))
+            self.wall, msg.t))
 
     def add_result(self, room: str, rec: Inspection) -> bool:
         """Keep one robot's result for a room (also what a restart reads back from the
@@ -144,7 +149,7 @@ class Mission:
         if view is None or view.status != ACTIVE:
             return False
         view.status = DEAD
-        view.died_at = at or time.time()
+        view.died_at = at or self.wall
         self.failure(rid)["detected_at"] = view.died_at
         return True
 
@@ -324,7 +329,7 @@ class Mission:
                               if not self.results.get(room)},
             "plan_epoch": latest.epoch if latest else 0,
             "planned_makespan": latest.makespan if latest else None,
-            "elapsed_s": round(time.time() - self.started, 3),
+            "elapsed_s": round(self.wall - self.started, 3),
         }
 
     def failure_entries(self) -> list[dict[str, Any]]:
@@ -344,67 +349,11 @@ class Mission:
 
     def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None
                ) -> dict[str, Any]:
-        end = self.finished_at or time.time()
-        rooms = {room: self.room_view(room) for room in self.mine.rooms}
-        verdicts = [r["verdict"] for r in rooms.values() if r["verdict"]]
-        report = {
-            "schema": REPORT_SCHEMA,
-            "mission": self.mission,
-            "mine": self.mine.name,
-            "mine_source": self.mine.source,
-            "planner": self.planner,
-            "seed": self.seed,
-            "complete": self.complete() and self.abort_reason is None,
-            "aborted": self.abort_reason,
-            "makespan": self.makespan(),
-            "planned_makespan": self.plan.makespan if self.plan else None,
-            "lower_bound": self.plan.lower_bound if self.plan else None,
-            "planning_time_s": self.plan.planning_time_s if self.plan else None,
-            "startup_s": round((self.plan_at or end) - self.started, 4),
-            "wall_time_s": round(end - (self.plan_at or self.started), 4),
-            "started_at": _iso(self.started),
-            "finished_at": _iso(end),
-            "robots": [self.robot_entry(r) for r in sorted(self.robots, key=natural_key)],
-            "rooms": rooms,
-            "missed": self.missed(),
-            "duplicates": self.duplicates(),
-            "unreachable": list(self.mine.unreachable),
-            "inconclusive": [r for r, v in rooms.items() if v["verdict"] == INCONCLUSIVE],
-            # Rooms to inspect again before anyone goes in: no verdict could be trusted.
-            "reinspect": {r: v["reasons"] for r, v in rooms.items()
-                          if v["verdict"] == INCONCLUSIVE},
-            "failures": self.failure_entries(),
-            "plan_epochs": len(self.plans),
-            "plan_disagreements": self.disagreements,
-            "unsafe": [r for r, v in rooms.items() if v["verdict"] == UNSAFE],
-            "warning": [r for r, v in rooms.items() if v["verdict"] == WARNING],
-            "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},
-            "rejected_messages": _rejections(rejected, self.robots),
-        }
-        if extra:
-            report.update(extra)
-        return report
-
-
-def _rejections(own: dict[str, int], robots: dict[str, RobotView]) -> dict[str, Any]:
-    """Bad messages per kind, in all (coordinator and robots), and per process."""
-    by = {"coordinator": dict(own)}
-    for rid in sorted(robots, key=natural_key):
-        final = robots[rid].final
-        if final is not None and final.rejected:
-            by[rid] = dict(final.rejected)
-    total: dict[str, int] = {}
-    for counts in by.values():
-        for kind, n in counts.items():
-            total[kind] = total.get(kind, 0) + n
-    return {"total": sum(total.values()), "by_kind": total, "by_process": by}
+        """The mission report (`coordinator.report`), ending at `finished_at` (else now)."""
+        return mission_report(self, rejected, extra)
 
 
 def _grow(old: list[str], new: list[str]) -> list[str]:
     """Union that keeps first-seen order: an inspected set only grows."""
     seen = set(old)
     return old + [x for x in new if x not in seen and not seen.add(x)]  # type: ignore[func-returns-value]
-
-
-def _iso(t: float) -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
