@@ -28,8 +28,8 @@ from qlacs_kernel.hazards import (
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import MODES, SensorFault, parse_sensor_fault
 from robot_agent.sensing import read_room
+from sensor_sim.core import reading
 from sensor_sim.corruption import FaultBox, check_rooms
-from sensor_sim.service import reading
 from sensor_sim.truth import GroundTruth
 
 REPO = Path(__file__).resolve().parents[1]
