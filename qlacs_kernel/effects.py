@@ -72,11 +72,20 @@ class Wake:
 
 
 @dataclass(frozen=True, slots=True)
+class Resumed:
+    """The process did not run for `gap_s` seconds beyond any wait it asked for (stopped,
+    starved, frozen): the shell measures it around its own sleeps, the simulator sends it when
+    it thaws a frozen node. What follows from it is the core's to decide."""
+
+    gap_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class Interrupt:
     """The process was asked to stop (SIGTERM, SIGINT, the simulator ending a run)."""
 
 
-Event = Received | Liveliness | Reply | QueryDone | Asked | Wake | Interrupt
+Event = Received | Liveliness | Reply | QueryDone | Asked | Wake | Resumed | Interrupt
 
 # -- actions -------------------------------------------------------------------------------
 

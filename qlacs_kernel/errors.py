@@ -37,3 +37,28 @@ class ProtocolError(QlacsError):
 
 class ConfigError(QlacsError):
     """A bad option or setting (an endpoint Zenoh refuses, an invalid id, an unknown room)."""
+
+
+class Tally:
+    """Rejected messages counted per kind (pure: the core that owns it logs what `add` says).
+
+    `extra` gives counts kept elsewhere in the process (what access control refused, read from
+    Zenoh's log by `security.AccessWatch`); the simulator has none."""
+
+    def __init__(self, who: str, extra=None) -> None:
+        self.who = who
+        self._counts: dict[str, int] = {}
+        self._extra = extra
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {**self._counts, **(self._extra() if self._extra else {})}
+
+    def add(self, err: ProtocolError, key: str) -> str | None:
+        """Count one rejection; the log line to write for the first of its kind, else None."""
+        n = self._counts.get(err.kind, 0) + 1
+        self._counts[err.kind] = n
+        if n > 1:
+            return None
+        return (f"{self.who} rejected a message on {key}: {err} (further {err.kind} "
+                "rejections are counted, not logged)")

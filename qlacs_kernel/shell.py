@@ -29,8 +29,11 @@ from qlacs_kernel.bus import Delivery, Inbox, StopFlag, reliable_put
 
 log = logging.getLogger(__name__)
 
-#: The longest the loop sleeps when the core asks for no wake-up (it looks in anyway).
-IDLE_S = 1.0
+#: The loop looks at the clock at least this often, so that a process stopped for longer shows
+#: as a gap (`effects.Resumed`).
+WATCH_S = 0.1
+#: Gaps shorter than this are scheduling noise, not worth an event.
+GAP_FLOOR_S = 0.2
 
 
 class Shell:
@@ -61,24 +64,37 @@ class Shell:
     # -- the loop ------------------------------------------------------------------------
 
     def run(self, core: fx.Core) -> int:
-        """Start the core and feed it until it exits; returns its exit code."""
+        """Start the core and feed it until it exits; returns its exit code.
+
+        The loop looks in at least every WATCH_S. Time that passed beyond its waits and the
+        core's own computing (the process was stopped, starved, or a put was held up) reaches
+        the core as `Resumed`: whether that was a freeze is the core's decision."""
         try:
             self.execute(core.start(self.now()))
+            last, computing = self.now(), 0.0
             while self._code is None:
                 wake = core.wake_at
-                wait = IDLE_S if wake is None else min(IDLE_S, max(0.0, wake - self.now()))
+                wait = WATCH_S if wake is None else min(WATCH_S, max(0.0, wake - self.now()))
                 first = self.inbox.get(timeout=wait)
+                now = self.now()
+                gap = now - last - wait - computing
+                last, computing = now, 0.0
                 events = [e for e in map(self._event, [first, *self.inbox.drain()]) if e]
+                if gap > GAP_FLOOR_S:
+                    events.insert(0, fx.Resumed(round(gap, 6)))
                 if self.stop.is_set() and not self._interrupted:
                     self._interrupted = True
                     events.append(fx.Interrupt())
                 if not events:
+                    if wake is None or now < wake:
+                        continue  # nothing happened and nothing is due
                     events = [fx.Wake()]
                 actions: list = []
                 for event in events:
                     actions += core.handle(event, self.now())
                     if any(isinstance(a, fx.Exit) for a in actions):
                         break
+                computing = self.now() - now
                 self.execute(actions)
         finally:
             self.close()
@@ -146,8 +162,8 @@ class Shell:
     def _event(self, d: Delivery | Any) -> Any:
         if d is None or isinstance(d, (fx.Reply, fx.QueryDone)):
             return d
-        if d.channel == "sub":
-            return fx.Received(d.key, d.payload)
+        if d.channel == "sub":  # a DELETE on a subscription means nothing in our protocol
+            return fx.Received(d.key, d.payload) if d.put else None
         if d.channel == "live":
             return fx.Liveliness(d.key, d.put)
         if d.channel == "ask":

@@ -1,6 +1,7 @@
 """How a robot reads a room's sensors: bounded retries, plausibility checks, an honest verdict.
 
-Independent of Zenoh: the agent supplies `query(room, kind, timeout_s)`, which returns the
+Independent of Zenoh: a `SensorRead` takes one reply (or silence) at a time, as the robot's core
+receives them; `read_room` drives it with a `query(room, kind, timeout_s)` that returns the
 decoded reply or None (no reply in time, or a reply it rejected). Each sensor is queried until
 every one of its readings is trusted (`hazards.assess`), at most `attempts` times; a reading
 trusted in any attempt counts. A reading never trusted makes the room `inconclusive` (never
@@ -31,59 +32,74 @@ class RoomReading:
     attempts: dict[str, int]  # queries made per sensor kind
 
 
-@dataclass(frozen=True, slots=True)
-class _SensorResult:
-    trusted: dict[str, Assessed]
-    doubts: dict[str, str]  # reading name -> why it is not trusted
-    attempts: int
-
-
 def read_room(query: Query, room: str, *, timeout_s: float, attempts: int,
               profile: Profile | None = None) -> RoomReading:
-    """Read both sensors of `room` and classify it by `profile` (the default if None).
+    """Read both sensors of `room` and classify it by `profile` (the default if None), asking
+    `query` one reply at a time (the robot's core asks through the bus instead, with the same
+    `SensorRead`s).
 
     Args:
         query: asks one sensor once (see `Query`).
         timeout_s: passed to every query: how long to wait for one reply.
         attempts: the most queries per sensor (1 or more).
     """
-    if attempts < 1:
-        raise ValueError(f"attempts must be 1 or more, got {attempts}")
+    reads = {kind: SensorRead(room, kind, attempts) for kind in SENSOR_KINDS}
+    for kind, read in reads.items():
+        while not read.done:
+            read.take(query(room, kind, timeout_s))
+    return room_reading(reads.values(), profile)
+
+
+class SensorRead:
+    """One sensor of one room, queried until all its readings are trusted or `attempts` replies
+    (or silences) are in."""
+
+    def __init__(self, room: str, kind: str, attempts: int) -> None:
+        if attempts < 1:
+            raise ValueError(f"attempts must be 1 or more, got {attempts}")
+        self.room, self.kind, self.attempts = room, kind, attempts
+        self.names = sensor_readings(kind)
+        self.trusted: dict[str, Assessed] = {}
+        self._problem: dict[str, str] = {}
+        self.made = 0
+
+    @property
+    def done(self) -> bool:
+        return self.made >= self.attempts or len(self.trusted) == len(self.names)
+
+    def take(self, reply: p.SensorReading | None) -> None:
+        """The outcome of one query: its reply, or None for no (acceptable) reply in time."""
+        self.made += 1
+        if reply is None or reply.room != self.room or reply.kind != self.kind:
+            return
+        for name, judged in assess(self.kind, reply.samples, reply.reference).items():
+            if judged.problem:
+                self._problem[name] = judged.problem
+            else:
+                self.trusted.setdefault(name, judged)
+
+    def doubts(self) -> dict[str, str]:
+        """Why each reading not trusted is not: its last problem, or the silence."""
+        made = self.made
+        silent = f"{self.kind}: no reply after {made} attempt{'s' if made != 1 else ''}"
+        return {name: self._problem.get(name, silent) for name in self.names
+                if name not in self.trusted}
+
+
+def room_reading(reads, profile: Profile | None = None) -> RoomReading:
+    """The room's values and verdict from its finished `SensorRead`s."""
     values: dict[str, float | None] = {}
     margins: dict[str, float] = {}
     doubts: dict[str, str] = {}
     tries: dict[str, int] = {}
-    for kind in SENSOR_KINDS:
-        result = _read_sensor(query, room, kind, timeout_s, attempts)
-        tries[kind] = result.attempts
-        doubts.update(result.doubts)
-        for name in sensor_readings(kind):
-            got = result.trusted.get(name)
+    for read in reads:
+        tries[read.kind] = read.made
+        doubts.update(read.doubts())
+        for name in read.names:
+            got = read.trusted.get(name)
             values[name] = got.value if got else None
             if got:
                 margins[name] = got.margin
     verdict = classify(values, profile, margins=margins, doubts=doubts)
     problems = list(dict.fromkeys(doubts.values()))
     return RoomReading(values=values, verdict=verdict, problems=problems, attempts=tries)
-
-
-def _read_sensor(query: Query, room: str, kind: str, timeout_s: float,
-                 attempts: int) -> _SensorResult:
-    """Query one sensor until all its readings are trusted or the attempts run out."""
-    names = sensor_readings(kind)
-    trusted: dict[str, Assessed] = {}
-    last_problem: dict[str, str] = {}
-    made = 0
-    while made < attempts and len(trusted) < len(names):
-        made += 1
-        reply = query(room, kind, timeout_s)
-        if reply is None or reply.room != room or reply.kind != kind:
-            continue
-        for name, judged in assess(kind, reply.samples, reply.reference).items():
-            if judged.problem:
-                last_problem[name] = judged.problem
-            else:
-                trusted.setdefault(name, judged)
-    silent = f"{kind}: no reply after {made} attempt{'s' if made != 1 else ''}"
-    doubts = {name: last_problem.get(name, silent) for name in names if name not in trusted}
-    return _SensorResult(trusted, doubts, made)

@@ -122,7 +122,7 @@ def test_stale_plan_is_ignored():
 ])
 def test_a_malformed_route_in_a_plan_is_refused(walk):
     from qlacs_kernel.errors import ProtocolError
-    from robot_agent.agent import _walk
+    from robot_agent.plans import walk as _walk
 
     with pytest.raises(ProtocolError):
         _walk("R1", walk, "H")

@@ -1,0 +1,129 @@
+"""What a robot's core takes in: samples on its subscriptions, liveliness changes, replies and
+the shell's events, each folded into what it knows (`brain`, the run, the held results of the
+others, the simulated clock). Decoding is strict; a bad message is counted, never obeyed."""
+
+from __future__ import annotations
+
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+from qlacs_kernel.errors import ProtocolError
+
+
+class Hearing:
+    """The intake of `RobotCore` (a mixin: it shares the core's state)."""
+
+    def _take(self, ev: fx.Event, now: float) -> None:
+        if isinstance(ev, fx.Received):
+            self._received(ev.key, ev.payload, now)
+        elif isinstance(ev, fx.Liveliness):
+            self._liveliness(ev.key, ev.alive, now)
+        elif isinstance(ev, fx.Reply):
+            what = self._queries.get(ev.tag)
+            if what == "plan" and ev.payload is not None:
+                try:
+                    self.adopt(p.decode(ev.payload, expect=p.Plan).msg, ev.payload, now)
+                except ProtocolError as err:
+                    self.reject(err, ev.key)
+            elif what in ("sensor", "reach", "alive"):
+                self.on_reply(what, ev, now)
+        elif isinstance(ev, fx.QueryDone):
+            what = self._queries.pop(ev.tag, None)
+            if what in ("sensor", "reach", "alive"):
+                self.on_done(what, ev.tag, now)
+        elif isinstance(ev, fx.Resumed):
+            self.resumed(ev.gap_s, now)
+        elif isinstance(ev, fx.Interrupt):
+            self._interrupted = True
+
+    def _liveliness(self, key: str, alive: bool, now: float) -> None:
+        chunks = self.keys.chunks(key)
+        if len(chunks) != 3 or chunks[0] != "alive":
+            return
+        role, rid = chunks[1], chunks[2]
+        if role == "sensors":
+            self.sensors_up = alive
+        elif role == "coordinator":
+            self.coordinator_up = alive
+            if alive:  # a (re)started coordinator: send it what it may not have, now
+                self._last_resend = self._last_relay = -1e18
+        elif role == "robot" and not alive:
+            self.gone.add(rid)
+            self.heard_gone(rid, now)
+
+    def _received(self, key: str, payload: bytes, now: float) -> None:
+        chunks = self.keys.chunks(key)
+        head = chunks[0] if chunks else ""
+        if head == "clock" and chunks[1:] == ["tick"]:
+            tick = p.decode(payload, expect=p.ClockTick).msg
+            if tick.seq > self._seen:
+                self.sim_now, self._seen = tick.now, tick.seq
+        elif head == "robot":
+            if len(chunks) != 3:
+                raise ProtocolError("shape", f"unexpected key {key}")
+            sender = chunks[1]
+            if sender == self.s.robot:
+                return  # our own publication
+            env = p.decode(payload, sender=sender,
+                           expect=(p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
+                                   p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+            if isinstance(env.msg, p.RoomInspected):
+                self.held.setdefault(sender, {})[env.msg.room] = bytes(payload)
+            self._learn(env.msg, now)
+        elif head == "plan":
+            self.adopt(p.decode(payload, expect=p.Plan).msg, payload, now)
+        elif head == "fault":
+            self.warn(self.out.fault(p.decode(payload, expect=p.Fault).msg, now))
+        elif head == "ack":
+            msg = p.decode(payload, expect=p.Ack).msg
+            if len(chunks) != 2 or chunks[1] != msg.robot:
+                raise ProtocolError("sender", f"ack for {msg.robot!r} on {key}")
+            if msg.robot != self.s.robot:
+                held = self.held.get(msg.robot, {})
+                for room in msg.rooms:
+                    held.pop(room, None)
+                return
+            for room in msg.rooms:
+                self.run.unacked.pop(room, None)
+            if msg.final:
+                self.run.final_acked = True
+        elif head == "control":
+            self.run.aborted = p.decode(payload, expect=p.Abort).msg.reason
+
+    def _learn(self, msg: p.Message, now: float) -> None:
+        b = self.brain
+        self._heard_step(msg)
+        t = getattr(msg, "t", None)
+        if t is not None and t > self.sim_now:
+            # What another robot did at simulated time t may reach us before the tick that
+            # says it is t: it is t at least, for what we do because of it.
+            self.sim_now = t
+        if isinstance(msg, p.RobotState):
+            b.heard_progress(msg.robot, msg.step)
+            if msg.epoch > b.epoch and msg.robot not in b.dead:
+                self.ahead = True
+            for room, acts in msg.q.items():
+                if acts:
+                    b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
+        elif isinstance(msg, p.RoomInspected):
+            b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
+            b.heard_progress(msg.robot, msg.step + 1)
+        elif isinstance(msg, p.RoomIgnored):
+            b.heard_q(msg.robot, msg.room, msg.q, inspected=False)
+            b.heard_progress(msg.robot, msg.step + 1)
+        elif isinstance(msg, p.RobotShutdown):
+            b.heard_progress(msg.robot, len(b.routes.get(msg.robot, ())))
+            b.heard_done(msg.robot)
+        elif isinstance(msg, p.ReplanCommit):
+            b.heard_commit(msg, self.wall0 + now)
+
+    def _heard_step(self, msg: p.Message) -> None:
+        """How far each robot has got: the simulated clock waits until everyone has heard
+        every decision made (`ClockWait.heard`)."""
+        if isinstance(msg, p.RobotState):
+            step = msg.step
+        elif isinstance(msg, (p.RoomInspected, p.RoomIgnored)):
+            step = msg.step + 1
+        else:
+            return
+        if step > self._heard.get(msg.robot, 0):
+            self._heard[msg.robot] = step

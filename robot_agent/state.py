@@ -1,0 +1,43 @@
+"""A robot's settings, the record of what it has done, and the phases of its mission (see
+`robot_agent.core`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from qlacs_kernel import defaults
+from qlacs_kernel.simclock import WALL
+
+JOIN, MOVE, TRAVEL, DECIDE, READ, FINAL, DONE = (
+    "join", "move", "travel", "decide", "read", "final", "done")
+
+
+@dataclass(frozen=True, slots=True)
+class RobotSettings:
+    robot: str
+    mission: str
+    entrance: str | None = None
+    time_scale: float = defaults.TIME_SCALE  # seconds per unit of edge cost
+    sensor_timeout_s: float = defaults.SENSOR_TIMEOUT_S
+    sensor_attempts: int = defaults.SENSOR_ATTEMPTS
+    join_timeout_s: float = defaults.JOIN_TIMEOUT_S  # how long to wait for a plan
+    ack_timeout_s: float = defaults.ACK_TIMEOUT_S  # how long to wait for the store at the end
+    state_period_s: float = defaults.STATE_PERIOD_S
+    clock: str = WALL  # wall: travel takes real time; sim: the mission's simulated clock
+    lease_ms: int = defaults.LEASE_MS  # our Zenoh lease: what a freeze must exceed to matter
+
+
+@dataclass
+class Run:
+    """What this robot has done."""
+
+    path: list[str] = field(default_factory=list)
+    inspected: list[str] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
+    cost: float = 0.0
+    step: int = 0
+    status: str = "joining"
+    unacked: dict[str, bytes] = field(default_factory=dict)  # room -> encoded RoomInspected
+    final_acked: bool = False
+    aborted: str | None = None
+    recalled: bool = False
