@@ -1,0 +1,209 @@
+"""What the robots tell the coordinator, taken in without any I/O: their states and events
+(results, relays, claims, ignores, re-plan commits, shutdowns) and their liveliness tokens
+become mission bookkeeping (`Mission`), store writes (`Persist` actions, applied by the shell
+in one transaction per batch) and acks, which go out after the store writes of their batch.
+
+`RobotIntake` is the part of `coordinator.core.CoordinatorCore` that handles robots; the
+core owns the state it reads and the action list (`_out`) it appends to."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+from coordinator.mission import DEAD, Mission
+from coordinator.replay import ROBOT_FIELDS
+from coordinator.settings import CoordinatorSettings
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.keys import Keys
+
+#: What may come on a robot's event key.
+EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
+          p.ResultRelay)
+
+
+class RobotIntake:
+    s: CoordinatorSettings
+    keys: Keys
+    enc: p.Encoder
+    m: Mission
+    now: float
+    sim_now: float | None  # the clock --clock sim gave last, else None
+    robot_tokens: set[str]  # robots whose liveliness token is up
+    _out: list  # the actions of the event being handled
+    _acks: set[str]  # robots to acknowledge once this event's writes are in
+    _fetch_wanted: bool  # a robot follows a newer plan than ours: fetch it
+    _ignored: set[tuple[str, str]]  # (robot, room) ignores in the event log
+    _lost: set[str]  # robots whose death is in the event log
+    _epochs: dict[str, int]  # robot -> newest plan epoch it said it follows
+
+    def _wall(self) -> float:
+        raise NotImplementedError
+
+    def _encode(self, msg: p.Message) -> bytes:
+        return self.enc.encode(msg, self._wall())
+
+    def _log(self, level: Any, text: str) -> None:
+        self._out.append(level(text))
+
+    def _reject(self, err: ProtocolError, key: str) -> None:
+        """Count a rejected message; log the first of each kind only."""
+        n = self.rejected.get(err.kind, 0) + 1
+        self.rejected[err.kind] = n
+        if n == 1:
+            self._log(fx.warning, f"coordinator rejected a message on {key}: {err} (further "
+                      f"{err.kind} rejections are counted, not logged)")
+
+    # -- liveliness -------------------------------------------------------------------------
+
+    def _robot_alive(self, rid: str, alive: bool) -> None:
+        if alive:
+            self.robot_tokens.add(rid)
+            return  # a robot counts as joined once its state arrives
+        self.robot_tokens.discard(rid)
+        if self.m.on_lost(rid):
+            v = self.m.robots[rid]
+            self._log(fx.warning, f"robot {rid} lost (pid {v.pid}) in {v.room} after "
+                      f"{v.step} step(s): marked dead")
+            self._event_lost(rid)
+            self._save_robot(rid)
+            self._save_failure(rid)
+
+    # -- messages ---------------------------------------------------------------------------
+
+    def _robot_message(self, rid: str, state: bool, payload: bytes) -> None:
+        msg = p.decode(payload, expect=(p.RobotState,) if state else EVENTS, sender=rid).msg
+        t = getattr(msg, "t", None)
+        if self.sim_now is not None and t is not None and t > self.sim_now:
+            self.sim_now = t  # what a robot did at t may come before the tick that says t
+        m = self.m
+        if m.plan is not None and rid not in m.plan.robots and rid not in m.robots:
+            raise ProtocolError("unknown-robot", f"robot {rid!r} is not part of this mission")
+        if isinstance(msg, p.RobotState):
+            self._state(rid, msg)
+        elif isinstance(msg, p.RoomInspected):
+            self._result(msg)
+        elif isinstance(msg, p.ResultRelay):
+            for one in msg.results:  # each is checked as if its own robot had sent it
+                self._result(p.decode(one, expect=p.RoomInspected, sender=msg.of).msg,
+                             relayed_by=rid)
+        elif isinstance(msg, p.RoomIgnored):
+            if self._check_room(msg.room):
+                m.on_ignored(msg)
+                if (rid, msg.room) not in self._ignored:
+                    self._ignored.add((rid, msg.room))
+                    self._event("ignored", {"robot": rid, "room": msg.room, "cost": msg.cost,
+                                            "step": msg.step, "epoch": msg.epoch}, msg.t)
+        elif isinstance(msg, p.RoomClaimed):
+            if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []):
+                m.on_claim(msg)
+                self._event("claim", {"robot": rid, "room": msg.room}, msg.t)
+        elif isinstance(msg, p.ReplanCommit):
+            m.on_commit(msg)
+            self._fetch_wanted = True
+        elif isinstance(msg, p.RobotShutdown):
+            self._shutdown(rid, msg)
+
+    def _state(self, rid: str, msg: p.RobotState) -> None:
+        new = rid not in self.m.robots
+        self.m.on_state(msg)
+        if new:
+            self._log(fx.info, f"robot {rid} joined (pid {msg.pid}, host {msg.host or '?'}, "
+                      f"entrance {msg.entrance or 'any'})")
+            self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
+                                   "entrance": msg.entrance})
+        self._epochs[rid] = max(self._epochs.get(rid, 0), msg.epoch)
+        if msg.epoch > self._latest_epoch() and self.m.robots[rid].status != DEAD:
+            self._fetch_wanted = True
+
+    def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
+        first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
+        self.m.on_shutdown(msg)
+        if first:
+            self._save_robot(rid)
+            self._event("shutdown", {"robot": rid, "status": msg.status, "exit": msg.exit,
+                                     "cost": msg.cost, "inspected": msg.inspected,
+                                     "path": msg.path}, msg.t)
+            rooms = ",".join(msg.inspected) or "nothing"
+            if msg.status == "recalled":
+                self._log(fx.warning, f"robot {rid} came back after it was declared dead: "
+                          f"recalled, its results kept (inspected {rooms})")
+            else:
+                self._log(fx.info, f"robot {rid} shut down via {msg.exit} after cost "
+                          f"{msg.cost:g} (inspected {rooms})")
+        self._acks.add(rid)
+
+    def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
+        rid = msg.robot
+        if self._check_room(msg.room) and self.m.on_inspected(msg):
+            via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
+                relayed_by) else ""
+            self._log(fx.info, f"{rid} inspected {msg.room} at cost {msg.cost:g}: "
+                      f"{msg.verdict}{via}")
+            self._persist("add_result", msg.room, rid, {
+                "verdict": msg.verdict, "reasons": list(msg.reasons),
+                "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
+                "step": msg.step, "at": self.m.results[msg.room][-1].at,
+                "relayed_by": relayed_by, "t": msg.t})
+            self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
+                                      "step": msg.step, "epoch": msg.epoch,
+                                      "verdict": msg.verdict, "relayed_by": relayed_by}, msg.t)
+        self._acks.add(rid)
+
+    def _check_room(self, room: str) -> bool:
+        if room not in self.s.mine.rooms:
+            raise ProtocolError("unknown-room", f"room {room!r} is not in mine {self.s.mine.name}")
+        return True
+
+    def _send_acks(self) -> None:
+        """Acknowledge what the event brought: the shell sends these puts only once the
+        store writes (`Persist`) of their batch have committed."""
+        for rid in sorted(self._acks):
+            view = self.m.robots.get(rid)
+            stored = self.m.stored_rooms(rid)
+            # Not final before we hold the plan it followed: once it leaves, its plan is gone.
+            final = bool(view and view.final and set(view.final.inspected) <= set(stored)
+                         and self._epochs.get(rid, 0) <= self._latest_epoch())
+            self._out.append(fx.Put(self.keys.ack(rid), self._encode(
+                p.Ack(robot=rid, rooms=stored, final=final))))
+        self._acks = set()
+
+    def _latest_epoch(self) -> int:
+        return self.m.plans[-1].epoch if self.m.plans else 0
+
+    # -- store writes and the event log -----------------------------------------------------
+
+    def _persist(self, op: str, *args: Any) -> None:
+        self._out.append(fx.Persist(op, args))
+
+    def _save_robot(self, rid: str) -> None:
+        v = self.m.robots[rid]
+        self._persist("save_robot", rid, {name: getattr(v, name) for name in ROBOT_FIELDS}
+                      | {"final": asdict(v.final) if v.final else None})
+
+    def _save_failure(self, rid: str) -> None:
+        self._event("failure", dict(self.m.failure(rid)))
+
+    def _event(self, kind: str, data: dict, t: float | None = None) -> None:
+        """Add one event to the mission's event log (the store), stamped with the time on the
+        mission's clock: simulated seconds (the sender's stamp, else the clock's last tick),
+        or wall seconds since the plan."""
+        if t is None:
+            if self.sim_now is not None:
+                t = self.sim_now
+            elif self.m.plan_at is not None:
+                t = round(self._wall() - self.m.plan_at, 4)
+        self._persist("add_event", kind, self._wall(), {**data, "t": t})
+
+    def _event_lost(self, rid: str, t: float | None = None) -> None:
+        """A robot's death in the event log, once, whether its token vanished first or a
+        survivors' plan told us (at simulated time `t`)."""
+        if rid not in self._lost and rid in self.m.robots:
+            self._lost.add(rid)
+            if self.sim_now is not None:
+                t = self.sim_now if t is None else t
+                self.m.death_t.setdefault(rid, t)
+            v = self.m.robots[rid]
+            self._event("lost", {"robot": rid, "room": v.room, "step": v.step}, t)

@@ -1,0 +1,44 @@
+"""What a coordinator is asked to do (its settings), the exit codes it ends with, and where its
+mission store lives: shared by the Zenoh shell (`coordinator.service`) and the core."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from coordinator.store import STORE_FILE
+from qlacs_kernel import defaults
+from qlacs_kernel.mine import Mine
+
+if TYPE_CHECKING:  # the core runs without Zenoh (in the simulator): only the shell needs it
+    from qlacs_kernel.bus import BusSettings
+
+EXIT_COMPLETE, EXIT_INCOMPLETE, EXIT_ABORTED = 0, 1, 3
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorSettings:
+    mission: str
+    bus: BusSettings
+    mine: Mine
+    robots: int
+    planner: str = defaults.PLANNER
+    seed: int = defaults.SEED
+    report: Path | None = None
+    join_timeout_s: float = defaults.JOIN_TIMEOUT_S
+    mission_timeout_s: float = defaults.MISSION_TIMEOUT_S
+    time_budget_s: float | None = None
+    store: Path | None = None  # the SQLite mission store (default: next to the report)
+    #: After a restart, how long robots get to show they live.
+    recover_grace_s: float = defaults.RECOVER_GRACE_S
+    clock: str = "wall"  # sim: events are stamped with the mission's simulated time
+
+
+def store_path(s: CoordinatorSettings) -> Path:
+    """The mission store: --store, else beside the report, else qlacs-runs/MISSION/."""
+    if s.store is not None:
+        return s.store
+    if s.report is not None:
+        return s.report.parent / STORE_FILE
+    return Path("qlacs-runs") / s.mission / STORE_FILE
