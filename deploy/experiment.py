@@ -34,7 +34,7 @@ from typing import Any
 from coordinator.replay import EVENTS_FILE, read_events
 from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
-from qlacs_kernel import fault_specs
+from qlacs_kernel import defaults, fault_specs
 from qlacs_kernel.bus import StopFlag
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
@@ -55,14 +55,14 @@ class Settings:
     robots: tuple[int, ...] = (2, 3, 4)
     runs: int = 10
     planners: tuple[str, ...] = ("paper", "minmax")
-    mine: str = "2ee"
+    mine: str = defaults.MINE
     faults: tuple[str, ...] = ()
     scenario: Path | None = None
     clock: str = "sim"
     time_scale: float = 1.0  # the paper's times: 1 s per unit of cost
-    seed: int = 1
+    seed: int = defaults.SEED
     skip_unreachable: bool = False
-    timeout_s: float = 3600.0
+    timeout_s: float = defaults.MISSION_TIMEOUT_S
     command: tuple[str, ...] = ()
 
 

@@ -19,31 +19,22 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from deploy import injector as fault_injector
-from deploy.injector import check_sim_faults
+from deploy.progress import Progress
 from deploy.simclock import ClockServer
-from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import (
-    DEFAULT_LEASE_MS,
-    BusSettings,
-    Delivery,
-    Inbox,
-    StopFlag,
-    close_session,
-    open_session,
-    reliable_put,
-)
+from deploy.spec import MissionSpec, Placement, SpecError, role_args
+from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
 from qlacs_kernel.cli_options import LAUNCHER_PID_ENV
-from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
-from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
+from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.security import AccessWatch, Identity, read_fleet
-from qlacs_kernel.simclock import CLOCKS, SIM
+from qlacs_kernel.simclock import SIM
 
 log = logging.getLogger(__name__)
 
@@ -57,40 +48,30 @@ COORDINATOR_DONE = (0, 1, 2, 3)
 #: not starve them (a starved rendezvous lets healthy links time out, a starved sensors
 #: process makes rooms inconclusive). Robots still get every cycle those leave idle.
 ROBOT_NICE = 10
-#: Robot processes per core that one second of lease covers (see `fleet_lease_ms`).
-ROBOTS_PER_LEASE_S = 8
 TOPOLOGIES = ("auto", "mesh", "routed")
 ROUTED_FROM = 24  # a full mesh of more robot processes overloads 2 cores (see ZENOH.md)
 
 
 @dataclass(frozen=True)
-class RunSettings:
-    mine: str = "2ee"
-    robots: int = 2
-    entrances: tuple[str, ...] = ()
-    planner: str = "minmax"
-    time_scale: float = 0.1
-    seed: int = 1
-    listen: str | None = None
-    mission: str | None = None
+class RunSettings(MissionSpec):
+    """A mission (every option of `MissionSpec`) with all its processes on this machine."""
+
+    listen: str | None = None  # the rendezvous's endpoint (None: a free loopback port)
     report: Path | None = None
     run_dir: Path | None = None
-    skip_unreachable: bool = False
-    lease_ms: int | None = None  # None: `fleet_lease_ms` for this many robots here
-    timeout_s: float = 3600.0
-    join_timeout_s: float = 60.0
     verbose: int = 0
-    #: Faults to inject (`--fault` specs and the faults of a `--scenario` file, parsed).
-    faults: tuple = ()
     #: mesh: every robot a peer (direct links); routed: robots are clients of the rendezvous
     #: (a star: n links instead of n(n-1)/2); auto: routed beyond ROUTED_FROM robots.
     topology: str = "auto"
-    #: wall: robots travel in real time (`time_scale` seconds per unit of cost); sim: on a
-    #: discrete-event clock shared over Zenoh (the same seed gives the same run).
-    clock: str = "wall"
-    #: The secure profile's directory (`qlacs certs init`): every process then uses mutual
-    #: TLS, user/password and access control.
-    secure: Path | None = None
+
+    def check(self) -> None:
+        super().check()
+        if self.topology not in TOPOLOGIES:
+            raise SpecError("topology", repr(self.topology), f"use one of {', '.join(TOPOLOGIES)}")
+
+    def routed(self) -> bool:
+        return self.topology == "routed" or (self.topology == "auto"
+                                             and self.robots >= ROUTED_FROM)
 
 
 @dataclass
@@ -171,128 +152,29 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
-class Progress:
-    """Follows the mission over the bus (read-only) and reports each step to `emit`."""
-
-    def __init__(self, keys: Keys, session, emit: Callable[[str], None],
-                 on_plan: Callable[[], None] = lambda: None,
-                 on_inspected: Callable[[str], None] = lambda robot: None) -> None:
-        self.keys = keys
-        self.emit = emit
-        self.on_plan = on_plan
-        self.on_inspected = on_inspected
-        self.epoch = 0
-        self.t0 = time.monotonic()
-        self.clock = None  # the simulated clock's server, whose time the lines show
-        self.inbox = Inbox(session)
-        self.inbox.subscribe(keys.robot_events, "event")
-        self.inbox.subscribe(keys.plan, "plan")
-        self.inbox.subscribe(keys.control, "control")
-        self.inbox.watch_liveliness(keys.alive_all("robot"), "alive")
-        self.shutdown: set[str] = set()
-        self.seen_alive: set[str] = set()
-        self.inspected: dict[str, set[str]] = {}
-
-    def pump(self, timeout: float) -> None:
-        d = self.inbox.get(timeout)
-        for item in ([d] if d else []) + self.inbox.drain():
-            try:
-                self._show(item)
-            except ProtocolError:
-                pass  # not ours to count; the coordinator counts rejections
-
-    def say(self, text: str, t: float | None = None) -> None:
-        """One progress line, stamped with the wall time since start, or on the simulated
-        clock with simulated time (`t`, else the clock's time now)."""
-        if self.clock is not None:
-            t = self.clock.now if t is None else t
-            self.emit(f"[t={t:7.2f}] {text}")
-        else:
-            self.emit(f"[{time.monotonic() - self.t0:6.2f}s] {text}")
-
-    def _show(self, d: Delivery) -> None:
-        chunks = self.keys.chunks(d.key)
-        if d.channel == "alive" and len(chunks) == 3:
-            rid = chunks[2]
-            if d.put and rid not in self.seen_alive:
-                self.seen_alive.add(rid)
-                self.say(f"{rid} is up")
-            elif d.put:
-                self.say(f"{rid} is reachable again")
-            elif rid not in self.shutdown:
-                self.say(f"{rid} LOST (its liveliness token vanished)")
-        elif d.channel == "plan":
-            plan = p.decode(d.payload, expect=p.Plan).msg
-            if plan.epoch <= self.epoch:
-                return
-            self.epoch = plan.epoch
-            if plan.epoch == 1:
-                self.on_plan()
-                self.say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, "
-                          f"lower bound {plan.lower_bound:g}")
-            else:
-                self.say(f"plan epoch {plan.epoch}, re-planned by {plan.by} in "
-                          f"{plan.planning_time_s:.3f} s without {', '.join(plan.dead)}: "
-                          f"makespan {plan.makespan:g}")
-            for rid in sorted(plan.routes, key=natural_key):
-                walk = plan.routes[rid]
-                rooms = [r for r, _ in walk]
-                shown = "-".join(rooms) if len(rooms) <= 14 else (
-                    "-".join(rooms[:6]) + f"-...({len(rooms) - 12} more)...-"
-                    + "-".join(rooms[-6:]))
-                self.say(f"  {rid}: {shown} (cost {walk[-1][1]:g})")
-        elif d.channel == "control":
-            self.say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
-        elif d.channel == "event" and len(chunks) == 3:
-            msg = p.decode(d.payload, sender=chunks[1]).msg
-            if isinstance(msg, p.RoomInspected) and msg.room not in self.inspected.get(
-                    msg.robot, ()):
-                self.inspected.setdefault(msg.robot, set()).add(msg.room)
-                self.on_inspected(msg.robot)
-                self.say(f"{msg.robot} inspected {msg.room} at cost {msg.cost:g}: "
-                         f"{msg.verdict.upper() if msg.verdict == 'unsafe' else msg.verdict}",
-                         msg.t)
-            elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
-                self.shutdown.add(msg.robot)
-                if msg.status == "recalled":
-                    self.say(f"{msg.robot} is back but was declared dead: recalled, its "
-                             f"{len(msg.inspected)} result(s) kept", msg.t)
-                else:
-                    self.say(f"{msg.robot} shut down outside via {msg.exit} "
-                             f"(cost {msg.cost:g})", msg.t)
-
-    def close(self) -> None:
-        self.inbox.close()
-
-
-def fleet_lease_ms(robots: int, cores: int | None = None) -> int:
-    """The lease for a fleet started on one machine: 1 s up to 8 robot processes per core,
-    then 1 s more per 8 robots per core. With 32-64 robots busy on 2 cores, Zenoh's link
-    threads went unscheduled for over a second and healthy links expired; a frozen robot is
-    then noticed a little later (a killed one still at once: its TCP link closes)."""
-    per = ROBOTS_PER_LEASE_S * max(1, cores or os.cpu_count() or 1)
-    return DEFAULT_LEASE_MS * max(1, -(-robots // per))
+def commands(s: RunSettings, endpoint: str, report: Path,
+             entrances: dict[str, str]) -> dict[str, tuple[str, list[str]]]:
+    """Every process a run starts (name -> package and arguments): the coordinator and the
+    sensors, then each robot of `entrances` from its room; all connect to `endpoint`."""
+    here = Placement(connect=(endpoint,), report=str(report))
+    procs = {role: role_args(s, role, here) for role in ("coordinator", "sensors")}
+    for rid, room in entrances.items():
+        procs[rid] = role_args(s, "robot", replace(here, client=s.routed(), robot=rid,
+                                                   entrance=room))
+    return procs
 
 
 def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     """Run one mission; `emit` receives progress lines. Never leaves a child running."""
     t_start = time.monotonic()
+    s = s.with_mission()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
     for spec in s.faults:
         room = spec.params.get("room") if spec.action == "sensor" else None
         if room not in (None, "*") and room not in mine.rooms:
             raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine {mine.name}")
-    robots = robot_ids(s.robots)
-    entrances = resolve_entrances(mine, robots, s.entrances)
-    mission = check_id(s.mission or new_mission_id(), "mission id")
-    if s.time_scale < 0:
-        raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
-    if s.clock not in CLOCKS:
-        raise ConfigError(f"--clock {s.clock!r}: use one of {', '.join(CLOCKS)}")
-    if s.clock == SIM:
-        check_sim_faults(s.faults)
-    if s.topology not in TOPOLOGIES:
-        raise ConfigError(f"--topology {s.topology!r}: use one of {', '.join(TOPOLOGIES)}")
+    entrances = resolve_entrances(mine, robot_ids(s.robots), s.entrances)
+    mission = s.mission
     run_dir = s.run_dir or Path("qlacs-runs") / mission
     report_path = s.report or run_dir / "report.json"
     endpoint = s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}"
@@ -306,13 +188,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             raise ConfigError(f"--secure {s.secure}: no certificate for robot(s) "
                               f"{', '.join(missing)} (make them with: qlacs certs init "
                               f"{s.secure} --robots {s.robots})")
+        s = replace(s, secure=identity.directory)
     launcher = Launcher(run_dir)
-    lease_ms = s.lease_ms if s.lease_ms is not None else fleet_lease_ms(s.robots)
-    common = ["--connect", endpoint, "--mission", mission, "--lease-ms", str(lease_ms),
-              "--clock", s.clock]
-    if identity is not None:
-        common += ["--secure", str(identity.directory)]
-    mine_args = ["--mine", s.mine] + (["--skip-unreachable"] if s.skip_unreachable else [])
+    lease_ms = s.lease()
+    procs = commands(s, endpoint, report_path, entrances)
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
     progress = session = injector = clock = None
@@ -326,14 +205,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
         keys = Keys(mission)
-        roles = {
-            "coordinator": ("coordinator", common + mine_args + [
-                "--robots", str(s.robots), "--planner", s.planner, "--seed", str(s.seed),
-                "--report", str(report_path), "--timeout", str(s.timeout_s),
-                "--join-timeout", str(s.join_timeout_s)]),
-            "sensors": ("sensor_sim", common + mine_args + ["--seed", str(s.seed)]
-                        + fault_injector.sensor_args(list(s.faults))),
-        }
+        roles = {role: procs.pop(role) for role in ("coordinator", "sensors")}
         current: dict[str, Child] = {}
 
         def pid_of(target: str) -> int | None:
@@ -353,11 +225,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             progress.on_inspected = injector.inspected
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
-        routed = s.topology == "routed" or (s.topology == "auto" and s.robots >= ROUTED_FROM)
-        for rid, room in entrances.items():
-            launcher.start(rid, "robot_agent", common + (["--client"] if routed else []) + [
-                "--id", rid, "--entrance", room, "--time-scale", str(s.time_scale),
-                "--join-timeout", str(s.join_timeout_s)], nice=ROBOT_NICE)
+        for rid, (module, args) in procs.items():
+            launcher.start(rid, module, args, nice=ROBOT_NICE)
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
         while True:

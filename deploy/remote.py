@@ -20,31 +20,27 @@ import shlex
 import shutil
 import subprocess
 import time
-import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from deploy.launcher import (
-    COORDINATOR_DONE,
-    Progress,
-    log_tail,
-    mission_code,
-    parse_report,
-)
+from deploy.inventory import Host, Inventory, load_inventory
+from deploy.launcher import COORDINATOR_DONE, log_tail, mission_code, parse_report
+from deploy.progress import Progress
 from deploy.router import READY
+from deploy.spec import MissionSpec, Placement, role_args
+from qlacs_kernel import defaults
 from qlacs_kernel import protocol as p
 from qlacs_kernel.bus import BusSettings, Inbox, StopFlag, close_session, open_session
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.files import write_json
-from qlacs_kernel.fleet import PLANNERS
-from qlacs_kernel.keys import Keys, check_id, natural_key, new_mission_id
+from qlacs_kernel.keys import Keys, natural_key
 from qlacs_kernel.security import Identity
+
+__all__ = ["Inventory", "LaunchOutcome", "launch", "load_inventory"]
 
 log = logging.getLogger(__name__)
 
-ROLES = ("rendezvous", "coordinator", "sensors")
-RENDEZVOUS_PORT = 7447
 #: Stops the process when our end of the SSH connection closes: the watcher reads the
 #: connection's stdin (kept as fd 3: a background job's own stdin is /dev/null) until EOF.
 #: The pid file lets the final sweep find the process if the wrapper itself was killed.
@@ -61,147 +57,6 @@ SWEEP = ('cd "$QLACS_WORKDIR" 2>/dev/null || exit 0; found=; '
          '[ -n "$found" ] && sleep 1; '
          'for f in *.pid; do [ -f "$f" ] || continue; kill -KILL "$(cat "$f")" 2>/dev/null; '
          'rm -f "$f"; done; true')
-
-
-@dataclass(frozen=True)
-class Host:
-    name: str
-    ssh: str  # what `ssh` takes: user@address, or a Host of ~/.ssh/config
-    address: str  # where the other hosts reach this one
-    python: str = "python3"  # a Python with qlacs-fleet installed, on that host
-
-
-@dataclass(frozen=True)
-class Inventory:
-    hosts: dict[str, Host]
-    roles: dict[str, str]  # role -> host name
-    robots: dict[str, tuple[str, str | None]]  # robot id -> (host name, entrance)
-    mine: str = "2ee"
-    planner: str = "minmax"
-    seed: int = 1
-    time_scale: float = 0.1
-    lease_ms: int = 2000
-    secure: str | None = None  # the certificate directory, the same path on every host
-    workdir: str = "qlacs-runs"  # on each host, relative to the login's home
-    rendezvous_port: int = RENDEZVOUS_PORT
-    ssh_options: tuple[str, ...] = ()
-    source: str = ""
-    #: The hosts that run a rendezvous (one per site; the first is roles["rendezvous"]).
-    #: Each connects to those before it; every process connects to all of them.
-    sites: tuple[str, ...] = ()
-
-    def scheme(self) -> str:
-        return "tls" if self.secure else "tcp"
-
-    def rendezvous(self, host: str | None = None) -> str:
-        return f"{self.scheme()}/{self.hosts[host or self.roles['rendezvous']].address}:" \
-               f"{self.rendezvous_port}"
-
-    def rendezvous_all(self) -> list[str]:
-        return [self.rendezvous(site) for site in self.sites or (self.roles["rendezvous"],)]
-
-    def listen(self, host: str) -> str:
-        return f"{self.scheme()}/{self.hosts[host].address}:0"
-
-
-def load_inventory(path: Path) -> Inventory:
-    """Read and check an inventory file; ConfigError names the first problem."""
-    where = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"inventory {where}: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"inventory {where}: not valid TOML ({exc})") from None
-    known = {"mission", "ssh", "hosts", "roles", "robots"}
-    for key in data:
-        if key not in known:
-            raise ConfigError(f"inventory {where}: unknown section [{key}] (use "
-                              f"{', '.join(sorted(known))})")
-    hosts: dict[str, Host] = {}
-    for name, h in _table(data, "hosts", where).items():
-        if not isinstance(h, dict):
-            raise ConfigError(f"inventory {where}: [hosts.{name}] must be a table")
-        _only(h, {"ssh", "address", "python"}, f"[hosts.{name}]", where)
-        address = _text(h, "address", f"[hosts.{name}]", where)
-        hosts[name] = Host(name, str(h.get("ssh") or address), address,
-                           str(h.get("python") or "python3"))
-    if not hosts:
-        raise ConfigError(f"inventory {where}: no [hosts.NAME] table")
-    roles = _table(data, "roles", where)
-    _only(roles, set(ROLES) | {"rendezvous_port"}, "[roles]", where)
-    sites = roles.get("rendezvous")
-    if sites is None:
-        raise ConfigError(f"inventory {where}: [roles] needs rendezvous = \"HOST\" (one of "
-                          f"{', '.join(hosts)})")
-    sites = sites if isinstance(sites, list) and sites else [sites]
-    if len(set(map(str, sites))) != len(sites) or not all(site in hosts for site in sites):
-        raise ConfigError(f"inventory {where}: [roles] rendezvous = {roles.get('rendezvous')!r}: "
-                          f"a host, or a list of different hosts, of {', '.join(hosts)}")
-    roles = {**roles, "rendezvous": sites[0]}
-    for role in ROLES:
-        if roles.get(role) not in hosts:
-            raise ConfigError(f"inventory {where}: [roles] {role} = {roles.get(role)!r} is not "
-                              f"one of the hosts ({', '.join(hosts)})")
-    robots: dict[str, tuple[str, str | None]] = {}
-    for rid, spec in _table(data, "robots", where).items():
-        check_id(rid, f"inventory {where}: robot id")
-        host, entrance = (spec, None) if isinstance(spec, str) else (
-            (spec.get("host"), spec.get("entrance")) if isinstance(spec, dict) else (None, None))
-        if host not in hosts:
-            raise ConfigError(f"inventory {where}: robot {rid}: host {host!r} is not one of the "
-                              f"hosts ({', '.join(hosts)})")
-        robots[rid] = (host, entrance)
-    if not robots:
-        raise ConfigError(f"inventory {where}: no robot in [robots] (e.g. R1 = \"shaft-a\")")
-    m = _table(data, "mission", where)
-    _only(m, {"mine", "planner", "seed", "time_scale", "lease_ms", "secure", "workdir"},
-          "[mission]", where)
-    ssh = _table(data, "ssh", where)
-    _only(ssh, {"options"}, "[ssh]", where)
-    options = ssh.get("options", [])
-    if not isinstance(options, list) or not all(isinstance(o, str) for o in options):
-        raise ConfigError(f"inventory {where}: [ssh] options must be a list of strings")
-    try:
-        inv = Inventory(
-            hosts=hosts, roles={r: roles[r] for r in ROLES}, robots=robots,
-            mine=str(m.get("mine", "2ee")), planner=str(m.get("planner", "minmax")),
-            seed=int(m.get("seed", 1)), time_scale=float(m.get("time_scale", 0.1)),
-            lease_ms=int(m.get("lease_ms", 2000)),
-            secure=str(m["secure"]) if m.get("secure") else None,
-            workdir=str(m.get("workdir", "qlacs-runs")),
-            rendezvous_port=int(roles.get("rendezvous_port", RENDEZVOUS_PORT)),
-            sites=tuple(sites),
-            ssh_options=tuple(options), source=where)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"inventory {where}: [mission]: {exc}") from None
-    if inv.planner not in PLANNERS:
-        raise ConfigError(f"inventory {where}: planner {inv.planner!r}: use one of "
-                          f"{', '.join(PLANNERS)}")
-    if not 1 <= inv.rendezvous_port <= 65535:
-        raise ConfigError(f"inventory {where}: rendezvous_port {inv.rendezvous_port}")
-    return inv
-
-
-def _table(data: dict, key: str, where: str) -> dict:
-    value = data.get(key, {})
-    if not isinstance(value, dict):
-        raise ConfigError(f"inventory {where}: [{key}] must be a table")
-    return value
-
-
-def _only(table: dict, allowed: set[str], what: str, where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            raise ConfigError(f"inventory {where}: {what}: unknown key {key!r} (use "
-                              f"{', '.join(sorted(allowed))})")
-
-
-def _text(table: dict, key: str, what: str, where: str) -> str:
-    value = table.get(key)
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"inventory {where}: {what} needs {key} = \"...\"")
-    return value
 
 
 @dataclass
@@ -301,26 +156,50 @@ class RemoteLauncher:
         return out.stdout if out.returncode == 0 else None
 
 
+def commands(inv: Inventory, spec: MissionSpec, report: str = "report.json"
+             ) -> dict[str, tuple[str, str, list[str]]]:
+    """Every process of a launch, in the order they start (name -> host, role, package and
+    arguments): a rendezvous per site, each connected to those before it, then the
+    coordinator, the sensors and the robots, each connected to every rendezvous."""
+    rdvs = inv.rendezvous_all()
+    sites = inv.sites or (inv.roles["rendezvous"],)
+    procs: dict[str, tuple[str, str, list[str]]] = {}
+
+    def add(name: str, host: str, role: str, **where) -> None:
+        module, args = role_args(spec, role, Placement(**{"connect": tuple(rdvs), **where}))
+        procs[name] = (host, role, module, args)
+
+    for i, site in enumerate(sites):
+        add("rendezvous" if i == 0 else f"rendezvous-{site}", site, "rendezvous",
+            listen=rdvs[i], connect=tuple(rdvs[:i]))
+    for role in ("coordinator", "sensors"):
+        add(role, inv.roles[role], role, listen=inv.listen(inv.roles[role]), report=report)
+    for rid in sorted(inv.robots, key=natural_key):
+        host, entrance = inv.robots[rid]
+        add(rid, host, "robot", listen=inv.listen(host), robot=rid, entrance=entrance)
+    return procs
+
+
 def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
            mission: str | None = None, run_dir: Path | None = None,
-           timeout_s: float = 3600.0, ready_timeout_s: float = 60.0) -> LaunchOutcome:
+           timeout_s: float = defaults.MISSION_TIMEOUT_S,
+           ready_timeout_s: float = defaults.JOIN_TIMEOUT_S) -> LaunchOutcome:
     """Run one mission on the inventory's hosts; never leaves a process of it running."""
     t0 = time.monotonic()
+    spec = replace(inv.spec, mission=mission, timeout_s=timeout_s,
+                   join_timeout_s=ready_timeout_s).with_mission()
     if shutil.which("ssh") is None:
         raise ConfigError("qlacs launch needs the OpenSSH client (ssh) on this machine")
-    mission = check_id(mission or new_mission_id(), "mission id")
+    mission = spec.mission
     run_dir = run_dir or Path("qlacs-runs") / mission
     report_path = run_dir / "report.json"
-    identity = Identity(Path(inv.secure), "operator") if inv.secure else None
+    identity = Identity(spec.secure, "operator") if spec.secure is not None else None
     if identity is not None:
         identity.check()
     rl = RemoteLauncher(inv, mission, run_dir)
     outcome = LaunchOutcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                             mission=mission, wall_time_s=0.0)
     rdvs = inv.rendezvous_all()
-    secure = ["--secure", inv.secure] if inv.secure else []
-    common = [*(x for ep in rdvs for x in ("--connect", ep)), "--mission", mission,
-              "--lease-ms", str(inv.lease_ms), *secure]
     remote_report = "report.json"  # in the coordinator's remote directory
     session = progress = None
     report_msg: list[dict] = []
@@ -329,32 +208,20 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
         emit(f"mission {mission}: {len(inv.robots)} robot(s) on {len(inv.hosts)} host(s) from "
              f"{inv.source}; rendezvous {', '.join(rdvs)} on {', '.join(sites)}; logs in "
              f"{rl.logs}")
-        for i, site in enumerate(sites):
-            router = rl.start("rendezvous" if i == 0 else f"rendezvous-{site}", site, "deploy",
-                              ["router", "--listen", rdvs[i], "--lease-ms", str(inv.lease_ms),
-                               *(x for ep in rdvs[:i] for x in ("--connect", ep)), *secure])
-            _wait_ready(router, ready_timeout_s, stop)
+        procs = commands(inv, spec, remote_report)
+        for name, (host, role, module, args) in procs.items():
+            if role == "rendezvous":
+                _wait_ready(rl.start(name, host, module, args), ready_timeout_s, stop)
         emit(f"rendezvous ready on {', '.join(sites)}")
         session = open_session(BusSettings(mode="client", connect=tuple(rdvs), listen=(),
-                                           lease_ms=inv.lease_ms, identity=identity))
+                                           lease_ms=spec.lease(), identity=identity))
         keys = Keys(mission)
         progress = Progress(keys, session, emit)
         reports = Inbox(session)
         reports.subscribe(keys.report, "report")
-        rl.start("coordinator", inv.roles["coordinator"], "coordinator", [
-            *common, "--listen", inv.listen(inv.roles["coordinator"]), "--mine", inv.mine,
-            "--robots", str(len(inv.robots)), "--planner", inv.planner, "--seed",
-            str(inv.seed), "--report", remote_report, "--timeout", str(timeout_s),
-            "--join-timeout", str(ready_timeout_s)])
-        rl.start("sensors", inv.roles["sensors"], "sensor_sim", [
-            *common, "--listen", inv.listen(inv.roles["sensors"]), "--mine", inv.mine,
-            "--seed", str(inv.seed)])
-        for rid in sorted(inv.robots, key=natural_key):
-            host, entrance = inv.robots[rid]
-            rl.start(rid, host, "robot_agent", [
-                *common, "--listen", inv.listen(host), "--id", rid, "--time-scale",
-                str(inv.time_scale), "--join-timeout", str(ready_timeout_s),
-                *(["--entrance", entrance] if entrance else [])])
+        for name, (host, role, module, args) in procs.items():
+            if role != "rendezvous":
+                rl.start(name, host, module, args)
         coordinator = rl.children["coordinator"]
         deadline = time.monotonic() + ready_timeout_s + timeout_s + 30.0
         while True:
@@ -403,7 +270,7 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
         report["launcher"] = {"inventory": inv.source, "hosts": {
             n: {"host": c.host.name, "ssh": c.host.ssh} for n, c in rl.children.items()},
             "exit_codes": outcome.exit_codes, "left_running": outcome.left_running,
-            "wall_time_s": round(time.monotonic() - t0, 3), "time_scale": inv.time_scale,
+            "wall_time_s": round(time.monotonic() - t0, 3), "time_scale": spec.time_scale,
             "store": f"{inv.roles['coordinator']}:{rl.remote_dir()}/mission.db"}
         if inv.secure:
             report["launcher"]["secure"] = {"directory": inv.secure}

@@ -23,6 +23,7 @@ from typing import Any
 
 import zenoh
 
+from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError, ProtocolError
 from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD
 from qlacs_kernel.security import ACL_LOG_TARGET, AccessWatch, Identity
@@ -31,7 +32,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 SECURE_LISTEN = "tls/127.0.0.1:0"
-DEFAULT_LEASE_MS = 1000
+DEFAULT_LEASE_MS = defaults.LEASE_MS
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,8 +51,9 @@ class BusSettings:
         """The Zenoh configuration; raises ConfigError naming the setting Zenoh refused."""
         if self.mode not in ("peer", "router", "client"):
             raise ConfigError(f"mode {self.mode!r}: use peer, router or client")
-        if not 100 <= self.lease_ms <= 600_000:
-            raise ConfigError(f"--lease-ms {self.lease_ms}: use 100 to 600000 milliseconds")
+        if not defaults.LEASE_MIN_MS <= self.lease_ms <= defaults.LEASE_MAX_MS:
+            raise ConfigError(f"--lease-ms {self.lease_ms}: use {defaults.LEASE_MIN_MS} to "
+                              f"{defaults.LEASE_MAX_MS} milliseconds")
         try:
             conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         except Exception as exc:

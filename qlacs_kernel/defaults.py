@@ -22,5 +22,13 @@ ACK_TIMEOUT_S = 300.0
 STATE_PERIOD_S = 1.0
 #: Zenoh lease of every process, in ms: how soon a frozen process or a cut link is noticed.
 LEASE_MS = 1000
+#: The leases Zenoh is given at all, in ms.
+LEASE_MIN_MS = 100
+LEASE_MAX_MS = 600_000
+#: Robot processes per CPU core that one lease of LEASE_MS covers; a mission's lease grows by
+#: LEASE_MS per this many more robots per core on its busiest host (`deploy.spec.fleet_lease_ms`).
+ROBOTS_PER_LEASE = 8
+#: wall: robots travel in real time; sim: on the mission's simulated clock.
+CLOCK = "wall"
 #: After a restart, how long the coordinator gives robots to show they are alive.
 RECOVER_GRACE_S = 3.0

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LEASE_MS
+from qlacs_kernel import defaults
 from qlacs_kernel.cli_options import (
     Client,
     Clock,
@@ -30,16 +30,18 @@ def command(
     entrance: Annotated[Optional[str], typer.Option(
         help="Room the robot starts in (default: the coordinator assigns an exit).")] = None,
     time_scale: Annotated[float, typer.Option(
-        help="Seconds an edge of cost 1 takes to travel (0: as fast as possible).")] = 0.1,
+        help="Seconds an edge of cost 1 takes to travel (0: as fast as possible).")
+    ] = defaults.TIME_SCALE,
     sensor_timeout: Annotated[float, typer.Option(help="Seconds to wait for one sensor reply.")
-                              ] = 1.0,
-    join_timeout: Annotated[float, typer.Option(help="Seconds to wait for a plan.")] = 60.0,
+                              ] = defaults.SENSOR_TIMEOUT_S,
+    join_timeout: Annotated[float, typer.Option(help="Seconds to wait for a plan.")
+                            ] = defaults.JOIN_TIMEOUT_S,
     connect: Connect = None,
     listen: Listen = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
+    lease_ms: LeaseMs = defaults.LEASE_MS,
     zenoh_config: ZenohConfig = None,
     client: Client = False,
-    clock: Clock = "wall",
+    clock: Clock = defaults.CLOCK,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:

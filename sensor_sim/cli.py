@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LEASE_MS
+from qlacs_kernel import defaults
 from qlacs_kernel.cli_options import (
     Clock,
     Connect,
@@ -36,15 +36,16 @@ Faults = Annotated[Optional[list[str]], typer.Option(
 
 def command(
     mission: Mission,
-    mine: MineSpec = "2ee",
-    seed: Annotated[int, typer.Option(help="Seed of the ground truth and the noise.")] = 1,
+    mine: MineSpec = defaults.MINE,
+    seed: Annotated[int, typer.Option(help="Seed of the ground truth and the noise.")
+                    ] = defaults.SEED,
     skip_unreachable: SkipUnreachable = False,
     connect: Connect = None,
     listen: Listen = None,
-    lease_ms: LeaseMs = DEFAULT_LEASE_MS,
+    lease_ms: LeaseMs = defaults.LEASE_MS,
     zenoh_config: ZenohConfig = None,
     fault: Faults = None,
-    clock: Clock = "wall",
+    clock: Clock = defaults.CLOCK,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:

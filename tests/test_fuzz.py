@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_protocol import SAMPLES
 
-from deploy.remote import load_inventory
+from deploy.inventory import load_inventory
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.fault_specs import parse_fault
