@@ -34,11 +34,12 @@ from typing import Any
 from coordinator.replay import EVENTS_FILE, read_events
 from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
+from deploy.spec import MissionSpec
 from qlacs_kernel import defaults, fault_specs
 from qlacs_kernel.bus import StopFlag
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
-from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
+from qlacs_kernel.fleet import PLANNERS, robot_ids
 from qlacs_kernel.keys import new_mission_id
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.mine_io import load_mine
@@ -46,7 +47,6 @@ from qlacs_kernel.mine_io import load_mine
 log = logging.getLogger(__name__)
 
 SCHEMA = "qlacs.experiment/1"
-CLOCKS = ("sim", "wall")
 
 
 @dataclass(frozen=True)
@@ -116,10 +116,7 @@ def prepare(s: Settings) -> Prepared:
     """Check everything a user can get wrong before any process starts (ConfigError)."""
     if s.runs < 1:
         raise ConfigError(f"--runs {s.runs}: at least 1 run is needed")
-    if s.clock not in CLOCKS:
-        raise ConfigError(f"--clock {s.clock!r}: use one of {', '.join(CLOCKS)}")
-    if s.time_scale < 0:
-        raise ConfigError(f"--time-scale {s.time_scale}: must be 0 or more")
+    MissionSpec(clock=s.clock, time_scale=s.time_scale, timeout_s=s.timeout_s)  # checks them
     if s.out.exists() and not s.out.is_dir():
         raise ConfigError(f"--out {s.out}: is a file, not a directory")
     if (s.out / "runs.json").exists() or (s.out / "runs").exists():
@@ -127,15 +124,14 @@ def prepare(s: Settings) -> Prepared:
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
     specs: dict[tuple[int, int], tuple] = {}
     for n in s.robots:
-        resolve_entrances(mine, robot_ids(n), ())
         for k in range(1, s.runs + 1):
             seed = s.seed + k - 1
             specs[n, seed] = fault_specs.collect(list(s.faults), s.scenario, robot_ids(n), seed)
-            for spec in specs[n, seed]:
-                room = spec.params.get("room") if spec.action == "sensor" else None
-                if room not in (None, "*") and room not in mine.rooms:
-                    raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine "
-                                      f"{mine.name}")
+            # Each run's mission, checked as `qlacs run` checks it (its faults on this clock
+            # and this mine, its entrances).
+            MissionSpec(mine=s.mine, robots=n, time_scale=s.time_scale, seed=seed,
+                        clock=s.clock, faults=specs[n, seed], timeout_s=s.timeout_s,
+                        skip_unreachable=s.skip_unreachable).check_mine(mine)
     try:
         s.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:

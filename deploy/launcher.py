@@ -30,7 +30,7 @@ from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session,
 from qlacs_kernel.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.files import write_json
-from qlacs_kernel.fleet import resolve_entrances, robot_ids
+from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.security import AccessWatch, Identity, read_fleet
@@ -169,11 +169,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     t_start = time.monotonic()
     s = s.with_mission()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
-    for spec in s.faults:
-        room = spec.params.get("room") if spec.action == "sensor" else None
-        if room not in (None, "*") and room not in mine.rooms:
-            raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine {mine.name}")
-    entrances = resolve_entrances(mine, robot_ids(s.robots), s.entrances)
+    entrances = s.check_mine(mine)
     mission = s.mission
     run_dir = s.run_dir or Path("qlacs-runs") / mission
     report_path = s.report or run_dir / "report.json"

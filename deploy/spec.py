@@ -16,8 +16,9 @@ from pathlib import Path
 from deploy.injector import check_sim_faults, sensor_args
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.fleet import PLANNERS
+from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
 from qlacs_kernel.keys import check_id, new_mission_id
+from qlacs_kernel.mine import Mine
 from qlacs_kernel.simclock import CLOCKS
 
 #: role -> the package its process runs as `python -m PACKAGE`.
@@ -106,6 +107,17 @@ class MissionSpec:
             check_id(self.mission, "mission id")
         if self.clock == "sim":
             check_sim_faults(self.faults)
+
+    def check_mine(self, mine: Mine) -> dict[str, str]:
+        """The checks that need the mine loaded here (`qlacs run` and `qlacs experiment` load
+        it; a launch's may be on the coordinator's host only): every sensor fault's room is
+        one of the mine's, and so is every entrance. Returns each robot's start room."""
+        for spec in self.faults:
+            room = spec.params.get("room") if spec.action == "sensor" else None
+            if room not in (None, "*") and room not in mine.rooms:
+                raise ConfigError(f"fault {spec.label!r}: room {room!r} is not in mine "
+                                  f"{mine.name}")
+        return resolve_entrances(mine, robot_ids(self.robots), self.entrances)
 
     def with_mission(self) -> MissionSpec:
         """This spec with its mission id: the given one, else a new one."""

@@ -202,3 +202,23 @@ def test_role_args_name_every_role():
                                                           listen="tcp/b:2"))
     assert module == "deploy" and args == ["router", "--listen", "tcp/b:2", "--lease-ms",
                                            "1000", "--connect", "tcp/a:1"]
+
+
+def test_checks_that_need_the_mine_are_the_specs_too(tmp_path):
+    """Faults on the simulated clock, a sensor fault's room and the entrances: refused by the
+    spec, for `qlacs run` and for each run of `qlacs experiment`, before any process starts."""
+    from deploy import experiment as exp
+    from qlacs_kernel.mine_io import load_mine
+
+    mine = load_mine("2ee")
+    with pytest.raises(ConfigError, match="needs --clock wall"):
+        launcher.RunSettings(clock="sim", faults=(parse_fault("drop:R1:for=1"),))
+    with pytest.raises(ConfigError, match="room 'Z' is not in mine"):
+        MissionSpec(faults=(parse_fault("sensor:Z:tg:nan"),)).check_mine(mine)
+    with pytest.raises(ConfigError, match="1 room\\(s\\) for 2 robot\\(s\\)"):
+        MissionSpec(entrances=("F",)).check_mine(mine)
+    assert MissionSpec(robots=3, entrances=("F", "C", "C")).check_mine(mine) == {
+        "R1": "F", "R2": "C", "R3": "C"}
+    with pytest.raises(ConfigError, match="needs --clock wall"):
+        exp.prepare(exp.Settings(out=tmp_path / "e", clock="sim", faults=("drop:R1:for=1",)))
+    assert not (tmp_path / "e").exists()
