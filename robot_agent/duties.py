@@ -77,8 +77,12 @@ class Duties:
                         step=told[3], heard=dict(told[4]), gone=list(told[5]),
                         inspected=told[6]), now)))
 
-    def _next_wake(self, now: float) -> float:
-        times = [self._last_state + self.s.state_period_s, self._last_relay + RESEND_S]
+    def _next_wake(self, now: float) -> float | None:
+        """The earliest time a duty falls due. Everything due now was done in this step, so
+        only later times count (a wake-up now would spin)."""
+        times = [self._last_state + self.s.state_period_s]
+        if self.holding_for_dead():
+            times.append(self._last_relay + RESEND_S)
         if self.run.unacked:
             times.append(self._last_resend + RESEND_S)
         if self.phase == JOIN:
@@ -93,4 +97,4 @@ class Duties:
         if due is not None:
             times.append(due)
         times += self.recovery_wakes()
-        return max(now, min(times))
+        return min((t for t in times if t > now), default=None)

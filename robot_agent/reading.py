@@ -108,6 +108,8 @@ class Reading:
 
     def _next(self, kind: str, now: float) -> None:
         rd = self.reading
+        if rd is None:
+            return  # finished by the kind before
         if not rd.reads[kind].done:
             self._ask_sensor(kind)
         elif not rd.pending and not rd.silent and all(r.done for r in rd.reads.values()):
