@@ -14,19 +14,20 @@ disk that way, through the store, rather than after the core exits, because it m
 before the coordinator lingers for the robots (a kill fault may end it then) and before it is
 published.
 
-Restarted (its store already holds the mission's plan), the shell builds the core from what
-`coordinator.replay.recover` read (`Recovered`): results, robots and plans come from the
-store, newer plan epochs from the robots (each serves the plan it follows), and the robots
-re-send whatever the store had not acknowledged."""
+Restarted (its store already holds the mission's plan), the core is built (`build_core`)
+from what `coordinator.replay.recover` read from the store (`Recovered`): results, robots and
+plans come from the store, newer plan epochs from the robots (each serves the plan it
+follows), and the robots re-send whatever the store had not acknowledged."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from coordinator.mission import Mission
 from coordinator.plans import FETCH_PERIOD_S, Fetch, Plans
-from coordinator.replay import STATE_FIELDS
+from coordinator.replay import STATE_FIELDS, recover
 from coordinator.settings import (
     EXIT_ABORTED,
     EXIT_COMPLETE,
@@ -39,7 +40,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError, QlacsError
 from qlacs_kernel.keys import Keys
 
-__all__ = ["CoordinatorCore", "CoordinatorSettings", "Recovered", "EXIT_ABORTED",
+__all__ = ["CoordinatorCore", "CoordinatorSettings", "Recovered", "build_core", "EXIT_ABORTED",
            "EXIT_COMPLETE", "EXIT_INCOMPLETE"]
 
 #: Seconds the coordinator stays, once done, for the robots that shut down to leave.
@@ -52,6 +53,15 @@ class Recovered:
 
     mission: Mission
     plan_payload: bytes  # the newest plan's message, as it was published
+
+
+def build_core(s: CoordinatorSettings, store: Any, **host: Any) -> CoordinatorCore:
+    """The core of a new mission, or of the mission `store` holds (a restart: the store
+    object is read here, by whoever builds the core, never by the core). `host` is passed
+    on to `CoordinatorCore` (wall0, pid, rss, refused)."""
+    m = Mission(s.mission, s.mine, s.robots, s.planner, s.seed)
+    recovered = Recovered(m, store.plans()[-1][1]) if recover(store, m) else None
+    return CoordinatorCore(s, recovered=recovered, **host)
 
 
 class CoordinatorCore(Plans):
@@ -175,6 +185,8 @@ class CoordinatorCore(Plans):
             self.wake_at = self._linger_until
         elif self.m.phase == "joining":
             self.wake_at = self.join_deadline
+        elif self.m.phase == "planning":
+            self.wake_at = self.now  # planned: publish it as soon as the batch is out
         else:
             times = [t for t in (self.mission_deadline, self.recovering_until) if t is not None]
             if self._fetch_wanted and self._fetch is None:
@@ -241,11 +253,12 @@ class CoordinatorCore(Plans):
                 except QlacsError as err:
                     self._abort(str(err))
                     self._finish(EXIT_ABORTED)
-                    return
-                self.mission_deadline = self.now + self.s.mission_timeout_s
             elif self.now >= self.join_deadline:
                 self._abort(self._join_problem())
                 self._finish(EXIT_ABORTED)
+        elif m.phase == "planning":
+            self._publish_plan()
+            self.mission_deadline = self.now + self.s.mission_timeout_s
         elif m.phase == "running":
             self._follow_plans()
             if self.recovering_until is not None:

@@ -39,6 +39,7 @@ class Plans(RobotIntake):
     _last_fetch: float | None  # when the last one was sent
 
     def _plan(self) -> None:
+        """Plan for the robots that joined (phase "planning" until it is published)."""
         s, m = self.s, self.m
         robots = m.joined()[: s.robots]
         extra = m.joined()[s.robots:]
@@ -50,11 +51,17 @@ class Plans(RobotIntake):
         defaults = default_entrances(s.mine, robots)
         entrances = {r: asked.get(r) or defaults[r] for r in robots}
         m.phase = "planning"
-        plan = make_plan(s.mine, entrances, s.planner, s.seed, time_budget_s=s.time_budget_s)
-        m.plan = plan
-        # Made once the planner is done (`now` is when the last robot or sensor came in);
-        # also the plan's made_at: a replay reads it from there.
-        m.plan_at = self._wall() + plan.planning_time_s
+        m.plan = make_plan(s.mine, entrances, s.planner, s.seed, time_budget_s=s.time_budget_s)
+
+    def _publish_plan(self) -> None:
+        """Publish the plan `_plan` made, at the next event or wake-up after it: then `now`
+        is the time the planner finished (over Zenoh; in the simulator no time passed), which
+        is the plan's made_at (a replay reads it from there)."""
+        s, m = self.s, self.m
+        plan = m.plan
+        assert plan is not None
+        robots = plan.robots
+        m.plan_at = self._wall()
         mine = s.mine
         msg = p.Plan(epoch=1, planner=plan.planner, seed=plan.seed, mine=mine.name,
                      outside=mine.outside, rooms=list(mine.rooms),

@@ -1,7 +1,9 @@
 """The coordinator process: its core (`coordinator.core`) in the Zenoh shell
 (`qlacs_kernel.shell`). This module only opens and closes things: the session, the mission
 store (and reads back a mission to recover from it), and supplies what the core may not read
-itself: the clock's offset to unix time, the process id, its memory, Zenoh's refusals."""
+itself: the clock's offset to unix time, the process id, its memory, Zenoh's refusals.
+(`build_core` is re-exported from `coordinator.core`, which a simulator imports without
+Zenoh.)"""
 
 from __future__ import annotations
 
@@ -14,9 +16,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from coordinator.core import CoordinatorCore, Recovered
-from coordinator.mission import Mission
-from coordinator.replay import EVENTS_FILE, events, recover, write_events
+from coordinator.core import build_core
+from coordinator.replay import EVENTS_FILE, events, write_events
 from coordinator.settings import (
     EXIT_ABORTED,
     EXIT_COMPLETE,
@@ -61,15 +62,6 @@ class RunStore(MissionStore):
             write_events(events(self), self.path.parent / EVENTS_FILE)
             if path is not None:
                 write_json(path, report)
-
-
-def build_core(settings: CoordinatorSettings, store: MissionStore, **host: Any
-               ) -> CoordinatorCore:
-    """The core of a new mission, or of the mission the store holds (a restart)."""
-    s = settings
-    m = Mission(s.mission, s.mine, s.robots, s.planner, s.seed)
-    recovered = Recovered(m, store.plans()[-1][1]) if recover(store, m) else None
-    return CoordinatorCore(s, recovered=recovered, **host)
 
 
 def run(settings: CoordinatorSettings) -> int:

@@ -68,8 +68,9 @@ class Driver:
             epoch=epoch, room=entrance, step=0, cost=0.0, inspected=[], ignored=[], q={},
             **kw), state=True)
 
-    def alive(self, rid: str, up: bool = True, role: str = "robot") -> list:
-        return self.feed(fx.Liveliness(K.alive(role, rid), up))
+    def alive(self, rid: str, up: bool = True, role: str = "robot", at: float | None = None
+              ) -> list:
+        return self.feed(fx.Liveliness(K.alive(role, rid), up), at)
 
     def inspected(self, rid: str, room: str, epoch: int = 1) -> list:
         return self.send(rid, p.RoomInspected(robot=rid, room=room, epoch=epoch, step=0,
@@ -102,6 +103,8 @@ def planned(tmp_path: Path, store=None, **kw) -> Driver:
         d.alive(rid)
         d.state(rid, entrance)
     d.alive("main", role="sensors")
+    assert d.core.m.phase == "planning" and d.core.wake_at == d.now
+    d.feed(fx.Wake())
     assert puts(d.actions, K.plan), "no plan published"
     return d
 
@@ -126,11 +129,13 @@ def test_it_plans_once_every_robot_and_a_sensors_process_are_in(tmp_path):
     assert not puts(d.actions, K.plan)
     d.state("R2", "C")
     assert not puts(d.actions, K.plan), "planned without a sensors process"
-    d.alive("main", role="sensors")
-    (plan,) = puts(d.actions, K.plan)
+    d.alive("main", role="sensors", at=1.0)
+    assert not puts(d.actions, K.plan) and d.core.m.phase == "planning"
+    assert d.core.wake_at == 1.0  # planned: published with what comes next, or at once
+    (plan,) = puts(d.feed(fx.Wake(), at=1.25), K.plan)  # the planner took 0.25 s
     assert plan.epoch == 1 and sorted(plan.routes) == ["R1", "R2"]
     assert [room for room, _ in plan.routes["R1"]][1:-1] == ROUTES["R1"][1:] + ["F"]
-    assert plan.made_at >= WALL0
+    assert plan.made_at == WALL0 + 1.25 and d.core.m.plan_at == plan.made_at
     (saved,) = persists(d.actions, "save_plan")
     assert saved[0] == 1 and fx.Serve(K.plan, saved[1]) in d.actions
     assert d.core.m.phase == "running"
