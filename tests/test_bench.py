@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from deploy import bench
+from deploy import bench, bench_solvers
 from qlacs_kernel.mine import build_mine
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.planning import plan_minmax, validate_plan
@@ -171,7 +171,7 @@ def test_plan_quality_end_to_end_writes_parseable_json(tmp_path: Path) -> None:
 @needs_mtsp
 def test_plan_quality_without_ortools_fills_its_column_with_dashes(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(bench, "ortools_version", lambda: None)
+    monkeypatch.setattr(bench_solvers, "ortools_version", lambda: None)
     out = tmp_path / "pq.json"
     result = invoke("plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots",
                     "10", "--subt", "none", "--out", str(out))
