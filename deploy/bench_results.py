@@ -23,10 +23,10 @@ TABLE_STYLE: dict[str, Any] = {"box": box.SIMPLE_HEAD, "collapse_padding": True,
 
 REPO = Path(__file__).resolve().parents[1]
 #: The code whose figures these are: other files change while benchmarks run, and a run must
-#: say which version of the planner (and of the mine generator) it measured.
+#: say which version of the planner (and of the mine generator) it measured; deploy/bench*.py
+#: is every module of the suites themselves, a suite added later included.
 MEASURED = ("qlacs_kernel/planning/*.py", "qlacs_kernel/mine.py", "qlacs_kernel/mine_gen.py",
-            "qlacs_kernel/mine_shapes.py", "coordinator/routes.py", "deploy/bench.py",
-            "deploy/bench_runtime.py")
+            "qlacs_kernel/mine_shapes.py", "coordinator/routes.py", "deploy/bench*.py")
 
 
 def gap_pct(makespan: float | None, reference: float | None) -> float | None:
