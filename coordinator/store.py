@@ -108,6 +108,18 @@ class MissionStore:
             raise ConfigError(f"mission store {path}: {problem}")
         return cls(db, path, row[0])
 
+    @classmethod
+    def in_memory(cls, mission: str) -> MissionStore:
+        """A store in this process's memory (the simulator's: it outlives a restart of the
+        coordinator's core, as a file outlives a restart of its process)."""
+        db = sqlite3.connect(":memory:", isolation_level=None)
+        db.execute("BEGIN IMMEDIATE")
+        for statement in _SCHEMA:
+            db.execute(statement)
+        db.execute("INSERT INTO mission (one, id) VALUES (1, ?)", (mission,))
+        db.execute("COMMIT")
+        return cls(db, Path(":memory:"), mission)
+
     def close(self) -> None:
         self._db.close()
 

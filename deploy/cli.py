@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 
 from coordinator import cli as coordinator_cli
-from deploy import bench, cli_bus, cli_mission
+from deploy import bench, cli_bus, cli_mission, cli_sim
 from deploy.cli_mission import EntrancesOpt, PlannerOpt, SeedOpt, entrance_list
 from deploy.render import summary
 from qlacs_kernel import defaults
@@ -193,6 +193,7 @@ app.command("coordinator")(coordinator_cli.command)
 app.command("sensors")(sensors_cli.command)
 app.command("agent")(agent_cli.command)
 app.command()(cli_mission.experiment)
+app.command()(cli_sim.sim)
 
 
 @app.command()

@@ -313,7 +313,13 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         """The reading of the room at `step` is complete (`Reading`): publish it."""
         b, r = self.brain, self.run
         verdict = reading.verdict
-        q = b.act(step, INSPECT)
+        if step < len(b.route) and b.route[step][0] == room:
+            q = b.act(step, INSPECT)
+        else:
+            # A plan that came while we read left us out (we are about to be recalled): the
+            # reading is real, so it is reported all the same.
+            q = b.table.update(room, INSPECT, None)
+            b.heard_q(self.s.robot, room, q, inspected=True)
         r.inspected.append(room)
         msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=b.epoch, step=step,
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
@@ -345,13 +351,14 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         payload = self.out.send(self.keys.robot_event(self.s.robot), final, now)
         self.publish_state(now)
         self._final = (payload, now + FINAL_RESEND_S, now + self.s.ack_timeout_s)
+        self._last_relay = now  # the others' results get a resend period to be acknowledged
         self.phase = FINAL
 
     def _final_wait(self, now: float) -> None:
         r = self.run
         assert self._final is not None
         payload, next_send, deadline = self._final
-        if (r.final_acked and not r.unacked and not self.holding_for_dead()) or (
+        if (r.final_acked and not r.unacked and not self.holding()) or (
                 self._interrupted):
             if r.recalled:
                 self.info(f"recalled after cost {r.cost:g}: inspected "

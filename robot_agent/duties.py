@@ -32,17 +32,20 @@ class Duties:
         if not r.recalled and self.phase != READ:
             self.rounds(now)
 
-    def holding_for_dead(self) -> bool:
-        """Results of dead robots we hold that the store has not acknowledged: we stay until
-        it has them (we may be the last who heard them)."""
-        return any(rooms and rid in self.brain.dead for rid, rooms in self.held.items())
+    def holding(self, dead_only: bool = False) -> bool:
+        """Results of other robots we hold that the store has not acknowledged (of dead
+        robots only, with `dead_only`): at the end we stay until it has them all, since we may
+        be the last who heard them (their robot may be dead, or cut off from the store)."""
+        return any(rooms and (rid in self.brain.dead or not dead_only)
+                   for rid, rooms in self.held.items())
 
     def _relay(self, now: float) -> None:
         """Send on the unacknowledged results of dead robots (every survivor does: the store
-        keeps one copy)."""
+        keeps one copy), and at the end those of every robot: its own re-sends may not reach
+        the store (cut off from it, or the store restarted while it was)."""
         self._last_relay = now
         for rid, rooms in self.held.items():
-            if rooms and rid in self.brain.dead:
+            if rooms and (rid in self.brain.dead or self.phase == FINAL):
                 self.out.send(self.keys.robot_event(self.s.robot), p.ResultRelay(
                     robot=self.s.robot, of=rid, results=list(rooms.values())), now)
 
@@ -81,7 +84,7 @@ class Duties:
         """The earliest time a duty falls due. Everything due now was done in this step, so
         only later times count (a wake-up now would spin)."""
         times = [self._last_state + self.s.state_period_s]
-        if self.holding_for_dead():
+        if self.holding(dead_only=self.phase != FINAL):
             times.append(self._last_relay + RESEND_S)
         if self.run.unacked:
             times.append(self._last_resend + RESEND_S)

@@ -221,8 +221,12 @@ class Recovery:
         if b.declared_dead():
             self.recall()
             return
-        if self.cut_off:
-            return  # nothing is decided while cut off, rounds included
+        if self.cut_off or self.suspect_until:
+            # Nothing is decided while cut off or in doubt after a freeze, rounds included:
+            # the commits that came in meanwhile are stale, and the others may have re-planned
+            # without us (found by the simulator: a robot thawed into two old commits and
+            # computed its own epoch 2 beside the survivors').
+            return
         if b.round is None:
             if b.needs_round():
                 self._commit(b.open_round(self.run.step, self.wall(now)), now)

@@ -1,0 +1,201 @@
+"""A `qlacs sim` campaign: K missions, each on its own seed and fault schedule, each checked
+against the invariants (`deploy.sim.invariants`); a violation is shrunk to the fewest faults
+that still break it and comes with the command that replays it exactly.
+
+Run i of a campaign with seed S runs on seed S + i: the network's draws and the random
+schedule come from it (from separate generators, so a schedule given as ``--fault`` options
+replays on the same network). Runs are independent, so they spread over worker processes
+(`--workers`) and give the same results wherever they ran, in the order of their seeds.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+import traceback
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from deploy.sim import invariants
+from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.schedule import random_schedule
+from qlacs_kernel.fault_specs import FaultSpec
+from qlacs_kernel.fleet import robot_ids
+
+#: A shrink tries at most this many smaller schedules.
+SHRINK_TRIES = 64
+
+
+@dataclass(frozen=True)
+class Campaign:
+    spec: SimSpec
+    runs: int = 1
+    seed: int = 1
+    faults: str = "random"  # random | none | given (the `given` list)
+    given: tuple[FaultSpec, ...] = ()
+    workers: int = 1
+    horizon_s: float = 10.0  # random faults fall in the first this many seconds after the plan
+
+    def schedule(self, seed: int) -> list[FaultSpec]:
+        base = list(self.given)
+        if self.faults == "random":
+            base += random_schedule(seed, robot_ids(self.spec.robots), list(self.spec.mine.rooms),
+                                    self.horizon_s)
+        return base
+
+
+@dataclass
+class RunResult:
+    seed: int
+    digest: str
+    violations: list[str]
+    faults: list[str]
+    end_s: float
+    complete: bool
+    makespan: float | None
+    shrunk: list[str] | None = None
+    report: dict | None = field(default=None, repr=False)
+
+
+def _check(c: Campaign, faults: list[FaultSpec], seed: int):
+    """Simulate and check: (outcome or None, violations). A core that raises is a process
+    that crashed: a violation of its own."""
+    try:
+        out = simulate(c.spec, faults, seed=seed)
+    except Exception as exc:  # a bug in a core (or the world): reported with its seed
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        return None, [invariants.Violation(
+            "no core raises", f"{type(exc).__name__}: {exc} at {Path(where.filename).name}:"
+            f"{where.lineno}")]
+    return out, invariants.check(out, c.spec.mine, c.spec.seed) + _too_long(out, c)
+
+
+def run_one(c: Campaign, seed: int, keep_report: bool = False) -> RunResult:
+    faults = c.schedule(seed)
+    out, found = _check(c, faults, seed)
+    if out is None:
+        return RunResult(seed=seed, digest="", violations=[str(x) for x in found],
+                         faults=[f.label for f in faults], end_s=0.0, complete=False,
+                         makespan=None, shrunk=[f.label for f in shrink(
+                             c, seed, faults, found[0].invariant)])
+    result = RunResult(seed=seed, digest=out.digest, violations=[str(x) for x in found],
+                       faults=[f.label for f in faults], end_s=round(out.end_s, 6),
+                       complete=bool(out.report and out.report["complete"]),
+                       makespan=out.report["makespan"] if out.report else None,
+                       report=out.report if keep_report else None)
+    if found:
+        result.shrunk = [f.label for f in shrink(c, seed, faults, found[0].invariant)]
+    return result
+
+
+def _too_long(out, c: Campaign) -> list[invariants.Violation]:
+    """The mission ends within a bound in simulated time: three planned makespans, every
+    fault's span, and a minute for leases, re-plans and the robots' waits."""
+    r = out.report
+    if r is None or out.plan_t is None or r.get("planned_makespan") is None:
+        return []
+    spans = sum((f.duration or 0.0) for f in out.faults)
+    bound = 3 * r["planned_makespan"] * c.spec.time_scale + spans + 60.0
+    took = out.end_s - out.plan_t
+    if took > bound:
+        return [invariants.Violation("it ends", f"took {took:.1f} s after the plan, bound "
+                                     f"{bound:.1f} s")]
+    return []
+
+
+def shrink(c: Campaign, seed: int, faults: list[FaultSpec], invariant: str
+           ) -> list[FaultSpec]:
+    """Remove faults one at a time while the run still breaks `invariant`."""
+    current = list(faults)
+    tries = 0
+    changed = True
+    while changed and tries < SHRINK_TRIES:
+        changed = False
+        for i in range(len(current)):
+            trial = current[:i] + current[i + 1:]
+            tries += 1
+            broken = [v for v in _check(c, trial, seed)[1] if v.invariant == invariant]
+            if broken:
+                current, changed = trial, True
+                break
+    return current
+
+
+def _chunk(c: Campaign, seeds: list[int]) -> list[RunResult]:
+    return [run_one(c, s) for s in seeds]
+
+
+def run(c: Campaign) -> Iterator[RunResult]:
+    """Every run, in seed order."""
+    seeds = [c.seed + i for i in range(c.runs)]
+    workers = max(1, min(c.workers, len(seeds)))
+    if workers == 1:
+        for s in seeds:
+            yield run_one(c, s)
+        return
+    chunks = [seeds[i::workers] for i in range(workers)]
+    ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold Zenoh
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        results = [r for rs in pool.map(_chunk, [c] * workers, chunks) for r in rs]
+    yield from sorted(results, key=lambda r: r.seed)
+
+
+def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
+    bad = [r for r in results if r.violations]
+    return {
+        "schema": "qlacs.sim/1",
+        "mine": c.spec.mine.name,
+        "robots": c.spec.robots,
+        "seed": c.seed,
+        "runs": len(results),
+        "faults": c.faults,
+        "violations": sum(len(r.violations) for r in bad),
+        "failed_runs": [{"seed": r.seed, "violations": r.violations, "faults": r.faults,
+                         "shrunk": r.shrunk, "replay": replay_command(c, r)} for r in bad],
+        "complete": sum(r.complete for r in results),
+        "hashes": [r.digest for r in results],
+        "campaign_hash": _fold(r.digest for r in results),
+        "wall_time_s": round(wall_s, 3),
+        "workers": c.workers,
+        "cpus": os.cpu_count(),
+    }
+
+
+def _fold(digests) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for d in digests:
+        h.update(d.encode())
+    return h.hexdigest()
+
+
+def replay_command(c: Campaign, r: RunResult) -> str:
+    """The one command that replays run `r` with its shrunk schedule."""
+    s = c.spec
+    parts = ["qlacs", "sim", "--replay", str(r.seed), "--mine", s.mine_spec,
+             "--robots", str(s.robots), "--seed", str(s.seed)]
+    if s.time_scale != SimSpec.time_scale:
+        parts += ["--time-scale", f"{s.time_scale:g}"]
+    for f in (r.shrunk if r.shrunk is not None else r.faults):
+        parts += ["--fault", f]
+    return " ".join(_quote(x) for x in parts)
+
+
+def _quote(x: str) -> str:
+    import shlex
+
+    return shlex.quote(x)
+
+
+def timed(c: Campaign) -> tuple[list[RunResult], float]:
+    t = time.perf_counter()
+    results = list(run(c))
+    return results, time.perf_counter() - t
+
+
+def with_seed(c: Campaign, seed: int) -> Campaign:
+    return replace(c, seed=seed, runs=1)

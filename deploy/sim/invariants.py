@@ -1,0 +1,91 @@
+"""What must hold after every simulated mission, whatever the fault schedule (issue 7):
+
+- coverage: every room inspected, if a robot lived to the end and no cut was left open;
+- never a false "safe": a room reported safe has every reading trusted, and its ground truth is
+  below every warning level;
+- nothing acknowledged is lost: every result the coordinator acknowledged is in the report;
+- no duplicate inspection, unless the schedule froze, cut off or silenced a robot (then it is
+  counted in the report, which is the promise);
+- one plan per epoch: every robot that finished its work followed the same routes in each
+  epoch (a cut lets each side re-plan without the other; the side that lost is recalled);
+- it ends: the coordinator exited with a mission's code, every process stopped, within the
+  bound in simulated time, and no process spun at one instant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from deploy.sim.mission import Outcome
+from deploy.sim.schedule import disturbs_sends
+from qlacs_kernel.hazards import SAFE, classify
+from qlacs_kernel.mine import Mine
+from sensor_sim.truth import GroundTruth
+
+
+@dataclass(frozen=True)
+class Violation:
+    invariant: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.invariant}: {self.detail}"
+
+
+def check(out: Outcome, mine: Mine, seed: int) -> list[Violation]:
+    """Every invariant the outcome breaks (an empty list: it holds them all)."""
+    v: list[Violation] = []
+    r = out.report
+    if out.problems:
+        v += [Violation("no busy loop", x) for x in out.problems]
+    if not out.ended:
+        v.append(Violation("it ends", f"still running at t={out.end_s:.1f} s"))
+    if r is None:
+        v.append(Violation("it ends", "the coordinator wrote no report"))
+        return v
+    if out.codes.get("coordinator") not in (0, 1):
+        v.append(Violation("it ends", f"the coordinator exited with {out.codes['coordinator']}"
+                           f" ({r.get('aborted') or 'no reason'})"))
+    left = [n for n, c in out.codes.items() if c is None and n not in _killed(out)]
+    if out.ended and left:
+        v.append(Violation("it ends", f"{', '.join(left)} never exited"))
+    survivors = [x["id"] for x in r["robots"] if x["status"] != "dead"]
+    open_cut = any(f.action == "cut" and not f.duration for f in out.faults)
+    if survivors and not open_cut and r["missed"]:
+        v.append(Violation("coverage", f"rooms {','.join(r['missed'])} missed although "
+                           f"{','.join(survivors)} lived"))
+    truth = GroundTruth(list(mine.rooms), mine.truth, seed).truth
+    for room, info in r["rooms"].items():
+        if info["verdict"] != SAFE:
+            continue
+        untrusted = [k for k, x in info["readings"].items() if x is None]
+        if untrusted:
+            v.append(Violation("never a false safe", f"{room} safe with untrusted "
+                               f"{','.join(untrusted)}"))
+        if classify(truth[room]).verdict != SAFE:
+            v.append(Violation("never a false safe", f"{room} reported safe, its truth is "
+                               f"{classify(truth[room]).verdict}"))
+    reported = {(rid, room) for room, info in r["rooms"].items() for rid in info["inspected_by"]}
+    lost = sorted(out.acked - reported)
+    if lost:
+        v.append(Violation("nothing acknowledged is lost", f"acknowledged, not in the report: "
+                           f"{', '.join(f'{a}:{b}' for a, b in lost)}"))
+    if r["duplicates"] and not disturbs_sends(out.faults):
+        v.append(Violation("no duplicate", f"rooms {','.join(r['duplicates'])} inspected "
+                           "twice on a network that lost nothing"))
+    # A cut lets each side re-plan without the other; the side that lost is recalled. The
+    # survivors, the robots that finished their work, must have followed one plan per epoch.
+    finished = {x["id"] for x in r["robots"] if x["status"] == "shutdown"}
+    for epoch, routes in sorted(out.adopted.items()):
+        kept = {rid: x for rid, x in routes.items() if rid in finished}
+        if len({repr(sorted(x.items())) for x in kept.values()}) > 1:
+            v.append(Violation("one plan per epoch", f"epoch {epoch}: robots "
+                               f"{','.join(sorted(kept))} followed different routes"))
+    if r.get("plan_disagreements") and not any(f.action == "cut" for f in out.faults):
+        v.append(Violation("one plan per epoch", f"{r['plan_disagreements']} disagreement(s) "
+                           "without a partition"))
+    return v
+
+
+def _killed(out: Outcome) -> set[str]:
+    return {f.target for f in out.faults if f.action == "kill"}

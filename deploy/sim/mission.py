@@ -1,0 +1,215 @@
+"""One `qlacs sim` mission: the same cores `qlacs run` starts as processes (the coordinator's,
+the sensors', one robot's per robot), built from the same settings, in one `World`, with a
+fault schedule applied as `qlacs run`'s injector applies it: at a time after the plan is
+published, or right after a robot's N-th inspection."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coordinator.service import build_core
+from coordinator.settings import CoordinatorSettings
+from coordinator.store import MissionStore
+from deploy.sim.network import Profile
+from deploy.sim.world import World, decode
+from qlacs_kernel import defaults
+from qlacs_kernel import protocol as p
+from qlacs_kernel.fault_specs import FaultSpec
+from qlacs_kernel.fleet import resolve_entrances, robot_ids
+from qlacs_kernel.mine import Mine
+from qlacs_kernel.sensor_faults import SensorFault
+from robot_agent.core import RobotCore
+from robot_agent.state import RobotSettings
+from sensor_sim.core import SensorsCore
+
+#: Unix seconds at virtual time 0: a fixed day, so that reports do not depend on when they ran.
+WALL0 = 1_800_000_000.0
+MISSION = "sim"
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """What one simulated mission is: `qlacs run`'s mission options and the network."""
+
+    mine: Mine
+    mine_spec: str = defaults.MINE  # as the user named it (for the replay command)
+    robots: int = defaults.ROBOTS
+    entrances: tuple[str, ...] = ()
+    planner: str = defaults.PLANNER
+    seed: int = defaults.SEED  # the mission's (planner, sensors): as `qlacs run --seed`
+    time_scale: float = 1.0  # virtual seconds per unit of cost
+    time_budget_s: float | None = None
+    sensor_timeout_s: float = defaults.SENSOR_TIMEOUT_S
+    join_timeout_s: float = defaults.JOIN_TIMEOUT_S
+    mission_timeout_s: float = defaults.MISSION_TIMEOUT_S
+    profile: Profile = field(default_factory=Profile)
+
+
+class SimStore(MissionStore):
+    """The mission store in memory (it outlives a coordinator restart, as a file would); the
+    report the core hands over at the end is kept, not written."""
+
+    reports: list[dict]
+
+    @classmethod
+    def new(cls) -> SimStore:
+        store = cls.in_memory(MISSION)
+        store.reports = []
+        return store
+
+    def write_report(self, report: dict[str, Any], path: Path | None) -> None:
+        self.reports.append(report)
+
+
+@dataclass
+class Outcome:
+    """What a simulated mission left: its report, exit codes, and what the observers saw."""
+
+    seed: int
+    faults: list[FaultSpec]
+    report: dict | None
+    codes: dict[str, int | None]
+    end_s: float
+    ended: bool  # everything stopped by itself before the time bound
+    digest: str
+    log: list[str]
+    acked: set[tuple[str, str]]  # (robot, room) results the coordinator acknowledged
+    adopted: dict[int, dict[str, dict]]  # epoch -> robot -> the routes it followed
+    inspections: dict[str, list[str]]  # robot -> rooms it reported inspected, in order
+    problems: list[str]
+    plan_t: float | None
+    logs: list[tuple[float, str, int, str]]
+
+
+def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: bool = False,
+             log_text: bool = False, bound_s: float | None = None) -> Outcome:
+    """Run one mission with `faults` on a network seeded with `seed`."""
+    mine = spec.mine
+    robots = robot_ids(spec.robots)
+    entrances = resolve_entrances(mine, robots, spec.entrances)
+    world = World(MISSION, seed=seed, profile=spec.profile, keep_log=keep_log,
+                  log_text=log_text)
+    store = SimStore.new()
+    world.stores["coordinator"] = store
+    coord = CoordinatorSettings(
+        mission=MISSION, bus=None, mine=mine, robots=spec.robots, planner=spec.planner,
+        seed=spec.seed, join_timeout_s=spec.join_timeout_s,
+        mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s)
+    start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
+    lease_ms = int(round(spec.profile.lease_s * 1000))
+    world.add("coordinator", "coordinator",
+              lambda: build_core(coord, store, wall0=WALL0, pid=1))
+    world.add("sensors", "sensors", lambda: SensorsCore(
+        MISSION, mine, seed=spec.seed, faults=start_faults, wall_offset=WALL0))
+    for i, rid in enumerate(robots):
+        rs = RobotSettings(robot=rid, mission=MISSION, entrance=entrances[rid],
+                           time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
+                           join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms)
+        world.add(rid, "robot", lambda rs=rs, i=i: RobotCore(rs, wall0=WALL0, pid=100 + i,
+                                                              host="sim"))
+    watch = _Watch(world, faults)
+    world.observers.append(watch.saw)
+    world.on_exit = watch.exited
+    world.at(0.0, world.start, "coordinator")
+    world.at(0.0, world.start, "sensors")
+    for i, rid in enumerate(robots):
+        world.at(0.001 * (i + 1), world.start, rid)
+    bound = bound_s if bound_s is not None else spec.join_timeout_s + spec.mission_timeout_s
+    ended = world.run(bound)
+    codes = {n.name: n.code for n in world.nodes.values() if n.role != "operator"}
+    report = store.reports[-1] if store.reports else None
+    store.close()
+    return Outcome(seed=seed, faults=list(faults), report=report, codes=codes,
+                   end_s=world.now, ended=ended, digest=world.digest, log=world.log,
+                   acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
+                   problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
+
+
+class _Watch:
+    """Follows the mission from the outside, as `qlacs run` does: fires the faults, and keeps
+    what the invariants need (acks, plans each robot followed, inspections)."""
+
+    def __init__(self, world: World, faults: list[FaultSpec]) -> None:
+        self.world = world
+        self.keys = world.keys
+        self.timed = [f for f in faults if not f.at_start and f.after is None]
+        self.after = [f for f in faults if f.after is not None]
+        self.plan_t: float | None = None
+        self.acked: set[tuple[str, str]] = set()
+        self.adopted: dict[int, dict[str, dict]] = {}
+        self.inspections: dict[str, list[str]] = {}
+        self.enc = p.Encoder("operator")
+
+    def saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
+        k = self.keys
+        if what == "serve" and key == k.robot_plan(node) and payload:
+            msg = decode(payload)
+            if isinstance(msg, p.Plan):
+                self.adopted.setdefault(msg.epoch, {})[node] = msg.routes
+            return
+        if what != "put":
+            return
+        if key == k.plan and node == "coordinator" and self.plan_t is None:
+            self.plan_t = now
+            for f in self.timed:
+                self.world.at(now + (f.at or 0.0), self.fire, f)
+        elif key.startswith(k.prefix + "/ack/") and node == "coordinator":
+            msg = decode(payload)
+            if isinstance(msg, p.Ack):
+                self.acked.update((msg.robot, room) for room in msg.rooms)
+        elif key == k.robot_event(node):
+            msg = decode(payload)
+            if isinstance(msg, p.RoomInspected) and msg.room not in self.inspections.get(
+                    node, []):
+                rooms = self.inspections.setdefault(node, [])
+                rooms.append(msg.room)
+                for f in self.after:
+                    if f.target == node and f.after == len(rooms):
+                        self.world.at(now, self.fire, f)
+
+    def exited(self, node) -> None:
+        """When the coordinator is done, every other process is stopped, as `qlacs run`
+        stops its children."""
+        if node.role == "coordinator" and node.code in (0, 1, 2, 3):
+            w = self.world
+            w.stopping = True
+            for other in w.nodes.values():
+                if other.state == "frozen":
+                    w.thaw(other.name, other.frozen_at)
+                if other.state == "up":
+                    w.at(w.now + 0.01, w.deliver, other.name, _interrupt())
+
+    def fire(self, f: FaultSpec) -> None:
+        w = self.world
+        w.record(f"fault {f.label}")
+        if f.action == "kill":
+            w.crash(f.target, restart=f.target in ("coordinator", "sensors"))
+        elif f.action == "pause":
+            w.freeze(f.target, f.duration or 0.0)
+        elif f.action == "cut":
+            w.cut(frozenset(f.target.split("+")), f.duration or 0.0)
+        elif f.action == "loss":
+            w.links.extra_loss = float(f.params.get("p", 1.0))
+            if f.duration:
+                w.at(w.now + f.duration, self._loss_over)
+        else:  # drop, delay, a sensor fault: a message its target applies to itself
+            target = "sensors" if f.action == "sensor" else f.target
+            payload = self.enc.encode(p.Fault(action=f.action, target=target,
+                                              params=dict(f.params)), ts=0.0)
+            for t in [w.now + w.links.latency()]:
+                w.at(t, w.deliver, target, _received(self.keys.fault(target), payload))
+
+    def _loss_over(self) -> None:
+        self.world.links.extra_loss = 0.0
+
+
+def _interrupt():
+    from qlacs_kernel.effects import Interrupt
+    return Interrupt()
+
+
+def _received(key: str, payload: bytes):
+    from qlacs_kernel.effects import Received
+    return Received(key, payload)

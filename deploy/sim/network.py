@@ -1,0 +1,134 @@
+"""The simulated network between the cores of `qlacs sim`: who hears whom, how late, and what
+gets lost, with the liveliness rules Zenoh applies. Pure: one seeded `random.Random`, no clock.
+
+- Every message between two nodes takes a latency drawn per message (`Profile`): a base, a
+  uniform jitter, and rarely a tail ten times the jitter. Links keep order (Zenoh over TCP),
+  unless `reorder` lets a message overtake; `loss` drops and `dup` repeats a message, beyond
+  what Zenoh itself would do, to stress the protocol.
+- Partitions cut every link between a set of nodes and the rest until they heal.
+- Liveliness (see ../shared/ZENOH.md): a crashed process's tokens vanish for the others after
+  a latency (its TCP links reset); a frozen or cut-off one's after its lease, at 76-95 % of it
+  as measured. The side of a cut without the coordinator notices late, each token after a lease
+  plus up to `cut_lag_s` more (its links close one by one). Back in contact, tokens reappear
+  after 0.2-0.65 s.
+
+Only uniform draws are used (no logarithms), so the same seed gives the same numbers on any
+machine.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+
+from qlacs_kernel.errors import ConfigError
+
+CRASH_NOTICE_S = (0.0012, 0.004)  # SIGKILL on one host: the DELETE after 1.2-3.9 ms
+LEASE_NOTICE = (0.76, 0.95)  # a silent peer is noticed after this share of its lease
+RELINK_S = (0.2, 0.65)  # after a heal, tokens come back within this
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """How the simulated links behave (`--net`: ``latency=MS,jitter=MS,loss=P,dup=P,
+    reorder=P,lease=MS,cut-lag=S``)."""
+
+    latency_s: float = 0.0002  # loopback: about 0.2 ms one way
+    jitter_s: float = 0.0002
+    loss: float = 0.0
+    dup: float = 0.0
+    reorder: float = 0.0
+    lease_s: float = 1.0
+    cut_lag_s: float = 10.0
+
+    @classmethod
+    def parse(cls, text: str | None) -> Profile:
+        if not text:
+            return cls()
+        names = {"latency": ("latency_s", 1e-3), "jitter": ("jitter_s", 1e-3),
+                 "loss": ("loss", 1.0), "dup": ("dup", 1.0), "reorder": ("reorder", 1.0),
+                 "lease": ("lease_s", 1e-3), "cut-lag": ("cut_lag_s", 1.0)}
+        values = {}
+        for part in text.split(","):
+            key, _, raw = part.partition("=")
+            key = key.strip()
+            if key not in names:
+                raise ConfigError(f"--net {text!r}: unknown setting {key!r} (use "
+                                  f"{', '.join(names)})")
+            try:
+                value = float(raw)
+            except ValueError:
+                raise ConfigError(f"--net {text!r}: {key} needs a number, got {raw!r}") from None
+            field, unit = names[key]
+            if not value >= 0 or (unit == 1.0 and key in ("loss", "dup", "reorder")
+                                  and value > 1):
+                raise ConfigError(f"--net {text!r}: {key} {raw} is out of range")
+            values[field] = value * unit
+        if values.get("lease_s", 1.0) <= 0:
+            raise ConfigError(f"--net {text!r}: lease must be positive")
+        return cls(**values)
+
+
+class Links:
+    """Link state and draws: partitions, per-link order, latency, loss."""
+
+    def __init__(self, profile: Profile, rng: random.Random) -> None:
+        self.p = profile
+        self.rng = rng
+        self.cut: list[frozenset[str]] = []  # each: nodes cut off from all the others
+        self._last: dict[tuple[str, str], float] = {}  # (src, dst) -> last delivery time
+        self.extra_loss = 0.0  # a loss burst from the fault schedule
+
+    def connected(self, a: str, b: str) -> bool:
+        return a == b or not any((a in c) != (b in c) for c in self.cut)
+
+    def latency(self) -> float:
+        r = self.rng.random()
+        tail = 10.0 if r < 0.01 else 1.0
+        return self.p.latency_s + self.p.jitter_s * tail * self.rng.random()
+
+    def deliveries(self, src: str, dst: str, now: float) -> list[float]:
+        """When a message sent now from src reaches dst: [] lost, two times duplicated."""
+        if src == dst:
+            return [now]
+        if not self.connected(src, dst):
+            return []
+        loss = self.p.loss + self.extra_loss
+        if loss and self.rng.random() < loss:
+            return []
+        times = []
+        for _ in range(2 if self.p.dup and self.rng.random() < self.p.dup else 1):
+            t = now + self.latency()
+            if not (self.p.reorder and self.rng.random() < self.p.reorder):
+                t = max(t, self._last.get((src, dst), 0.0) + 1e-7)  # FIFO per link
+                self._last[(src, dst)] = t
+            times.append(t)
+        return times
+
+    def crash_notice(self) -> float:
+        return self.rng.uniform(*CRASH_NOTICE_S)
+
+    def lease_notice(self, lease_s: float | None = None) -> float:
+        return (lease_s or self.p.lease_s) * self.rng.uniform(*LEASE_NOTICE)
+
+    def relink(self) -> float:
+        return self.rng.uniform(*RELINK_S)
+
+    def cut_lag(self) -> float:
+        return self.rng.uniform(0.0, self.p.cut_lag_s)
+
+
+def intersects(a: str, b: str) -> bool:
+    """Whether key expressions `a` and `b` (``*`` one chunk, ``**`` any) have a key in
+    common, as Zenoh routes a query to a queryable or a put to a subscription."""
+    return _inter(a.split("/"), b.split("/"))
+
+
+def _inter(a: list[str], b: list[str]) -> bool:
+    if not a or not b:
+        return (not a or a == ["**"]) and (not b or b == ["**"])
+    if a[0] == "**":
+        return _inter(a[1:], b) or _inter(a, b[1:])
+    if b[0] == "**":
+        return _inter(a, b[1:]) or _inter(a[1:], b)
+    return (a[0] == b[0] or a[0] == "*" or b[0] == "*") and _inter(a[1:], b[1:])

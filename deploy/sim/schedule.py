@@ -1,0 +1,118 @@
+"""Fault schedules for `qlacs sim`: the faults of `qlacs run` (kill, pause, drop, delay,
+sensor: `qlacs_kernel.fault_specs`) plus two only a simulated network can apply:
+
+- ``cut:R1+R2[:at=S,for=S]``: those processes lose every link to the others (a partition),
+  healed after ``for`` seconds (0: never);
+- ``loss:net:p=P[,at=S,for=S]``: every message is lost with probability P meanwhile.
+
+A random schedule is drawn from the run's seed alone (its own generator, apart from the
+network's): up to three faults, at most one robot fewer than the fleet killed or frozen, every
+cut healed. Each fault keeps the text it parses back from, so a schedule (a shrunk one too) is
+replayed exactly with ``--fault TEXT`` options.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.fault_specs import FaultSpec, parse_fault
+from qlacs_kernel.keys import SENSOR_KINDS
+
+SIM_ACTIONS = ("cut", "loss")
+#: Modes a random sensor fault may take (each is caught by the robot's checks or is harmless).
+RANDOM_SENSOR_MODES = ("stuck", "dropout", "nan", "range", "spike", "flap", "slow")
+
+
+def parse(text: str) -> FaultSpec:
+    """One fault of a schedule, in its text form."""
+    label = text.strip()
+    action, _, rest = label.partition(":")
+    if action not in SIM_ACTIONS:
+        return parse_fault(label)
+    target, _, tail = rest.partition(":")
+    settings: dict[str, float] = {}
+    for part in filter(None, tail.split(",")):
+        key, _, raw = part.partition("=")
+        try:
+            settings[key.strip()] = float(raw)
+        except ValueError:
+            raise ConfigError(f"fault {label!r}: {key} needs a number, got {raw!r}") from None
+    allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}}[action]
+    extra = set(settings) - allowed
+    if extra:
+        raise ConfigError(f"fault {label!r}: {action} takes {', '.join(sorted(allowed))}, not "
+                          f"{', '.join(sorted(extra))}")
+    if action == "cut" and not target:
+        raise ConfigError(f"fault {label!r}: name the processes to cut off, e.g. cut:R1+R2")
+    if action == "loss" and not 0 <= settings.get("p", 1.0) <= 1:
+        raise ConfigError(f"fault {label!r}: p must be between 0 and 1")
+    return FaultSpec(action=action, target=target, at=settings.get("at"),
+                     duration=settings.get("for"), params={"p": settings.get("p", 1.0)},
+                     label=label)
+
+
+def read_file(path: Path) -> list[FaultSpec]:
+    """A schedule file: one fault per line, ``#`` starts a comment."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as err:
+        raise ConfigError(f"--faults {path}: cannot be read: {err.strerror}") from None
+    out = []
+    for n, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if text:
+            try:
+                out.append(parse(text))
+            except ConfigError as err:
+                raise ConfigError(f"--faults {path} line {n}: {err}") from None
+    return out
+
+
+def random_schedule(seed: int, robots: list[str], rooms: list[str],
+                    horizon_s: float) -> list[FaultSpec]:
+    """Up to three faults drawn from `seed` over the first `horizon_s` seconds."""
+    rng = random.Random(f"faults:{seed}")
+    out: list[FaultSpec] = []
+    spared = rng.choice(robots)  # never killed nor frozen: someone finishes
+    hit: set[str] = set()
+    for _ in range(rng.randint(0, 3)):
+        at = round(rng.uniform(0.0, horizon_s), 3)
+        kind = rng.choices(("kill", "pause", "cut", "coordinator", "sensors", "sensor", "drop",
+                            "loss"), weights=(30, 20, 15, 8, 5, 12, 5, 5))[0]
+        victims = [r for r in robots if r != spared and r not in hit]
+        if kind in ("kill", "pause", "cut", "drop") and not victims:
+            continue
+        if kind == "kill":
+            robot = rng.choice(victims)
+            hit.add(robot)
+            text = (f"kill:{robot}:after={rng.randint(1, 3)}" if rng.random() < 0.5
+                    else f"kill:{robot}:at={at}")
+        elif kind == "pause":
+            robot = rng.choice(victims)
+            hit.add(robot)
+            text = f"pause:{robot}:at={at},for={round(rng.uniform(0.3, 5.0), 3)}"
+        elif kind == "cut":
+            group = sorted(rng.sample(victims, k=rng.randint(1, min(2, len(victims)))))
+            hit.update(group)
+            text = f"cut:{'+'.join(group)}:at={at},for={round(rng.uniform(0.5, 8.0), 3)}"
+        elif kind in ("coordinator", "sensors"):
+            text = f"kill:{kind}:at={at}"
+        elif kind == "sensor":
+            room = rng.choice(rooms)
+            text = f"sensor:{room}:{rng.choice(SENSOR_KINDS)}:{rng.choice(RANDOM_SENSOR_MODES)}"
+        elif kind == "drop":
+            robot = rng.choice(victims)
+            text = f"drop:{robot}:at={at},for={round(rng.uniform(0.2, 3.0), 3)}"
+        else:
+            text = (f"loss:net:p={round(rng.uniform(0.05, 0.5), 3)},at={at},"
+                    f"for={round(rng.uniform(0.5, 5.0), 3)}")
+        out.append(parse(text))
+    return out
+
+
+def disturbs_sends(schedule: list[FaultSpec]) -> bool:
+    """Whether a fault may catch a robot in the middle of sending a result (then a second
+    inspection of that room is allowed): a freeze, a cut, lost or dropped messages."""
+    return any(f.action in ("pause", "cut", "loss", "drop", "delay") for f in schedule)

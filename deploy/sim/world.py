@@ -1,0 +1,489 @@
+"""One simulated mission: the real cores of the coordinator, the sensors and every robot,
+joined by the simulated network (`deploy.sim.network`) on a virtual clock, with a fault
+schedule applied to processes and links. Deterministic: events at the same virtual time run in
+the order they were scheduled, every draw comes from seeded generators, and the event log (every
+put, fault, liveliness change and exit) hashes the same on any machine.
+
+A node is one process: its core, its subscriptions, queryables and tokens, and its state (up,
+frozen, crashed, exited). The world carries out the actions a core returns exactly as the Zenoh
+shell does: store writes first, in one batch, then the rest in order. A crashed coordinator or
+sensors process is restarted a second later (as `qlacs run` does), the coordinator recovering
+from its store, which survives in memory; a crashed robot stays dead.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import heapq
+import itertools
+import random
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+
+from deploy.sim.network import Links, Profile, intersects
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+from qlacs_kernel.keys import Keys
+
+RESTART_S = 1.0  # a killed coordinator or sensors process is running again after this
+STOP_AFTER_S = 0.01  # after the coordinator exits, the others get their stop signal
+BUSY_WAKES = 10_000  # wake-ups of one node at one instant that make it a busy loop
+#: Fields whose values are measured on the machine (not simulated): left out of the log hash.
+VOLATILE = frozenset({"planning_time_s"})
+UNLOGGED = frozenset({"report", "snapshot"})  # bodies too large and too machine-bound to log
+
+
+@dataclass
+class Node:
+    name: str
+    role: str  # robot | coordinator | sensors | operator
+    make: Callable[[], Any]
+    core: Any = None
+    state: str = "down"  # up | frozen | crashed | exited | down (not started)
+    subs: list[str] = field(default_factory=list)
+    watches: list[str] = field(default_factory=list)
+    offers: dict[str, bool] = field(default_factory=dict)  # key -> fixed
+    fixed: dict[str, bytes | None] = field(default_factory=dict)
+    tokens: list[str] = field(default_factory=list)
+    queued: list[Any] = field(default_factory=list)  # events that came while frozen
+    wake_token: int = 0
+    wake_pending: float | None = None
+    code: int | None = None
+    lives: int = 0
+    frozen_at: float = 0.0
+    busy: tuple[float, int] = (-1.0, 0)
+
+
+@dataclass
+class _QueryRun:
+    node: str
+    tag: str
+    outstanding: int
+    done: bool = False
+
+
+class World:
+    """Runs one mission to its end (`run`); `log`, `digest` and the observers' records are
+    what the invariants and the campaign read afterwards."""
+
+    def __init__(self, mission: str, *, seed: int, profile: Profile, keep_log: bool = False,
+                 log_text: bool = False) -> None:
+        self.keys = Keys(mission)
+        self.seed = seed
+        self.links = Links(profile, random.Random(f"net:{seed}"))
+        self.profile = profile
+        self.nodes: dict[str, Node] = {}
+        self.now = 0.0
+        self._queue: list = []
+        self._seq = itertools.count()
+        self._qids = itertools.count(1)
+        self._queries: dict[tuple[str, str], _QueryRun] = {}
+        self._asked: dict[tuple[str, int], tuple[str, str, str]] = {}  # (node, qid) -> query
+        self._visible: dict[tuple[str, str], bool] = {}  # (watcher, token key) -> seen alive
+        self._hash = hashlib.sha256()
+        self.keep_log, self.log_text = keep_log, log_text
+        self.log: list[str] = []
+        self.logs: list[tuple[float, str, int, str]] = []  # the cores' own log lines
+        self.observers: list[Callable[[str, str, bytes, float], None]] = []
+        self.stores: dict[str, Any] = {}
+        self.problems: list[str] = []  # what the world itself saw go wrong (a busy loop)
+        self.on_exit: Callable[[Node], None] = lambda node: None
+        self.running = 0  # processes up or frozen, and restarts due
+        self.stopping = False  # the mission is over: nothing is restarted any more
+    # -- building and running ---------------------------------------------------------------
+
+    def add(self, name: str, role: str, make: Callable[[], Any]) -> Node:
+        node = Node(name, role, make)
+        self.nodes[name] = node
+        self.running += 1  # due to start
+        return node
+
+    def at(self, t: float, fn: Callable, *args: Any) -> None:
+        heapq.heappush(self._queue, (t, next(self._seq), fn, args))
+
+    def run(self, until: float) -> bool:
+        """Run events until none is left or virtual time passes `until`; True if it ended
+        by itself."""
+        q = self._queue
+        while q and not self.stopped():
+            t, _, fn, args = heapq.heappop(q)
+            if t > until:
+                self.now = until
+                return False
+            self.now = t
+            fn(*args)
+        return True
+
+    def stopped(self) -> bool:
+        """Every process has exited or crashed for good (none is due to restart)."""
+        return self.running == 0
+
+    def record(self, line: str, data: bytes = b"") -> None:
+        """One line of the event log (hashed)."""
+        text = f"{self.now!r} {line}"
+        self._hash.update(text.encode())
+        if data:
+            self._hash.update(data)
+        if self.keep_log:
+            self.log.append(text + (" " + hashlib.sha256(data).hexdigest()[:16] if data
+                                    else ""))
+
+    @property
+    def digest(self) -> str:
+        return self._hash.hexdigest()
+
+    # -- processes --------------------------------------------------------------------------
+
+    def start(self, name: str) -> None:
+        node = self.nodes[name]
+        if self.stopping and node.state == "restarting":
+            node.state = "crashed"  # the mission ended meanwhile: not started again
+            self.running -= 1
+            return
+        node.core = node.make()
+        node.state, node.lives = "up", node.lives + 1
+        node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
+        node.tokens, node.queued, node.code = [], [], None
+        self.record(f"{name} start")
+        self._act(node, node.core.start(self.now))
+
+    def deliver(self, name: str, event: Any) -> None:
+        node = self.nodes[name]
+        if node.state == "frozen":
+            node.queued.append(event)
+        elif node.state == "up":
+            self._act(node, node.core.handle(event, self.now))
+
+    def crash(self, name: str, restart: bool) -> None:
+        node = self.nodes[name]
+        if node.state in ("crashed", "exited", "down", "restarting"):
+            return
+        self.record(f"{name} crash")
+        node.state = "crashed"
+        self._gone(node, crash=True)
+        if restart and not self.stopping:
+            node.state = "restarting"
+            self.at(self.now + RESTART_S, self.start, name)
+        else:
+            self.running -= 1
+
+    def freeze(self, name: str, span: float) -> None:
+        node = self.nodes[name]
+        if node.state != "up":
+            return
+        self.record(f"{name} freeze {span!r}")
+        node.state, node.frozen_at = "frozen", self.now
+        lease = self.profile.lease_s
+        if span > lease * 0.76:
+            # Its links time out after its lease: from then on nothing reaches it, and the
+            # others see its tokens vanish.
+            self.at(self.now + self.links.lease_notice(lease), self._isolate, name,
+                    node.frozen_at)
+        self.at(self.now + span, self.thaw, name, node.frozen_at)
+
+    def _isolate(self, name: str, since: float) -> None:
+        node = self.nodes[name]
+        if node.state != "frozen" or node.frozen_at != since:
+            return
+        self.links.cut.append(frozenset({name}))
+        for other in self.nodes.values():
+            if other.name != name:
+                for key in node.tokens:
+                    self._see(other.name, key, False)
+
+    def thaw(self, name: str, since: float) -> None:
+        node = self.nodes[name]
+        if node.state != "frozen" or node.frozen_at != since:
+            return
+        self.record(f"{name} thaw")
+        node.state = "up"
+        queued, node.queued = node.queued, []
+        isolated = frozenset({name}) in self.links.cut
+        self.deliver(name, fx.Resumed(round(self.now - since, 9)))
+        if isolated:
+            # Our own side of the timed-out links: every other token vanishes, then comes
+            # back once the links are up again.
+            for other in self.nodes.values():
+                if other.name != name:
+                    for key in other.tokens:
+                        self._see(name, key, False)
+            self.at(self.now + self.links.relink(), self._relink, name)
+        for event in queued:
+            self.deliver(name, event)
+
+    def _relink(self, name: str) -> None:
+        cut = frozenset({name})
+        if cut in self.links.cut:
+            self.links.cut.remove(cut)
+        self._refresh_tokens()
+
+    def cut(self, group: frozenset[str], span: float) -> None:
+        self.record(f"cut {'+'.join(sorted(group))} {span!r}")
+        self.links.cut.append(group)
+        with_coordinator = "coordinator" in group
+        for watcher in self.nodes.values():
+            for owner in self.nodes.values():
+                if (watcher.name in group) == (owner.name in group):
+                    continue
+                lag = self.links.lease_notice()
+                if (watcher.name in group) != with_coordinator:
+                    lag += self.links.cut_lag()  # the side without the coordinator: late
+                for key in owner.tokens:
+                    self.at(self.now + lag, self._cut_notice, watcher.name, key, group)
+        if span > 0:
+            self.at(self.now + span, self.heal, group)
+
+    def _cut_notice(self, watcher: str, key: str, group: frozenset[str]) -> None:
+        if group in self.links.cut:
+            self._see(watcher, key, False)
+
+    def heal(self, group: frozenset[str]) -> None:
+        if group in self.links.cut:
+            self.record(f"heal {'+'.join(sorted(group))}")
+            self.links.cut.remove(group)
+            self.at(self.now + self.links.relink(), self._refresh_tokens)
+
+    def _refresh_tokens(self) -> None:
+        """Tokens that are there and reachable become visible again."""
+        for owner in self.nodes.values():
+            if owner.state in ("up", "frozen"):
+                for key in owner.tokens:
+                    for watcher in self.nodes.values():
+                        if self.links.connected(owner.name, watcher.name):
+                            self._see(watcher.name, key, True)
+
+    def _gone(self, node: Node, crash: bool) -> None:
+        """A process ended: its tokens vanish for everyone, its queries end."""
+        for key in node.tokens:
+            for watcher in self.nodes.values():
+                delay = self.links.crash_notice() if crash else self.links.latency()
+                self.at(self.now + delay, self._see, watcher.name, key, False)
+        node.tokens = []
+        node.wake_token += 1  # its pending wake-up is void
+        node.wake_pending = None
+        for seen in [k for k in self._visible if k[0] == node.name]:
+            del self._visible[seen]  # what it saw dies with it
+        for (who, _), run in list(self._queries.items()):
+            if who == node.name:
+                run.done = True
+
+    # -- liveliness ---------------------------------------------------------------------
+
+    def _see(self, watcher: str, key: str, alive: bool) -> None:
+        w = self.nodes[watcher]
+        if w.state in ("crashed", "exited", "down"):
+            return
+        if alive and not any(o.state in ("up", "frozen") and key in o.tokens
+                             for o in self.nodes.values()):
+            return  # withdrawn meanwhile
+        if not any(intersects(expr, key) for expr in w.watches):
+            return
+        if self._visible.get((watcher, key), False) == alive:
+            return
+        self._visible[(watcher, key)] = alive
+        self.record(f"{watcher} sees {key} {'up' if alive else 'down'}")
+        self.deliver(watcher, fx.Liveliness(key, alive))
+
+    # -- actions ----------------------------------------------------------------------------
+
+    def _act(self, node: Node, actions: list) -> None:
+        writes = [a for a in actions if isinstance(a, fx.Persist)]
+        if writes:
+            store = self.stores[node.name]
+            with store.batch():
+                for w in writes:
+                    getattr(store, w.op)(*w.args)
+        for a in actions:
+            if node.state != "up":
+                break  # crashed or exited by an earlier action
+            self._do(node, a)
+        if node.state == "up":
+            self._schedule_wake(node)
+
+    def _do(self, node: Node, a: Any) -> None:
+        if isinstance(a, fx.Put):
+            self._put(node, a.key, a.payload)
+        elif isinstance(a, fx.Query):
+            self._query(node, a)
+        elif isinstance(a, fx.Answer):
+            self._answer(node, a.qid, a.key, a.payload)
+        elif isinstance(a, fx.Decline):
+            self._answer(node, a.qid, "", None)
+        elif isinstance(a, fx.Serve):
+            node.fixed[a.key] = a.payload
+            for obs in self.observers:
+                obs("serve", node.name, a.key, a.payload or b"", self.now)
+        elif isinstance(a, fx.Subscribe):
+            node.subs.append(a.key)
+        elif isinstance(a, fx.Watch):
+            node.watches.append(a.key)
+            for owner in self.nodes.values():  # history: the tokens already there
+                if owner.state in ("up", "frozen") and self.links.connected(owner.name,
+                                                                            node.name):
+                    for key in owner.tokens:
+                        if intersects(a.key, key):
+                            self.at(self.now + self.links.latency(), self._see, node.name, key,
+                                    True)
+        elif isinstance(a, fx.Offer):
+            node.offers[a.key] = a.fixed
+        elif isinstance(a, fx.Declare):
+            node.tokens.append(a.key)
+            self.record(f"{node.name} declares {a.key}")
+            for w in self.nodes.values():
+                if self.links.connected(node.name, w.name):
+                    self.at(self.now + self.links.latency(), self._see, w.name, a.key, True)
+        elif isinstance(a, fx.Undeclare):
+            if a.key in node.tokens:
+                node.tokens.remove(a.key)
+                for w in self.nodes.values():
+                    self.at(self.now + self.links.latency(), self._see, w.name, a.key, False)
+        elif isinstance(a, fx.Log):
+            self.logs.append((self.now, node.name, a.level, a.text))
+            if self.log_text:
+                self.log.append(f"{self.now!r} {node.name} log {a.text}")
+        elif isinstance(a, fx.Exit):
+            node.state, node.code = "exited", a.code
+            self.running -= 1
+            self.record(f"{node.name} exit {a.code}")
+            self._gone(node, crash=False)
+            self.on_exit(node)
+        elif isinstance(a, fx.Crash):
+            self.crash(node.name, restart=node.role in ("coordinator", "sensors"))
+
+    def _schedule_wake(self, node: Node) -> None:
+        w = node.core.wake_at
+        if w is None:
+            return
+        if w <= self.now:
+            at, n = node.busy
+            node.busy = (self.now, n + 1 if at == self.now else 1)
+            if node.busy[1] > BUSY_WAKES:
+                self.problems.append(f"{node.name} asked to be woken at once {BUSY_WAKES} "
+                                     f"times at t={self.now:.6f} (a busy loop)")
+                self.crash(node.name, restart=False)
+                return
+            w = self.now
+        if node.wake_pending is not None and node.wake_pending <= w:
+            return
+        node.wake_token += 1
+        node.wake_pending = w
+        self.at(w, self._wake, node.name, node.wake_token)
+
+    def _wake(self, name: str, token: int) -> None:
+        node = self.nodes[name]
+        if token != node.wake_token:
+            return
+        node.wake_pending = None
+        self.deliver(name, fx.Wake())  # a frozen node takes it in when it thaws
+
+    def _put(self, node: Node, key: str, payload: bytes) -> None:
+        self.record(f"{node.name} put {key}", _canon(payload))
+        for obs in self.observers:
+            obs("put", node.name, key, payload, self.now)
+        for dst in self.nodes.values():
+            if dst.state not in ("up", "frozen") or not any(intersects(s, key)
+                                                            for s in dst.subs):
+                continue
+            for t in self.links.deliveries(node.name, dst.name, self.now):
+                self.at(t, self._arrive, dst.name, fx.Received(key, payload), node.name)
+
+    def _arrive(self, name: str, event: Any, src: str) -> None:
+        """A message reaches `name`, unless the link broke while it travelled."""
+        if self.links.connected(src, name):
+            self.deliver(name, event)
+
+    def _query(self, node: Node, a: fx.Query) -> None:
+        run = _QueryRun(node.name, a.tag, 0)
+        self._queries[(node.name, a.tag)] = run
+        if a.liveliness:
+            for owner in self.nodes.values():
+                if owner.state in ("up", "frozen") and self.links.connected(owner.name,
+                                                                            node.name):
+                    for key in owner.tokens:
+                        if intersects(a.key, key):
+                            run.outstanding += 1
+                            self._reply_later(node.name, a.tag, key, b"", owner.name)
+        else:
+            selector = a.key
+            for dst in self.nodes.values():
+                for offer, fixed in dst.offers.items():
+                    if dst.state not in ("up", "frozen") or not intersects(offer, selector):
+                        continue
+                    run.outstanding += 1
+                    if dst.state == "frozen" or not self.links.connected(node.name, dst.name):
+                        continue  # routed there, never answered: the query times out
+                    go = self.now + (0.0 if dst is node else self.links.latency())
+                    if fixed:
+                        self.at(go, self._fixed_reply, dst.name, offer, node.name, a.tag)
+                    else:
+                        qid = next(self._qids)
+                        self._asked[(dst.name, qid)] = (node.name, a.tag, offer)
+                        self.at(go, self.deliver, dst.name,
+                                fx.Asked(qid, selector, dict(a.params)))
+        if run.outstanding == 0:
+            self.at(self.now, self._query_done, node.name, a.tag)
+        else:
+            self.at(self.now + a.timeout_s, self._query_done, node.name, a.tag)
+
+    def _fixed_reply(self, name: str, offer: str, querier: str, tag: str) -> None:
+        node = self.nodes[name]
+        if node.state != "up":
+            return
+        self._reply_later(querier, tag, offer, node.fixed.get(offer), name)
+
+    def _answer(self, node: Node, qid: int, key: str, payload: bytes | None) -> None:
+        query = self._asked.pop((node.name, qid), None)
+        if query is not None:
+            querier, tag, offer = query
+            self._reply_later(querier, tag, key or offer, payload, node.name, error=not key)
+
+    def _reply_later(self, querier: str, tag: str, key: str, payload: bytes | None,
+                     src: str, error: bool = False) -> None:
+        delay = 0.0 if src == querier else self.links.latency()
+        self.at(self.now + delay, self._reply, querier, tag, key, payload, src, error)
+
+    def _reply(self, querier: str, tag: str, key: str, payload: bytes | None, src: str,
+               error: bool) -> None:
+        run = self._queries.get((querier, tag))
+        if run is None or run.done:
+            return
+        if payload is not None and self.links.connected(src, querier):
+            self.deliver(querier, fx.Reply(tag, key, payload))
+        elif error and payload is None and key:
+            pass  # a declined query with no reply: nothing arrives
+        run.outstanding -= 1
+        if run.outstanding <= 0:
+            self._query_done(querier, tag)
+
+    def _query_done(self, querier: str, tag: str) -> None:
+        run = self._queries.pop((querier, tag), None)
+        if run is not None and not (run.done and self.nodes[querier].state != "up"):
+            run.done = True
+            self.deliver(querier, fx.QueryDone(tag))
+
+
+def _canon(payload: bytes) -> bytes:
+    """A message as the event log hashes it: its envelope without what the machine measured
+    (planning seconds), and no body for reports and snapshots."""
+    try:
+        env = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        return payload
+    if not isinstance(env, dict):
+        return payload
+    body = env.get("b")
+    if env.get("t") in UNLOGGED:
+        body = None
+    elif isinstance(body, dict) and VOLATILE & body.keys():
+        body = {k: v for k, v in body.items() if k not in VOLATILE}
+    return msgpack.packb([env.get("t"), env.get("from"), env.get("seq"), env.get("ts"), body])
+
+
+def decode(payload: bytes) -> p.Message | None:
+    try:
+        return p.decode(payload).msg
+    except Exception:
+        return None
