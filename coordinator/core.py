@@ -112,6 +112,8 @@ class CoordinatorCore(Plans):
         self.code: int | None = None
         self.report: dict | None = None
         self._linger_until = 0.0
+        self._report_extra: tuple = ({}, {})
+        self.changed_after_report = False  # a result or account stored after the report
         self._gone = False  # Exit or Crash given: nothing more to do
 
     def _wall(self) -> float:
@@ -330,16 +332,28 @@ class CoordinatorCore(Plans):
                                  "robot_states": {rid: {name: getattr(v, name)
                                                         for name in STATE_FIELDS}
                                                   for rid, v in m.robots.items()}})
-        self.report = m.report(rejected, extra)
-        self._persist("write_report", self.report, self.s.report)
-        if self.s.report is not None:
-            self._log(fx.info, f"report written to {self.s.report}")
-        self._out.append(fx.Put(self.keys.report, self._encode(p.Report(report=self.report))))
+        self._report_extra = (rejected, extra)
+        self._write_report()
         self.code = code
         self._linger_until = self.now + (LINGER_S if linger else 0.0)
         self._linger()
 
+    def _write_report(self) -> None:
+        self.report = self.m.report(*self._report_extra)
+        self._persist("write_report", self.report, self.s.report)
+        if self.s.report is not None:
+            self._log(fx.info, f"report written to {self.s.report}")
+        self._out.append(fx.Put(self.keys.report, self._encode(p.Report(report=self.report))))
+
     def _linger(self) -> None:
+        if self.changed_after_report:
+            # A robot counted dead came back while we lingered and handed over results (or
+            # its account): they are stored and acknowledged, so the report must hold them
+            # (found by the simulator: an acknowledged result missing from the report).
+            self.changed_after_report = False
+            self._log(fx.warning, "results came in after the report was written: written "
+                      "again")
+            self._write_report()
         waiting = {r for r in self.robot_tokens
                    if r in self.m.robots and self.m.robots[r].final is not None}
         if not waiting or self.now >= self._linger_until:

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
-from coordinator.mission import DEAD, Mission
+from coordinator.mission import Mission
 from coordinator.replay import ROBOT_FIELDS
 from coordinator.settings import CoordinatorSettings
 from qlacs_kernel import effects as fx
@@ -115,13 +115,17 @@ class RobotIntake:
             self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
                                    "entrance": msg.entrance})
         self._epochs[rid] = max(self._epochs.get(rid, 0), msg.epoch)
-        if msg.epoch > self._latest_epoch() and self.m.robots[rid].status != DEAD:
+        if msg.epoch > self._latest_epoch():
+            # Also from a robot counted dead: one cut off may have re-planned on its side, and
+            # the mission waits for the plan it followed (`_plan_behind`); not fetching it
+            # held a mission 300 s, until that robot gave up (found by the simulator).
             self._fetch_wanted = True
 
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         self.m.on_shutdown(msg)
         if first:
+            self.changed_after_report |= self.code is not None
             self._save_robot(rid)
             self._event("shutdown", {"robot": rid, "status": msg.status, "exit": msg.exit,
                                      "cost": msg.cost, "inspected": msg.inspected,
@@ -138,6 +142,7 @@ class RobotIntake:
     def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
         rid = msg.robot
         if self._check_room(msg.room) and self.m.on_inspected(msg):
+            self.changed_after_report |= self.code is not None
             via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
                 relayed_by) else ""
             self._log(fx.info, f"{rid} inspected {msg.room} at cost {msg.cost:g}: "

@@ -16,6 +16,7 @@ import contextlib
 import itertools
 import logging
 import os
+import queue
 import signal
 import threading
 import time
@@ -34,6 +35,8 @@ log = logging.getLogger(__name__)
 WATCH_S = 0.1
 #: Gaps shorter than this are scheduling noise, not worth an event.
 GAP_FLOOR_S = 0.2
+#: At the end, how long the puts still queued may take to leave.
+SENDER_DRAIN_S = 2.0
 
 
 class Shell:
@@ -60,15 +63,17 @@ class Shell:
         self._qids = itertools.count(1)
         self._interrupted = False
         self._code: int | None = None
+        self._sender = _Sender(session)
 
     # -- the loop ------------------------------------------------------------------------
 
     def run(self, core: fx.Core) -> int:
         """Start the core and feed it until it exits; returns its exit code.
 
-        The loop looks in at least every WATCH_S. Time that passed beyond its waits and the
-        core's own computing (the process was stopped, starved, or a put was held up) reaches
-        the core as `Resumed`: whether that was a freeze is the core's decision."""
+        The loop looks in at least every WATCH_S. Time that passed beyond its waits and its own
+        work (the process was stopped or starved) reaches the core as `Resumed`: whether that
+        was a freeze is the core's decision. Puts leave from a sender thread, so a put held up
+        by a link that stopped moving holds up the puts behind it, never the loop."""
         try:
             self.execute(core.start(self.now()))
             last, computing = self.now(), 0.0
@@ -94,8 +99,8 @@ class Shell:
                     actions += core.handle(event, self.now())
                     if any(isinstance(a, fx.Exit) for a in actions):
                         break
-                computing = self.now() - now
                 self.execute(actions)
+                computing = self.now() - now
         finally:
             self.close()
         return self._code if self._code is not None else 1
@@ -114,7 +119,7 @@ class Shell:
 
     def _do(self, a: Any) -> None:
         if isinstance(a, fx.Put):
-            reliable_put(self.session, a.key, a.payload)
+            self._sender.put(a.key, a.payload)
         elif isinstance(a, fx.Log):
             self.log.log(a.level, "%s", a.text)
         elif isinstance(a, fx.Query):
@@ -202,11 +207,39 @@ class Shell:
             with contextlib.suppress(Exception):
                 query.drop()
         self._asked.clear()
+        self._sender.close(SENDER_DRAIN_S)  # what the core said last goes out first
         self.inbox.close()
         for token in self._tokens.values():
             with contextlib.suppress(Exception):
                 token.undeclare()
         self._tokens.clear()
+
+
+class _Sender:
+    """Puts in the order given, from one thread. With congestion control BLOCK a put towards
+    a host whose cable was cut waits until Zenoh closes that link (up to a lease): measured
+    across network namespaces, such waits in the loop held a survivor's re-plan round, and
+    counted as a freeze of its own, for seconds."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="sender", daemon=True)
+        self._thread.start()
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._queue.put((key, payload))
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            try:
+                reliable_put(self._session, *item)
+            except Exception as exc:  # the session is closing
+                log.debug("put %s: %s", item[0], exc)
+
+    def close(self, timeout_s: float) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout_s)
 
 
 def _params(query: Any) -> dict[str, str]:

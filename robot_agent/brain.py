@@ -71,6 +71,12 @@ class Brain:
     detected: dict[str, float] = field(default_factory=dict)  # robot -> when we learnt it died
     shared_q: dict[str, float] = field(default_factory=dict)
     inspected_by: dict[str, str] = field(default_factory=dict)
+    #: Rooms whose result we hold (we inspected them, or heard the result itself), and rooms
+    #: the store acknowledged: a room counts as done for a re-plan only if one of these holds
+    #: or the robot that inspected it lives (it re-sends its result until stored).
+    results: set[str] = field(default_factory=set)
+    stored: set[str] = field(default_factory=set)
+    lost: set[str] = field(default_factory=set)  # rooms whose result died with its robot
     table: QTable = field(default_factory=QTable)
     round: Round | None = None
     commits: dict[str, p.ReplanCommit] = field(default_factory=dict)  # latest per robot
@@ -103,16 +109,32 @@ class Brain:
             self.progress[robot] = step
 
     def heard_q(self, robot: str, room: str, q: float, inspected: bool) -> None:
-        """A broadcast Q-value: the shared Q of a room is the largest any robot reported."""
+        """A broadcast Q-value: the shared Q of a room is the largest any robot reported. (A
+        room whose result was lost stays to be inspected whatever Q-values come: `lost`.)"""
         if q > self.shared_q.get(room, 0.0):
             self.shared_q[room] = q
-        if inspected:
+        if inspected and room not in self.lost:
             self.inspected_by.setdefault(room, robot)
+
+    def heard_result(self, room: str) -> None:
+        self.results.add(room)
+        self.lost.discard(room)
+
+    def heard_stored(self, rooms) -> None:
+        self.stored.update(rooms)
 
     def heard_dead(self, robot: str, at: float) -> None:
         if robot != self.robot and robot not in self.dead and robot not in self.done:
             self.dead.add(robot)
             self.detected.setdefault(robot, at)
+            # A room it inspected whose result neither we hold nor the store has is known
+            # inspected only from its broadcast Q-values: the result died with it, so the
+            # room is inspected again (found by the simulator: with messages lost, a room
+            # was known inspected, never stored, and planned for no one).
+            for room, who in list(self.inspected_by.items()):
+                if who == robot and room not in self.results and room not in self.stored:
+                    del self.inspected_by[room]
+                    self.lost.add(room)
 
     def heard_alive(self, robot: str) -> None:
         """A robot we counted dead is there after all (what we saw was our own link cut),
@@ -170,7 +192,7 @@ class Brain:
             return SHUTDOWN
         if self.round is not None:
             return None
-        shared = self.shared_q.get(room, 0.0)
+        shared = 0.0 if room in self.lost else self.shared_q.get(room, 0.0)
         if shared == 0 and self.blockers(step):
             return None
         return decide(shared, at_goal=False)
@@ -180,6 +202,8 @@ class Brain:
         room, _ = self.route[step]
         nxt = self.route[step + 1][0] if step + 1 < len(self.route) else None
         value = self.table.update(room, action, nxt)
+        if action == INSPECT:
+            self.heard_result(room)
         if action in (INSPECT, IGNORE):
             self.heard_q(self.robot, room, value, inspected=action == INSPECT)
         self.progress[self.robot] = max(self.progress.get(self.robot, 0), step + 1)
@@ -263,6 +287,7 @@ class Brain:
         for r, c in commits.items():
             self.heard_progress(r, c.step)
             for room in c.inspected:
+                self.lost.discard(room)  # its committer holds the result, or the store has it
                 self.inspected_by.setdefault(room, r)
                 self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
         return routes, result.makespan, result.lower_bound, result.planning_time_s

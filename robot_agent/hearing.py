@@ -77,6 +77,7 @@ class Hearing:
             msg = p.decode(payload, expect=p.Ack).msg
             if len(chunks) != 2 or chunks[1] != msg.robot:
                 raise ProtocolError("sender", f"ack for {msg.robot!r} on {key}")
+            self.brain.heard_stored(msg.rooms)
             if msg.robot != self.s.robot:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms:
@@ -105,6 +106,7 @@ class Hearing:
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
         elif isinstance(msg, p.RoomInspected):
+            b.heard_result(msg.room)
             b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
             b.heard_progress(msg.robot, msg.step + 1)
         elif isinstance(msg, p.RoomIgnored):

@@ -187,6 +187,7 @@ def test_the_shell_commits_the_result_before_the_ack_leaves(tmp_path):
     rec = _Recorder()
     shell = Shell(rec, _NoStop(), store=rec)  # type: ignore[arg-type]
     shell.execute(d.inspected("R1", "F"))
+    shell._sender.close(5.0)  # puts leave from the shell's sender thread: let them
     assert rec.log.index("commit") < rec.log.index(f"put {K.ack('R1')}")
     assert rec.log.index("add_result") < rec.log.index("commit")
 
