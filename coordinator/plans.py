@@ -33,6 +33,9 @@ class Fetch:
 
 
 class Plans(RobotIntake):
+    #: The planner (`coordinator.routes.make_plan`); the simulator gives a memoised one, the
+    #: same function computed once per problem in a process that runs many missions.
+    plan_with = staticmethod(make_plan)
     plan_payload: bytes | None  # the newest plan as published: what the plan key serves
     _fetch: Fetch | None  # the robots' plans asked for, not all in yet
     _fetches: int  # queries of the robots' plans so far
@@ -51,7 +54,8 @@ class Plans(RobotIntake):
         defaults = default_entrances(s.mine, robots)
         entrances = {r: asked.get(r) or defaults[r] for r in robots}
         m.phase = "planning"
-        m.plan = make_plan(s.mine, entrances, s.planner, s.seed, time_budget_s=s.time_budget_s)
+        m.plan = self.plan_with(s.mine, entrances, s.planner, s.seed,
+                                time_budget_s=s.time_budget_s)
 
     def _publish_plan(self) -> None:
         """Publish the plan `_plan` made, at the next event or wake-up after it: then `now`

@@ -11,9 +11,18 @@ from qlacs_kernel.bus import Delivery, Inbox
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
 
+#: How long a vanished robot token waits for that robot's shutdown before it is called lost.
+LOST_GRACE_S = 0.5
+
 
 class Progress:
-    """Follows the mission over the bus (read-only) and reports each step to `emit`."""
+    """Follows the mission over the bus (read-only) and reports each step to `emit`.
+
+    A robot withdraws its token only after its shutdown was acknowledged, and Zenoh delivers
+    the two in that order; but each subscription has its own thread into the inbox, so the
+    token's DELETE can be handled before the shutdown event. A vanished token is therefore
+    called LOST only if no shutdown of that robot follows within LOST_GRACE_S (before, a robot
+    that shut down normally was sometimes reported LOST)."""
 
     def __init__(self, keys: Keys, session, emit: Callable[[str], None],
                  on_plan: Callable[[], None] = lambda: None,
@@ -33,6 +42,7 @@ class Progress:
         self.shutdown: set[str] = set()
         self.seen_alive: set[str] = set()
         self.inspected: dict[str, set[str]] = {}
+        self._vanished: dict[str, float] = {}  # robot -> when its token vanished
 
     def pump(self, timeout: float) -> None:
         d = self.inbox.get(timeout)
@@ -41,6 +51,17 @@ class Progress:
                 self._show(item)
             except ProtocolError:
                 pass  # not ours to count; the coordinator counts rejections
+        self._lost(time.monotonic() - LOST_GRACE_S)
+
+    def _lost(self, before: float) -> None:
+        """Say LOST for robots whose token vanished before `before` and that did not shut
+        down meanwhile."""
+        for rid, at in list(self._vanished.items()):
+            if rid in self.shutdown:
+                del self._vanished[rid]
+            elif at <= before:
+                del self._vanished[rid]
+                self.say(f"{rid} LOST (its liveliness token vanished)")
 
     def say(self, text: str, t: float | None = None) -> None:
         """One progress line, stamped with the wall time since start, or on the simulated
@@ -59,9 +80,10 @@ class Progress:
                 self.seen_alive.add(rid)
                 self.say(f"{rid} is up")
             elif d.put:
-                self.say(f"{rid} is reachable again")
+                if self._vanished.pop(rid, None) is None:
+                    self.say(f"{rid} is reachable again")
             elif rid not in self.shutdown:
-                self.say(f"{rid} LOST (its liveliness token vanished)")
+                self._vanished.setdefault(rid, time.monotonic())
         elif d.channel == "plan":
             plan = p.decode(d.payload, expect=p.Plan).msg
             if plan.epoch <= self.epoch:
@@ -103,4 +125,6 @@ class Progress:
                              f"(cost {msg.cost:g})", msg.t)
 
     def close(self) -> None:
+        self.pump(0.0)
+        self._lost(float("inf"))
         self.inbox.close()

@@ -336,6 +336,36 @@ def decode(payload: bytes | bytearray | memoryview, *,
             ``robot`` field must match it.
     """
     raw = bytes(payload)
+    env = _MEMO.get(raw) if _MEMO is not None else None
+    if env is None:
+        env = _unpack(raw)
+        if _MEMO is not None:
+            if len(_MEMO) >= _MEMO_LIMIT:
+                _MEMO.clear()
+            _MEMO[raw] = env
+    if expect is not None and not isinstance(env.msg, expect):
+        raise ProtocolError("type", f"{env.msg.TAG} is not expected here")
+    if sender is not None:
+        claimed = getattr(env.msg, "robot", env.sender)
+        if env.sender != sender or claimed != sender:
+            raise ProtocolError("sender", f"{env.sender!r} published under {sender!r}'s key")
+    return env
+
+
+#: Envelopes decoded before, by their bytes: on when many cores in one process receive the
+#: same message (the simulator), off in a process of its own, where each arrives once.
+_MEMO: dict[bytes, Envelope] | None = None
+_MEMO_LIMIT = 50_000
+
+
+def remember_decoded(on: bool) -> None:
+    """Decode each distinct payload once per process from now on (or no longer). Messages
+    are frozen, and no core changes what a message holds."""
+    global _MEMO
+    _MEMO = {} if on else None
+
+
+def _unpack(raw: bytes) -> Envelope:
     if len(raw) > MAX_LARGE_PAYLOAD:
         raise ProtocolError("oversized", f"{len(raw)} bytes")
     try:
@@ -357,14 +387,7 @@ def decode(payload: bytes | bytearray | memoryview, *,
     if (not isinstance(who, str) or not _is_int(seq) or not _is_num(ts)
             or not isinstance(body, dict)):
         raise ProtocolError("shape", "envelope field of the wrong type")
-    if expect is not None and not issubclass(cls, expect):
-        raise ProtocolError("type", f"{cls.TAG} is not expected here")
-    msg = _build(cls, body)
-    if sender is not None:
-        claimed = getattr(msg, "robot", who)
-        if who != sender or claimed != sender:
-            raise ProtocolError("sender", f"{who!r} published under {sender!r}'s key")
-    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=msg)
+    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=_build(cls, body))
 
 
 def _build(cls: type[Message], body: dict[str, Any]) -> Message:

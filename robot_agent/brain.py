@@ -22,6 +22,7 @@ A room a dead robot claimed but never reported is in no commit, so it is planned
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from qlacs_kernel import protocol as p
@@ -77,6 +78,8 @@ class Brain:
     results: set[str] = field(default_factory=set)
     stored: set[str] = field(default_factory=set)
     lost: set[str] = field(default_factory=set)  # rooms whose result died with its robot
+    #: `qlacs_kernel.replan.replan`, or the simulator's memoised copy of it.
+    replanner: Callable | None = None
     table: QTable = field(default_factory=QTable)
     round: Round | None = None
     commits: dict[str, p.ReplanCommit] = field(default_factory=dict)  # latest per robot
@@ -278,9 +281,11 @@ class Brain:
         # Warm start: each survivor's route ahead of its commit point, as every survivor knows
         # it from the current plan (so all start from the same solution).
         current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in commits.items()}
-        from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
+        if self.replanner is None:
+            from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
 
-        result = replan(mine, starts, remaining, seed + self.epoch + 1, current=current)
+            self.replanner = replan
+        result = self.replanner(mine, starts, remaining, seed + self.epoch + 1, current=current)
         routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
         # What the commits tell us holds from now on: the route up to each commit point is
         # decided, and every room a commit lists is inspected (so nobody inspects it again).

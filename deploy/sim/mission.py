@@ -12,6 +12,7 @@ from typing import Any
 from coordinator.service import build_core
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import MissionStore
+from deploy.sim import memo
 from deploy.sim.network import Profile
 from deploy.sim.world import World, decode
 from qlacs_kernel import defaults
@@ -86,6 +87,7 @@ class Outcome:
 def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: bool = False,
              log_text: bool = False, bound_s: float | None = None) -> Outcome:
     """Run one mission with `faults` on a network seeded with `seed`."""
+    p.remember_decoded(True)  # every message reaches many cores here: decode it once
     mine = spec.mine
     robots = robot_ids(spec.robots)
     entrances = resolve_entrances(mine, robots, spec.entrances)
@@ -99,16 +101,14 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
         mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s)
     start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
     lease_ms = int(round(spec.profile.lease_s * 1000))
-    world.add("coordinator", "coordinator",
-              lambda: build_core(coord, store, wall0=WALL0, pid=1))
+    world.add("coordinator", "coordinator", lambda: _coordinator(coord, store))
     world.add("sensors", "sensors", lambda: SensorsCore(
         MISSION, mine, seed=spec.seed, faults=start_faults, wall_offset=WALL0))
     for i, rid in enumerate(robots):
         rs = RobotSettings(robot=rid, mission=MISSION, entrance=entrances[rid],
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
                            join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms)
-        world.add(rid, "robot", lambda rs=rs, i=i: RobotCore(rs, wall0=WALL0, pid=100 + i,
-                                                              host="sim"))
+        world.add(rid, "robot", lambda rs=rs, i=i: _robot(rs, 100 + i))
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited
@@ -125,6 +125,18 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
                    problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
+
+
+def _coordinator(settings: CoordinatorSettings, store: SimStore):
+    core = build_core(settings, store, wall0=WALL0, pid=1)
+    core.plan_with = memo.plan
+    return core
+
+
+def _robot(settings: RobotSettings, pid: int) -> RobotCore:
+    core = RobotCore(settings, wall0=WALL0, pid=pid, host="sim")
+    core.brain.replanner = memo.replan_memo
+    return core
 
 
 class _Watch:

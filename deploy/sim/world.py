@@ -55,6 +55,7 @@ class Node:
     lives: int = 0
     frozen_at: float = 0.0
     busy: tuple[float, int] = (-1.0, 0)
+    matches: dict[str, bool] = field(default_factory=dict)  # key -> subscribed (a cache)
 
 
 @dataclass
@@ -146,6 +147,7 @@ class World:
         node.core = node.make()
         node.state, node.lives = "up", node.lives + 1
         node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
+        node.matches = {}
         node.tokens, node.queued, node.code = [], [], None
         self.record(f"{name} start")
         self._act(node, node.core.start(self.now))
@@ -318,6 +320,7 @@ class World:
                 obs("serve", node.name, a.key, a.payload or b"", self.now)
         elif isinstance(a, fx.Subscribe):
             node.subs.append(a.key)
+            node.matches.clear()
         elif isinstance(a, fx.Watch):
             node.watches.append(a.key)
             for owner in self.nodes.values():  # history: the tokens already there
@@ -384,11 +387,16 @@ class World:
         for obs in self.observers:
             obs("put", node.name, key, payload, self.now)
         for dst in self.nodes.values():
-            if dst.state not in ("up", "frozen") or not any(intersects(s, key)
-                                                            for s in dst.subs):
+            if dst.state not in ("up", "frozen") or not self._subscribed(dst, key):
                 continue
             for t in self.links.deliveries(node.name, dst.name, self.now):
                 self.at(t, self._arrive, dst.name, fx.Received(key, payload), node.name)
+
+    def _subscribed(self, node: Node, key: str) -> bool:
+        hit = node.matches.get(key)
+        if hit is None:
+            hit = node.matches[key] = any(intersects(s, key) for s in node.subs)
+        return hit
 
     def _arrive(self, name: str, event: Any, src: str) -> None:
         """A message reaches `name`, unless the link broke while it travelled."""

@@ -1,0 +1,97 @@
+"""The simulator (`qlacs sim`): the real cores under seeded fault schedules, deterministic to
+the byte, every invariant held over thousands of schedules, planted bugs found and replayed."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO
+
+from deploy.sim import campaign as camp
+from deploy.sim import invariants
+from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.schedule import parse, random_schedule
+from qlacs_kernel.mine_gen import generate_mine
+from qlacs_kernel.mine_io import load_mine
+from robot_agent.brain import Brain
+
+MINE = load_mine("2ee")
+#: Seeded schedules per mine in CI (issue 7 asks for at least 2,000 a run, in all).
+CAMPAIGN_RUNS = int(os.environ.get("QLACS_SIM_RUNS", "1000"))
+
+
+def _sim(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "deploy", "sim", *args], capture_output=True,
+                          text=True, timeout=600, cwd=REPO, stdin=subprocess.DEVNULL,
+                          env={**os.environ, **(env or {})})
+
+
+def test_a_healthy_mission_holds_every_invariant_and_matches_the_optimum():
+    out = simulate(SimSpec(mine=MINE, robots=3), [], seed=1)
+    assert invariants.check(out, MINE, 1) == []
+    r = out.report
+    assert r["complete"] and r["makespan"] == 7.0 and r["duplicates"] == []
+    assert set(out.codes.values()) == {0}
+
+
+def test_the_same_seed_gives_the_same_event_log_in_another_process():
+    """Byte for byte: the hashes do not depend on the process (its hash seed) or the run."""
+    args = ("--robots", "4", "--runs", "30", "--seed", "7", "--json")
+    a = _sim(*args, env={"PYTHONHASHSEED": "1"})
+    b = _sim(*args, env={"PYTHONHASHSEED": "2"})
+    assert a.returncode == 0, a.stdout + a.stderr
+    sa, sb = json.loads(a.stdout), json.loads(b.stdout)
+    assert sa["runs"] == 30 and sa["violations"] == 0
+    assert len(set(sa["hashes"])) == 30  # each run its own schedule
+    assert sa["hashes"] == sb["hashes"] and sa["campaign_hash"] == sb["campaign_hash"]
+
+
+def test_a_random_schedule_depends_on_its_seed_alone():
+    robots, rooms = ["R1", "R2", "R3"], list(MINE.rooms)
+    assert random_schedule(5, robots, rooms, 3.0) == random_schedule(5, robots, rooms, 3.0)
+    schedules = [random_schedule(s, robots, rooms, 3.0) for s in range(200)]
+    assert len({repr(x) for x in schedules}) > 150
+    for s in schedules:  # never every robot
+        hit = {f.target for f in s if f.action in ("kill", "pause") and f.target in robots}
+        assert len(hit) < len(robots)
+        for f in s:
+            assert parse(f.label) == f  # each fault replays from its text
+
+
+@pytest.mark.parametrize("robots", [3, 4])
+def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots):
+    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=robots), runs=CAMPAIGN_RUNS // 2,
+                      seed=1000 * robots, horizon_s=3.0)
+    bad = [r for r in camp.run(c) if r.violations]
+    assert not bad, [(r.seed, r.violations, r.shrunk, camp.replay_command(c, r)) for r in bad]
+
+
+def test_seeded_schedules_on_a_generated_mine_break_no_invariant():
+    mine = generate_mine("grid", 30, 2, 7)
+    c = camp.Campaign(spec=SimSpec(mine=mine, robots=4), runs=CAMPAIGN_RUNS // 5, seed=1,
+                      horizon_s=5.0)
+    bad = [r for r in camp.run(c) if r.violations]
+    assert not bad, [(r.seed, r.violations, r.shrunk) for r in bad]
+
+
+def test_a_planted_bug_is_found_within_200_seeds_and_replays(monkeypatch):
+    """Flip one rule of the core: a robot no longer waits for a robot with an earlier visit
+    of the room it stands in. The simulator finds the duplicate and replays it exactly."""
+    monkeypatch.setattr(Brain, "blockers", lambda self, step: [])
+    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=3), runs=200, seed=1, horizon_s=3.0)
+    found = next((r for r in camp.run(c) if r.violations), None)
+    assert found is not None, "the planted bug went unnoticed"
+    assert any(v.startswith("no duplicate") for v in found.violations)
+    command = camp.replay_command(c, found)
+    argv = shlex.split(command)
+    assert argv[:4] == ["qlacs", "sim", "--replay", str(found.seed)]
+    # The replay, in this process (the planted bug lives here), breaks the same invariant.
+    replayed = [parse(x) for x in found.shrunk]
+    out = simulate(c.spec, replayed, seed=found.seed)
+    assert any(v.invariant == "no duplicate" for v in invariants.check(out, MINE, c.spec.seed))
+    assert out.digest == simulate(c.spec, replayed, seed=found.seed).digest
