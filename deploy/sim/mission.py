@@ -40,7 +40,7 @@ class SimSpec:
     entrances: tuple[str, ...] = ()
     planner: str = defaults.PLANNER
     seed: int = defaults.SEED  # the mission's (planner, sensors): as `qlacs run --seed`
-    time_scale: float = 1.0  # virtual seconds per unit of cost
+    time_scale: float = defaults.TIME_SCALE  # virtual seconds per unit of cost
     time_budget_s: float | None = None
     sensor_timeout_s: float = defaults.SENSOR_TIMEOUT_S
     join_timeout_s: float = defaults.JOIN_TIMEOUT_S

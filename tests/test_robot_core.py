@@ -1,0 +1,181 @@
+"""The robot's sans-IO core driven by hand, event by event, without a process or a bus: it
+joins, travels in the time it is given, waits for a robot with an earlier visit, reads both
+sensors at once and retries the silent one, suspects itself after a freeze, takes a plan that
+left it out in the middle of a reading, and never asks to be woken at a time already past."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from conftest import REPO
+
+from coordinator.routes import make_plan
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+from qlacs_kernel.fleet import resolve_entrances
+from qlacs_kernel.keys import Keys
+from qlacs_kernel.mine_io import load_mine
+from robot_agent.core import RobotCore
+from robot_agent.state import RobotSettings
+from sensor_sim.core import SensorsCore
+
+MINE = load_mine("2ee")
+K = Keys("m1")
+
+
+def plan_message(robots: list[str], epoch: int = 1, dead: list[str] | None = None,
+                 routes: dict | None = None) -> bytes:
+    plan = make_plan(MINE, resolve_entrances(MINE, robots), "minmax", 1)
+    walks = routes or {r: [[room, cost] for room, cost in plan.walks[r]] for r in robots}
+    msg = p.Plan(epoch=epoch, planner="minmax", seed=1, mine=MINE.name, outside="H",
+                 rooms=list(MINE.rooms), routes=walks, makespan=plan.makespan,
+                 lower_bound=plan.lower_bound, planning_time_s=0.0, dead=dead or [],
+                 by="coordinator", edges=[list(e) for e in MINE.edges], exits=list(MINE.exits))
+    return p.Encoder("coordinator").encode(msg, 0.0)
+
+
+class Robot:
+    """One core, the time, and what it last asked for; sensors answered by the real core."""
+
+    def __init__(self, rid: str = "R1", **kw) -> None:
+        self.core = RobotCore(RobotSettings(robot=rid, mission="m1", **kw))
+        self.now = 0.0
+        self.sensors = SensorsCore("m1", MINE, seed=1)
+        self.sensors.start(0.0)
+        self.out = self.core.start(self.now)
+
+    def feed(self, event, at: float | None = None) -> list:
+        self.now = self.now if at is None else at
+        self.out = self.core.handle(event, self.now)
+        wake = self.core.wake_at
+        assert wake is None or wake > self.now, "asked to be woken at a time already past"
+        return self.out
+
+    def queries(self, what: str = "sensor") -> list[fx.Query]:
+        return [a for a in self.out if isinstance(a, fx.Query) and a.tag.startswith(what)]
+
+    def answer(self, q: fx.Query) -> None:
+        """The sensors core answers the query, then the query ends."""
+        asked = self.sensors.handle(fx.Asked(1, q.key, dict(q.params)), self.now)
+        for a in asked:
+            if isinstance(a, fx.Answer):
+                self.feed(fx.Reply(q.tag, a.key, a.payload))
+        self.feed(fx.QueryDone(q.tag))
+
+    def puts(self, tag: str) -> list[p.Message]:
+        out = []
+        for a in self.out:
+            if isinstance(a, fx.Put):
+                msg = p.decode(a.payload).msg
+                if msg.TAG == tag:
+                    out.append(msg)
+        return out
+
+
+def test_it_declares_subscribes_and_announces_itself_until_a_plan_comes():
+    r = Robot()
+    kinds = {type(a) for a in r.out}
+    assert {fx.Declare, fx.Subscribe, fx.Watch, fx.Offer} <= kinds
+    assert r.puts("robot.state")[0].status == "waiting"
+    assert r.queries("plan")  # it asks the coordinator too, in case it came late
+    assert r.core.wake_at == 0.25  # and again in a quarter of a second
+    r.feed(fx.Wake(), at=61.0)
+    assert any(isinstance(a, fx.Exit) and a.code == 1 for a in r.out)  # no plan in 60 s
+
+
+def test_it_inspects_its_first_room_and_travels_in_the_time_it_is_given():
+    r = Robot("R2", time_scale=2.0)
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    (claim,) = r.puts("robot.claimed")
+    assert claim.room == "C"  # R2 starts at C
+    rc, tg = r.queries()
+    assert {rc.key, tg.key} == {K.sensor("C", "rc"), K.sensor("C", "tg")}  # both at once
+    r.answer(rc)
+    assert not r.puts("robot.inspected")
+    r.answer(tg)
+    (done,) = r.puts("robot.inspected")
+    assert done.room == "C" and done.verdict == "safe"
+    assert r.core.wake_at <= 2.0  # the next room, B, is one cost unit (2 s) away
+    r.feed(fx.Wake(), at=1.9)
+    assert not r.puts("robot.claimed")
+    r.feed(fx.Wake(), at=2.0)
+    assert r.puts("robot.claimed")[0].room == "B"
+
+
+def test_a_silent_sensor_is_asked_again_and_a_reading_stays_whole():
+    r = Robot("R2")
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    rc, tg = r.queries()
+    r.answer(tg)
+    r.feed(fx.QueryDone(rc.tag))  # rc said nothing: does anyone answer at all?
+    probes = r.queries("reach")
+    assert len(probes) == 2
+    r.feed(fx.Reply(probes[0].tag, K.plan, b"x"))
+    for q in probes:
+        r.feed(fx.QueryDone(q.tag))
+    (again,) = r.queries()
+    assert again.key == K.sensor("C", "rc")
+    r.answer(again)
+    assert r.puts("robot.inspected")[0].verdict == "safe"
+
+
+def test_a_robot_waits_for_a_robot_with_an_earlier_visit_of_its_room():
+    r = Robot("R3")  # R1 and R3 both start at F; R1's visit (cost 0, R1) comes first
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2", "R3"])))
+    assert not r.puts("robot.claimed")
+    ignored = p.RoomInspected(robot="R1", room="F", epoch=1, step=0, cost=0.0, verdict="safe",
+                              reasons=[], readings={}, q=50.0)
+    r.feed(fx.Received(K.robot_event("R1"), p.Encoder("R1").encode(ignored, 0.0)))
+    assert r.puts("robot.ignored")[0].room == "F"  # R1 inspected it: R3 goes on
+
+
+def test_after_a_freeze_it_decides_nothing_and_doubts_deaths():
+    r = Robot("R2", time_scale=1.0)
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    for q in r.queries():
+        r.answer(q)
+    r.feed(fx.Resumed(3.0), at=4.0)
+    assert r.queries("plan")  # it looks for what the others planned meanwhile
+    r.feed(fx.Liveliness(K.alive("robot", "R1"), False))
+    assert "R1" not in r.core.brain.dead  # doubted until the check
+    r.feed(fx.Wake(), at=4.5)
+    assert not r.puts("robot.claimed")  # nothing decided while in doubt
+    r.feed(fx.Wake(), at=6.1)
+    (check,) = r.queries("alive")
+    assert check.liveliness
+    r.feed(fx.Reply(check.tag, K.alive("robot", "R2"), b""))
+    r.feed(fx.QueryDone(check.tag))
+    assert "R1" in r.core.brain.dead and not r.core.suspect_until
+
+
+def test_a_plan_that_leaves_it_out_in_the_middle_of_a_reading_is_taken():
+    """Regression (found by the simulator): a plan adopted while the robot read its room's
+    sensors had no route for it, and the end of the reading crashed the core."""
+    r = Robot("R2")
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    rc, tg = r.queries()
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"], epoch=2, dead=["R2"], routes={
+        "R1": [["F", 0.0], ["H", 1.0]]})))
+    r.answer(rc)
+    r.answer(tg)
+    (done,) = r.puts("robot.inspected")  # the reading is real: reported all the same
+    assert done.room == "C"
+    assert r.core.run.recalled
+    assert r.puts("robot.shutdown")[0].status == "recalled"
+
+
+def test_the_core_does_no_io():
+    """No Zenoh, clock, thread, signal, process or file in the robot's core modules."""
+    banned = {"zenoh", "time", "threading", "signal", "subprocess", "os", "socket", "resource",
+              "qlacs_kernel.bus", "qlacs_kernel.shell", "pathlib"}
+    core_modules = ["core", "state", "hearing", "reading", "recovery", "duties", "outbox",
+                    "plans", "brain", "sensing", "qlearning"]
+    for name in core_modules:
+        tree = ast.parse((REPO / "robot_agent" / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not banned & set(names), (name, names)
+    assert (REPO / "robot_agent" / "agent.py").read_text().count("\n") <= 300
+    assert Path(REPO / "robot_agent").is_dir()

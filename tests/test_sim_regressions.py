@@ -1,0 +1,51 @@
+"""Every bug the simulator found, replayed from its seed and its shrunk schedule: each broke an
+invariant before its fix, and must hold them all now."""
+
+from __future__ import annotations
+
+import pytest
+
+from deploy.sim import invariants
+from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.schedule import parse
+from qlacs_kernel.mine_gen import generate_mine
+from qlacs_kernel.mine_io import load_mine
+
+MINE = load_mine("2ee")
+GRID = generate_mine("grid", 30, 2, 7)
+
+# (what it was, mine, robots, mission seed, time scale, run seed, faults, check)
+CASES = [
+    ("a restarted coordinator was never woken (the simulator's own bug: a wake-up of the "
+     "crashed process stayed pending)", MINE, 3, 7, 0.1, 43,
+     ["kill:R2:after=1", "kill:coordinator:at=0.197"], None),
+    ("a thawed robot was never woken (the simulator's own bug)", MINE, 3, 7, 0.1, 232,
+     ["pause:R3:at=0.168,for=0.799"], None),
+    ("survivors left holding a cut-off robot's results that a restarted store never had",
+     MINE, 3, 7, 0.1, 69, ["cut:R1:at=0.651,for=3.448", "kill:coordinator:at=0.021"],
+     lambda r: r["rooms"]["G"]["inspected_by"] == ["R1"]),
+    ("a robot thawed into stale commits computed its own epoch 2 beside the survivors'",
+     GRID, 4, 1, 1.0, 38, ["pause:R2:at=1.951,for=3.238", "pause:R1:at=2.185,for=1.375"],
+     lambda r: r["plan_disagreements"] == 0),
+    ("with messages lost, a dead robot's room was known inspected from its Q-values only, "
+     "its result was never stored, and it was planned for no one", MINE, 3, 100, 0.1, 519,
+     ["loss:net:p=0.456,at=0.165,for=3.054", "kill:R2:at=0.685"],
+     lambda r: r["rooms"]["A"]["inspected_by"]),
+    ("the coordinator did not fetch the plan of a robot it counted dead, and waited 300 s for "
+     "it", MINE, 3, 100, 0.1, 219,
+     ["cut:R3:at=0.329,for=3.715", "pause:R2:at=2.435,for=4.589", "sensor:G:rc:slow"], None),
+    ("a result acknowledged while the coordinator lingered was missing from the report",
+     MINE, 4, 5000, 0.1, 5505, ["cut:R3+R4:at=0.122,for=2.449"],
+     lambda r: "R4" in r["rooms"]["A"]["inspected_by"]),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0][:40] for c in CASES])
+def test_a_bug_the_simulator_found_stays_fixed(case):
+    _, mine, robots, seed, scale, run_seed, faults, check = case
+    spec = SimSpec(mine=mine, robots=robots, seed=seed, time_scale=scale)
+    out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
+    assert invariants.check(out, mine, seed) == []
+    assert out.end_s < 60.0
+    if check is not None:
+        assert check(out.report), out.report["rooms"]
