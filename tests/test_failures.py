@@ -1,5 +1,12 @@
 """Failures with real processes over Zenoh: robots killed or frozen, the coordinator killed and
-restarted, garbage on the bus. The survivors finish; nothing is missed or lost."""
+restarted, garbage on the bus. The survivors finish; nothing is missed or lost.
+
+These keep what only processes show: SIGKILL and SIGSTOP noticed on real Zenoh links and
+leases, the launcher restarting a killed coordinator (on its SQLite store) or the sensors,
+garbage bytes on real keys, timings measured on the machine. The protocol logic of each (who
+takes which room, re-plans, recall, results kept), with the scenarios that were process tests
+only (all robots but one killed, a claimed room re-inspected, the example scenario file, more
+random kill schedules), runs in the simulator: tests/test_sim_failures.py, same test names."""
 
 from __future__ import annotations
 
@@ -37,15 +44,6 @@ def test_robot_killed_after_its_first_inspection_survivors_take_its_rooms(qlacs)
     assert set(failure["taken_over"].values()) <= {"R1", "R3"}
     assert r["wall_time_s"] >= 2.0  # the mission lasted long enough for this to mean something
     assert r["launcher"]["faults"][0]["action"] == "kill"
-
-
-def test_all_robots_but_one_killed_the_last_finishes_alone(qlacs):
-    run = qlacs.run("--robots", "4", "--time-scale", "0.3", "--fault", "kill:R1:after=1",
-                    "--fault", "kill:R2:at=0.5", "--fault", "kill:R4:at=1.2")
-    assert run.code == 0, run.stderr
-    check_survived_mission(run.report, MINE_2EE, dead={"R1", "R2", "R4"})
-    assert {f["robot"] for f in run.report["failures"]} == {"R1", "R2", "R4"}
-    assert run.report["plan_epochs"] >= 2
 
 
 def test_coordinator_killed_then_a_robot_restarted_coordinator_reports_everything(qlacs):
@@ -97,19 +95,6 @@ def test_frozen_robot_is_replaced_and_rejoins_without_redoing_its_rooms(qlacs):
         assert "R2" in r["rooms"][room]["inspected_by"]  # its results kept
         if room not in r["duplicates"]:
             assert r["rooms"][room]["inspected_by"] == ["R2"]  # and not redone
-
-
-def test_a_room_claimed_by_a_robot_that_died_before_reporting_it_is_inspected_again(qlacs):
-    # R2 reaches A at cost 3 (0.9 s) and reads A's slow sensors until about 2.5 s: it dies
-    # at 1.5 s, having claimed A but reported nothing.
-    run = qlacs.run("--robots", "3", "--time-scale", "0.3", "--fault",
-                    "sensor:A:*:slow:delay=0.8", "--fault", "kill:R2:at=1.5")
-    assert run.code == 0, run.stderr
-    r = run.report
-    check_survived_mission(r, MINE_2EE, dead={"R2"})
-    r2 = next(x for x in r["robots"] if x["id"] == "R2")
-    assert "A" in r2["claimed"] and "A" not in r2["inspected"]
-    assert r["rooms"]["A"]["inspected_by"] != ["R2"]
 
 
 def _publish_garbage(endpoint: str, keys: Keys) -> int:
@@ -195,7 +180,7 @@ def _generated_mine(path, rooms: int, seed: int) -> None:
                                 "rooms": {n: {} for n in names}, "edges": edges}))
 
 
-@pytest.mark.parametrize("seed", [11, 12, 13])
+@pytest.mark.parametrize("seed", [11])  # more seeds: test_sim_failures.py
 def test_random_kill_schedules_never_miss_a_room_while_one_robot_survives(qlacs, tmp_path,
                                                                           seed):
     rng = random.Random(seed)
@@ -246,23 +231,3 @@ def test_a_robot_whose_messages_are_dropped_loses_nothing(qlacs):
     check_survived_mission(run.report, MINE_2EE, dead=set())
     r2 = next(x for x in run.report["robots"] if x["id"] == "R2")
     assert r2["inspected"]  # what it inspected while mute reached the store afterwards
-
-
-def test_the_example_scenario_file_is_reproducible_and_survived(qlacs):
-    scenario = REPO / "docs" / "examples" / "scenario-kill-and-freeze.toml"
-    # --time-scale 1: the survivors' part of the mission outlasts R1's 2.5 s freeze and the
-    # 2 s it then spends checking, so R1 is back (and recalled) before the mission ends. At
-    # 0.5 it sometimes came back after the end and was stopped with the rest.
-    run = qlacs.run("--robots", "4", "--time-scale", "1", "--scenario", str(scenario))
-    assert run.code == 0, run.stderr
-    r = run.report
-    dead = {x["id"] for x in r["robots"] if x["status"] == "dead"}
-    # A robot frozen in the middle of sending a result is like one behind a partition: a
-    # duplicate of that room is allowed (and counted), nothing else.
-    check_survived_mission(r, MINE_2EE, dead=dead, allow_duplicates=True)
-    r1 = next(x for x in r["robots"] if x["id"] == "R1")
-    assert set(r["duplicates"]) <= set(r1["inspected"])
-    assert r1["recalled"] is True  # frozen after its first inspection, then back
-    killed = [f["target"] for f in r["launcher"]["faults"] if f["action"] == "kill"]
-    assert len(killed) == 1 and dead == {"R1", killed[0]}
-    assert r["rooms"]["D"]["verdict"] == "inconclusive" and "D" in r["reinspect"]
