@@ -1,11 +1,14 @@
-"""Whole missions: real processes (rendezvous, coordinator, sensors, robots) over real Zenoh."""
+"""Whole missions: real processes (rendezvous, coordinator, sensors, robots) over real Zenoh:
+every robot its own process, all of them gone at the end. What the missions compute (plans,
+makespans, inspectors, verdicts, the paper's planner, SubT maps, unreachable tiles) is checked
+in the simulator, on the same cores: tests/test_sim_failures.py."""
 
 from __future__ import annotations
 
 import os
 
 import pytest
-from conftest import REPO, SUBT, needs_shared, processes_mentioning
+from conftest import SUBT, needs_shared, processes_mentioning
 from invariants import check_complete_mission
 
 from qlacs_kernel.mine_io import load_mine
@@ -30,7 +33,7 @@ def _zombie(pid: int) -> bool:
         return True
 
 
-@pytest.mark.parametrize("robots", [2, 3, 4])
+@pytest.mark.parametrize("robots", [4])  # 2 and 3: test_sim_failures.py
 def test_2ee_every_room_once_makespan_7(qlacs, robots):
     run = qlacs.run("--robots", str(robots), "--time-scale", "0.02")
     assert run.code == 0, run.stderr
@@ -50,49 +53,10 @@ def test_2ee_every_room_once_makespan_7(qlacs, robots):
     _no_processes_left(run)
 
 
-def test_paper_planner_reproduces_table_5(qlacs):
-    run = qlacs.run("--robots", "2", "--planner", "paper", "--time-scale", "0.02")
-    assert run.code == 0, run.stderr
-    check_complete_mission(run.report, MINE_2EE)
-    r1, r2 = run.report["robots"]
-    assert (r1["entrance"], r2["entrance"]) == ("F", "C")
-    assert sorted(r1["inspected"]) == ["D", "E", "F", "G"]
-    assert sorted(r2["inspected"]) == ["A", "B", "C"]
-    assert run.report["makespan"] == 11
-
-
-def test_planted_gas_pocket_is_unsafe_where_it_is(qlacs):
-    # The README's example: 2EE with 2 % methane planted in E.
-    path = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
-    run = qlacs.run("--mine", str(path), "--robots", "2", "--time-scale", "0")
-    assert run.code == 0, run.stderr
-    rooms = run.report["rooms"]
-    assert rooms["E"]["verdict"] == "unsafe"
-    assert any("methane" in reason for reason in rooms["E"]["reasons"])
-    assert run.report["unsafe"] == ["E"]
-    assert all(info["verdict"] == "safe" for room, info in rooms.items() if room != "E")
-
-
 @needs_shared
-def test_subt_tunnel_four_robots_every_tile_once(qlacs):
-    mine = load_mine(str(SUBT / "tunnel_circuit_practice_01.dot"))
-    run = qlacs.run("--mine", str(SUBT / "tunnel_circuit_practice_01.dot"), "--robots", "4",
-                    "--time-scale", "0", timeout=300)
-    assert run.code == 0, run.stderr
-    check_complete_mission(run.report, mine)
-    assert len(run.report["rooms"]) == len(mine.rooms) > 200
-    _no_processes_left(run)
-
-
-@needs_shared
-def test_unreachable_rooms_are_listed_and_never_cleared(qlacs):
+def test_a_mine_with_unreachable_rooms_is_refused_without_skip_unreachable(qlacs):
+    # The mission with --skip-unreachable, and the SubT tunnel: test_sim_failures.py.
     dot = str(SUBT / "cave_circuit_practice_03.dot")
     refused = qlacs.run("--mine", dot, "--robots", "2")
     assert refused.code == 2 and refused.report is None
     assert "72" in refused.stderr and "--skip-unreachable" in refused.stderr
-    run = qlacs.run("--mine", dot, "--robots", "3", "--time-scale", "0", "--skip-unreachable",
-                    timeout=300)
-    assert run.code == 1, run.stderr  # every reachable tile inspected, but not cleared
-    assert run.report["unreachable"] == ["72"]
-    assert run.report["complete"] is False and run.report["missed"] == []
-    assert "72" not in run.report["rooms"]
