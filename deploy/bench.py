@@ -28,7 +28,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from deploy import bench_plan_quality, bench_plan_time, bench_processes
+from deploy import bench_plan_quality, bench_plan_time, bench_processes, bench_sim
 from deploy.bench_problems import closed_tour_problem, load_bks, load_cities, mine_problem
 from deploy.bench_solvers import check_routes, ortools_version, run_ours, solve_ortools
 from qlacs_kernel.cli_options import fail
@@ -64,6 +64,7 @@ add_suite("plan-time", bench_plan_time.plan_time, bench_plan_time.show)
 add_suite("mission", bench_processes.mission, bench_processes.show_mission)
 add_suite("bus", bench_processes.bus, bench_processes.show_bus)
 add_suite("fleet", bench_processes.fleet, bench_processes.show_fleet)
+add_suite("sim", bench_sim.sim, bench_sim.show)
 # A new suite: one more add_suite line here, before `show` (which stays last in --help).
 
 
