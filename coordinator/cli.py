@@ -7,8 +7,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LEASE_MS
-from qlacs_kernel.cli_options import (
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.fleet import PLANNERS
+from qlacs_kernel.io.bus import DEFAULT_LEASE_MS
+from qlacs_kernel.io.cli_options import (
     Clock,
     Connect,
     LeaseMs,
@@ -24,8 +26,6 @@ from qlacs_kernel.cli_options import (
     setup_logging,
     single_command_main,
 )
-from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.fleet import PLANNERS
 from qlacs_kernel.mine_io import load_mine
 
 

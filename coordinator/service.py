@@ -1,5 +1,5 @@
 """The coordinator process: its core (`coordinator.core`) in the Zenoh shell
-(`qlacs_kernel.shell`). This module only opens and closes things: the session, the mission
+(`qlacs_kernel.io.shell`). This module only opens and closes things: the session, the mission
 store (and reads back a mission to recover from it), and supplies what the core may not read
 itself: the clock's offset to unix time, the process id, its memory, Zenoh's refusals.
 (`build_core` is re-exported from `coordinator.core`, which a simulator imports without
@@ -26,11 +26,11 @@ from coordinator.settings import (
     store_path,
 )
 from coordinator.store import MissionStore
-from qlacs_kernel.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.files import write_json
-from qlacs_kernel.security import AccessWatch
-from qlacs_kernel.shell import Shell
+from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.files import write_json
+from qlacs_kernel.io.security import AccessWatch
+from qlacs_kernel.io.shell import Shell
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "EXIT_COMPLETE", "EXIT_INCOMPLETE",
            "RunStore", "build_core", "run"]

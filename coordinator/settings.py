@@ -12,7 +12,7 @@ from qlacs_kernel import defaults
 from qlacs_kernel.mine import Mine
 
 if TYPE_CHECKING:  # the core runs without Zenoh (in the simulator): only the shell needs it
-    from qlacs_kernel.bus import BusSettings
+    from qlacs_kernel.io.bus import BusSettings
 
 EXIT_COMPLETE, EXIT_INCOMPLETE, EXIT_ABORTED = 0, 1, 3
 

@@ -31,8 +31,8 @@ from rich.console import Console
 from deploy import bench_plan_quality, bench_plan_time, bench_processes, bench_sim
 from deploy.bench_problems import closed_tour_problem, load_bks, load_cities, mine_problem
 from deploy.bench_solvers import check_routes, ortools_version, run_ours, solve_ortools
-from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.io.cli_options import fail
 
 #: The app, and what tests and scripts import from deploy.bench (the suites' own modules hold
 #: them now).

@@ -15,8 +15,8 @@ from deploy.bench_options import OutOpt, SeedOpt, counts, pick
 from deploy.bench_problems import closed_tour_problem, load_bks, load_cities, mine_problem
 from deploy.bench_results import TABLE_STYLE, consoles, finish, gap_pct, pct, start
 from deploy.bench_solvers import OrTools, run_ours
-from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.io.cli_options import fail
 
 if TYPE_CHECKING:  # the planner is imported when the suite runs (see bench_problems)
     from qlacs_kernel.planning import PlanningProblem

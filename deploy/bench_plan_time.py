@@ -13,9 +13,9 @@ from rich.table import Table
 
 from deploy.bench_options import OutOpt, SeedOpt, counts, pick
 from deploy.bench_results import TABLE_STYLE, consoles, finish, gap_pct, pct, start
-from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
+from qlacs_kernel.io.cli_options import fail
 from qlacs_kernel.mine_gen import KINDS
 
 if TYPE_CHECKING:  # the generator and the planner are imported when the suite runs

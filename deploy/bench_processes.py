@@ -13,8 +13,8 @@ from rich.table import Table
 
 from deploy.bench_options import OutOpt, SeedOpt, counts, names, pick
 from deploy.bench_results import TABLE_STYLE, consoles, finish, start
-from qlacs_kernel.cli_options import Secure, fail
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.io.cli_options import Secure, fail
 from qlacs_kernel.mine_gen import KINDS
 
 

@@ -37,7 +37,7 @@ def mission_rows(mines: list[str], robots: list[int], runs: int, work: Path,
     """Run each (mine, robots) `runs` times with `qlacs run --time-scale 0` (on the simulated
     clock `--clock sim --time-scale 1`: the paper's times, simulated); one row each."""
     from deploy import launcher  # the launcher needs the whole package; import it late
-    from qlacs_kernel.bus import StopFlag
+    from qlacs_kernel.io.bus import StopFlag
 
     stop = StopFlag().install()  # Ctrl-C or SIGTERM: the mission's processes stop, then we do
     rows = []
@@ -86,7 +86,7 @@ def fleet_rows(mine: str, robots: list[int], topology: str, work: Path,
     """One mission per fleet size on `mine` at `--time-scale 0`: does it complete, with no
     duplicates, and what does each robot process cost (RSS, bytes of learning state)?"""
     from deploy import launcher
-    from qlacs_kernel.bus import StopFlag
+    from qlacs_kernel.io.bus import StopFlag
 
     stop = StopFlag().install()  # Ctrl-C or SIGTERM: the mission's processes stop, then we do
     rows = []
@@ -179,7 +179,7 @@ def _bus_pair(stack: str, messages: int, rate_hz: float, rooms: int) -> dict[str
 
 
 def _session(endpoint: str, listen: bool):
-    from qlacs_kernel.bus import BusSettings, open_session
+    from qlacs_kernel.io.bus import BusSettings, open_session
 
     settings = (BusSettings(listen=(endpoint,)) if listen else
                 BusSettings(connect=(endpoint,), listen=("tcp/127.0.0.1:0",)))
@@ -204,7 +204,7 @@ def _receive(stack: str, endpoint: str, messages: int) -> None:
     import struct
 
     from qlacs_kernel import protocol as p
-    from qlacs_kernel.bus import Inbox, close_session
+    from qlacs_kernel.io.bus import Inbox, close_session
 
     session = _session(endpoint, listen=True)
     lat: list[float] = []
@@ -245,7 +245,7 @@ def _send(stack: str, endpoint: str, messages: int, rate_hz: float, rooms: int) 
     import struct
 
     from qlacs_kernel import protocol as p
-    from qlacs_kernel.bus import close_session, reliable_put
+    from qlacs_kernel.io.bus import close_session, reliable_put
 
     session = _session(endpoint, listen=False)
     enc = p.Encoder("R1")

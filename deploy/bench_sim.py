@@ -23,8 +23,8 @@ from rich.table import Table
 
 from deploy.bench_options import OutOpt, SeedOpt
 from deploy.bench_results import TABLE_STYLE, consoles, finish, start
-from qlacs_kernel.cli_options import fail
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.io.cli_options import fail
 
 
 def _mission_row(repeats: int, seed: int) -> dict:

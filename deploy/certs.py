@@ -17,7 +17,7 @@ from pathlib import Path
 
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
-from qlacs_kernel.security import (
+from qlacs_kernel.io.security import (
     CA_CERT,
     CA_KEY,
     FLEET,

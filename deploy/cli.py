@@ -15,10 +15,10 @@ from deploy import bench, cli_bus, cli_mission, cli_sim
 from deploy.cli_mission import EntrancesOpt, PlannerOpt, SeedOpt, entrance_list
 from deploy.render import summary
 from qlacs_kernel import defaults
-from qlacs_kernel.cli_options import MineSpec, SkipUnreachable, fail
 from qlacs_kernel.errors import ConfigError, QlacsError
-from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
+from qlacs_kernel.io.cli_options import MineSpec, SkipUnreachable, fail
+from qlacs_kernel.io.files import write_json
 from qlacs_kernel.mine_gen import KINDS, MAX_ROOMS, farthest_room, generate, write_mine
 from qlacs_kernel.mine_io import load_mine
 from robot_agent import cli as agent_cli

@@ -13,8 +13,9 @@ from rich.console import Console
 
 from deploy import injector, router, status
 from qlacs_kernel import defaults
-from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session
-from qlacs_kernel.cli_options import (
+from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session
+from qlacs_kernel.io.cli_options import (
     Connect,
     LeaseMs,
     Listen,
@@ -27,7 +28,6 @@ from qlacs_kernel.cli_options import (
     fail,
     setup_logging,
 )
-from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.keys import Keys, check_id
 
 

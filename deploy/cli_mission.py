@@ -15,8 +15,10 @@ from rich.console import Console
 from deploy import launcher
 from deploy.render import summary
 from qlacs_kernel import defaults, fault_specs
-from qlacs_kernel.bus import StopFlag
-from qlacs_kernel.cli_options import (
+from qlacs_kernel.errors import QlacsError
+from qlacs_kernel.fleet import robot_ids
+from qlacs_kernel.io.bus import StopFlag
+from qlacs_kernel.io.cli_options import (
     Clock,
     MineSpec,
     Secure,
@@ -25,8 +27,6 @@ from qlacs_kernel.cli_options import (
     fail,
     setup_logging,
 )
-from qlacs_kernel.errors import QlacsError
-from qlacs_kernel.fleet import robot_ids
 
 PlannerOpt = Annotated[str, typer.Option(
     help="minmax: split the rooms so the slowest robot finishes first; paper: every robot a "

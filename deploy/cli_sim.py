@@ -16,9 +16,9 @@ from deploy.sim import schedule
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.network import Profile
 from qlacs_kernel import defaults
-from qlacs_kernel.cli_options import MineSpec, SkipUnreachable, Verbose, fail
 from qlacs_kernel.errors import ConfigError, QlacsError
-from qlacs_kernel.files import write_json
+from qlacs_kernel.io.cli_options import MineSpec, SkipUnreachable, Verbose, fail
+from qlacs_kernel.io.files import write_json
 from qlacs_kernel.mine_io import load_mine
 
 

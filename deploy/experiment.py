@@ -36,10 +36,10 @@ from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
 from deploy.spec import MissionSpec
 from qlacs_kernel import defaults, fault_specs
-from qlacs_kernel.bus import StopFlag
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import PLANNERS, robot_ids
+from qlacs_kernel.io.bus import StopFlag
+from qlacs_kernel.io.files import write_json
 from qlacs_kernel.keys import new_mission_id
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.mine_io import load_mine

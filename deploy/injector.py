@@ -20,9 +20,9 @@ from pathlib import Path
 
 from deploy.status import fetch_snapshot
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import StopFlag, reliable_put
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import ANY_ROBOT, FaultSpec, parse_fault, resolve, sensor_text
+from qlacs_kernel.io.bus import StopFlag, reliable_put
 from qlacs_kernel.keys import Keys
 
 SENDER = "injector"

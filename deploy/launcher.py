@@ -26,14 +26,14 @@ from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
 from deploy.spec import MissionSpec, Placement, SpecError, role_args
-from qlacs_kernel.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
-from qlacs_kernel.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.files import write_json
 from qlacs_kernel.fleet import robot_ids
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
+from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
+from qlacs_kernel.io.files import write_json
+from qlacs_kernel.io.security import AccessWatch, Identity, read_fleet
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.security import AccessWatch, Identity, read_fleet
 from qlacs_kernel.simclock import SIM
 
 log = logging.getLogger(__name__)

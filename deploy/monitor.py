@@ -19,8 +19,8 @@ from rich.text import Text
 
 from deploy.render import LIVE_EVENTS, clock, verdict_text
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Delivery
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.io.bus import Delivery
 from qlacs_kernel.keys import Keys, natural_key
 
 log = logging.getLogger(__name__)

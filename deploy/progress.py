@@ -7,8 +7,8 @@ import time
 from collections.abc import Callable
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Delivery, Inbox
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.io.bus import Delivery, Inbox
 from qlacs_kernel.keys import Keys, natural_key
 
 #: How long a vanished robot token waits for that robot's shutdown before it is called lost.

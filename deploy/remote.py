@@ -31,11 +31,11 @@ from deploy.router import READY
 from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel import defaults
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings, Inbox, StopFlag, close_session, open_session
 from qlacs_kernel.errors import ConfigError, ProtocolError
-from qlacs_kernel.files import write_json
+from qlacs_kernel.io.bus import BusSettings, Inbox, StopFlag, close_session, open_session
+from qlacs_kernel.io.files import write_json
+from qlacs_kernel.io.security import Identity
 from qlacs_kernel.keys import Keys, natural_key
-from qlacs_kernel.security import Identity
 
 __all__ = ["Inventory", "LaunchOutcome", "launch", "load_inventory"]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 
-from qlacs_kernel.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 
 log = logging.getLogger(__name__)
 READY = "qlacs router ready on"

@@ -15,8 +15,8 @@ import time
 from collections.abc import Callable
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import ClockCore
 

@@ -33,8 +33,8 @@ from deploy.render import (
     rooms_table,
 )
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Inbox, StopFlag
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.io.bus import Inbox, StopFlag
 from qlacs_kernel.keys import Keys
 
 log = logging.getLogger(__name__)

@@ -8,7 +8,7 @@ A core (the robot's, the coordinator's, the sensors') is a state machine with th
 - ``wake_at`` (attribute): the time at which it wants a `Wake` event, or None.
 
 ``now`` is seconds on a clock that only moves forward: the shell's monotonic clock over Zenoh
-(`qlacs_kernel.shell`), the virtual clock inside the simulator (`deploy.sim`). A core never
+(`qlacs_kernel.io.shell`), the virtual clock inside the simulator (`deploy.sim`). A core never
 reads a clock, opens a socket or a file, starts a thread or a process: the same core runs
 under both, and a test can feed it events by hand.
 

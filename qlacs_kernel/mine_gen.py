@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.files import write_json
+from qlacs_kernel.io.files import write_json
 from qlacs_kernel.mine import Mine, build_mine
 
 KINDS = ("grid", "tunnel", "cave")

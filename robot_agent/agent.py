@@ -1,5 +1,5 @@
 """The robot process: its sans-IO core (`robot_agent.core`) in the Zenoh shell
-(`qlacs_kernel.shell`). Everything the robot decides is in the core; this module opens the
+(`qlacs_kernel.io.shell`). Everything the robot decides is in the core; this module opens the
 session, supplies the clock and the process's own facts (pid, host, memory), and closes."""
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ import time
 from dataclasses import dataclass
 
 from qlacs_kernel import defaults
-from qlacs_kernel.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.security import AccessWatch
+from qlacs_kernel.io.shell import Shell
 from qlacs_kernel.keys import check_id
-from qlacs_kernel.security import AccessWatch
-from qlacs_kernel.shell import Shell
 from qlacs_kernel.simclock import CLOCKS, WALL
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore
 from robot_agent.state import RobotSettings

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from qlacs_kernel import defaults
-from qlacs_kernel.cli_options import (
+from qlacs_kernel.io.cli_options import (
     Client,
     Clock,
     Connect,

@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 import typer
 
 from qlacs_kernel import defaults
-from qlacs_kernel.cli_options import (
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.io.cli_options import (
     Clock,
     Connect,
     LeaseMs,
@@ -24,7 +25,6 @@ from qlacs_kernel.cli_options import (
     setup_logging,
     single_command_main,
 )
-from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import MODES, parse_sensor_fault
 

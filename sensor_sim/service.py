@@ -1,5 +1,5 @@
 """The sensors process: the sensors' core (`sensor_sim.core`) run over Zenoh by the shell
-(`qlacs_kernel.shell`), which answers ``qlacs/<m>/sensor/<room>/<kind>`` with what the core
+(`qlacs_kernel.io.shell`), which answers ``qlacs/<m>/sensor/<room>/<kind>`` with what the core
 replies and hands it the fault commands of ``qlacs/<m>/fault/sensors``.
 """
 
@@ -9,11 +9,11 @@ import logging
 import time
 from dataclasses import dataclass
 
-from qlacs_kernel.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.security import AccessWatch
+from qlacs_kernel.io.shell import Shell
 from qlacs_kernel.mine import Mine
-from qlacs_kernel.security import AccessWatch
 from qlacs_kernel.sensor_faults import SensorFault
-from qlacs_kernel.shell import Shell
 from sensor_sim.core import FAULT_TARGET, SensorsCore, reading
 from sensor_sim.corruption import check_rooms
 

@@ -17,10 +17,10 @@ from coordinator.plans import FETCH_PERIOD_S
 from coordinator.service import RunStore, build_core
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings
+from qlacs_kernel.io.bus import BusSettings
+from qlacs_kernel.io.shell import Shell
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.shell import Shell
 
 MINE = load_mine("2ee")
 K = Keys("m1")
@@ -338,7 +338,7 @@ def test_the_files_of_the_run_are_written_once_the_finish_is_committed(tmp_path)
 
 _CORE = ("core.py", "intake.py", "plans.py", "mission.py", "report.py", "settings.py")
 _IO = {"time", "os", "threading", "signal", "resource", "socket", "subprocess", "zenoh",
-       "sqlite3", "qlacs_kernel.bus", "qlacs_kernel.shell", "coordinator.service"}
+       "sqlite3", "qlacs_kernel.io.bus", "qlacs_kernel.io.shell", "coordinator.service"}
 
 
 @pytest.mark.parametrize("name", _CORE)

@@ -21,7 +21,7 @@ from conftest import REPO, wait_for
 from invariants import check_survived_mission
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings, close_session, open_session
+from qlacs_kernel.io.bus import BusSettings, close_session, open_session
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 

@@ -16,8 +16,8 @@ from deploy.inventory import load_inventory
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.fault_specs import parse_fault
+from qlacs_kernel.io.security import read_fleet, read_users
 from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.security import read_fleet, read_users
 from qlacs_kernel.sensor_faults import parse_sensor_fault
 
 EXAMPLES = int(os.environ.get("QLACS_FUZZ_EXAMPLES", "400"))
@@ -87,7 +87,7 @@ def test_the_decoder_refuses_wrong_fields_in_real_messages(which, data):
 def test_payload_limits():
     """Oversized messages are refused before they are unpacked; Zenoh refuses still larger
     ones at the link (rx/max_message_size), so a hostile peer cannot make us hold a GB."""
-    from qlacs_kernel.bus import MAX_MESSAGE_BYTES, BusSettings
+    from qlacs_kernel.io.bus import MAX_MESSAGE_BYTES, BusSettings
     big = p.RoomInspected(robot="R1", room="A", epoch=1, step=0, cost=0.0, verdict="safe",
                           reasons=["x" * (p.MAX_PAYLOAD + 10)], readings={}, q=0.0)
     for raw, kind in ((p.Encoder("R1").encode(big), "oversized"),

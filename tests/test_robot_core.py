@@ -168,7 +168,7 @@ def test_a_plan_that_leaves_it_out_in_the_middle_of_a_reading_is_taken():
 def test_the_core_does_no_io():
     """No Zenoh, clock, thread, signal, process or file in the robot's core modules."""
     banned = {"zenoh", "time", "threading", "signal", "subprocess", "os", "socket", "resource",
-              "qlacs_kernel.bus", "qlacs_kernel.shell", "pathlib"}
+              "qlacs_kernel.io.bus", "qlacs_kernel.io.shell", "pathlib"}
     core_modules = ["core", "state", "hearing", "reading", "recovery", "duties", "outbox",
                     "plans", "brain", "sensing", "qlearning"]
     for name in core_modules:

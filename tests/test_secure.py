@@ -13,10 +13,10 @@ import zenoh
 from conftest import stop_group, wait_for
 
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import BusSettings, close_session, open_session
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.io.bus import BusSettings, close_session, open_session
+from qlacs_kernel.io.security import FLEET, Identity, acl, read_fleet
 from qlacs_kernel.keys import Keys
-from qlacs_kernel.security import FLEET, Identity, acl, read_fleet
 
 pytestmark = pytest.mark.processes
 

@@ -26,7 +26,7 @@ from rich.console import Console
 from deploy import monitor, status
 from deploy.render import live_view
 from qlacs_kernel import protocol as p
-from qlacs_kernel.bus import Delivery
+from qlacs_kernel.io.bus import Delivery
 from qlacs_kernel.keys import Keys
 
 ROOMS_2EE = ["F", "G", "E", "D", "A", "B", "C"]

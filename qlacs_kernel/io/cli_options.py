@@ -14,9 +14,9 @@ from typing import Annotated, NoReturn, Optional
 
 import typer
 
-from qlacs_kernel.bus import DEFAULT_LISTEN, SECURE_LISTEN, BusSettings, zenoh_log
 from qlacs_kernel.errors import ConfigError, QlacsError
-from qlacs_kernel.security import Identity
+from qlacs_kernel.io.bus import DEFAULT_LISTEN, SECURE_LISTEN, BusSettings, zenoh_log
+from qlacs_kernel.io.security import Identity
 
 Connect = Annotated[Optional[list[str]], typer.Option(
     "--connect", "-c", metavar="ENDPOINT", help="Zenoh endpoint to connect to (the "

@@ -25,8 +25,8 @@ import zenoh
 
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.io.security import ACL_LOG_TARGET, AccessWatch, Identity
 from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD
-from qlacs_kernel.security import ACL_LOG_TARGET, AccessWatch, Identity
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ a stop signal into events, hands them to the core with the monotonic time, and c
 the actions the core returns: puts, queries, replies, tokens, log lines, store writes. The core
 decides everything; this module only moves bytes and time.
 
-Everything arrives through one `Inbox` queue (see `qlacs_kernel.bus`): subscriptions and
+Everything arrives through one `Inbox` queue (see `qlacs_kernel.io.bus`): subscriptions and
 liveliness watches through their Zenoh FIFO channels, the replies of each query from a small
 thread that waits on it, so that the loop never blocks on the network except in a put.
 """
@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import effects as fx
-from qlacs_kernel.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
 
 log = logging.getLogger(__name__)
 
