@@ -70,7 +70,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         #: Results other robots published that the store has not acknowledged yet, as they
         #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
         self.held: dict[str, dict[str, bytes]] = {}
-        self.ahead = False  # another robot follows a newer plan than ours
+        self.ahead_of: dict[str, int] = {}  # robot -> the newer plan epoch it said it follows
         self.coordinator_up = self.sensors_up = False  # their liveliness tokens are there
         self._interrupted = False
         self._last_state = self._last_resend = self._last_relay = -1e18
@@ -117,6 +117,12 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
             self.reject(err, key)
         self._step(now)
         return self.out.take()
+
+    @property
+    def ahead(self) -> bool:
+        """Whether a robot we count alive follows a newer plan than ours."""
+        b = self.brain
+        return any(e > b.epoch and r not in b.dead for r, e in self.ahead_of.items())
 
     def reject(self, err: ProtocolError, key: str) -> None:
         line = self.rejected.add(err, key)

@@ -100,8 +100,8 @@ class Hearing:
             self.sim_now = t
         if isinstance(msg, p.RobotState):
             b.heard_progress(msg.robot, msg.step)
-            if msg.epoch > b.epoch and msg.robot not in b.dead:
-                self.ahead = True
+            if msg.epoch > b.epoch:
+                self.ahead_of[msg.robot] = max(msg.epoch, self.ahead_of.get(msg.robot, 0))
             for room, acts in msg.q.items():
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)

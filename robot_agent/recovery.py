@@ -86,7 +86,10 @@ class Recovery:
         self.out.actions.append(fx.Serve(self.keys.robot_plan(self.s.robot), payload))
         b.outside = plan.outside
         b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
-        self.ahead = False
+        # Say so at once: the others (and the coordinator) fetch a plan they see someone
+        # follow, and the robot that computed it may freeze or die the next moment (found by
+        # the simulator: a plan only two robots had was lost with them).
+        self.publish_state(now)
         mine = routes.get(self.s.robot)
         if mine is not None:
             if plan.epoch == 1:
@@ -227,11 +230,16 @@ class Recovery:
             # without us (found by the simulator: a robot thawed into two old commits and
             # computed its own epoch 2 beside the survivors').
             return
+        if self.ahead:
+            # A robot we count alive follows a newer plan: fetch it rather than open, or
+            # close, a round on our old one (found by the simulator: with messages lost, a
+            # robot missed the leader's plan and computed another epoch 2 from fewer robots).
+            if now - self.last_fetch >= FETCH_EVERY_S:
+                self.fetch_plans(now)
+            return
         if b.round is None:
             if b.needs_round():
                 self._commit(b.open_round(self.run.step, self.wall(now)), now)
-            elif self.ahead and now - self.last_fetch >= FETCH_EVERY_S:
-                self.fetch_plans(now)
             return
         if b.all_inspected():
             b.cancel_round()
@@ -298,7 +306,12 @@ class Recovery:
             b.cancel_round()
             return
         routes, makespan, bound, secs = b.compute_round(self.mine, self.plan.seed)
-        plan = p.Plan(epoch=b.epoch + 1, planner="minmax", seed=self.plan.seed,
+        # Past every epoch we know was adopted, ours included: a robot that followed a plan
+        # we never got (it died or froze before passing it on) must not meet another plan of
+        # the same epoch (found by the simulator: two different epoch-2 plans, each followed
+        # to the end by a survivor). The highest epoch then wins everywhere.
+        epoch = max([b.epoch, *self.ahead_of.values()]) + 1
+        plan = p.Plan(epoch=epoch, planner="minmax", seed=self.plan.seed,
                       mine=self.plan.mine, outside=self.plan.outside, rooms=list(b.rooms),
                       routes={r: [[room, cost] for room, cost in w] for r, w in routes.items()},
                       makespan=makespan, lower_bound=bound, planning_time_s=secs,
@@ -313,11 +326,11 @@ class Recovery:
         if self.suspect_until:
             out += [self.suspect_until, self.last_fetch + SUSPECT_FETCH_S]
         b = self.brain
-        if b.round is not None:
+        if self.ahead:
+            out.append(self.last_fetch + FETCH_EVERY_S)
+        elif b.round is not None:
             out.append(self._last_commit + COMMIT_RESEND_S)
             if self._leader_wait is not None:
                 out += [self._leader_wait[1] + LEADER_WAIT_S,
                         self._leader_wait[2] + LEADER_FETCH_S]
-        elif self.ahead:
-            out.append(self.last_fetch + FETCH_EVERY_S)
         return out

@@ -210,7 +210,9 @@ def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(qlacs):
     faults = ["E:tg:stuck:value=0.1", "A:tg:nan", "B:rc:range", "C:tg:dropout",
               "D:rc:drift:rate=-50", "F:tg:spike", "G:tg:flap", "G:rc:slow:delay=0.3"]
     args = [x for f in faults for x in ("--fault", f"sensor:{f}")]
-    run = qlacs.run("--mine", str(mine), "--robots", "3", "--time-scale", "0", *args)
+    # Not --time-scale 0: D's drift grows with time, and only a mission that takes some reads
+    # D after it has drifted (at 0 it held by the seconds start-up takes).
+    run = qlacs.run("--mine", str(mine), "--robots", "3", "--time-scale", "0.1", *args)
     assert run.report is not None, run.stderr
     report = run.report
     truth = {room: ("unsafe" if room == "E" else "safe") for room in report["rooms"]}

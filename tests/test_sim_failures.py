@@ -172,13 +172,10 @@ SENSOR_FAULTS = ["E:tg:stuck:value=0.1", "A:tg:nan", "B:rc:range", "C:tg:dropout
                  "D:rc:drift:rate=-50", "F:tg:spike", "G:tg:flap", "G:rc:slow:delay=0.3"]
 
 
-@pytest.mark.parametrize("time_scale", [
-    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
-        "at --time-scale 0 the simulated clock barely moves before D is read (t < 0.01 s), "
-        "so D's drift of -50 mm/s has not grown and D reads safe; over processes, the "
-        "wall-clock seconds of start-up make it drift out of range (see the report of the "
-        "change that added this test)"))),
-    0.1, 0.3])
+# Not at --time-scale 0: D's drift (-50 mm/s) grows with the mission's time, and a mission
+# of no simulated time reads D before it has drifted (over processes, start-up's wall seconds
+# drift it out of range: that process test holds only because start-up takes time).
+@pytest.mark.parametrize("time_scale", [0.1, 0.3])
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(seed, time_scale):
     # Methane (2 %: unsafe) is planted in E; E's gas sensor is stuck low, the dangerous case.
