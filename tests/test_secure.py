@@ -95,8 +95,10 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
     # Each forgery was refused by every process it reached (those subscribed to its key),
     # and counted: the coordinator the two results, the rendezvous (whose progress display
     # follows results and plans) the results and the plan.
-    assert bad["by_process"]["coordinator"]["access-denied put"] == 2, bad
-    assert bad["by_process"]["rendezvous"]["access-denied put"] == 3, bad
+    # At least once each: a forgery that reaches a process over two links (Zenoh 1.10 may keep
+    # a second link of a pair for a while) is refused, and counted, on each.
+    assert bad["by_process"]["coordinator"]["access-denied put"] >= 2, bad
+    assert bad["by_process"]["rendezvous"]["access-denied put"] >= 3, bad
     assert bad["by_kind"]["access-denied put"] == bad["total"], bad
     text = " ".join(log.read_text().split())  # the summary wraps at the terminal's width
     assert "Access control refused" in text and "Secure: every link mutual TLS" in text

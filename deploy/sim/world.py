@@ -23,12 +23,12 @@ from typing import Any
 
 import msgpack
 
+from deploy.sim.lifecycle import Lifecycle
 from deploy.sim.network import Links, Profile, intersects
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import Keys
 
-RESTART_S = 1.0  # a killed coordinator or sensors process is running again after this
 STOP_AFTER_S = 0.01  # after the coordinator exits, the others get their stop signal
 BUSY_WAKES = 10_000  # wake-ups of one node at one instant that make it a busy loop
 #: Fields whose values are measured on the machine (not simulated): left out of the log hash.
@@ -66,7 +66,7 @@ class _QueryRun:
     done: bool = False
 
 
-class World:
+class World(Lifecycle):
     """Runs one mission to its end (`run`); `log`, `digest` and the observers' records are
     what the invariants and the campaign read afterwards."""
 
@@ -158,136 +158,6 @@ class World:
             node.queued.append(event)
         elif node.state == "up":
             self._act(node, node.core.handle(event, self.now))
-
-    def crash(self, name: str, restart: bool) -> None:
-        node = self.nodes[name]
-        if node.state in ("crashed", "exited", "down", "restarting"):
-            return
-        self.record(f"{name} crash")
-        node.state = "crashed"
-        self._gone(node, crash=True)
-        if restart and not self.stopping:
-            node.state = "restarting"
-            self.at(self.now + RESTART_S, self.start, name)
-        else:
-            self.running -= 1
-
-    def freeze(self, name: str, span: float) -> None:
-        node = self.nodes[name]
-        if node.state != "up":
-            return
-        self.record(f"{name} freeze {span!r}")
-        node.state, node.frozen_at = "frozen", self.now
-        lease = self.profile.lease_s
-        if span > lease * 0.76:
-            # Its links time out after its lease: from then on nothing reaches it, and the
-            # others see its tokens vanish.
-            self.at(self.now + self.links.lease_notice(lease), self._isolate, name,
-                    node.frozen_at)
-        self.at(self.now + span, self.thaw, name, node.frozen_at)
-
-    def _isolate(self, name: str, since: float) -> None:
-        node = self.nodes[name]
-        if node.state != "frozen" or node.frozen_at != since:
-            return
-        self.links.cut.append(frozenset({name}))
-        for other in self.nodes.values():
-            if other.name != name:
-                for key in node.tokens:
-                    self._see(other.name, key, False)
-
-    def thaw(self, name: str, since: float) -> None:
-        node = self.nodes[name]
-        if node.state != "frozen" or node.frozen_at != since:
-            return
-        self.record(f"{name} thaw")
-        node.state = "up"
-        queued, node.queued = node.queued, []
-        isolated = frozenset({name}) in self.links.cut
-        self.deliver(name, fx.Resumed(round(self.now - since, 9)))
-        if isolated:
-            # Our own side of the timed-out links: every other token vanishes, then comes
-            # back once the links are up again.
-            for other in self.nodes.values():
-                if other.name != name:
-                    for key in other.tokens:
-                        self._see(name, key, False)
-            self.at(self.now + self.links.relink(), self._relink, name)
-        for event in queued:
-            self.deliver(name, event)
-
-    def _relink(self, name: str) -> None:
-        cut = frozenset({name})
-        if cut in self.links.cut:
-            self.links.cut.remove(cut)
-        self._refresh_tokens()
-
-    def cut(self, group: frozenset[str], span: float) -> None:
-        self.record(f"cut {'+'.join(sorted(group))} {span!r}")
-        self.links.cut.append(group)
-        with_coordinator = "coordinator" in group
-        for watcher in self.nodes.values():
-            for owner in self.nodes.values():
-                if (watcher.name in group) == (owner.name in group):
-                    continue
-                lag = self.links.lease_notice()
-                if (watcher.name in group) != with_coordinator:
-                    lag += self.links.cut_lag()  # the side without the coordinator: late
-                for key in owner.tokens:
-                    self.at(self.now + lag, self._cut_notice, watcher.name, key, group)
-        if span > 0:
-            self.at(self.now + span, self.heal, group)
-
-    def _cut_notice(self, watcher: str, key: str, group: frozenset[str]) -> None:
-        if group in self.links.cut:
-            self._see(watcher, key, False)
-
-    def heal(self, group: frozenset[str]) -> None:
-        if group in self.links.cut:
-            self.record(f"heal {'+'.join(sorted(group))}")
-            self.links.cut.remove(group)
-            self.at(self.now + self.links.relink(), self._refresh_tokens)
-
-    def _refresh_tokens(self) -> None:
-        """Tokens that are there and reachable become visible again."""
-        for owner in self.nodes.values():
-            if owner.state in ("up", "frozen"):
-                for key in owner.tokens:
-                    for watcher in self.nodes.values():
-                        if self.links.connected(owner.name, watcher.name):
-                            self._see(watcher.name, key, True)
-
-    def _gone(self, node: Node, crash: bool) -> None:
-        """A process ended: its tokens vanish for everyone, its queries end."""
-        for key in node.tokens:
-            for watcher in self.nodes.values():
-                delay = self.links.crash_notice() if crash else self.links.latency()
-                self.at(self.now + delay, self._see, watcher.name, key, False)
-        node.tokens = []
-        node.wake_token += 1  # its pending wake-up is void
-        node.wake_pending = None
-        for seen in [k for k in self._visible if k[0] == node.name]:
-            del self._visible[seen]  # what it saw dies with it
-        for (who, _), run in list(self._queries.items()):
-            if who == node.name:
-                run.done = True
-
-    # -- liveliness ---------------------------------------------------------------------
-
-    def _see(self, watcher: str, key: str, alive: bool) -> None:
-        w = self.nodes[watcher]
-        if w.state in ("crashed", "exited", "down"):
-            return
-        if alive and not any(o.state in ("up", "frozen") and key in o.tokens
-                             for o in self.nodes.values()):
-            return  # withdrawn meanwhile
-        if not any(intersects(expr, key) for expr in w.watches):
-            return
-        if self._visible.get((watcher, key), False) == alive:
-            return
-        self._visible[(watcher, key)] = alive
-        self.record(f"{watcher} sees {key} {'up' if alive else 'down'}")
-        self.deliver(watcher, fx.Liveliness(key, alive))
 
     # -- actions ----------------------------------------------------------------------------
 
@@ -460,8 +330,6 @@ class World:
             return
         if payload is not None and self.links.connected(src, querier):
             self.deliver(querier, fx.Reply(tag, key, payload))
-        elif error and payload is None and key:
-            pass  # a declined query with no reply: nothing arrives
         run.outstanding -= 1
         if run.outstanding <= 0:
             self._query_done(querier, tag)

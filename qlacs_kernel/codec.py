@@ -1,0 +1,248 @@
+"""The one strict msgpack codec of the wire protocol: the envelope, the message registry, and
+the checks every decoded message passes. The messages themselves are `qlacs_kernel.protocol`.
+
+Every message travels in one envelope::
+
+    {"v": 1, "t": "<tag>", "from": "<sender id>", "seq": <int>, "ts": <unix seconds>, "b": {...}}
+"""
+
+
+from __future__ import annotations
+
+import math
+import time
+import types
+import typing
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, ClassVar, Union
+
+import msgpack
+
+from qlacs_kernel.errors import ProtocolError
+
+VERSION = 1
+#: Largest payload accepted for most messages; plans, snapshots and reports may be larger.
+MAX_PAYLOAD = 1 << 20
+MAX_LARGE_PAYLOAD = 32 << 20
+
+_REGISTRY: dict[str, type[Message]] = {}
+
+
+class Message:
+    """Base of all messages; subclasses register their tag with `@message("tag")`."""
+
+    TAG: ClassVar[str] = ""
+    LARGE: ClassVar[bool] = False
+
+
+def message(tag: str, *, large: bool = False):
+    """Class decorator: freeze, slot and register a message type under `tag`."""
+
+    def wrap(cls):
+        cls = dataclass(frozen=True, slots=True, kw_only=True)(cls)
+        cls.TAG = tag
+        cls.LARGE = large
+        _REGISTRY[tag] = cls
+        return cls
+
+    return wrap
+
+
+
+@dataclass(slots=True)
+class Encoder:
+    """Stamps envelopes for one sender with a growing sequence number."""
+
+    sender: str
+    seq: int = field(default=0)
+
+    def encode(self, msg: Message, ts: float | None = None) -> bytes:
+        """One envelope, stamped `ts` (unix seconds; a sans-IO core passes its own wall time,
+        None reads the clock)."""
+        self.seq += 1
+        env = {"v": VERSION, "t": msg.TAG, "from": self.sender, "seq": self.seq,
+               "ts": time.time() if ts is None else ts, "b": _body(msg)}
+        return msgpack.packb(env, use_bin_type=True)
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    sender: str
+    seq: int
+    ts: float
+    msg: Message
+
+
+def _body(msg: Message) -> dict[str, Any]:
+    # Fields hold only builtin scalars, lists and dicts (`_checker` refuses anything else), so
+    # a shallow copy is what msgpack needs: no recursive `asdict` deep copy per message.
+    return {name: getattr(msg, name) for name in _shape(type(msg)).order}
+
+
+def decode(payload: bytes | bytearray | memoryview, *,
+           expect: tuple[type, ...] | type | None = None,
+           sender: str | None = None) -> Envelope:
+    """Decode and validate one envelope.
+
+    Args:
+        payload: the raw bytes.
+        expect: the message type(s) allowed on this key; anything else is rejected.
+        sender: the id the key says sent it (``robot/<id>/...``); the envelope and the body's
+            ``robot`` field must match it.
+    """
+    raw = bytes(payload)
+    env = _MEMO.get(raw) if _MEMO is not None else None
+    if env is None:
+        env = _unpack(raw)
+        if _MEMO is not None:
+            if len(_MEMO) >= _MEMO_LIMIT:
+                _MEMO.clear()
+            _MEMO[raw] = env
+    if expect is not None and not isinstance(env.msg, expect):
+        raise ProtocolError("type", f"{env.msg.TAG} is not expected here")
+    if sender is not None:
+        claimed = getattr(env.msg, "robot", env.sender)
+        if env.sender != sender or claimed != sender:
+            raise ProtocolError("sender", f"{env.sender!r} published under {sender!r}'s key")
+    return env
+
+
+#: Envelopes decoded before, by their bytes: on when many cores in one process receive the
+#: same message (the simulator), off in a process of its own, where each arrives once.
+_MEMO: dict[bytes, Envelope] | None = None
+_MEMO_LIMIT = 50_000
+
+
+def remember_decoded(on: bool) -> None:
+    """Decode each distinct payload once per process from now on (or no longer). Messages
+    are frozen, and no core changes what a message holds."""
+    global _MEMO
+    _MEMO = {} if on else None
+
+
+def _unpack(raw: bytes) -> Envelope:
+    if len(raw) > MAX_LARGE_PAYLOAD:
+        raise ProtocolError("oversized", f"{len(raw)} bytes")
+    try:
+        env = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise ProtocolError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(env, dict):
+        raise ProtocolError("malformed", "envelope is not a map")
+    if env.get("v") != VERSION:
+        raise ProtocolError("version", f"unknown schema version {env.get('v')!r}")
+    cls = _REGISTRY.get(env.get("t")) if isinstance(env.get("t"), str) else None
+    if cls is None:
+        raise ProtocolError("type", f"unknown message type {env.get('t')!r}")
+    if not cls.LARGE and len(raw) > MAX_PAYLOAD:
+        raise ProtocolError("oversized", f"{cls.TAG} of {len(raw)} bytes")
+    if set(env) != {"v", "t", "from", "seq", "ts", "b"}:
+        raise ProtocolError("shape", f"envelope fields {sorted(map(str, env))}")
+    who, seq, ts, body = env["from"], env["seq"], env["ts"], env["b"]
+    if (not isinstance(who, str) or not _is_int(seq) or not _is_num(ts)
+            or not isinstance(body, dict)):
+        raise ProtocolError("shape", "envelope field of the wrong type")
+    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=_build(cls, body))
+
+
+def _build(cls: type[Message], body: dict[str, Any]) -> Message:
+    shape = _shape(cls)
+    if not shape.names.issuperset(body):
+        extra = set(body) - shape.names
+        raise ProtocolError("shape", f"{cls.TAG}: unknown fields {sorted(map(str, extra))}")
+    for name in shape.required:
+        if name not in body:
+            raise ProtocolError("shape", f"{cls.TAG}: missing field {name!r}")
+    for name, value in body.items():
+        if not shape.checks[name](value):
+            raise ProtocolError("shape", f"{cls.TAG}.{name}: wrong type {type(value).__name__}")
+    return cls(**body)
+
+
+@dataclass(frozen=True, slots=True)
+class _Shape:
+    """What a message body must look like: its field names, the ones without a default, and a
+    compiled type check per field (built once per message type, not once per message)."""
+
+    order: tuple[str, ...]  # the fields in declaration order (the encoder's order)
+    names: frozenset[str]
+    required: tuple[str, ...]
+    checks: dict[str, typing.Callable[[Any], bool]]
+
+
+_SHAPES: dict[type, _Shape] = {}
+
+
+def _shape(cls: type) -> _Shape:
+    shape = _SHAPES.get(cls)
+    if shape is None:
+        hints = typing.get_type_hints(cls)
+        fs = fields(cls)  # type: ignore[arg-type]
+        shape = _Shape(
+            order=tuple(f.name for f in fs),
+            names=frozenset(f.name for f in fs),
+            required=tuple(f.name for f in fs
+                           if f.default is MISSING and f.default_factory is MISSING),
+            checks={f.name: _checker(hints[f.name]) for f in fs})
+        _SHAPES[cls] = shape
+    return shape
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return _is_int(v) or isinstance(v, float)
+
+
+def _is_str(v: Any) -> bool:
+    return isinstance(v, str)
+
+
+_SCALARS: dict[Any, typing.Callable[[Any], bool]] = {
+    bool: lambda v: isinstance(v, bool),
+    int: _is_int,
+    float: _is_num,
+    str: _is_str,
+    bytes: lambda v: isinstance(v, bytes),
+    type(None): lambda v: v is None,
+}
+
+
+def _checker(hint: Any) -> typing.Callable[[Any], bool]:
+    """A function telling whether a decoded msgpack value matches a type hint (recursively).
+
+    Compiled from the hint once, so that checking a message costs a few calls per field
+    instead of a walk through `typing` introspection per value."""
+    if hint is Any:
+        return lambda v: True
+    if hint in _SCALARS:
+        return _SCALARS[hint]
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (Union, types.UnionType):
+        alts = tuple(_checker(h) for h in args)
+        return lambda v: any(c(v) for c in alts)
+    if origin is list:
+        item = _checker(args[0])
+        if item is _is_str:
+            return lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)
+        return lambda v: isinstance(v, list) and all(map(item, v))
+    if origin is dict:
+        key, item = _checker(args[0]), _checker(args[1])
+        if key is _is_str:
+            return lambda v: (isinstance(v, dict) and all(isinstance(k, str) for k in v)
+                              and all(map(item, v.values())))
+        return lambda v: (isinstance(v, dict) and all(map(key, v))
+                          and all(map(item, v.values())))
+    raise TypeError(f"no wire check for the type hint {hint!r}")
+
+
+def finite_or_none(x: Any) -> float | None:
+    """A reading as it may go on the wire: a finite float, or None (NaN and inf become None)."""
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
