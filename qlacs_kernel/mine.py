@@ -1,28 +1,26 @@
-"""The mine map: rooms, exits, the outside, weighted doors, and the shortest-path closure.
+"""The mine map: rooms, exits, the outside and weighted doors, and the checks that build it.
 
 Every component plans and moves on the same `Mine`, so it is built in exactly one place,
 `build_mine`, which validates everything a loader may hand it and reports the first problem as
-one `MineError`. The map is pure data (no I/O); loaders live in `qlacs_kernel.mine_io`.
+one `MineError`. The map is pure data (no I/O); loaders live in `qlacs_kernel.mine_io`, the
+shortest-path closure (`Mine.closure()`) in `qlacs_kernel.shortest_paths`.
 
 Room names become Zenoh key chunks (``qlacs/<m>/claim/<room>``), hence the strict name rule.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from qlacs_kernel.errors import MineError
 from qlacs_kernel.hazards import READINGS
 from qlacs_kernel.keys import natural_key
-
-if TYPE_CHECKING:  # numpy is imported when a closure is first computed: robots that never
-    import numpy as np  # re-plan start without it (it is a third of their import time)
+from qlacs_kernel.shortest_paths import Closure, shortest_paths
 
 #: The name rule, phrased to follow "room 'x': ".
 NAME_RULE = (
@@ -45,42 +43,6 @@ def validate_name(name: object, what: str) -> str | None:
     bad = (not name or len(name) > _MAX_NAME or not name.isprintable() or name[0] in "@_"
            or any(ch.isspace() or ch in _FORBIDDEN for ch in name))
     return f"{what} {name!r}: {NAME_RULE}" if bad else None
-
-
-@dataclass(frozen=True, eq=False)
-class Closure:
-    """All-pairs shortest paths over the rooms and the outside (outside is the last node).
-
-    `next_hop[i, j]` is the neighbour of i on the chosen shortest path to j. Among equal-cost
-    paths the lowest-index next hop wins, so paths are the same on every run and every suffix of
-    a path is itself the chosen path (robots re-planning mid-route agree with the plan).
-    """
-
-    nodes: tuple[str, ...]
-    index: Mapping[str, int]
-    dist: np.ndarray
-    next_hop: np.ndarray
-
-    def _at(self, node: str) -> int:
-        try:
-            return self.index[node]
-        except KeyError:
-            raise KeyError(f"unknown room {node!r}") from None
-
-    def cost(self, a: str, b: str) -> float:
-        """Shortest travel cost between two nodes (rooms or the outside)."""
-        return float(self.dist[self._at(a), self._at(b)])
-
-    def path(self, a: str, b: str) -> list[str]:
-        """Node names from a to b inclusive along the chosen shortest path."""
-        i, j = self._at(a), self._at(b)
-        walk = [i]
-        while i != j:
-            i = int(self.next_hop[i, j])
-            walk.append(i)
-            if len(walk) > len(self.nodes):  # pragma: no cover - impossible by construction
-                raise RuntimeError(f"shortest-path table loops between {a!r} and {b!r}")
-        return [self.nodes[k] for k in walk]
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,7 +76,8 @@ class Mine:
         """Shortest paths between every pair of nodes, computed on first use and kept."""
         found = self._cache.get("closure")
         if found is None:
-            found = self._cache["closure"] = _closure(self)
+            found = self._cache["closure"] = shortest_paths((*self.rooms, self.outside),
+                                                             self.edges)
         return found
 
     def neighbours(self, room: str) -> list[tuple[str, float]]:
@@ -151,58 +114,6 @@ def _adjacency(mine: Mine) -> dict[str, tuple[tuple[str, float], ...]]:
         adjacency[b].append((a, cost))
     return {node: tuple(sorted(links, key=lambda link: order[link[0]]))
             for node, links in adjacency.items()}
-
-
-def _closure(mine: Mine) -> Closure:
-    """Dijkstra from every node: on sparse mine graphs of 2,000 nodes it beat a vectorised
-    Floyd-Warshall by far (about 5 s against 38 s here), and it breaks ties exactly."""
-    import numpy as np
-
-    order = _node_order(mine)
-    nodes = (*mine.rooms, mine.outside)
-    n = len(nodes)
-    links: list[list[tuple[int, float]]] = [[] for _ in range(n)]
-    for a, b, cost in mine.edges:
-        links[order[a]].append((order[b], cost))
-        links[order[b]].append((order[a], cost))
-    dist = np.empty((n, n), dtype=np.float64)
-    next_hop = np.empty((n, n), dtype=np.int64)
-    for target in range(n):
-        dist[:, target], next_hop[:, target] = _dijkstra(links, target)
-    dist = np.minimum(dist, dist.T)  # exact already for integer costs; guards float rounding
-    dist.setflags(write=False)
-    next_hop.setflags(write=False)
-    return Closure(nodes=nodes, index=MappingProxyType(order), dist=dist, next_hop=next_hop)
-
-
-def _dijkstra(links: list[list[tuple[int, float]]], root: int) -> tuple[list[float], list[int]]:
-    """Distances to `root` and each node's parent towards it.
-
-    Among paths of equal cost the one with the fewest doors wins (a direct door rather than a
-    detour through another room of the same cost), then the lowest parent index. A parent is
-    always settled before its child (costs are positive), so the parents form a tree.
-    """
-    n = len(links)
-    dist = [math.inf] * n
-    hops = [0] * n
-    parent = list(range(n))
-    done = [False] * n
-    dist[root] = 0.0
-    heap = [(0.0, 0, root)]
-    pop, push = heapq.heappop, heapq.heappush
-    while heap:
-        d, h, u = pop(heap)
-        if done[u]:
-            continue
-        done[u] = True
-        for v, cost in links[u]:
-            if done[v]:
-                continue
-            nd = d + cost
-            if nd < dist[v] or (nd == dist[v] and (h + 1, u) < (hops[v], parent[v])):
-                dist[v], hops[v], parent[v] = nd, h + 1, u
-                push(heap, (nd, h + 1, v))
-    return dist, parent
 
 
 class _Problem(Exception):
