@@ -25,8 +25,10 @@ REPO = Path(__file__).resolve().parents[1]
 #: The code whose figures these are: other files change while benchmarks run, and a run must
 #: say which version of the planner (and of the mine generator) it measured; deploy/bench*.py
 #: is every module of the suites themselves, a suite added later included.
-MEASURED = ("qlacs_kernel/planning/*.py", "qlacs_kernel/mine.py", "qlacs_kernel/mine_gen.py",
-            "qlacs_kernel/mine_shapes.py", "coordinator/routes.py", "deploy/bench*.py")
+MEASURED = ("qlacs_kernel/planning/*.py", "qlacs_kernel/mine.py", "qlacs_kernel/shortest_paths.py",
+            "qlacs_kernel/mine_gen.py", "qlacs_kernel/mine_shapes.py", "coordinator/routes.py",
+            "deploy/bench*.py", "deploy/sim/*.py", "robot_agent/*.py", "coordinator/*.py",
+            "sensor_sim/*.py", "qlacs_kernel/codec.py", "qlacs_kernel/protocol.py")
 
 
 def gap_pct(makespan: float | None, reference: float | None) -> float | None:
