@@ -29,7 +29,10 @@ class Duties:
         self.out.flush_due(now)
         if self.suspect_until:
             self.suspicion(now)
-        if not r.recalled and self.phase != READ:
+        if not r.recalled and self.phase not in (READ, FINAL):
+            # Not once shut down: the others count us done and plan without us, so a round of
+            # ours would be ours alone (found by the simulator: four robots that had shut down
+            # each computed a plan of their own when a fifth was cut off).
             self.rounds(now)
 
     def holding(self, dead_only: bool = False) -> bool:
@@ -67,7 +70,7 @@ class Duties:
         waiting = self.phase in (MOVE, TRAVEL, FINAL) or (
             self.phase == DECIDE and not self.suspect_until)
         busy = (not waiting or b.round is not None or bool(self.suspect_until)
-                or (not self.run.recalled and b.needs_round()))
+                or (not self.run.recalled and self.phase != FINAL and b.needs_round()))
         until = self._travel[1] if self.phase == TRAVEL and self._travel else None
         told = (self._seen, busy, None if busy else until, self.run.step,
                 tuple(sorted(self._heard.items())), tuple(sorted(self.gone)),
