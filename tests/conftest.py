@@ -158,3 +158,13 @@ def qlacs(tmp_path):
     left = q.cleanup()
     assert not left, f"processes left running: {left}"
 
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (`-n 2`, as CI runs), every test that starts processes runs on one
+    worker, one at a time as before (they measure leases and detection latencies, and two
+    missions at once on 2 cores would starve each other); the in-process tests (the cores,
+    the simulator's campaigns, planners, fuzzers) run beside them on the other."""
+    for item in items:
+        if item.get_closest_marker("processes") is not None:
+            item.add_marker(pytest.mark.xdist_group("processes"))

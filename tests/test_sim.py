@@ -21,8 +21,11 @@ from qlacs_kernel.mine_io import load_mine
 from robot_agent.brain import Brain
 
 MINE = load_mine("2ee")
-#: Seeded schedules per mine in CI (issue 7 asks for at least 2,000 a run, in all).
-CAMPAIGN_RUNS = int(os.environ.get("QLACS_SIM_RUNS", "1000"))
+#: Seeded schedules in CI, over the paper's mine (3 and 4 robots) and a generated one (issue 7
+#: asks for at least 2,000 a run, in all); spread over the machine's cores.
+CAMPAIGN_RUNS = int(os.environ.get("QLACS_SIM_RUNS", "2000"))
+#: Beside the process tests (pytest -n 2), one core is theirs.
+WORKERS = 1 if os.environ.get("PYTEST_XDIST_WORKER") else min(4, os.cpu_count() or 1)
 
 
 def _sim(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -65,8 +68,8 @@ def test_a_random_schedule_depends_on_its_seed_alone():
 
 @pytest.mark.parametrize("robots", [3, 4])
 def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots):
-    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=robots), runs=CAMPAIGN_RUNS // 2,
-                      seed=1000 * robots, horizon_s=3.0)
+    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=robots), runs=CAMPAIGN_RUNS * 2 // 5,
+                      seed=1000 * robots, horizon_s=3.0, workers=WORKERS)
     bad = [r for r in camp.run(c) if r.violations]
     assert not bad, [(r.seed, r.violations, r.shrunk, camp.replay_command(c, r)) for r in bad]
 
@@ -74,7 +77,7 @@ def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots):
 def test_seeded_schedules_on_a_generated_mine_break_no_invariant():
     mine = generate_mine("grid", 30, 2, 7)
     c = camp.Campaign(spec=SimSpec(mine=mine, robots=4), runs=CAMPAIGN_RUNS // 5, seed=1,
-                      horizon_s=5.0)
+                      horizon_s=5.0, workers=WORKERS)
     bad = [r for r in camp.run(c) if r.violations]
     assert not bad, [(r.seed, r.violations, r.shrunk) for r in bad]
 
