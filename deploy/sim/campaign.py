@@ -70,7 +70,9 @@ def _check(c: Campaign, faults: list[FaultSpec], seed: int):
         return None, [invariants.Violation(
             "no core raises", f"{type(exc).__name__}: {exc} at {Path(where.filename).name}:"
             f"{where.lineno}")]
-    return out, invariants.check(out, c.spec.mine, c.spec.seed) + _too_long(out, c)
+    net = c.spec.profile
+    lossy = bool(net.loss or net.dup or net.reorder)
+    return out, invariants.check(out, c.spec.mine, c.spec.seed, lossy) + _too_long(out, c)
 
 
 def run_one(c: Campaign, seed: int, keep_report: bool = False) -> RunResult:

@@ -4,8 +4,9 @@
 - never a false "safe": a room reported safe has every reading trusted, and its ground truth is
   below every warning level;
 - nothing acknowledged is lost: every result the coordinator acknowledged is in the report;
-- no duplicate inspection, unless the schedule froze, cut off or silenced a robot (then it is
-  counted in the report, which is the promise);
+- no duplicate inspection, unless the schedule froze, cut off or silenced a robot, or the
+  network loses, repeats or reorders messages (then it is counted in the report, which is the
+  promise);
 - one plan per epoch: every robot that finished its work followed the same routes in each
   epoch (a cut lets each side re-plan without the other; the side that lost is recalled);
 - it ends: the coordinator exited with a mission's code, every process stopped, within the
@@ -32,7 +33,7 @@ class Violation:
         return f"{self.invariant}: {self.detail}"
 
 
-def check(out: Outcome, mine: Mine, seed: int) -> list[Violation]:
+def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Violation]:
     """Every invariant the outcome breaks (an empty list: it holds them all)."""
     v: list[Violation] = []
     r = out.report
@@ -70,7 +71,7 @@ def check(out: Outcome, mine: Mine, seed: int) -> list[Violation]:
     if lost:
         v.append(Violation("nothing acknowledged is lost", f"acknowledged, not in the report: "
                            f"{', '.join(f'{a}:{b}' for a, b in lost)}"))
-    if r["duplicates"] and not disturbs_sends(out.faults):
+    if r["duplicates"] and not (lossy or disturbs_sends(out.faults)):
         v.append(Violation("no duplicate", f"rooms {','.join(r['duplicates'])} inspected "
                            "twice on a network that lost nothing"))
     # A cut lets each side re-plan without the other; the side that lost is recalled. The
