@@ -50,10 +50,12 @@ def command(
 
     def body() -> int:
         from robot_agent.agent import AgentSettings, run  # not for --help or `qlacs`
+        from robot_agent.state import RobotSettings
 
         settings = AgentSettings(
-            robot=robot, mission=mission, entrance=entrance, time_scale=time_scale,
-            sensor_timeout_s=sensor_timeout, join_timeout_s=join_timeout, clock=clock,
+            core=RobotSettings(robot=robot, mission=mission, entrance=entrance,
+                               time_scale=time_scale, sensor_timeout_s=sensor_timeout,
+                               join_timeout_s=join_timeout, clock=clock),
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
                              mode="client" if client else "peer", secure=secure,
                              name=robot))
