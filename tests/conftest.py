@@ -160,11 +160,18 @@ def qlacs(tmp_path):
 
 
 
+#: Process tests that run on the simulated clock or only read what a mission left (their
+#: outcome does not depend on timing): they may run beside the in-process tests.
+_LOAD_PROOF = {"test_experiment.py", "test_history.py", "test_sim_parity.py"}
+
+
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (`-n 2`, as CI runs), every test that starts processes runs on one
-    worker, one at a time as before (they measure leases and detection latencies, and two
-    missions at once on 2 cores would starve each other); the in-process tests (the cores,
-    the simulator's campaigns, planners, fuzzers) run beside them on the other."""
+    """Under pytest-xdist (`-n auto`, as CI runs), every test that starts processes and
+    measures time (leases, detection latencies, real-time missions) runs on one worker, one
+    at a time as before: two such missions at once on 2 cores would starve each other. Those
+    on the simulated clock form a second group, and the in-process tests (the cores, the
+    simulator's campaigns, planners, fuzzers) spread over the workers beside them."""
     for item in items:
         if item.get_closest_marker("processes") is not None:
-            item.add_marker(pytest.mark.xdist_group("processes"))
+            group = "simclock" if item.path.name in _LOAD_PROOF else "processes"
+            item.add_marker(pytest.mark.xdist_group(group))
