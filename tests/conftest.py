@@ -160,18 +160,18 @@ def qlacs(tmp_path):
 
 
 
-#: Process tests that run on the simulated clock or only read what a mission left (their
-#: outcome does not depend on timing): they may run beside the in-process tests.
-_LOAD_PROOF = {"test_experiment.py", "test_history.py", "test_sim_parity.py"}
+#: Process tests that do not measure time (they run on the simulated clock, read what a
+#: mission left, or check a command's output): they may run beside anything.
+_LOAD_PROOF = {"test_experiment.py", "test_history.py", "test_sim_parity.py",
+               "test_status_live.py", "test_bench.py", "test_store.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (`-n auto`, as CI runs), every test that starts processes and
-    measures time (leases, detection latencies, real-time missions) runs on one worker, one
-    at a time as before: two such missions at once on 2 cores would starve each other. Those
-    on the simulated clock form a second group, and the in-process tests (the cores, the
-    simulator's campaigns, planners, fuzzers) spread over the workers beside them."""
+    measures time (leases, detection latencies, real-time missions over Zenoh or SSH) runs on
+    one worker, one at a time as before: two such missions at once on 2 cores would starve
+    each other. The other tests, in-process or not timing-bound, spread over the workers."""
     for item in items:
-        if item.get_closest_marker("processes") is not None:
-            group = "simclock" if item.path.name in _LOAD_PROOF else "processes"
-            item.add_marker(pytest.mark.xdist_group(group))
+        if (item.get_closest_marker("processes") is not None
+                and item.path.name not in _LOAD_PROOF):
+            item.add_marker(pytest.mark.xdist_group("processes"))

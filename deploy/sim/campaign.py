@@ -10,13 +10,15 @@ replays on the same network). Runs are independent, so they spread over worker p
 
 from __future__ import annotations
 
+import hashlib
 import multiprocessing
 import os
+import shlex
 import time
 import traceback
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from deploy.sim import invariants
@@ -57,7 +59,6 @@ class RunResult:
     complete: bool
     makespan: float | None
     shrunk: list[str] | None = None
-    report: dict | None = field(default=None, repr=False)
 
 
 def _check(c: Campaign, faults: list[FaultSpec], seed: int):
@@ -75,7 +76,7 @@ def _check(c: Campaign, faults: list[FaultSpec], seed: int):
     return out, invariants.check(out, c.spec.mine, c.spec.seed, lossy) + _too_long(out, c)
 
 
-def run_one(c: Campaign, seed: int, keep_report: bool = False) -> RunResult:
+def run_one(c: Campaign, seed: int) -> RunResult:
     faults = c.schedule(seed)
     out, found = _check(c, faults, seed)
     if out is None:
@@ -86,8 +87,7 @@ def run_one(c: Campaign, seed: int, keep_report: bool = False) -> RunResult:
     result = RunResult(seed=seed, digest=out.digest, violations=[str(x) for x in found],
                        faults=[f.label for f in faults], end_s=round(out.end_s, 6),
                        complete=bool(out.report and out.report["complete"]),
-                       makespan=out.report["makespan"] if out.report else None,
-                       report=out.report if keep_report else None)
+                       makespan=out.report["makespan"] if out.report else None)
     if found:
         result.shrunk = [f.label for f in shrink(c, seed, faults, found[0].invariant)]
     return result
@@ -167,8 +167,6 @@ def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
 
 
 def _fold(digests) -> str:
-    import hashlib
-
     h = hashlib.sha256()
     for d in digests:
         h.update(d.encode())
@@ -184,20 +182,10 @@ def replay_command(c: Campaign, r: RunResult) -> str:
         parts += ["--time-scale", f"{s.time_scale:g}"]
     for f in (r.shrunk if r.shrunk is not None else r.faults):
         parts += ["--fault", f]
-    return " ".join(_quote(x) for x in parts)
-
-
-def _quote(x: str) -> str:
-    import shlex
-
-    return shlex.quote(x)
+    return " ".join(shlex.quote(x) for x in parts)
 
 
 def timed(c: Campaign) -> tuple[list[RunResult], float]:
     t = time.perf_counter()
     results = list(run(c))
     return results, time.perf_counter() - t
-
-
-def with_seed(c: Campaign, seed: int) -> Campaign:
-    return replace(c, seed=seed, runs=1)

@@ -127,9 +127,9 @@ class Lifecycle:
         node.wake_pending = None
         for seen in [k for k in self._visible if k[0] == node.name]:
             del self._visible[seen]  # what it saw dies with it
-        for (who, _), run in list(self._queries.items()):
-            if who == node.name:
-                run.done = True
+        for run in node.queries:
+            run.done = True
+        node.queries = []
 
     def _see(self, watcher: str, key: str, alive: bool) -> None:
         w = self.nodes[watcher]

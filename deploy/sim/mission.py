@@ -14,8 +14,9 @@ from coordinator.settings import CoordinatorSettings
 from coordinator.store import MissionStore
 from deploy.sim import memo
 from deploy.sim.network import Profile
-from deploy.sim.world import World, decode
+from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
+from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
@@ -191,7 +192,7 @@ class _Watch:
                 if other.state == "frozen":
                     w.thaw(other.name, other.frozen_at)
                 if other.state == "up":
-                    w.at(w.now + 0.01, w.deliver, other.name, _interrupt())
+                    w.at(w.now + STOP_AFTER_S, w.deliver, other.name, fx.Interrupt())
 
     def fire(self, f: FaultSpec) -> None:
         w = self.world
@@ -210,18 +211,8 @@ class _Watch:
             target = "sensors" if f.action == "sensor" else f.target
             payload = self.enc.encode(p.Fault(action=f.action, target=target,
                                               params=dict(f.params)), ts=0.0)
-            for t in [w.now + w.links.latency()]:
-                w.at(t, w.deliver, target, _received(self.keys.fault(target), payload))
+            w.at(w.now + w.links.latency(), w.deliver, target,
+                 fx.Received(self.keys.fault(target), payload))
 
     def _loss_over(self) -> None:
         self.world.links.extra_loss = 0.0
-
-
-def _interrupt():
-    from qlacs_kernel.effects import Interrupt
-    return Interrupt()
-
-
-def _received(key: str, payload: bytes):
-    from qlacs_kernel.effects import Received
-    return Received(key, payload)

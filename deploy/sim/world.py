@@ -56,6 +56,7 @@ class Node:
     frozen_at: float = 0.0
     busy: tuple[float, int] = (-1.0, 0)
     matches: dict[str, bool] = field(default_factory=dict)  # key -> subscribed (a cache)
+    queries: list[_QueryRun] = field(default_factory=list)  # its queries under way
 
 
 @dataclass
@@ -81,8 +82,7 @@ class World(Lifecycle):
         self._queue: list = []
         self._seq = itertools.count()
         self._qids = itertools.count(1)
-        self._queries: dict[tuple[str, str], _QueryRun] = {}
-        self._asked: dict[tuple[str, int], tuple[str, str, str]] = {}  # (node, qid) -> query
+        self._asked: dict[tuple[str, int], tuple[_QueryRun, str]] = {}  # (node, qid) -> query
         self._visible: dict[tuple[str, str], bool] = {}  # (watcher, token key) -> seen alive
         self._hash = hashlib.sha256()
         self.keep_log, self.log_text = keep_log, log_text
@@ -275,7 +275,7 @@ class World(Lifecycle):
 
     def _query(self, node: Node, a: fx.Query) -> None:
         run = _QueryRun(node.name, a.tag, 0)
-        self._queries[(node.name, a.tag)] = run
+        node.queries.append(run)
         if a.liveliness:
             for owner in self.nodes.values():
                 if owner.state in ("up", "frozen") and self.links.connected(owner.name,
@@ -283,62 +283,55 @@ class World(Lifecycle):
                     for key in owner.tokens:
                         if intersects(a.key, key):
                             run.outstanding += 1
-                            self._reply_later(node.name, a.tag, key, b"", owner.name)
+                            self._reply_later(run, key, b"", owner.name)
         else:
-            selector = a.key
             for dst in self.nodes.values():
                 for offer, fixed in dst.offers.items():
-                    if dst.state not in ("up", "frozen") or not intersects(offer, selector):
+                    if dst.state not in ("up", "frozen") or not intersects(offer, a.key):
                         continue
                     run.outstanding += 1
                     if dst.state == "frozen" or not self.links.connected(node.name, dst.name):
                         continue  # routed there, never answered: the query times out
                     go = self.now + (0.0 if dst is node else self.links.latency())
                     if fixed:
-                        self.at(go, self._fixed_reply, dst.name, offer, node.name, a.tag)
+                        self.at(go, self._fixed_reply, dst.name, offer, run)
                     else:
                         qid = next(self._qids)
-                        self._asked[(dst.name, qid)] = (node.name, a.tag, offer)
-                        self.at(go, self.deliver, dst.name,
-                                fx.Asked(qid, selector, dict(a.params)))
-        if run.outstanding == 0:
-            self.at(self.now, self._query_done, node.name, a.tag)
-        else:
-            self.at(self.now + a.timeout_s, self._query_done, node.name, a.tag)
+                        self._asked[(dst.name, qid)] = (run, offer)
+                        self.at(go, self.deliver, dst.name, fx.Asked(qid, a.key, dict(a.params)))
+        self.at(self.now + (a.timeout_s if run.outstanding else 0.0), self._query_done, run)
 
-    def _fixed_reply(self, name: str, offer: str, querier: str, tag: str) -> None:
+    def _fixed_reply(self, name: str, offer: str, run: _QueryRun) -> None:
         node = self.nodes[name]
-        if node.state != "up":
-            return
-        self._reply_later(querier, tag, offer, node.fixed.get(offer), name)
+        if node.state == "up":
+            self._reply_later(run, offer, node.fixed.get(offer), name)
 
     def _answer(self, node: Node, qid: int, key: str, payload: bytes | None) -> None:
-        query = self._asked.pop((node.name, qid), None)
-        if query is not None:
-            querier, tag, offer = query
-            self._reply_later(querier, tag, key or offer, payload, node.name, error=not key)
+        asked = self._asked.pop((node.name, qid), None)
+        if asked is not None:
+            run, offer = asked
+            self._reply_later(run, key or offer, payload, node.name)
 
-    def _reply_later(self, querier: str, tag: str, key: str, payload: bytes | None,
-                     src: str, error: bool = False) -> None:
-        delay = 0.0 if src == querier else self.links.latency()
-        self.at(self.now + delay, self._reply, querier, tag, key, payload, src, error)
+    def _reply_later(self, run: _QueryRun, key: str, payload: bytes | None, src: str) -> None:
+        delay = 0.0 if src == run.node else self.links.latency()
+        self.at(self.now + delay, self._reply, run, key, payload, src)
 
-    def _reply(self, querier: str, tag: str, key: str, payload: bytes | None, src: str,
-               error: bool) -> None:
-        run = self._queries.get((querier, tag))
-        if run is None or run.done:
+    def _reply(self, run: _QueryRun, key: str, payload: bytes | None, src: str) -> None:
+        """One queryable's answer (None: it declined) reaches the querier; the query ends
+        when every queryable it reached has answered, or at its timeout."""
+        if run.done:
             return
-        if payload is not None and self.links.connected(src, querier):
-            self.deliver(querier, fx.Reply(tag, key, payload))
+        if payload is not None and self.links.connected(src, run.node):
+            self.deliver(run.node, fx.Reply(run.tag, key, payload))
         run.outstanding -= 1
         if run.outstanding <= 0:
-            self._query_done(querier, tag)
+            self._query_done(run)
 
-    def _query_done(self, querier: str, tag: str) -> None:
-        run = self._queries.pop((querier, tag), None)
-        if run is not None and not (run.done and self.nodes[querier].state != "up"):
+    def _query_done(self, run: _QueryRun) -> None:
+        if not run.done:  # a query of a process that crashed meanwhile is done already
             run.done = True
-            self.deliver(querier, fx.QueryDone(tag))
+            self.nodes[run.node].queries.remove(run)
+            self.deliver(run.node, fx.QueryDone(run.tag))
 
 
 def _canon(payload: bytes) -> bytes:
