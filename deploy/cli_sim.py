@@ -17,6 +17,7 @@ from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.network import Profile
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError, QlacsError
+from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.cli_options import MineSpec, SkipUnreachable, Verbose, fail
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.mine_io import load_mine
@@ -71,6 +72,7 @@ def sim(
         if faults not in ("random", "none"):
             given += tuple(schedule.read_file(Path(faults)))
             mode = "given"
+        schedule.check(list(given), robot_ids(robots), list(m.rooms))
         if replay is not None:
             mode, runs, first = ("given" if given else "none"), 1, replay
         else:

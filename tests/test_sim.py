@@ -98,3 +98,17 @@ def test_a_planted_bug_is_found_within_200_seeds_and_replays(monkeypatch):
     out = simulate(c.spec, replayed, seed=found.seed)
     assert any(v.invariant == "no duplicate" for v in invariants.check(out, MINE, c.spec.seed))
     assert out.digest == simulate(c.spec, replayed, seed=found.seed).digest
+
+
+@pytest.mark.parametrize("args, says", [
+    (("--fault", "kill:R9:at=1"), "'R9' is not a process of this mission"),
+    (("--fault", "sensor:Z:tg:nan"), "room 'Z' is not in the mine"),
+    (("--fault", "bogus:R1"), "unknown action 'bogus'"),
+    (("--net", "loss=2"), "loss 2 is out of range"),
+    (("--faults", "no-such-file.txt"), "cannot be read"),
+])
+def test_bad_input_is_one_line_naming_it(args, says):
+    out = _sim("--robots", "2", *args)
+    assert out.returncode == 2 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0], out.stderr

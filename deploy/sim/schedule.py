@@ -17,7 +17,7 @@ import random
 from pathlib import Path
 
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.fault_specs import FaultSpec, parse_fault
+from qlacs_kernel.fault_specs import PROCESSES, SETTINGS, FaultSpec, parse_fault
 from qlacs_kernel.keys import SENSOR_KINDS
 
 SIM_ACTIONS = ("cut", "loss")
@@ -30,6 +30,9 @@ def parse(text: str) -> FaultSpec:
     label = text.strip()
     action, _, rest = label.partition(":")
     if action not in SIM_ACTIONS:
+        if action not in SETTINGS:
+            raise ConfigError(f"fault {label!r}: unknown action {action!r}: use "
+                              f"{', '.join((*SETTINGS, *SIM_ACTIONS))} (e.g. kill:R2:at=1.5)")
         return parse_fault(label)
     target, _, tail = rest.partition(":")
     settings: dict[str, float] = {}
@@ -51,6 +54,23 @@ def parse(text: str) -> FaultSpec:
     return FaultSpec(action=action, target=target, at=settings.get("at"),
                      duration=settings.get("for"), params={"p": settings.get("p", 1.0)},
                      label=label)
+
+
+def check(faults: list[FaultSpec], robots: list[str], rooms: list[str]) -> None:
+    """Every fault names what this mission has: one line naming the first that does not."""
+    for f in faults:
+        if f.action == "sensor":
+            room = f.params.get("room")
+            if room not in ("*", None) and room not in rooms:
+                raise ConfigError(f"fault {f.label!r}: room {room!r} is not in the mine")
+            continue
+        if f.action == "loss":
+            continue
+        allowed = [*robots, *PROCESSES] if f.action in ("kill", "cut") else robots
+        for target in f.target.split("+") if f.action == "cut" else [f.target]:
+            if target not in allowed:
+                raise ConfigError(f"fault {f.label!r}: {target!r} is not a process of this "
+                                  f"mission (use {', '.join(allowed)})")
 
 
 def read_file(path: Path) -> list[FaultSpec]:
