@@ -29,6 +29,7 @@ LEADER_WAIT_S = 30.0  # how long to wait for the round leader's plan before comp
 LEADER_FETCH_S = 0.5  # how often to ask the round leader for it meanwhile
 SUSPECT_S = 2.0  # after a freeze, how long deaths are doubted and nothing is decided
 SUSPECT_FETCH_S = 0.5  # how often plans are fetched meanwhile
+ROUND_PROBE_LEASES = 2  # a round open this many leases asks whether anyone answers
 ALIVE_QUERY_S = 1.0  # how long the liveliness check at the end of a doubt waits
 
 
@@ -36,7 +37,7 @@ ALIVE_QUERY_S = 1.0  # how long the liveliness check at the end of a doubt waits
 class _Probe:
     """Does anyone answer? Our queries to the coordinator's and the robots' plan keys."""
 
-    purpose: str  # read: a silent sensor; contact: cut off, are they back?
+    purpose: str  # read: a silent sensor; round: a round that does not close; contact: back?
     tags: set[str]
     answered: bool = False
 
@@ -64,6 +65,7 @@ class Recovery:
         self._announced: p.ReplanCommit | None = None
         self._leader_wait: tuple[object, float, float] | None = None  # (round, since, asked)
         self._probe: _Probe | None = None
+        self._round_seen: tuple[object, float] | None = None  # (round, since) for the probe
         self._check: _Check | None = None
 
     def wall(self, now: float) -> float:
@@ -189,6 +191,10 @@ class Recovery:
                 probe, self._probe = self._probe, None
                 if probe.purpose == "read":
                     self.contact_for_reading(probe.answered, now)
+                elif probe.purpose == "round":
+                    if not probe.answered and self.brain.round is not None:
+                        self.brain.cancel_round()
+                        self.enter_cut_off("the re-plan round found no one to agree with", now)
                 else:
                     self._contact(probe.answered, now)
         elif what == "alive" and self._check is not None and tag == self._check.tag:
@@ -261,8 +267,23 @@ class Recovery:
                 self._ask_leader(b.round_leader(), now)
                 if now - self._last_commit >= COMMIT_RESEND_S:
                     self._commit(b.round.commit, now)  # the leader may have missed ours
-        elif now - self._last_commit >= COMMIT_RESEND_S:
-            self._commit(b.round.commit, now)
+        else:
+            if now - self._last_commit >= COMMIT_RESEND_S:
+                self._commit(b.round.commit, now)
+            self._round_overdue(now)
+
+    def _round_overdue(self, now: float) -> None:
+        """A round whose commits do not come within ROUND_PROBE_LEASES leases: does anyone
+        answer at all? On the cut-off side of a cable the others' tokens vanish one by one, up
+        to 20 s late, and the round waits for commits that cannot come (measured: a cut robot
+        found itself cut off only when the last token went, 20 s after the cut)."""
+        rd = self.brain.round
+        if self._round_seen is None or self._round_seen[0] is not rd:
+            self._round_seen = (rd, now)
+        elif (now - self._round_seen[1] >= ROUND_PROBE_LEASES * self.s.lease_ms / 1000.0
+              and self._probe is None):
+            self._round_seen = (rd, now)  # at most one probe per period
+            self.probe("round", now)
 
     def _leader_late(self, now: float) -> bool:
         """The round leader's plan has not come for LEADER_WAIT_S: compute it ourselves (the
@@ -330,6 +351,8 @@ class Recovery:
             out.append(self.last_fetch + FETCH_EVERY_S)
         elif b.round is not None:
             out.append(self._last_commit + COMMIT_RESEND_S)
+            if self._round_seen is not None:
+                out.append(self._round_seen[1] + ROUND_PROBE_LEASES * self.s.lease_ms / 1000.0)
             if self._leader_wait is not None:
                 out += [self._leader_wait[1] + LEADER_WAIT_S,
                         self._leader_wait[2] + LEADER_FETCH_S]
