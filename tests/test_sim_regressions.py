@@ -7,6 +7,7 @@ import pytest
 
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.network import Profile
 from deploy.sim.schedule import parse
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
@@ -37,7 +38,26 @@ CASES = [
     ("a result acknowledged while the coordinator lingered was missing from the report",
      MINE, 4, 5000, 0.1, 5505, ["cut:R3+R4:at=0.122,for=2.449"],
      lambda r: "R4" in r["rooms"]["A"]["inspected_by"]),
+    ("a plan only two robots had was lost with them (one froze, one died): two epoch-2 plans",
+     MINE, 4, 1, 0.1, 4180,
+     ["pause:R1:at=0.486,for=1.045", "kill:R3:at=0.476", "kill:R2:at=1.067"],
+     lambda r: r["plan_disagreements"] == 0),
+    ("robots that had shut down each planned alone when a fifth robot was cut off", GRID, 5,
+     1, 0.1, 50200, ["cut:R3+R4:at=1.297,for=3.577", "loss:net:p=0.447,at=0.042,for=1.279"],
+     None),
 ]
+
+LOSSY = Profile.parse("loss=0.05,dup=0.05,reorder=0.1,latency=2,jitter=3")
+
+
+def test_a_robot_that_missed_the_leaders_plan_fetches_it_rather_than_compute_another():
+    """Regression (seed 1046): with messages lost, a survivor heard neither the leader's plan
+    nor the coordinator's copy and, once the robots that finished left the round, computed
+    another epoch 2 from fewer robots."""
+    spec = SimSpec(mine=MINE, robots=5, seed=900, time_scale=0.1, profile=LOSSY)
+    faults = [parse("kill:R4:at=0.419"), parse("loss:net:p=0.33,at=0.126,for=4.138")]
+    out = simulate(spec, faults, seed=1046)
+    assert invariants.check(out, MINE, 900, lossy=True) == []
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0][:40] for c in CASES])
