@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import os
-import resource
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -30,7 +29,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell
+from qlacs_kernel.io.shell import Shell, peak_rss_bytes
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "EXIT_COMPLETE", "EXIT_INCOMPLETE",
            "RunStore", "build_core", "run"]
@@ -73,12 +72,8 @@ def run(settings: CoordinatorSettings) -> int:
     try:
         with RunStore.open(store_path(settings), settings.mission) as store:
             core = build_core(settings, store, wall0=time.time() - time.monotonic(),
-                              pid=os.getpid(), rss=_peak_rss, refused=AccessWatch.counts)
+                              pid=os.getpid(), rss=peak_rss_bytes, refused=AccessWatch.counts)
             code = Shell(session, stop, store=store, logger=log).run(core)
     finally:
         close_or_exit(session, code)
     return code
-
-
-def _peak_rss() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

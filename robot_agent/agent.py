@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import logging
 import os
-import resource
 import socket
 import time
 from dataclasses import dataclass, replace
@@ -14,7 +13,7 @@ from dataclasses import dataclass, replace
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell
+from qlacs_kernel.io.shell import Shell, peak_rss_bytes
 from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore
@@ -35,10 +34,6 @@ class AgentSettings:
     bus: BusSettings
 
 
-def _rss_bytes() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-
 def run(settings: AgentSettings) -> int:
     """Run one robot to the end of its mission; returns the process exit code."""
     c = replace(settings.core, lease_ms=settings.bus.lease_ms)
@@ -52,7 +47,7 @@ def run(settings: AgentSettings) -> int:
     code = EXIT_FAILED
     try:
         core = RobotCore(c, wall0=time.time() - time.monotonic(),
-                         pid=os.getpid(), host=socket.gethostname(), rss=_rss_bytes,
+                         pid=os.getpid(), host=socket.gethostname(), rss=peak_rss_bytes,
                          refused=AccessWatch.counts)
         code = Shell(session, stop, logger=log).run(core)
     finally:

@@ -242,6 +242,22 @@ class _Sender:
         self._thread.join(timeout_s)
 
 
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory. From /proc (VmHWM) where there is one: getrusage's
+    ru_maxrss keeps, across fork and exec, the peak of the process that forked us, so every
+    child of `qlacs run` reported the launcher's (59 MB) instead of its own (about 40 MB)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def _params(query: Any) -> dict[str, str]:
     try:
         return {str(k): str(v) for k, v in dict(query.parameters).items()}
