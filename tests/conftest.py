@@ -171,12 +171,7 @@ def pytest_collection_modifyitems(config, items):
     measures time (leases, detection latencies, real-time missions over Zenoh or SSH) runs on
     one worker, one at a time as before: two such missions at once on 2 cores would starve
     each other. The other tests, in-process or not timing-bound, spread over the workers."""
-    timed = []
     for item in items:
         if (item.get_closest_marker("processes") is not None
                 and item.path.name not in _LOAD_PROOF):
             item.add_marker(pytest.mark.xdist_group("processes"))
-            timed.append(item)
-    # The longest chain first: a worker starts it at once while the others take the rest.
-    chain = set(timed)
-    items[:] = timed + [item for item in items if item not in chain]
