@@ -37,7 +37,7 @@ from coordinator.settings import (
 )
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
-from qlacs_kernel.errors import ProtocolError, QlacsError
+from qlacs_kernel.errors import ProtocolError, QlacsError, Tally
 from qlacs_kernel.keys import Keys
 
 __all__ = ["CoordinatorCore", "CoordinatorSettings", "Recovered", "build_core", "EXIT_ABORTED",
@@ -95,7 +95,7 @@ class CoordinatorCore(Plans):
         self.sim_now: float | None = 0.0 if s.clock == "sim" else None
         self.sensors_alive: set[str] = set()
         self.robot_tokens: set[str] = set()
-        self.rejected: dict[str, int] = {}
+        self._tally = Tally("coordinator")
         self.recovering_until: float | None = None
         self.join_deadline = 0.0
         self.mission_deadline: float | None = None

@@ -50,11 +50,14 @@ class RobotIntake:
 
     def _reject(self, err: ProtocolError, key: str) -> None:
         """Count a rejected message; log the first of each kind only."""
-        n = self.rejected.get(err.kind, 0) + 1
-        self.rejected[err.kind] = n
-        if n == 1:
-            self._log(fx.warning, f"coordinator rejected a message on {key}: {err} (further "
-                      f"{err.kind} rejections are counted, not logged)")
+        line = self._tally.add(err, key)
+        if line:
+            self._log(fx.warning, line)
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """The messages this core rejected, per kind."""
+        return self._tally.counts
 
     # -- liveliness -------------------------------------------------------------------------
 

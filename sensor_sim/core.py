@@ -23,7 +23,7 @@ import numpy as np
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
-from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.errors import ConfigError, ProtocolError, Tally
 from qlacs_kernel.keys import SENSOR_KINDS, Keys
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
@@ -81,7 +81,7 @@ class SensorsCore:
         self.refused = refused
         self.enc = p.Encoder(f"sensors-{ident}")
         self.served = 0
-        self.rejected: dict[str, int] = {}
+        self._tally = Tally("sensors")
         self.wake_at = None
         self._sim_now = 0.0
         self._late: list[tuple[float, int, int, str, bytes]] = []  # due, order, qid, key, reply
@@ -175,11 +175,13 @@ class SensorsCore:
 
     def _reject(self, err: ProtocolError, key: str) -> list:
         """Count a rejected message; log the first of each kind only."""
-        n = self.rejected[err.kind] = self.rejected.get(err.kind, 0) + 1
-        if n > 1:
-            return []
-        return [fx.warning(f"sensors rejected a message on {key}: {err} (further {err.kind} "
-                           "rejections are counted, not logged)")]
+        line = self._tally.add(err, key)
+        return [fx.warning(line)] if line else []
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """The messages this core rejected, per kind."""
+        return self._tally.counts
 
     # -- the end ---------------------------------------------------------------------------
 

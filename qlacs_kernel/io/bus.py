@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import defaults
-from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.security import ACL_LOG_TARGET, AccessWatch, Identity
 from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD
 
@@ -302,26 +302,6 @@ class Inbox:
         for t in self._pumps:
             t.join(timeout=max(0.0, deadline - time.monotonic()))
         self._pumps.clear()
-
-
-class Rejections:
-    """Counts rejected messages per kind and logs the first of each kind only."""
-
-    def __init__(self, who: str) -> None:
-        self.who = who
-        self._counts: dict[str, int] = {}
-
-    @property
-    def counts(self) -> dict[str, int]:
-        """Per kind; with the secure profile, what access control refused comes in too."""
-        return {**self._counts, **AccessWatch.counts()}
-
-    def add(self, err: ProtocolError, key: str) -> None:
-        n = self._counts.get(err.kind, 0) + 1
-        self._counts[err.kind] = n
-        if n == 1:
-            log.warning("%s rejected a message on %s: %s (further %s rejections are counted, "
-                        "not logged)", self.who, key, err, err.kind)
 
 
 def reliable_put(session: zenoh.Session, key: str, payload: bytes) -> None:
