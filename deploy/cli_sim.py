@@ -106,12 +106,13 @@ def sim(
 
 
 def _horizon(spec: SimSpec) -> float:
-    """Random faults fall within the mission's planned length, and a little after."""
-    from coordinator.routes import make_plan
-    from qlacs_kernel.fleet import resolve_entrances, robot_ids
+    """Random faults fall within the mission's planned length, and a little after. (The
+    memoised planner: the coordinator's core of the first run gets this very plan.)"""
+    from deploy.sim import memo
+    from qlacs_kernel.fleet import resolve_entrances
 
     ids = robot_ids(spec.robots)
-    plan = make_plan(spec.mine, resolve_entrances(spec.mine, ids, spec.entrances), spec.planner,
+    plan = memo.plan(spec.mine, resolve_entrances(spec.mine, ids, spec.entrances), spec.planner,
                      spec.seed, time_budget_s=spec.time_budget_s)
     return plan.makespan * spec.time_scale + 2.0
 
