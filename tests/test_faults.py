@@ -420,7 +420,8 @@ def test_fault_command_pauses_and_kills_robots_of_a_running_mission(qlacs):
         out, err = pause.communicate(timeout=30)
         assert pause.returncode == 0, err
         assert f"paused R1 (pid {pid['R1']}) for 1.5 s" in out and "resumed R1" in out
-        assert proc_state(pid["R1"]) in "SR"
+        # Resumed: it runs again, or (recalled after its freeze) has already ended.
+        assert proc_state(pid["R1"]) != "T"
         kill = qlacs.call("fault", "kill:R2", *where)
         assert kill.returncode == 0 and f"killed R2 (pid {pid['R2']})" in kill.stdout
         wait_for(lambda: proc_state(pid["R2"]) in ("", "Z"), 10, "R2 gone")
