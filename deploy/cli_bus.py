@@ -84,7 +84,8 @@ def _running_hint(secure: Path | None) -> str:
 
 def fault_cmd(
     spec: Annotated[str, typer.Argument(metavar="SPEC", help="The fault, e.g. kill:R2, "
-                                        "pause:R3:for=2, drop:R2:for=2 or sensor:E:tg:nan.")],
+                                        "pause:R3:for=2, drop:R2:for=2, sensor:E:tg:nan or "
+                                        "robot-sensor:R2:tg:low:factor=0.1.")],
     mission: Mission,
     connect: Connect = None,
     listen: Listen = None,

@@ -4,6 +4,7 @@ Text form (one spec per ``--fault``, also the argument of ``qlacs fault``)::
 
     ACTION:TARGET[:k=v,...]
     sensor:ROOM:KIND:MODE[:k=v,...]
+    robot-sensor:ROBOT:KIND:MODE[:k=v,...]
 
 | action | target                         | settings                                 |
 |--------|--------------------------------|------------------------------------------|
@@ -12,6 +13,7 @@ Text form (one spec per ``--fault``, also the argument of ``qlacs fault``)::
 | drop   | robot id                       | for=S (needed); at=S or after=N          |
 | delay  | robot id                       | by=S and for=S (needed); at=S or after=N |
 | sensor | (the sensors)                  | ROOM:KIND:MODE[:k=v,...], optional at=S  |
+| robot-sensor | (the sensors)            | ROBOT:KIND:MODE[:k=v,...], optional at=S |
 
 - ``at=S``: S seconds after the plan is published (``qlacs fault``: S seconds from now).
   With neither ``at`` nor ``after`` a fault fires when the plan is published; a sensor fault
@@ -25,10 +27,13 @@ Text form (one spec per ``--fault``, also the argument of ``qlacs fault``)::
   sensor faults are `protocol.Fault` messages the target applies to itself.
 - A sensor fault is ``ROOM:KIND:MODE[:k=v,...]`` as in ``qlacs sensors --fault``: ROOM a room or
   ``*``, KIND rc, tg or ``*``, MODE and its settings as `qlacs_kernel.sensor_faults` defines.
+  ``robot-sensor:R2:tg:low:factor=0.1`` is R2's own gas sensor, in every room R2 reads it
+  (ROBOT may be ``any-robot``); in a scenario, a sensor table with ``robot = "R2"`` and no room.
 
 Examples: ``kill:R2:after=1``, ``kill:R2:at=1.5``, ``pause:R3:at=1,for=2``,
 ``kill:coordinator:at=1``, ``kill:sensors:at=0.5``, ``drop:R2:at=1,for=2``,
-``delay:R2:by=0.3,at=0,for=5``, ``sensor:E:tg:nan``, ``sensor:*:rc:drift:rate=0.5,at=2``.
+``delay:R2:by=0.3,at=0,for=5``, ``sensor:E:tg:nan``, ``sensor:*:rc:drift:rate=0.5,at=2``,
+``robot-sensor:R2:tg:low:factor=0.1``.
 
 Scenario file (TOML), for scripted experiments: the same file and the same robots always give
 the same faults::
@@ -71,6 +76,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.sensor_faults import SensorFault, parse_sensor_fault
 
 ANY_ROBOT = "any-robot"
+ROBOT_SENSOR = "robot-sensor"
 PROCESSES = ("coordinator", "sensors")
 SENSORS = "sensors"
 #: Settings each action accepts (besides the sensor fault's own, for `sensor`).
@@ -130,9 +136,11 @@ def parse_fault(text: str) -> FaultSpec:
     """Parse ``ACTION:TARGET[:k=v,...]``; raises ConfigError naming the spec."""
     label = text.strip()
     action, _, rest = label.partition(":")
+    if action == ROBOT_SENSOR:
+        return _parse_robot_sensor(rest, label)
     if action not in SETTINGS:
-        raise _error(label, f"unknown action {action!r}: use {', '.join(SETTINGS)} "
-                     "(e.g. kill:R2:at=1.5)")
+        raise _error(label, f"unknown action {action!r}: use {', '.join(SETTINGS)} or "
+                     f"{ROBOT_SENSOR} (e.g. kill:R2:at=1.5)")
     if action == "sensor":
         return _parse_sensor(rest, label)
     target, _, tail = rest.partition(":")
@@ -147,11 +155,23 @@ def _parse_sensor(rest: str, label: str) -> FaultSpec:
     """``ROOM:KIND:MODE[:k=v,...]`` with an optional ``at=``, which is ours, not the sensor's.
     The settings are the last part (a room name may itself hold ``:``; no mode holds ``=``)."""
     parts = rest.split(":")
-    settings = _settings(parts.pop(), label) if len(parts) >= 4 and "=" in parts[-1] else {}
+    least = 5 if parts[0] == ROBOT_SENSOR else 4  # with the settings as the last part
+    settings = _settings(parts.pop(), label) if len(parts) >= least and "=" in parts[-1] else {}
     at = settings.pop("at", None)
     extra = ",".join(f"{k}={v}" for k, v in settings.items())
     sensor = _sensor(parse_sensor_fault, ":".join(parts + ([extra] if extra else [])), label)
     return build("sensor", SENSORS, {} if at is None else {"at": at}, label, sensor)
+
+
+def _parse_robot_sensor(rest: str, label: str) -> FaultSpec:
+    """``ROBOT:KIND:MODE[:k=v,...]``: a robot's own sensor (ROBOT may be any-robot, drawn by
+    `resolve`), with an optional ``at=`` as for a room's sensor."""
+    robot, _, tail = rest.partition(":")
+    if not robot or tail.count(":") < 1:
+        raise _error(label, f"write {ROBOT_SENSOR}:ROBOT:KIND:MODE[:k=v,...], e.g. "
+                     f"{ROBOT_SENSOR}:R2:tg:low:factor=0.1")
+    spec = _parse_sensor(f"{ROBOT_SENSOR}:{robot}:{tail}", label)
+    return spec
 
 
 def _sensor(make: Callable[[Any], SensorFault], given: Any, label: str) -> SensorFault:
@@ -319,6 +339,14 @@ def resolve(specs: Iterable[FaultSpec], robots: list[str], seed: int) -> list[Fa
             if not robots:
                 raise _error(spec.label, "any-robot, but the mission has no robots")
             spec = replace(spec, target=rng.choice(robots))
+        carrier = spec.params.get("robot") if spec.action == "sensor" else None
+        if carrier == ANY_ROBOT:
+            if not robots:
+                raise _error(spec.label, "any-robot, but the mission has no robots")
+            spec = replace(spec, params={**spec.params, "robot": rng.choice(robots)})
+        elif carrier is not None and carrier not in robots:
+            raise _error(spec.label, f"unknown robot {carrier!r}: use one of "
+                         f"{', '.join(robots)} or any-robot")
         if spec.at_range is not None:
             spec = replace(spec, at=round(rng.uniform(*spec.at_range), 3), at_range=None)
         if spec.on_robot and spec.target not in robots:

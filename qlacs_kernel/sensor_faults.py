@@ -1,12 +1,16 @@
 """Sensor fault specifications: what the sensor simulator is told to do wrong, and where.
 
 A fault names a room (``*``: every room), a sensor kind (rc, tg or ``*``) and a mode with its
-numbers. It has two equivalent forms, checked as strictly:
+numbers; or, instead of a room, a robot: that robot's own sensor of that kind, in whatever room
+it reads it (robots carry their sensors; the sensors process learns who asks from the query's
+``robot`` parameter). It has two equivalent forms, checked as strictly:
 
 - text, for ``qlacs sensors --fault``: ``ROOM:KIND:MODE[:k=v,...]``, e.g. ``E:tg:nan``,
-  ``*:rc:drift:rate=0.5``, ``A:tg:slow:delay=3``;
+  ``*:rc:drift:rate=0.5``, ``A:tg:slow:delay=3``; a robot's sensor:
+  ``robot-sensor:ROBOT:KIND:MODE[:k=v,...]``, e.g. ``robot-sensor:R2:tg:low:factor=0.1``;
 - a flat dict, for bus messages (`protocol.Fault` params) and TOML tables:
-  ``{"room": "A", "kind": "tg", "mode": "slow", "delay": 3.0}``.
+  ``{"room": "A", "kind": "tg", "mode": "slow", "delay": 3.0}``, with ``"robot": "R2"`` (and
+  no room) for a robot's sensor.
 
 Modes and their parameters (defaults are filled in, so both forms of a fault compare equal):
 
@@ -21,6 +25,10 @@ drift      ``rate`` units of the reading (default 0.1) are added per second sinc
            was installed (a slow, steady offset, as an ageing gas cell shows)
 flap       the sensor alternates ``period`` queries (default 2) with no reply and ``period``
            queries with a good one, starting with the silent ones
+low        every output reads ``factor`` (default 0.5, more than 0 and below 1) times the
+           truth: a poisoned catalytic head. Its samples pass every plausibility check; only
+           the bump test against the reference gas can catch it (if the factor is far enough
+           from 1)
 =========  ==================================================================================
 
 An *output* is one sample or one reading of the sensor's built-in reference: a fault in the
@@ -38,6 +46,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.keys import SENSOR_KINDS, check_id
 
 ANY = "*"
+ROBOT_SENSOR = "robot-sensor"  # the text form's prefix of a fault on a robot's own sensor
 KINDS = (*SENSOR_KINDS, ANY)
 MAX_DELAY_S = 60.0
 
@@ -69,25 +78,31 @@ MODES: dict[str, dict[str, _Param]] = {
     "range": {},
     "drift": {"rate": _Param(0.1, lambda x: True, "a finite number (units per second)")},
     "flap": {"period": _count(2)},
+    "low": {"factor": _Param(0.5, lambda x: 0.0 < x < 1.0, "more than 0 and below 1")},
 }
 
 
 @dataclass(frozen=True)
 class SensorFault:
-    """One injected sensor fault; `params` holds every parameter of its mode that has a value."""
+    """One injected sensor fault; `params` holds every parameter of its mode that has a value.
+    `robot` set: the fault is that robot's own sensor's, in every room (`room` is then ``*``)."""
 
     room: str
     kind: str
     mode: str
     params: dict[str, float] = field(default_factory=dict)
+    robot: str | None = None
 
-    def matches(self, room: str, kind: str) -> bool:
-        """Whether this fault acts on sensor `kind` of `room`."""
+    def matches(self, room: str, kind: str, robot: str | None = None) -> bool:
+        """Whether this fault acts on sensor `kind` read in `room` (by `robot`, if known)."""
+        if self.robot is not None and self.robot != robot:
+            return False
         return self.room in (ANY, room) and self.kind in (ANY, kind)
 
     def to_params(self) -> dict[str, Any]:
         """The flat dict form (a bus message's params, a TOML table)."""
-        return {"room": self.room, "kind": self.kind, "mode": self.mode, **self.params}
+        where = {"robot": self.robot} if self.robot is not None else {"room": self.room}
+        return {**where, "kind": self.kind, "mode": self.mode, **self.params}
 
     @classmethod
     def from_params(cls, data: Mapping[str, Any]) -> SensorFault:
@@ -97,7 +112,10 @@ class SensorFault:
             raise ConfigError(f"{where}: expected a table of room, kind, mode and parameters, "
                               f"got {type(data).__name__}")
         names = {}
-        for key in ("room", "kind", "mode"):
+        robot = data.get("robot")
+        if "robot" in data and "room" in data:
+            raise ConfigError(f"{where}: give a room or a robot, not both")
+        for key in ("room" if robot is None else "robot", "kind", "mode"):
             value = data.get(key)
             if not isinstance(value, str):
                 raise ConfigError(f"{where}: {key!r} must be a string, got {value!r}")
@@ -106,12 +124,13 @@ class SensorFault:
         for key, value in given.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
-        return _build(where, names["room"], names["kind"], names["mode"],
-                      {k: float(v) for k, v in given.items()})
+        return _build(where, names.get("room", ANY), names["kind"], names["mode"],
+                      {k: float(v) for k, v in given.items()}, robot)
 
     def __str__(self) -> str:
         args = ",".join(f"{k}={v:g}" for k, v in self.params.items())
-        return f"{self.room}:{self.kind}:{self.mode}" + (f":{args}" if args else "")
+        where = f"{ROBOT_SENSOR}:{self.robot}" if self.robot is not None else self.room
+        return f"{where}:{self.kind}:{self.mode}" + (f":{args}" if args else "")
 
 
 def parse_sensor_fault(text: str) -> SensorFault:
@@ -121,14 +140,18 @@ def parse_sensor_fault(text: str) -> SensorFault:
     """
     where = f"sensor fault {text!r}"
     parts = text.split(":")
+    robot = None
+    if parts[0] == ROBOT_SENSOR and len(parts) >= 4:
+        robot = parts[1]
+        parts = ["*", *parts[2:]]
     args: dict[str, float] = {}
     if len(parts) >= 4 and parts[-1] not in MODES and (parts[-2] in MODES or "=" in parts[-1]):
         args = _parse_args(where, parts.pop())
-    if len(parts) < 3:
-        raise ConfigError(f"{where}: use ROOM:KIND:MODE[:k=v,...], e.g. E:tg:nan or "
-                          "A:tg:slow:delay=3")
+    if len(parts) < 3 or (robot is not None and len(parts) != 3):
+        raise ConfigError(f"{where}: use ROOM:KIND:MODE[:k=v,...] or {ROBOT_SENSOR}:ROBOT:KIND:"
+                          "MODE[:k=v,...], e.g. E:tg:nan or robot-sensor:R2:tg:low:factor=0.1")
     mode, kind = parts.pop(), parts.pop()
-    return _build(where, ":".join(parts), kind, mode, args)
+    return _build(where, ":".join(parts), kind, mode, args, robot)
 
 
 def _parse_args(where: str, text: str) -> dict[str, float]:
@@ -147,13 +170,15 @@ def _parse_args(where: str, text: str) -> dict[str, float]:
     return args
 
 
-def _build(where: str, room: str, kind: str, mode: str, given: dict[str, float]) -> SensorFault:
+def _build(where: str, room: str, kind: str, mode: str, given: dict[str, float],
+           robot: str | None = None) -> SensorFault:
     """Check every part and fill in the mode's defaults."""
-    if room != ANY:
-        try:
-            check_id(room, "room")
-        except ConfigError as err:
-            raise ConfigError(f"{where}: {err}") from None
+    for name, what in ((room, "room"), (robot, "robot")):
+        if name is not None and (what == "robot" or name != ANY):
+            try:
+                check_id(name, what)
+            except ConfigError as err:
+                raise ConfigError(f"{where}: {err}") from None
     if kind not in KINDS:
         raise ConfigError(f"{where}: unknown sensor kind {kind!r} (use {', '.join(KINDS)})")
     if mode not in MODES:
@@ -170,4 +195,4 @@ def _build(where: str, room: str, kind: str, mode: str, given: dict[str, float])
         value = given.get(key, param.default)
         if value is not None:
             params[key] = float(value)
-    return SensorFault(room, kind, mode, params)
+    return SensorFault(room, kind, mode, params, robot)

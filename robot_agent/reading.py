@@ -48,9 +48,10 @@ class Reading:
 
     def _ask_sensor(self, kind: str) -> None:
         rd = self.reading
-        # On the simulated clock, with the time now: the sensors use it for faults that
-        # change with time (a drift).
-        params = (("t", repr(self.sim_now)),) if self.sim else ()
+        # Who asks (the sensors apply a fault of this robot's own sensor to its queries), and on
+        # the simulated clock the time now: the sensors use it for faults that change with
+        # time (a drift).
+        params = (("robot", self.s.robot),) + ((("t", repr(self.sim_now)),) if self.sim else ())
         tag = self.ask("sensor", self.keys.sensor(rd.room, kind), self.s.sensor_timeout_s,
                        params)
         rd.pending[tag] = kind

@@ -2,7 +2,8 @@
 on ``qlacs/<m>/fault/sensors`` in, replies and log lines out (`qlacs_kernel.effects`).
 
 A reply carries, beside each value, the samples behind it and the sensor's reading of its
-built-in reference, so the robot can judge it. Faults corrupt, drop or delay replies. A dropped
+built-in reference, so the robot can judge it. Faults corrupt, drop or delay replies; a fault
+on a robot's own sensor acts on the queries that robot makes (its ``?robot=`` parameter). A dropped
 query is declined with no reply. A late reply is built at once and kept, with its query, until
 the time it is due: the core asks to be woken then (`wake_at`) and answers, while it goes on
 answering everyone else. A kill fault is a `Crash`.
@@ -122,7 +123,7 @@ class SensorsCore:
             return [fx.Decline(q.qid, f"no sensor {kind!r} in room {room!r}")]
         self._sim_now = sim_time(q.params, self._sim_now)
         fate = self.faults.apply(room, kind, self.truth.sample(room, kind),
-                                 self._fault_time(now))
+                                 self._fault_time(now), robot=q.params.get("robot") or None)
         if fate.output is None:
             return [fx.Decline(q.qid)]  # the querier's get ends with no reply
         payload = self.enc.encode(reading(room, kind, fate.output), ts=self.wall_offset + now)

@@ -72,18 +72,22 @@ class FaultBox:
     def clear(self) -> None:
         self._active.clear()
 
-    def apply(self, room: str, kind: str, output: Output, now: float = 0.0) -> Fate:
-        """What the faults make of one query's healthy `output`, asked at time `now`."""
+    def apply(self, room: str, kind: str, output: Output, now: float = 0.0,
+              robot: str | None = None) -> Fate:
+        """What the faults make of one query's healthy `output`, asked at time `now` (by
+        `robot`, if the query says: a fault on a robot's own sensor acts on its queries only,
+        and keeps its state per robot, as the robot carries the sensor from room to room)."""
         silent, delay = False, 0.0
         for active in self._active:
-            if not active.fault.matches(room, kind):
+            if not active.fault.matches(room, kind, robot):
                 continue
-            track = active.tracks.setdefault((room, kind), _Track())
+            where = (f"@{robot}", kind) if active.fault.robot is not None else (room, kind)
+            track = active.tracks.setdefault(where, _Track())
             params = active.fault.params
             mode = active.fault.mode
             if mode == "dropout":
                 draw = np.random.default_rng(
-                    [self._base, zlib.crc32(room.encode()), zlib.crc32(kind.encode()),
+                    [self._base, zlib.crc32(where[0].encode()), zlib.crc32(kind.encode()),
                      track.queries]).random()
                 silent |= bool(draw < params["p"])
             elif mode == "flap":
@@ -120,9 +124,15 @@ def _drift(active: _Active, track: _Track, now: float) -> Corruption:
     return lambda name, i, x: x + offset
 
 
+def _low(active: _Active, track: _Track, now: float) -> Corruption:
+    factor = active.fault.params["factor"]
+    return lambda name, i, x: x * factor
+
+
 #: The modes that corrupt outputs (the others drop or delay the reply).
 _CORRUPTIONS: dict[str, Callable[[_Active, _Track, float], Corruption]] = {
     "stuck": _stuck, "spike": _spike, "nan": _nan, "range": _range, "drift": _drift,
+    "low": _low,
 }
 
 

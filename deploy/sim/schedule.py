@@ -60,9 +60,12 @@ def check(faults: list[FaultSpec], robots: list[str], rooms: list[str]) -> None:
     """Every fault names what this mission has: one line naming the first that does not."""
     for f in faults:
         if f.action == "sensor":
-            room = f.params.get("room")
+            room, robot = f.params.get("room"), f.params.get("robot")
             if room not in ("*", None) and room not in rooms:
                 raise ConfigError(f"fault {f.label!r}: room {room!r} is not in the mine")
+            if robot is not None and robot not in robots:
+                raise ConfigError(f"fault {f.label!r}: {robot!r} is not a robot of this "
+                                  f"mission (use {', '.join(robots)})")
             continue
         if f.action == "loss":
             continue
