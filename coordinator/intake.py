@@ -150,14 +150,18 @@ class RobotIntake:
                 relayed_by) else ""
             self._log(fx.info, f"{rid} inspected {msg.room} at cost {msg.cost:g}: "
                       f"{msg.verdict}{via}")
+            for kind, s in self.m.trust.suspect.get(rid, {}).items():
+                if s.room == msg.room and s.step == msg.step:
+                    self._log(fx.warning, f"robot {rid} sensor_suspect for {kind}: {s.why}")
             self._persist("add_result", msg.room, rid, {
                 "verdict": msg.verdict, "reasons": list(msg.reasons),
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
                 "step": msg.step, "at": self.m.results[msg.room][-1].at,
-                "relayed_by": relayed_by, "t": msg.t})
+                "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted)})
             self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                       "step": msg.step, "epoch": msg.epoch,
-                                      "verdict": msg.verdict, "relayed_by": relayed_by}, msg.t)
+                                      "verdict": msg.verdict, "relayed_by": relayed_by,
+                                      "untrusted": list(msg.untrusted)}, msg.t)
         self._acks.add(rid)
 
     def _check_room(self, room: str) -> bool:

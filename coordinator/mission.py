@@ -2,7 +2,8 @@
 has done, every inspection result, completion, and the report.
 
 Inspected sets only grow: a result, once stored, is never replaced (a second inspection of a room
-is added beside the first and counted as a duplicate).
+is added beside the first: a re-inspection of a result that was not trusted, which decides the
+room, or else a duplicate; `coordinator.verdicts`).
 
 It reads no clock: `Mission.wall` is the unix time now as its driver (the coordinator core)
 last set it, and stamps what happens (a result kept, a death noticed, the report's end).
@@ -13,15 +14,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from coordinator import verdicts
 from coordinator.report import mission_report
 from coordinator.routes import MissionPlan
 from qlacs_kernel import protocol as p
-from qlacs_kernel.hazards import VERDICTS
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
+from qlacs_kernel.trust import Trust
 
 ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
-_WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
 
 
 @dataclass
@@ -53,6 +54,8 @@ class Inspection:
     epoch: int
     at: float
     t: float | None = None  # on the simulated clock: when, in simulated seconds
+    step: int = 0  # the visit of the robot's route
+    untrusted: list[str] = field(default_factory=list)  # kinds the robot did not trust
 
 
 class Mission:
@@ -67,6 +70,7 @@ class Mission:
         self.seed = seed
         self.robots: dict[str, RobotView] = {}
         self.results: dict[str, list[Inspection]] = {}
+        self.trust = Trust()  # suspect sensors, rooms awaiting re-inspection
         self._stored: dict[str, set[str]] = {}  # robot -> rooms of its results kept (an index)
         self.plan: MissionPlan | None = None  # epoch 1: the robots of the mission
         self.plans: list[p.Plan] = []  # every epoch, in order
@@ -106,7 +110,7 @@ class Mission:
         """Store a result; False if it was already stored (a re-send)."""
         return self.add_result(msg.room, Inspection(
             msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
-            self.wall, msg.t))
+            self.wall, msg.t, msg.step, list(msg.untrusted)))
 
     def add_result(self, room: str, rec: Inspection) -> bool:
         """Keep one robot's result for a room (also what a restart reads back from the
@@ -116,6 +120,7 @@ class Mission:
             return False
         rooms.add(room)
         self.results.setdefault(room, []).append(rec)
+        self.trust.add(room, verdicts.result_of(rec))
         view = self.robot(rec.robot)
         view.inspected = _grow(view.inspected, [room])
         return True
@@ -247,7 +252,7 @@ class Mission:
         return [room for room in self.mine.rooms if not self.results.get(room)]
 
     def duplicates(self) -> list[str]:
-        return [room for room in self.mine.rooms if len(self.results.get(room, ())) > 1]
+        return verdicts.duplicates(self.trust, list(self.mine.rooms), self.results)
 
     def makespan(self) -> float | None:
         costs = [v.final.cost for v in self.robots.values() if v.final is not None]
@@ -256,13 +261,7 @@ class Mission:
     # -- views --------------------------------------------------------------------------------
 
     def room_view(self, room: str) -> dict[str, Any]:
-        recs = self.results.get(room, [])
-        if not recs:
-            return {"inspected_by": [], "verdict": None, "readings": {}, "reasons": []}
-        first = recs[0]
-        worst = max((r.verdict for r in recs), key=lambda v: _WORST.get(v, 99))
-        return {"inspected_by": [r.robot for r in recs], "verdict": worst,
-                "readings": first.readings, "reasons": first.reasons, "cost": first.cost}
+        return verdicts.room_view(self.trust, room, self.results.get(room, []))
 
     def robot_entry(self, rid: str) -> dict[str, Any]:
         v = self.robots[rid]
@@ -289,6 +288,7 @@ class Mission:
             "learning_bytes": f.learning_bytes if f else None,
             "died_at": v.died_at,
             "recalled": v.recalled,
+            "sensor_suspect": verdicts.suspect_entry(self.trust, rid),
             "taken_over": self.taken_over(rid) if v.status == DEAD else {},
             "claimed": self.claims.get(rid, []),
         }
@@ -317,10 +317,12 @@ class Mission:
             "complete": self.complete(),
             "robots": [{k: entries[r][k] for k in (
                 "id", "pid", "host", "status", "room", "step", "route_length", "inspected",
-                "ignored", "cost", "entrance")} | {"activity": self.robots[r].activity}
+                "ignored", "cost", "entrance", "sensor_suspect")}
+                | {"activity": self.robots[r].activity}
                 | q_summary(entries[r]["q_values"]) for r in robots],
             "rooms": {room: {k: v for k, v in self.room_view(room).items()
-                             if k in ("inspected_by", "verdict")} for room in self.mine.rooms},
+                             if k in ("inspected_by", "verdict", "reinspected")}
+                      for room in self.mine.rooms},
             "missed": self.missed(),
             "makespan": self.makespan(),
             "lower_bound": self.plan.lower_bound if self.plan else None,

@@ -271,3 +271,11 @@ def _measurement(spec: Reading, x: object) -> tuple[float, str]:
 def sensor_readings(kind: str) -> list[str]:
     """The reading names a sensor kind (rc or tg) reports."""
     return [r.name for r in READINGS.values() if r.sensor == kind]
+
+
+def disagree(name: str, a: float, b: float) -> bool:
+    """Whether two trusted readings of `name` cannot both be right: they are further apart
+    than the largest margins two instruments that passed their checks may have (`_margin`
+    with a reference error at the tolerance's edge)."""
+    spec = READINGS[name]
+    return abs(a - b) > (_margin(spec, a, spec.tolerance) + _margin(spec, b, spec.tolerance))

@@ -64,6 +64,9 @@ class RoomInspected(Message):
     q: float
     #: When, on the simulated clock (seconds since the plan); None on the wall clock.
     t: float | None = None
+    #: Sensor kinds whose readings the robot does not trust: its sensor failed its checks
+    #: here, or was suspect already (`qlacs_kernel.trust`).
+    untrusted: list[str] = field(default_factory=list)
 
 
 @message("robot.ignored")
@@ -133,6 +136,12 @@ class ReplanCommit(Message):
     detected: dict[str, float]
     #: When, on the simulated clock (seconds since the plan); None on the wall clock.
     t: float | None = None
+    #: What it knows of the sensors (`qlacs_kernel.trust`): robot -> suspect kind -> since
+    #: which step, the rooms awaiting re-inspection and those re-inspected. The re-plan gives
+    #: the rooms left and those awaiting re-inspection to robots no kind is suspect for.
+    suspect: dict[str, dict[str, int]] = field(default_factory=dict)
+    recheck: list[str] = field(default_factory=list)
+    rechecked: list[str] = field(default_factory=list)
 
 
 @message("robot.relay")

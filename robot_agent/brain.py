@@ -18,6 +18,14 @@ no commit lists as inspected, split from the committed positions). Every survivo
 commits, so every survivor computes the same plan, epoch + 1, with or without the coordinator.
 Dead sets are merged: a commit naming more dead robots makes the others re-commit with the union.
 A room a dead robot claimed but never reported is in no commit, so it is planned again.
+
+Suspect sensors (`qlacs_kernel.trust`). A room whose result is not trusted awaits re-inspection:
+the ignore rule does not skip it, and a robot none of whose sensors is suspect inspects it when
+it gets there. A robot with a suspect sensor clears no room while a healthy robot lives: it
+passes rooms nobody inspected (deciding its visit without inspecting or ignoring, so the room
+stays to be inspected) and shuts down. Rooms that no healthy robot is planned to visit (ones a
+suspect robot held, or awaiting re-inspection) open a re-plan round as a death does; the
+round's plan gives them to the healthy robots and walks the suspect ones out.
 """
 
 from __future__ import annotations
@@ -28,7 +36,11 @@ from dataclasses import dataclass, field
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
+from qlacs_kernel.trust import Result, Trust
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
+
+#: A robot with a suspect sensor at a room nobody has cleared: decided without a Q update.
+PASS = "pass"
 
 Walk = list[tuple[str, float]]
 #: Shared Q for a room known inspected only from a commit (its Q-value was not heard): any
@@ -83,6 +95,7 @@ class Brain:
     table: QTable = field(default_factory=QTable)
     round: Round | None = None
     commits: dict[str, p.ReplanCommit] = field(default_factory=dict)  # latest per robot
+    trust: Trust = field(default_factory=Trust)
     _visits: dict[str, list[Visit]] = field(default_factory=dict)
 
     # -- learning what the others do ---------------------------------------------------------
@@ -123,6 +136,11 @@ class Brain:
         self.results.add(room)
         self.lost.discard(room)
 
+    def heard_inspection(self, msg: p.RoomInspected) -> None:
+        """A result (ours or another robot's), for trust: suspects and re-inspections."""
+        self.trust.add(msg.room, Result(msg.robot, msg.step, dict(msg.readings),
+                                        tuple(msg.untrusted)))
+
     def heard_stored(self, rooms) -> None:
         self.stored.update(rooms)
 
@@ -154,6 +172,7 @@ class Brain:
         if c.robot in self.dead or c.base_epoch < self.epoch:
             return
         self.commits[c.robot] = c
+        self.trust.merge(c.suspect, c.recheck, c.rechecked, c.robot)
         for r in c.dead:
             if r == self.robot:
                 continue  # they think we died: `declared_dead` tells the agent
@@ -174,7 +193,25 @@ class Brain:
         return self.routes.get(self.robot, [])
 
     def all_inspected(self) -> bool:
-        return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms)
+        """Every room inspected, and none awaits re-inspection while a healthy robot lives."""
+        return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms) and not (
+            self.trust.pending() and self.healthy())
+
+    def healthy(self) -> list[str]:
+        """Participants none of whose sensors is suspect: the robots that can clear rooms."""
+        return [r for r in self.participants() if not self.trust.is_suspect(r)]
+
+    def _orphans(self) -> list[str]:
+        """Rooms to inspect (or re-inspect) that no healthy robot is planned to visit yet,
+        while sensors are in doubt (without doubt, deaths alone open rounds, as ever)."""
+        pending = set(self.trust.pending())
+        if not (pending or self.trust.suspect) or self.epoch == 0:
+            return []
+        healthy = set(self.healthy())
+        return [room for room in self.rooms
+                if (room not in self.inspected_by or room in self.lost or room in pending)
+                and not any(v.robot in healthy and self.progress.get(v.robot, 0) <= v.step
+                            for v in self._visits.get(room, ()))]
 
     def blockers(self, step: int) -> list[Visit]:
         """Undecided visits by live robots that must be decided before ours at `step`."""
@@ -195,10 +232,19 @@ class Brain:
             return SHUTDOWN
         if self.round is not None:
             return None
-        shared = 0.0 if room in self.lost else self.shared_q.get(room, 0.0)
+        pending = room in self.trust.pending()
+        undone = pending or room in self.lost or room not in self.inspected_by
+        if self.trust.is_suspect(self.robot) and undone and self.healthy():
+            return PASS  # a healthy robot clears it (planned for one by a re-plan round)
+        recheck = pending and not self.trust.is_suspect(self.robot)
+        shared = 0.0 if room in self.lost or recheck else self.shared_q.get(room, 0.0)
         if shared == 0 and self.blockers(step):
             return None
         return decide(shared, at_goal=False)
+
+    def passed(self, step: int) -> None:
+        """Our visit at `step` decided without inspecting or ignoring (`PASS`)."""
+        self.progress[self.robot] = max(self.progress.get(self.robot, 0), step + 1)
 
     def act(self, step: int, action: str) -> float:
         """Apply eqs 9-10 for `action` at `step`; our own broadcast counts in the shared Q."""
@@ -224,9 +270,12 @@ class Brain:
                       key=natural_key)
 
     def needs_round(self) -> bool:
-        """Robots of the plan died that it does not leave out yet, and rooms are left."""
+        """Robots of the plan died that it does not leave out yet, and rooms are left; or
+        rooms no healthy robot is planned to visit, and a healthy robot to give them to."""
         lost = (self.dead - self.plan_dead) & set(self.routes)
-        return bool(lost) and not self.all_inspected() and self.epoch > 0
+        if lost:
+            return not self.all_inspected() and self.epoch > 0
+        return bool(self.healthy()) and bool(self._orphans())
 
     def commit_point(self, step: int) -> tuple[int, str, float]:
         """Where we will stand when we switch: the visit `step` (the room we are in, undecided,
@@ -241,10 +290,12 @@ class Brain:
         if self.round is not None and self.round.base_epoch == self.epoch:
             step = self.round.commit.step  # we already promised where we stand
         k, room, cost = self.commit_point(step)
+        suspect, recheck, rechecked = self.trust.export()
         commit = p.ReplanCommit(
             robot=self.robot, base_epoch=self.epoch, dead=sorted(dead, key=natural_key), step=k,
             room=room, cost=cost, inspected=sorted(self.inspected_by, key=natural_key),
-            detected={r: t for r, t in self.detected.items() if r in dead})
+            detected={r: t for r, t in self.detected.items() if r in dead},
+            suspect=suspect, recheck=recheck, rechecked=rechecked)
         self.round = Round(self.epoch, dead, commit)
         return commit
 
@@ -274,19 +325,39 @@ class Brain:
         lower bound, planning seconds). Deterministic in the round's commits."""
         commits = self.round_commits()
         inspected: set[str] = set()
+        suspect: set[str] = set()
+        recheck: set[str] = set()
+        rechecked: set[str] = set()
         for c in commits.values():
             inspected.update(c.inspected)
-        remaining = [r for r in self.rooms if r not in inspected]
-        starts = {r: (c.room, c.cost) for r, c in commits.items()}
+            suspect.update(r for r, kinds in c.suspect.items() if kinds)
+            recheck.update(c.recheck)
+            rechecked.update(c.rechecked)
+        # With sensors in doubt and a healthy robot alive, the healthy robots take every room
+        # left and every room awaiting re-inspection; the suspect ones walk out.
+        healthy = [r for r in commits if r not in suspect]
+        doubt = bool(healthy) and bool(suspect & set(commits) or recheck - rechecked)
+        remaining = [r for r in self.rooms
+                     if r not in inspected or (doubt and r in recheck - rechecked)]
+        planners = {r: c for r, c in commits.items() if not doubt or r in healthy}
+        starts = {r: (c.room, c.cost) for r, c in planners.items()}
         # Warm start: each survivor's route ahead of its commit point, as every survivor knows
         # it from the current plan (so all start from the same solution).
-        current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in commits.items()}
+        current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in planners.items()}
         if self.replanner is None:
             from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
 
             self.replanner = replan
         result = self.replanner(mine, starts, remaining, seed + self.epoch + 1, current=current)
-        routes = {r: self.routes[r][:c.step] + result.walks[r] for r, c in commits.items()}
+        walks = dict(result.walks)
+        if len(planners) < len(commits):
+            from qlacs_kernel.replan import expand
+
+            for r, c in commits.items():
+                if r not in planners:
+                    walks[r] = (expand(mine, [c.room, mine.outside], c.cost)
+                                if c.room != mine.outside else [(c.room, c.cost)])
+        routes = {r: self.routes[r][:c.step] + walks[r] for r, c in commits.items()}
         # What the commits tell us holds from now on: the route up to each commit point is
         # decided, and every room a commit lists is inspected (so nobody inspects it again).
         for r, c in commits.items():
@@ -295,7 +366,8 @@ class Brain:
                 self.lost.discard(room)  # its committer holds the result, or the store has it
                 self.inspected_by.setdefault(room, r)
                 self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
-        return routes, result.makespan, result.lower_bound, result.planning_time_s
+        makespan = max(w[-1][1] for w in walks.values())
+        return routes, makespan, result.lower_bound, result.planning_time_s
 
     def cancel_round(self) -> None:
         self.round = None

@@ -27,7 +27,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError, Tally
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import SIM, SIM_DIGITS
-from robot_agent.brain import Brain
+from robot_agent.brain import PASS, Brain
 from robot_agent.duties import Duties
 from robot_agent.hearing import Hearing
 from robot_agent.outbox import Outbox
@@ -298,6 +298,10 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
             # Back from the reserve: passing the outside on the way in is no decision.
             self._decided(step, now)
             return True
+        if action == PASS:  # our sensor is suspect: a healthy robot clears this room
+            b.passed(step)
+            self._decided(step, now)
+            return True
         if action == INSPECT:
             self.out.send(self.keys.robot_event(self.s.robot), p.RoomClaimed(
                 robot=self.s.robot, room=room, epoch=b.epoch, step=step, cost=cost,
@@ -329,10 +333,15 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         r.inspected.append(room)
         msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=b.epoch, step=step,
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
-                              readings=reading.values, q=q, t=self.t())
+                              readings=reading.values, q=q, t=self.t(),
+                              untrusted=list(reading.untrusted))
+        b.heard_inspection(msg)
         r.unacked[room] = self.out.send(self.keys.robot_event(self.s.robot), msg, now)
         self._last_resend = now
         self.info(f"inspected {room} at cost {cost:g}: {verdict.verdict}")
+        for kind, why in b.trust.suspect.get(self.s.robot, {}).items():
+            if why.step == step and why.room == room:
+                self.warn(f"{kind} sensor suspect: {why.why}; not trusted from now on")
         self._decided(step, now)
 
     def _decided(self, step: int, now: float) -> None:

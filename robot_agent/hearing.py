@@ -106,6 +106,7 @@ class Hearing:
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
         elif isinstance(msg, p.RoomInspected):
+            b.heard_inspection(msg)
             b.heard_result(msg.room)
             b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
             b.heard_progress(msg.robot, msg.step + 1)

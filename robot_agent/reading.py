@@ -115,4 +115,6 @@ class Reading:
             self._ask_sensor(kind)
         elif not rd.pending and not rd.silent and all(r.done for r in rd.reads.values()):
             self.reading = None
-            self.inspected(rd.step, rd.room, rd.cost, room_reading(rd.reads.values()), now)
+            suspect = {k: s.why for k, s in self.brain.trust.suspect.get(self.s.robot, {}).items()}
+            self.inspected(rd.step, rd.room, rd.cost,
+                           room_reading(rd.reads.values(), suspect=suspect), now)

@@ -11,8 +11,8 @@ robot recomputes each value from the samples: the reply's own `values` are not r
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 
 from qlacs_kernel import protocol as p
 from qlacs_kernel.hazards import Assessed, Profile, Verdict, assess, classify, sensor_readings
@@ -30,6 +30,9 @@ class RoomReading:
     verdict: Verdict
     problems: list[str]  # why readings could not be trusted, one line each
     attempts: dict[str, int]  # queries made per sensor kind
+    #: Kinds not trusted because of the sensor itself: it failed its checks here, or it was
+    #: suspect already (`qlacs_kernel.trust`); silence is not the sensor's fault.
+    untrusted: list[str] = field(default_factory=list)
 
 
 def read_room(query: Query, room: str, *, timeout_s: float, attempts: int,
@@ -78,6 +81,12 @@ class SensorRead:
             else:
                 self.trusted.setdefault(name, judged)
 
+    @property
+    def failed(self) -> bool:
+        """Whether a reading stayed untrusted because the sensor's replies failed their checks
+        (not because it was silent)."""
+        return any(name in self._problem for name in self.names if name not in self.trusted)
+
     def doubts(self) -> dict[str, str]:
         """Why each reading not trusted is not: its last problem, or the silence."""
         made = self.made
@@ -86,14 +95,26 @@ class SensorRead:
                 if name not in self.trusted}
 
 
-def room_reading(reads, profile: Profile | None = None) -> RoomReading:
-    """The room's values and verdict from its finished `SensorRead`s."""
+def room_reading(reads, profile: Profile | None = None,
+                 suspect: Mapping[str, str] | None = None) -> RoomReading:
+    """The room's values and verdict from its finished `SensorRead`s; `suspect`: the kinds of
+    this robot's sensors that are suspect, with why: their readings are not trusted."""
     values: dict[str, float | None] = {}
     margins: dict[str, float] = {}
     doubts: dict[str, str] = {}
     tries: dict[str, int] = {}
+    untrusted: list[str] = []
+    suspect = suspect or {}
     for read in reads:
         tries[read.kind] = read.made
+        if read.kind in suspect:
+            why = f"{read.kind}: this robot's sensor is suspect ({suspect[read.kind]})"
+            doubts.update({name: why for name in read.names})
+            values.update({name: None for name in read.names})
+            untrusted.append(read.kind)
+            continue
+        if read.failed:
+            untrusted.append(read.kind)
         doubts.update(read.doubts())
         for name in read.names:
             got = read.trusted.get(name)
@@ -102,4 +123,5 @@ def room_reading(reads, profile: Profile | None = None) -> RoomReading:
                 margins[name] = got.margin
     verdict = classify(values, profile, margins=margins, doubts=doubts)
     problems = list(dict.fromkeys(doubts.values()))
-    return RoomReading(values=values, verdict=verdict, problems=problems, attempts=tries)
+    return RoomReading(values=values, verdict=verdict, problems=problems, attempts=tries,
+                       untrusted=untrusted)

@@ -17,7 +17,7 @@ import random
 from pathlib import Path
 
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.fault_specs import PROCESSES, SETTINGS, FaultSpec, parse_fault
+from qlacs_kernel.fault_specs import PROCESSES, ROBOT_SENSOR, SETTINGS, FaultSpec, parse_fault
 from qlacs_kernel.keys import SENSOR_KINDS
 
 SIM_ACTIONS = ("cut", "loss")
@@ -30,9 +30,10 @@ def parse(text: str) -> FaultSpec:
     label = text.strip()
     action, _, rest = label.partition(":")
     if action not in SIM_ACTIONS:
-        if action not in SETTINGS:
+        if action not in SETTINGS and action != ROBOT_SENSOR:
             raise ConfigError(f"fault {label!r}: unknown action {action!r}: use "
-                              f"{', '.join((*SETTINGS, *SIM_ACTIONS))} (e.g. kill:R2:at=1.5)")
+                              f"{', '.join((*SETTINGS, ROBOT_SENSOR, *SIM_ACTIONS))} (e.g. "
+                              "kill:R2:at=1.5)")
         return parse_fault(label)
     target, _, tail = rest.partition(":")
     settings: dict[str, float] = {}
