@@ -157,7 +157,8 @@ class RobotIntake:
                 "verdict": msg.verdict, "reasons": list(msg.reasons),
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
                 "step": msg.step, "at": self.m.results[msg.room][-1].at,
-                "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted)})
+                "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted),
+                "recheck": msg.recheck})
             self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                       "step": msg.step, "epoch": msg.epoch,
                                       "verdict": msg.verdict, "relayed_by": relayed_by,

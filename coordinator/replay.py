@@ -54,7 +54,8 @@ def recover(store: MissionStore, m: Mission) -> bool:
     for room, rid, rec in store.results():
         m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
                                       rec["cost"], rec["epoch"], rec["at"], rec.get("t"),
-                                      rec.get("step", 0), rec.get("untrusted", [])))
+                                      rec.get("step", 0), rec.get("untrusted", []),
+                                      rec.get("recheck", False)))
     for kind, _, data in store.events():
         if kind == "lost" and data.get("t") is not None:
             m.death_t.setdefault(data["robot"], data["t"])

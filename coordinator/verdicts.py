@@ -20,7 +20,7 @@ _WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inc
 
 
 def result_of(rec: Inspection) -> Result:
-    return Result(rec.robot, rec.step, rec.readings, tuple(rec.untrusted))
+    return Result(rec.robot, rec.step, rec.readings, tuple(rec.untrusted), rec.recheck)
 
 
 def room_view(trust: Trust, room: str, recs: list[Inspection]) -> dict[str, Any]:
@@ -60,7 +60,8 @@ def _inspection(trust: Trust, rec: Inspection, verdict: str, reasons: list[str],
                 counts: bool) -> dict[str, Any]:
     return {"robot": rec.robot, "at": rec.at, "t": rec.t, "step": rec.step, "cost": rec.cost,
             "verdict": verdict, "readings": rec.readings, "reasons": reasons,
-            "untrusted": trust.untrusted(result_of(rec)), "counts": counts}
+            "untrusted": trust.untrusted(result_of(rec)), "recheck": rec.recheck,
+            "counts": counts}
 
 
 def suspect_entry(trust: Trust, rid: str) -> dict[str, dict[str, Any]]:

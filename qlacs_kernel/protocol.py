@@ -67,6 +67,8 @@ class RoomInspected(Message):
     #: Sensor kinds whose readings the robot does not trust: its sensor failed its checks
     #: here, or was suspect already (`qlacs_kernel.trust`).
     untrusted: list[str] = field(default_factory=list)
+    #: A re-inspection: the room awaited one when the robot decided to inspect it.
+    recheck: bool = False
 
 
 @message("robot.ignored")

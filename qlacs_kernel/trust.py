@@ -11,8 +11,9 @@ one, so the same rules decide everywhere (docs/decisions.md, "Sensors are carrie
   failed its checks, or whose reading disagreed with another robot's re-inspection of the same
   room beyond what two healthy instruments can differ (`hazards.disagree`). Its later readings
   of that kind (a larger step of its route) are not trusted.
-- A room whose first result is not trusted *awaits re-inspection* until a result from another
-  robot comes: that one decides (it is never re-inspected a third time).
+- A room whose results are all not trusted *awaits re-inspection* until a result from another
+  robot comes: that one decides (it is never re-inspected a third time). A robot says it
+  re-inspects (`Result.recheck`), so the coordinator knows whichever result reaches it first.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class Result:
     step: int  # the visit of its route (steps only grow along a robot's walk)
     readings: Mapping[str, float | None]
     untrusted: tuple[str, ...] = ()  # the kinds the robot itself did not trust
+    recheck: bool = False  # the robot re-inspected the room (it awaited a re-inspection)
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,23 +119,28 @@ class Trust:
         return bool(self.suspect.get(robot))
 
     def reinspected(self, room: str) -> bool:
-        """The room's first result was not trusted and another robot's result is in."""
+        """A re-inspection of the room is in: a robot said so, or the first result was not
+        trusted and another robot's came after it."""
         recs = self.results.get(room, [])
-        return bool(recs) and bool(self.untrusted(recs[0])) and any(
-            x.robot != recs[0].robot for x in recs)
+        return any(x.recheck for x in recs) or (bool(recs) and bool(self.untrusted(recs[0]))
+                                                and any(x.robot != recs[0].robot for x in recs))
 
     def rechecked(self) -> set[str]:
         return self._rechecked | {room for room in self.results if self.reinspected(room)}
 
     def pending(self) -> list[str]:
-        """Rooms awaiting re-inspection by another robot."""
-        own = {room for room, recs in self.results.items() if self.untrusted(recs[0])}
+        """Rooms awaiting re-inspection by another robot: every result in is not trusted."""
+        own = {room for room, recs in self.results.items()
+               if all(self.untrusted(x) for x in recs)}
         return sorted((own | self._pending) - self.rechecked(), key=natural_key)
 
     def counting(self, room: str) -> list[Result]:
-        """The results that decide the room: the re-inspection's once a first result that was
-        not trusted has one, else all of them."""
+        """The results that decide the room: the re-inspection's once there is one, else all
+        of them."""
         recs = self.results.get(room, [])
+        rechecks = [x for x in recs if x.recheck]
+        if rechecks:
+            return rechecks
         if self.reinspected(room):
             return [x for x in recs if x.robot != recs[0].robot]
         return list(recs)

@@ -139,7 +139,7 @@ class Brain:
     def heard_inspection(self, msg: p.RoomInspected) -> None:
         """A result (ours or another robot's), for trust: suspects and re-inspections."""
         self.trust.add(msg.room, Result(msg.robot, msg.step, dict(msg.readings),
-                                        tuple(msg.untrusted)))
+                                        tuple(msg.untrusted), msg.recheck))
 
     def heard_stored(self, rooms) -> None:
         self.stored.update(rooms)

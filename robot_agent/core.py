@@ -334,7 +334,8 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=b.epoch, step=step,
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
                               readings=reading.values, q=q, t=self.t(),
-                              untrusted=list(reading.untrusted))
+                              untrusted=list(reading.untrusted),
+                              recheck=room in b.trust.pending())
         b.heard_inspection(msg)
         r.unacked[room] = self.out.send(self.keys.robot_event(self.s.robot), msg, now)
         self._last_resend = now

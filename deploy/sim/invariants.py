@@ -2,7 +2,10 @@
 
 - coverage: every room inspected, if a robot lived to the end and no cut was left open;
 - never a false "safe": a room reported safe has every reading trusted, and its ground truth is
-  below every warning level;
+  below every warning level; it rests on no inspection the report marks untrusted, nor on a
+  robot the report calls sensor_suspect for a kind since an earlier step;
+- re-inspection: a room whose first result was not trusted is re-inspected by another robot,
+  unless no robot with healthy sensors finished the mission (or robots died or were cut off);
 - nothing acknowledged is lost: every result the coordinator acknowledged is in the report;
 - no duplicate inspection, unless the schedule froze, cut off or silenced a robot, or the
   network loses, repeats or reorders messages (then it is counted in the report, which is the
@@ -66,6 +69,7 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
         if classify(truth[room]).verdict != SAFE:
             v.append(Violation("never a false safe", f"{room} reported safe, its truth is "
                                f"{classify(truth[room]).verdict}"))
+    v += _trust(r, out)
     reported = {(rid, room) for room, info in r["rooms"].items() for rid in info["inspected_by"]}
     lost = sorted(out.acked - reported)
     if lost:
@@ -85,6 +89,30 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
     if r.get("plan_disagreements") and not any(f.action == "cut" for f in out.faults):
         v.append(Violation("one plan per epoch", f"{r['plan_disagreements']} disagreement(s) "
                            "without a partition"))
+    return v
+
+
+def _trust(r: dict, out: Outcome) -> list[Violation]:
+    """Never safe from a suspect or untrusted sensor; a re-inspection while a healthy robot
+    lives."""
+    v = []
+    suspect = {x["id"]: x.get("sensor_suspect") or {} for x in r["robots"]}
+    for room, info in r["rooms"].items():
+        counting = [i for i in info.get("inspections", []) if i["counts"]]
+        if info["verdict"] == SAFE:
+            for i in counting:
+                late = [k for k, s in suspect.get(i["robot"], {}).items() if s["step"] < i["step"]]
+                if i["untrusted"] or late:
+                    v.append(Violation("never a false safe", f"{room} safe from {i['robot']}'s "
+                                       f"untrusted {','.join(i['untrusted'] or late)} sensor"))
+        first = next((i for i in info.get("inspections", []) if not i["recheck"]), None)
+        healthy = [x["id"] for x in r["robots"] if x["status"] == "shutdown"
+                   and not suspect[x["id"]]]
+        calm = not (disturbs_sends(out.faults) or _killed(out))
+        if first and first["untrusted"] and not info.get("reinspected") and healthy and calm:
+            v.append(Violation("re-inspection", f"{room}: {first['robot']}'s result was not "
+                               f"trusted and {','.join(healthy)} (healthy) never re-inspected "
+                               "it"))
     return v
 
 

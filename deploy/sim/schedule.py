@@ -7,8 +7,10 @@ sensor: `qlacs_kernel.fault_specs`) plus two only a simulated network can apply:
 
 A random schedule is drawn from the run's seed alone (its own generator, apart from the
 network's): up to three faults, at most one robot fewer than the fleet killed or frozen, every
-cut healed. Each fault keeps the text it parses back from, so a schedule (a shrunk one too) is
-replayed exactly with ``--fault TEXT`` options.
+cut healed. Half the sensor faults are a robot's own sensor (``robot-sensor:R2:tg:MODE``), the
+silent ``low`` among their modes, with a factor from far off (caught by the bump test) to
+nearly 1 (passing it: the margins must cover it). Each fault keeps the text it parses back
+from, so a schedule (a shrunk one too) is replayed exactly with ``--fault TEXT`` options.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from qlacs_kernel.keys import SENSOR_KINDS
 SIM_ACTIONS = ("cut", "loss")
 #: Modes a random sensor fault may take (each is caught by the robot's checks or is harmless).
 RANDOM_SENSOR_MODES = ("stuck", "dropout", "nan", "range", "spike", "flap", "slow")
+#: Modes a random fault of a robot's own sensor may take.
+RANDOM_ROBOT_SENSOR_MODES = ("low", "low", "stuck", "nan", "spike", "dropout")
 
 
 def parse(text: str) -> FaultSpec:
@@ -123,6 +127,11 @@ def random_schedule(seed: int, robots: list[str], rooms: list[str],
             text = f"cut:{'+'.join(group)}:at={at},for={round(rng.uniform(0.5, 8.0), 3)}"
         elif kind in ("coordinator", "sensors"):
             text = f"kill:{kind}:at={at}"
+        elif kind == "sensor" and rng.random() < 0.5:
+            mode = rng.choice(RANDOM_ROBOT_SENSOR_MODES)
+            factor = f":factor={round(rng.uniform(0.05, 0.99), 3)}" if mode == "low" else ""
+            text = (f"robot-sensor:{rng.choice(robots)}:{rng.choice(SENSOR_KINDS)}:{mode}"
+                    f"{factor}")
         elif kind == "sensor":
             room = rng.choice(rooms)
             text = f"sensor:{room}:{rng.choice(SENSOR_KINDS)}:{rng.choice(RANDOM_SENSOR_MODES)}"
