@@ -42,6 +42,11 @@ PARSED = [
         action="sensor", target="sensors", at=2.0,
         params={"room": "*", "kind": "rc", "mode": "drift", "rate": 0.5})),
     ("kill:any-robot:after=2", dict(action="kill", target="any-robot", after=2)),
+    ("robot-sensor:R2:tg:low:factor=0.1", dict(
+        action="sensor", target="sensors", at=None,
+        params={"robot": "R2", "kind": "tg", "mode": "low", "factor": 0.1})),
+    ("robot-sensor:R2:*:nan:at=2", dict(action="sensor", target="sensors", at=2.0,
+                                        params={"robot": "R2", "kind": "*", "mode": "nan"})),
 ]
 
 
@@ -74,6 +79,10 @@ BAD = [
     ("sensor:E:tg:bogus", "unknown mode 'bogus'"),
     ("sensor:E:xx:nan", "unknown sensor kind 'xx'"),
     ("sensor:E:tg:nan:after=1", "unknown parameter 'after'"),
+    ("robot-sensor:R2", "robot-sensor:ROBOT:KIND:MODE"),
+    ("robot-sensor:R2:tg", "robot-sensor:ROBOT:KIND:MODE"),
+    ("robot-sensor:R2:tg:low:factor=2", "factor must be more than 0 and below 1"),
+    ("robot-sensor:R2:xx:nan", "unknown sensor kind 'xx'"),
 ]
 
 
@@ -430,3 +439,12 @@ def test_fault_command_pauses_and_kills_robots_of_a_running_mission(qlacs):
     finally:
         run.send_signal(signal.SIGINT)
         run.wait(timeout=60)
+
+
+def test_a_robot_sensor_fault_names_a_robot_of_the_mission_or_any_robot():
+    (spec,) = collect(["robot-sensor:any-robot:tg:low"], None, ROBOTS, seed=3)
+    assert spec.params["robot"] in ROBOTS and spec.params["factor"] == 0.5
+    assert sensor_args([spec]) == ["--fault", f"robot-sensor:{spec.params['robot']}:tg:low:"
+                                   "factor=0.5"]
+    with pytest.raises(ConfigError, match="unknown robot 'R9': use one of R1, R2, R3"):
+        collect(["robot-sensor:R9:tg:nan"], None, ROBOTS, seed=1)

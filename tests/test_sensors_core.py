@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import logging
 import random
+import statistics
 
 import pytest
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.hazards import READINGS, assess
 from qlacs_kernel.keys import SENSOR_KINDS, Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import parse_sensor_fault
@@ -226,3 +228,60 @@ def test_the_same_seed_gives_the_same_replies_whatever_order_the_queries_come_in
     assert any(r is None for rs in first.values() for r in rs)  # the dropout did drop some
     assert any(r is not None for rs in first.values() for r in rs)
     assert _replies(order, seed=10) != first
+
+
+# ---------------------------------------------------------------------------------------------
+# A robot's own sensor (issue 14 section 2)
+
+def test_a_robot_s_own_sensor_fault_follows_that_robot_from_room_to_room():
+    core = make("robot-sensor:R2:tg:nan")
+    for room in ("A", "E", "G"):
+        assert all(x is None for x in read(core, room, "tg", robot="R2").values())
+        assert all(x is not None for x in read(core, room, "tg", robot="R1").values())
+        assert all(x is not None for x in read(core, room, "rc", robot="R2").values())
+    # A query that does not say who asks meets no robot's fault.
+    assert all(x is not None for x in read(core, "A", "tg").values())
+
+
+def test_low_reads_a_factor_of_the_truth_passes_plausibility_and_fails_only_the_bump_test():
+    healthy, low = make(seed=4), make("robot-sensor:R1:tg:low:factor=0.1", seed=4)
+    qid, actions = ask(healthy, "E", "tg", robot="R1")
+    good = answered(actions, qid)
+    qid, actions = ask(low, "E", "tg", robot="R1")
+    bad = answered(actions, qid)
+    for name, xs in good.samples.items():
+        assert bad.samples[name] == pytest.approx([0.1 * x for x in xs])
+        assert bad.reference[name] == pytest.approx(0.1 * good.reference[name])
+    problems = {n: a.problem for n, a in assess("tg", bad.samples, bad.reference).items()}
+    assert all("failed its reference check" in why for why in problems.values()), problems
+    # Near 1 it passes the bump test too: the margin must then cover the error.
+    near = make("robot-sensor:R1:tg:low:factor=0.99", seed=4)
+    qid, actions = ask(near, "E", "tg", robot="R1")
+    close = answered(actions, qid)
+    for name, judged in assess("tg", close.samples, close.reference).items():
+        healthy_median = statistics.median(good.samples[name])  # within accuracy of the truth
+        assert not judged.problem, name
+        assert abs(judged.value - healthy_median) <= judged.margin + READINGS[name].accuracy
+
+
+def test_a_robot_sensor_fault_comes_over_the_bus_and_reads_back_in_its_text_form():
+    core = make()
+    fault = parse_sensor_fault("robot-sensor:R3:*:low:factor=0.25")
+    assert str(fault) == "robot-sensor:R3:*:low:factor=0.25"
+    assert fault.to_params() == {"robot": "R3", "kind": "*", "mode": "low", "factor": 0.25}
+    command(core, "sensor", fault.to_params())
+    assert core.faults.faults == [fault]
+    ref = read(core, "B", "rc", robot="R3")
+    assert ref["rc_mm"] == pytest.approx(0.25 * read(make(), "B", "rc", robot="R3")["rc_mm"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("robot-sensor:R2:tg:low:factor=1", "factor must be more than 0 and below 1"),
+    ("robot-sensor:R2:tg:low:factor=0", "factor must be more than 0 and below 1"),
+    ("robot-sensor:R2:xx:nan", "unknown sensor kind 'xx'"),
+    ("robot-sensor:*:tg:nan", "robot '*' is not a valid id"),
+    ("robot-sensor:R2:tg:low:rate=2", "unknown parameter 'rate' for mode low"),
+])
+def test_bad_robot_sensor_faults_name_the_problem(text, message):
+    with pytest.raises(ConfigError, match=message.replace("*", r"\*")):
+        parse_sensor_fault(text)

@@ -1,0 +1,67 @@
+"""`qlacs_kernel.trust`: suspect sensors, rooms awaiting re-inspection and the results that
+decide a room, as the coordinator and every robot keep them (issue 14 section 2)."""
+
+from __future__ import annotations
+
+from qlacs_kernel.hazards import disagree
+from qlacs_kernel.trust import Result, Trust
+
+GOOD = {"rc_mm": 2.0, "ch4": 2.0, "o2": 20.9}
+NO_GAS = {"rc_mm": 2.0, "ch4": None, "o2": None}
+
+
+def test_a_sensor_that_failed_its_checks_is_suspect_from_then_on_and_its_room_awaits():
+    t = Trust()
+    t.add("A", Result("R1", 0, GOOD))
+    t.add("E", Result("R1", 1, NO_GAS, ("tg",)))
+    t.add("G", Result("R1", 2, GOOD, ("tg",)))  # suspect already: the robot says so too
+    assert t.suspect["R1"]["tg"].step == 1 and t.suspect["R1"]["tg"].room == "E"
+    assert "failed its checks in E" in t.suspect["R1"]["tg"].why
+    assert t.untrusted(t.results["A"][0]) == []  # before: still trusted
+    assert t.pending() == ["E", "G"]
+    # Another robot re-inspects E: that result decides, and E waits no more.
+    t.add("E", Result("R2", 3, GOOD, recheck=True))
+    assert t.reinspected("E") and t.pending() == ["G"]
+    assert [r.robot for r in t.counting("E")] == ["R2"]
+    assert [r.robot for r in t.counting("A")] == ["R1"]
+
+
+def test_a_later_reading_of_a_suspect_kind_is_not_trusted_even_if_its_robot_did_not_know():
+    t = Trust()
+    t.add("E", Result("R1", 1, NO_GAS, ("tg",)))
+    late = Result("R1", 4, GOOD)  # the robot had not learnt it (it says nothing)
+    t.add("B", late)
+    assert t.untrusted(late) == ["tg"] and "B" in t.pending()
+
+
+def test_the_re_inspection_may_reach_the_coordinator_first():
+    t = Trust()
+    t.add("E", Result("R4", 0, GOOD, recheck=True))
+    t.add("E", Result("R2", 0, NO_GAS, ("tg",)))
+    assert t.reinspected("E") and t.pending() == []
+    assert [r.robot for r in t.counting("E")] == ["R4"]
+
+
+def test_a_re_inspection_that_disagrees_beyond_tolerance_makes_the_first_robot_suspect():
+    t = Trust()
+    t.add("E", Result("R1", 2, {"rc_mm": 2.0, "ch4": None}, ("tg",)))
+    t.add("E", Result("R2", 5, {"rc_mm": 40.0, "ch4": 2.0}, recheck=True))
+    assert t.suspect["R1"]["rc"].step == 2
+    assert "R2's re-inspection" in t.suspect["R1"]["rc"].why
+    assert "R2" not in t.suspect
+    # Within what two healthy instruments may differ: no suspicion.
+    u = Trust()
+    u.add("E", Result("R1", 2, {"rc_mm": 2.0, "ch4": None}, ("tg",)))
+    u.add("E", Result("R2", 5, {"rc_mm": 2.4, "ch4": 2.0}, recheck=True))
+    assert "rc" not in u.suspect.get("R1", {})
+    assert not disagree("rc_mm", 2.0, 2.4) and disagree("rc_mm", 2.0, 40.0)
+
+
+def test_what_a_commit_carries_merges_deterministically():
+    a, b = Trust(), Trust()
+    a.add("E", Result("R1", 1, NO_GAS, ("tg",)))
+    b.merge(*a.export(), by="R2")
+    assert b.pending() == ["E"] and b.suspect["R1"]["tg"].step == 1
+    a.add("E", Result("R3", 4, GOOD, recheck=True))
+    b.merge(*a.export(), by="R3")
+    assert b.pending() == [] and a.export()[2] == ["E"]
