@@ -18,6 +18,7 @@ from typing import Any
 from rich.text import Text
 
 from deploy.render import LIVE_EVENTS, clock, verdict_text
+from deploy.render_sensors import suspect_text
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery
@@ -85,6 +86,7 @@ class Watch:
         self.heard: dict[str, set[str]] = {}  # robot -> rooms heard it inspected
         self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
         self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
+        self.suspect: dict[str, set[str]] = {}  # robot -> sensor kinds heard not trusted
         self.shutdown: set[str] = set()
         self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
         self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
@@ -200,8 +202,14 @@ class Watch:
             self.claims.pop(msg.room, None)
             self.last_q[msg.robot] = msg.q
             why = f" - {msg.reasons[0]}" if msg.reasons and msg.verdict != "safe" else ""
-            self._say(Text.assemble(f"{msg.robot} inspected {msg.room}: ",
+            again = " (re-inspection)" if msg.recheck else ""
+            self._say(Text.assemble(f"{msg.robot} inspected {msg.room}{again}: ",
                                     verdict_text(msg.verdict), f" (Q {msg.q:g}){why}"))
+            for kind in msg.untrusted:
+                if self._once("suspect", msg.robot, kind):
+                    self.suspect.setdefault(msg.robot, set()).add(kind)
+                    self._say(f"{msg.robot} sensor_suspect for {kind}: its {kind} readings in "
+                              f"{msg.room} are not trusted", "yellow")
         elif isinstance(msg, p.RoomIgnored):
             self.last_q[msg.robot] = msg.q
             self.changed = True
@@ -367,6 +375,9 @@ class Watch:
         if self.epoch > (snap.get("plan_epoch") or 0) and rid in self.routes:
             route = self.routes[rid]
         entries, qmax = _q_summary(r)
+        suspect = set(r.get("sensor_suspect") or ()) | self.suspect.get(rid, set())
+        if suspect:
+            doing += f" ({suspect_text(dict.fromkeys(suspect))})"
         return {"id": rid, "alive": alive, "doing": doing, "room": r.get("room"),
                 "step": r.get("step", 0), "route_length": route,
                 "inspected": len(set(r.get("inspected") or []) | self.heard.get(rid, set())),

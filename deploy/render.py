@@ -11,6 +11,8 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.render_sensors import sensor_lines, suspect_text
+
 _VERDICT_STYLE = {"safe": "green", "warning": "yellow", "unsafe": "bold red",
                   "inconclusive": "magenta", None: "dim"}
 
@@ -45,6 +47,8 @@ def robots_table(robots: list[dict[str, Any]], live: bool = False) -> Table:
         style = {"dead": "bold red", "shutdown": "green"}.get(status, "")
         if r.get("recalled"):
             status = "dead, back"
+        if r.get("sensor_suspect"):
+            status += f", {suspect_text(r['sensor_suspect'])}"
         t.add_row(r["id"], str(r.get("pid") or "-"), Text(status, style=style),
                   r.get("entrance") or "-", last, ",".join(r.get("inspected") or []) or "-",
                   ",".join(r.get("ignored") or []) or "-", _num(r.get("cost")), extra)
@@ -156,6 +160,7 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
             text += "; its rooms taken over: " + ", ".join(
                 f"{','.join(rooms)} by {who}" for who, rooms in by.items())
         out.append(Text(text, style="yellow"))
+    out += [Text(line, style="yellow") for line in sensor_lines(report)]
     for r in report.get("robots") or []:
         if r.get("recalled"):
             out.append(Text(f"{r['id']} came back after it was declared dead: recalled, its "

@@ -103,7 +103,7 @@ def test_status_once_json_during_a_mission(qlacs):
             assert isinstance(r["inspected"], list)
         assert set(snap["rooms"]) == set("ABCDEFG")
         for info in snap["rooms"].values():
-            assert set(info) == {"inspected_by", "verdict"}
+            assert set(info) == {"inspected_by", "verdict", "reinspected"}
         assert run.wait(timeout=60) == 0
     finally:
         if run.poll() is None:
