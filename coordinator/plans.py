@@ -152,9 +152,10 @@ class Plans(RobotIntake):
         self.plan_payload = self._encode(plan)
         self._out += [fx.Serve(self.keys.plan, self.plan_payload),
                       fx.Put(self.keys.plan, self.plan_payload)]
+        why = (f"leaves out {','.join(plan.dead)}" if plan.dead else
+               "gives the rooms left to robots whose sensors are healthy")
         self._log(fx.info, f"plan epoch {plan.epoch} (computed by {plan.by}, "
-                  f"{plan.planning_time_s:.3f} s) leaves out {','.join(plan.dead)}: makespan "
-                  f"{plan.makespan:g}")
+                  f"{plan.planning_time_s:.3f} s) {why}: makespan {plan.makespan:g}")
         for rid in sorted(plan.routes):
             self._log(fx.info, f"  {rid}: now planned to finish at cost "
                       f"{plan.routes[rid][-1][1]:g}")

@@ -112,9 +112,11 @@ def headline(report: dict[str, Any]) -> Text:
     if report.get("aborted"):
         return Text(f"Mission {report['mission']} ABORTED: {report['aborted']}", style="bold red")
     if report["complete"]:
-        once = not report["duplicates"]
+        again = [r for r, info in rooms.items() if info.get("reinspected")]
+        once = not report["duplicates"] and not again
         text = (f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
-                f"inspected{' exactly once' if once else ''}")
+                f"inspected{' exactly once' if once else ''}"
+                + (f" ({', '.join(again)} re-inspected)" if again else ""))
         return Text(text, style="bold green")
     parts = []
     if report["missed"]:

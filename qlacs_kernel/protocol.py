@@ -47,6 +47,12 @@ class RobotState(Message):
     ignored: list[str]
     q: dict[str, dict[str, float]]
     host: str = ""
+    #: Its own results as far as trust goes (`qlacs_kernel.trust`), so that whoever hears
+    #: this state before the result itself (another subscription) does not count a room
+    #: cleared that awaits re-inspection: room -> kind not trusted -> step; room -> step of
+    #: its re-inspections.
+    untrusted: dict[str, dict[str, int]] = field(default_factory=dict)
+    rechecked: dict[str, int] = field(default_factory=dict)
 
 
 @message("robot.inspected")

@@ -60,9 +60,13 @@ class Trust:
     def add(self, room: str, r: Result) -> bool:
         """Take one result in (a repeat of a robot's result for a room is ignored)."""
         recs = self.results.setdefault(room, [])
-        if any(x.robot == r.robot for x in recs):
-            return False
-        recs.append(r)
+        same = next((i for i, x in enumerate(recs) if x.robot == r.robot), None)
+        if same is not None:
+            if recs[same].readings or not r.readings:
+                return False
+            recs[same] = r  # the result itself, after what the robot's state said of it
+        else:
+            recs.append(r)
         for kind in r.untrusted:
             self._suspect(r.robot, kind, Suspicion(
                 r.step, room, f"its {SENSOR_NAMES[kind]} failed its checks in {room}"))

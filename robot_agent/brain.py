@@ -141,6 +141,23 @@ class Brain:
         self.trust.add(msg.room, Result(msg.robot, msg.step, dict(msg.readings),
                                         tuple(msg.untrusted), msg.recheck))
 
+    def heard_trust(self, msg: p.RobotState) -> None:
+        """What a robot's state says of its own results (before the results may come)."""
+        for room, kinds in msg.untrusted.items():
+            self.trust.add(room, Result(msg.robot, min(kinds.values(), default=0), {},
+                                        tuple(kinds)))
+        for room, step in msg.rechecked.items():
+            self.trust.add(room, Result(msg.robot, step, {}, recheck=True))
+
+    def own_trust(self) -> dict:
+        """Our results as `heard_trust` takes them, for our state."""
+        mine = {room: next(x for x in recs if x.robot == self.robot)
+                for room, recs in self.trust.results.items()
+                if any(x.robot == self.robot for x in recs)}
+        return {"untrusted": {room: {k: r.step for k in r.untrusted}
+                              for room, r in mine.items() if r.untrusted},
+                "rechecked": {room: r.step for room, r in mine.items() if r.recheck}}
+
     def heard_stored(self, rooms) -> None:
         self.stored.update(rooms)
 

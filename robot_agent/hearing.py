@@ -99,6 +99,7 @@ class Hearing:
             # says it is t: it is t at least, for what we do because of it.
             self.sim_now = t
         if isinstance(msg, p.RobotState):
+            b.heard_trust(msg)
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:
                 self.ahead_of[msg.robot] = max(msg.epoch, self.ahead_of.get(msg.robot, 0))

@@ -312,9 +312,11 @@ class Recovery:
         """Publish our commit (again: a lost one would stall the round)."""
         if self.brain.round is not None and commit is not self._announced:
             self._announced = commit
-            self.info(f"robot(s) {','.join(commit.dead)} lost: will stand at {commit.room} "
-                      f"(step {commit.step}, cost {commit.cost:g}) until the survivors agree "
-                      "on a new plan")
+            why = (f"robot(s) {','.join(commit.dead)} lost" if commit.dead else
+                   f"sensors in doubt (suspect: {','.join(commit.suspect) or 'none'}; to "
+                   f"re-inspect: {','.join(commit.recheck) or 'none'})")
+            self.info(f"{why}: will stand at {commit.room} (step {commit.step}, cost "
+                      f"{commit.cost:g}) until the survivors agree on a new plan")
         self._last_commit = now
         self.out.send(self.keys.robot_event(self.s.robot), commit, now)
 
