@@ -46,13 +46,17 @@ def entry(db_path: Path) -> dict[str, Any]:
     started = meta.get("started_at")
     started = float(started) if isinstance(started, int | float) else None
     by_room: dict[str, set[str]] = {}
-    for room, robot, _ in results:
+    rechecked: set[str] = set()  # a re-inspection is wanted, not a duplicate
+    for room, robot, rec in results:
         by_room.setdefault(room, set()).add(robot)
+        if isinstance(rec, dict) and rec.get("recheck"):
+            rechecked.add(room)
     out = base | {
         "mission": store.mission, "started_at": started,
         "sort_at": started or _mtime(db_path), "mine": meta.get("mine"),
         "robots": meta.get("robots"), "planner": meta.get("planner"), "makespan": None,
-        "duplicates": sum(len(robots) > 1 for robots in by_room.values()), "missed": None,
+        "duplicates": sum(len(robots) > 1 + (room in rechecked)
+                          for room, robots in by_room.items()), "missed": None,
         "inspected": len(by_room), "outcome": "unfinished",
         "reason": "no report: interrupted or crashed (or still running)", "report": None}
     report = _report(db_path.parent / "report.json", store.mission)
