@@ -161,3 +161,56 @@ def test_robots_counted_dead_while_cut_off_are_alive_again_unless_a_plan_left_th
     b.dead.add("R3")
     b.heard_alive("R3")
     assert "R3" in b.dead
+
+
+def test_a_suspect_sensor_opens_a_round_that_gives_its_rooms_to_the_healthy_robots():
+    """Issue 14 section 2: a robot whose gas sensor failed its checks passes the rooms nobody
+    cleared; the round gives them, and the room awaiting re-inspection, to the healthy robots
+    (all computing the same plan) and walks the suspect robot out."""
+    brains, walks = _brains(3)
+    first = walks["R1"][0][0]
+    bad = p.RoomInspected(robot="R1", room=first, epoch=1, step=0, cost=0.0,
+                          verdict="inconclusive", reasons=["gas: failed"], readings={}, q=50.0,
+                          untrusted=["tg"])
+    for b in brains.values():
+        b.heard_inspection(bad)
+        b.heard_q("R1", first, 50.0, inspected=True)
+        b.heard_progress("R1", 1)
+    r1 = brains["R1"]
+    assert r1.trust.is_suspect("R1") and r1.healthy() == ["R2", "R3"]
+    assert not r1.all_inspected() and first in r1.trust.pending()
+    assert all(b.needs_round() for b in brains.values())
+    commits = [b.open_round(1, 1.0) for b in brains.values()]
+    assert all(c.recheck == [first] and c.suspect == {"R1": {"tg": 0}} for c in commits)
+    _exchange(brains, commits)
+    plans = [b.compute_round(MINE, 1)[0] for b in brains.values()]
+    assert plans[0] == plans[1] == plans[2]
+    new = plans[0]
+    out = new["R1"][commits[0].step:]
+    assert out[-1][0] == MINE.outside  # R1 walks out; every room it passes, it passes
+    todo = [room for room in MINE.rooms if room not in brains["R2"].inspected_by] + [first]
+    for room in todo:  # every room left, and the one to re-inspect, is a healthy robot's
+        assert any(room == x for r, c in zip(("R2", "R3"), commits[1:])
+                   for x, _ in new[r][c.step:]), room
+    for b in brains.values():
+        b.set_plan(2, new)
+    assert not any(b.needs_round() for b in brains.values())
+    # R1 passes the room it stands in (no Q-value, so the others still inspect it); a healthy
+    # robot there does not ignore the room awaiting re-inspection (it waits for R1's visit).
+    step = commits[0].step
+    assert new["R1"][step][0] == "G" and "G" not in r1.inspected_by
+    assert r1.next_action(step) == "pass"
+    r1.passed(step)
+    assert "G" not in r1.shared_q
+    r2 = brains["R2"]
+    at = next(i for i, (x, _) in enumerate(new["R2"]) if x == first and i >= commits[1].step)
+    r2.heard_progress("R1", len(new["R1"]))
+    r2.heard_progress("R3", len(new["R3"]))
+    assert r2.next_action(at) == "inspect"
+    # Once R2's re-inspection is heard, nobody inspects the room a third time.
+    r3 = brains["R3"]
+    assert r3.next_action(0) == "inspect"  # (were R3 there before it)
+    r3.heard_inspection(p.RoomInspected(robot="R2", room=first, epoch=2, step=at, cost=6.0,
+                                        verdict="safe", reasons=[], readings={}, q=50.0,
+                                        recheck=True))
+    assert first not in r3.trust.pending() and r3.next_action(0) == "ignore"
