@@ -86,6 +86,24 @@ class Trust:
         self._pending.update(pending)
         self._rechecked.update(rechecked)
 
+    def heard_state(self, robot: str, untrusted: Mapping[str, Mapping[str, int]],
+                    rechecked: Mapping[str, int]) -> None:
+        """What a robot's state says of its own results (`state_of`): it may come before the
+        results themselves (another subscription), which then replace these."""
+        for room, kinds in untrusted.items():
+            self.add(room, Result(robot, min(kinds.values(), default=0), {}, tuple(kinds)))
+        for room, step in rechecked.items():
+            self.add(room, Result(robot, step, {}, recheck=True))
+
+    def state_of(self, robot: str) -> dict[str, dict]:
+        """`robot`'s results, for its state: room -> kind not trusted -> step; room -> step of
+        each re-inspection."""
+        mine = [(room, x) for room, recs in self.results.items() for x in recs
+                if x.robot == robot]
+        return {"untrusted": {room: {k: r.step for k in r.untrusted}
+                              for room, r in mine if r.untrusted},
+                "rechecked": {room: r.step for room, r in mine if r.recheck}}
+
     def export(self) -> tuple[dict[str, dict[str, int]], list[str], list[str]]:
         """(suspects: robot -> kind -> step, rooms awaiting re-inspection, rooms re-inspected),
         for a re-plan commit."""

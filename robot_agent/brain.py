@@ -143,20 +143,11 @@ class Brain:
 
     def heard_trust(self, msg: p.RobotState) -> None:
         """What a robot's state says of its own results (before the results may come)."""
-        for room, kinds in msg.untrusted.items():
-            self.trust.add(room, Result(msg.robot, min(kinds.values(), default=0), {},
-                                        tuple(kinds)))
-        for room, step in msg.rechecked.items():
-            self.trust.add(room, Result(msg.robot, step, {}, recheck=True))
+        self.trust.heard_state(msg.robot, msg.untrusted, msg.rechecked)
 
     def own_trust(self) -> dict:
         """Our results as `heard_trust` takes them, for our state."""
-        mine = {room: next(x for x in recs if x.robot == self.robot)
-                for room, recs in self.trust.results.items()
-                if any(x.robot == self.robot for x in recs)}
-        return {"untrusted": {room: {k: r.step for k in r.untrusted}
-                              for room, r in mine.items() if r.untrusted},
-                "rechecked": {room: r.step for room, r in mine.items() if r.recheck}}
+        return self.trust.state_of(self.robot)
 
     def heard_stored(self, rooms) -> None:
         self.stored.update(rooms)
@@ -225,10 +216,22 @@ class Brain:
         if not (pending or self.trust.suspect) or self.epoch == 0:
             return []
         healthy = set(self.healthy())
+        # A healthy robot never passes a room: one that decided its visit inspected it or saw
+        # it inspected (its result may not have reached us yet: found by the simulator, a
+        # round opened for a room whose result was lost on the way, and nobody joined). A room
+        # awaiting re-inspection needs a visit still to come.
         return [room for room in self.rooms
                 if (room not in self.inspected_by or room in self.lost or room in pending)
-                and not any(v.robot in healthy and self.progress.get(v.robot, 0) <= v.step
-                            for v in self._visits.get(room, ()))]
+                and not any(v.robot in healthy and (
+                    room not in pending or self.progress.get(v.robot, 0) <= v.step)
+                    for v in self._visits.get(room, ()))]
+
+    def asked_to_round(self) -> bool:
+        """Another participant committed to a round on our plan: join it (a round for sensors
+        in doubt is opened on what one robot knows, and every participant must commit)."""
+        parts = set(self.participants())
+        return any(c.base_epoch == self.epoch and r in parts and r != self.robot
+                   for r, c in self.commits.items())
 
     def blockers(self, step: int) -> list[Visit]:
         """Undecided visits by live robots that must be decided before ours at `step`."""

@@ -244,7 +244,7 @@ class Recovery:
                 self.fetch_plans(now)
             return
         if b.round is None:
-            if b.needs_round():
+            if b.needs_round() or (b.asked_to_round() and not b.all_inspected()):
                 self._commit(b.open_round(self.run.step, self.wall(now)), now)
             return
         if b.all_inspected():
