@@ -2,15 +2,16 @@
 its `Trust` (`qlacs_kernel.trust`): what the report and the live view say about each.
 
 The verdict that stands is the worst of the results that count (a re-inspection's, once a first
-result that was not trusted has one). A result the robot called safe or a warning, from a sensor
-the coordinator knows to be suspect at that step (the robot may not have known yet), is never
-shown as safe: it is inconclusive, and says why."""
+result that was not trusted has one), unsafe before inconclusive as in `hazards.classify`. A
+result the robot called safe or a warning, from a sensor the coordinator knows to be suspect at
+that step (the robot may not have known yet), is never shown as safe: it is inconclusive, and
+says why."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, VERDICTS, WARNING
+from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, UNSAFE, VERDICTS, WARNING
 from qlacs_kernel.trust import SENSOR_NAMES, Result, Trust
 
 if TYPE_CHECKING:
@@ -33,6 +34,8 @@ def room_view(trust: Trust, room: str, recs: list[Inspection]) -> dict[str, Any]
     judged = [(rec, *_judge(trust, rec)) for rec in recs]
     standing = [j for j in judged if j[0].robot in counting]
     verdict = max((v for _, v, _ in standing), key=lambda v: _WORST.get(v, 99))
+    if any(v == UNSAFE for _, v, _ in standing):
+        verdict = UNSAFE  # a hazard found is certain, whatever else could not be trusted
     decider = next(j for j in standing if j[1] == verdict)
     return {
         "inspected_by": [r.robot for r in recs],

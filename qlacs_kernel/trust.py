@@ -152,6 +152,8 @@ class Trust:
 
     def pending(self) -> list[str]:
         """Rooms awaiting re-inspection by another robot: every result in is not trusted."""
+        if not self.suspect and not self._pending:
+            return []  # a result not trusted always makes its robot suspect: none (fast path)
         own = {room for room, recs in self.results.items()
                if all(self.untrusted(x) for x in recs)}
         return sorted((own | self._pending) - self.rechecked(), key=natural_key)
