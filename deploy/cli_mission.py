@@ -70,8 +70,9 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
     verbose: Verbose = 0,
     fault: Annotated[Optional[list[str]], typer.Option(
-        "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1 or "
-        "pause:R1:at=1,for=2 (repeatable; grammar in the README).")] = None,
+        "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1, "
+        "pause:R1:at=1,for=2 or robot-sensor:R2:tg:low:factor=0.1 (repeatable; grammar in the "
+        "README).")] = None,
     topology: Annotated[str, typer.Option(
         help="mesh: every robot a Zenoh peer; routed: robots are clients of the rendezvous "
         f"(for large fleets); auto: routed from {launcher.ROUTED_FROM} robots.")] = "auto",

@@ -33,7 +33,8 @@ def sim(
         "faults, lost messages); none; or a FILE of fault specs, one per line.")] = "random",
     fault: Annotated[Optional[list[str]], typer.Option(
         "--fault", metavar="SPEC", help="A fault for every run, as in qlacs run (kill:R2:"
-        "after=1, pause:R1:at=1,for=2, sensor:E:tg:nan) or cut:R1+R2:at=S,for=S, loss:net:"
+        "after=1, pause:R1:at=1,for=2, sensor:E:tg:nan, robot-sensor:R2:tg:low:factor=0.1) "
+        "or cut:R1+R2:at=S,for=S, loss:net:"
         "p=P,at=S,for=S (repeatable).")] = None,
     replay: Annotated[Optional[int], typer.Option(
         metavar="RUN_SEED", help="Run only the run of this seed (as a violation names it), "

@@ -31,7 +31,8 @@ from qlacs_kernel.sensor_faults import MODES, parse_sensor_fault
 Faults = Annotated[Optional[list[str]], typer.Option(
     "--fault", metavar="ROOM:KIND:MODE[:k=v,...]",
     help=f"Inject a sensor fault, e.g. E:tg:nan, *:rc:drift:rate=0.5, A:tg:slow:delay=3 (ROOM "
-    f"and KIND may be *; modes: {', '.join(MODES)}). Repeatable.")]
+    f"and KIND may be *; modes: {', '.join(MODES)}), or one robot's own sensor, e.g. "
+    "robot-sensor:R2:tg:low:factor=0.1. Repeatable.")]
 
 
 def command(
