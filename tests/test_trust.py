@@ -3,6 +3,8 @@ decide a room, as the coordinator and every robot keep them (issue 14 section 2)
 
 from __future__ import annotations
 
+from coordinator.mission import Inspection
+from coordinator.verdicts import duplicates, result_of, room_view, suspect_entry
 from qlacs_kernel.hazards import disagree
 from qlacs_kernel.trust import Result, Trust
 
@@ -65,3 +67,39 @@ def test_what_a_commit_carries_merges_deterministically():
     a.add("E", Result("R3", 4, GOOD, recheck=True))
     b.merge(*a.export(), by="R3")
     assert b.pending() == [] and a.export()[2] == ["E"]
+
+
+def test_a_state_heard_before_the_result_says_the_room_awaits_and_the_result_replaces_it():
+    a, b = Trust(), Trust()
+    a.add("E", Result("R5", 1, NO_GAS, ("tg",)))
+    state = a.state_of("R5")
+    assert state == {"untrusted": {"E": {"tg": 1}}, "rechecked": {}}
+    b.heard_state("R5", **state)
+    assert b.pending() == ["E"] and b.suspect["R5"]["tg"].step == 1
+    b.add("E", Result("R5", 1, NO_GAS, ("tg",)))  # the result itself, with its readings
+    assert b.results["E"][0].readings == NO_GAS and len(b.results["E"]) == 1
+
+
+def test_the_coordinator_never_shows_safe_from_a_sensor_it_knows_is_suspect():
+    t = Trust()
+    recs = {
+        # R1 called B safe at step 3; its gas sensor failed its checks at step 2 (in E), a
+        # result the robot itself may not have taken in yet.
+        "B": [Inspection("R1", "safe", [], GOOD, 3.0, 1, 10.0, step=3)],
+        "E": [Inspection("R1", "inconclusive", ["gas: failed"], NO_GAS, 2.0, 1, 9.0, step=2,
+                         untrusted=["tg"]),
+              Inspection("R2", "unsafe", ["methane CH4 2 % >= 1.5 % (unsafe)"], GOOD, 5.0, 2,
+                         12.0, step=4, recheck=True)],
+    }
+    for room, rs in recs.items():
+        for rec in rs:
+            t.add(room, result_of(rec))
+    b = room_view(t, "B", recs["B"])
+    assert b["verdict"] == "inconclusive" and "R1's gas sensor is suspect" in b["reasons"][-1]
+    assert b["inspections"][0]["untrusted"] == ["tg"]
+    e = room_view(t, "E", recs["E"])
+    assert e["verdict"] == "unsafe" and e["reinspected"]
+    assert [i["counts"] for i in e["inspections"]] == [False, True]
+    assert duplicates(t, ["B", "E"], recs) == []
+    assert suspect_entry(t, "R1") == {"tg": {"room": "E", "step": 2,
+                                             "why": "its gas sensor failed its checks in E"}}
