@@ -28,7 +28,8 @@ REPO = Path(__file__).resolve().parents[1]
 MEASURED = ("qlacs_kernel/planning/*.py", "qlacs_kernel/mine.py", "qlacs_kernel/shortest_paths.py",
             "qlacs_kernel/mine_gen.py", "qlacs_kernel/mine_shapes.py", "coordinator/routes.py",
             "deploy/bench*.py", "deploy/sim/*.py", "robot_agent/*.py", "coordinator/*.py",
-            "sensor_sim/*.py", "qlacs_kernel/codec.py", "qlacs_kernel/protocol.py")
+            "sensor_sim/*.py", "qlacs_kernel/codec.py", "qlacs_kernel/protocol.py",
+            "qlacs_kernel/trust.py", "qlacs_kernel/hazards.py")
 
 
 def gap_pct(makespan: float | None, reference: float | None) -> float | None:
