@@ -76,6 +76,7 @@ _MEASURED = {"mission", "startup_s", "wall_time_s", "started_at", "finished_at",
 _ROBOT_MEASURED = {"pid", "rss_bytes", "died_at", "host"}
 _FAILURE_TIMES = {"killed_at", "robots_detected_at", "detected_at", "detection_latency_s",
                   "replan_s", "replanned_at"}
+_INSPECTION_TIMES = {"at"}  # when the coordinator stored it, by the wall clock (t: simulated)
 
 
 def _stable(report: dict) -> dict:
@@ -84,6 +85,9 @@ def _stable(report: dict) -> dict:
                      for r in report["robots"]]
     out["failures"] = [{k: v for k, v in f.items() if k not in _FAILURE_TIMES}
                        for f in report["failures"]]
+    out["rooms"] = {room: {**info, "inspections": [
+        {k: v for k, v in i.items() if k not in _INSPECTION_TIMES} for i in info["inspections"]]}
+        for room, info in report["rooms"].items()}
     return out
 
 
