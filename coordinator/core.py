@@ -2,8 +2,9 @@
 sensors, plans, publishes the routes, collects every inspection into the mission store
 (acknowledging each to its robot only once it is committed), follows failures and the
 survivors' re-plans, decides completion and hands out the report. It exits when every planned
-robot has shut down or died: 0 if the mission completed. What the robots say is taken in by
-`coordinator.intake`; plans are made and followed by `coordinator.plans`.
+robot has shut down or died, with the code of its entry decision (`qlacs_kernel.entry`). What
+the robots say is taken in by `coordinator.intake`; plans are made and followed by
+`coordinator.plans`.
 
 No clock, socket, file, signal or process call in here. Time comes in as `now` (monotonic
 seconds over Zenoh, virtual seconds in a simulator); unix stamps are ``wall0 + now``. Store
@@ -30,18 +31,16 @@ from coordinator.plans import FETCH_PERIOD_S, Fetch, Plans
 from coordinator.replay import STATE_FIELDS, recover
 from coordinator.settings import (
     EXIT_ABORTED,
-    EXIT_COMPLETE,
-    EXIT_INCOMPLETE,
     CoordinatorSettings,
     store_path,
 )
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.entry import exit_code
 from qlacs_kernel.errors import ProtocolError, QlacsError, Tally
 from qlacs_kernel.keys import Keys
 
-__all__ = ["CoordinatorCore", "CoordinatorSettings", "Recovered", "build_core", "EXIT_ABORTED",
-           "EXIT_COMPLETE", "EXIT_INCOMPLETE"]
+__all__ = ["CoordinatorCore", "CoordinatorSettings", "Recovered", "build_core", "EXIT_ABORTED"]
 
 #: Seconds the coordinator stays, once done, for the robots that shut down to leave.
 LINGER_S = 5.0
@@ -166,7 +165,7 @@ class CoordinatorCore(Plans):
         if isinstance(event, fx.Interrupt):
             if self.code is None:
                 self._abort("stopped by a signal before the mission finished")
-                self._finish(EXIT_ABORTED, linger=False)
+                self._finish(linger=False)
             else:
                 self._exit()
         else:
@@ -254,10 +253,10 @@ class CoordinatorCore(Plans):
                     self._plan()
                 except QlacsError as err:
                     self._abort(str(err))
-                    self._finish(EXIT_ABORTED)
+                    self._finish()
             elif self.now >= self.join_deadline:
                 self._abort(self._join_problem())
-                self._finish(EXIT_ABORTED)
+                self._finish()
         elif m.phase == "planning":
             self._publish_plan()
             self.mission_deadline = self.now + self.s.mission_timeout_s
@@ -272,10 +271,10 @@ class CoordinatorCore(Plans):
             if m.finished(self.robot_tokens) and not self._plan_behind() and (
                     self._fetch is None):
                 m.phase = "finished"
-                self._finish(EXIT_COMPLETE if m.complete() else EXIT_INCOMPLETE)
+                self._finish()
             elif self.now >= self.mission_deadline:
                 self._abort(f"mission not finished within {self.s.mission_timeout_s:.0f} s")
-                self._finish(EXIT_ABORTED)
+                self._finish()
 
     def _join_problem(self) -> str:
         joined = self.m.joined()
@@ -305,8 +304,9 @@ class CoordinatorCore(Plans):
 
     # -- the end --------------------------------------------------------------------------
 
-    def _finish(self, code: int, linger: bool = True) -> None:
-        """Log the end, write the report (through the store) and publish it; then stay until
+    def _finish(self, linger: bool = True) -> None:
+        """Log the end, write the report (through the store) and publish it (the exit code is
+        the report's entry decision's: `qlacs_kernel.entry.exit_code`); then stay until
         the robots that shut down have seen their final ack and left (`_linger`), so none of
         them waits in vain for a coordinator that already exited."""
         m = self.m
@@ -334,12 +334,12 @@ class CoordinatorCore(Plans):
                                                   for rid, v in m.robots.items()}})
         self._report_extra = (rejected, extra)
         self._write_report()
-        self.code = code
         self._linger_until = self.now + (LINGER_S if linger else 0.0)
         self._linger()
 
     def _write_report(self) -> None:
         self.report = self.m.report(*self._report_extra)
+        self.code = exit_code(self.report["entry"])
         self._persist("write_report", self.report, self.s.report)
         if self.s.report is not None:
             self._log(fx.info, f"report written to {self.s.report}")
@@ -362,7 +362,8 @@ class CoordinatorCore(Plans):
     def _exit(self) -> None:
         r = self.report or {}
         self._log(fx.info, f"mission {self.s.mission} "
-                  f"{'complete' if r.get('complete') else 'NOT complete'}: makespan "
+                  f"{'complete' if r.get('complete') else 'NOT complete'}, entry "
+                  f"{r.get('entry_decision')}: makespan "
                   f"{r.get('makespan')}, missed {','.join(r.get('missed', [])) or 'none'}, "
                   f"duplicates {','.join(r.get('duplicates', [])) or 'none'}")
         self._out.append(fx.Exit(EXIT_ABORTED if self.code is None else self.code))

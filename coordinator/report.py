@@ -1,5 +1,6 @@
 """The mission report (schema ``qlacs.report/1``): what `Mission` knows at the end, in the
-shape every reader of reports (`qlacs run`, replay, plots, history) takes.
+shape every reader of reports (`qlacs run`, replay, plots, history) takes, with the entry
+decision (`entry_decision`, and its details in `entry`: `qlacs_kernel.entry`).
 
 A pure function of the mission: its times are the unix stamps the mission holds (`started`,
 `plan_at`, `finished_at`, else `wall`), formatted without reading a clock."""
@@ -9,6 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
+from qlacs_kernel.entry import decide_report
 from qlacs_kernel.hazards import INCONCLUSIVE, UNSAFE, VERDICTS, WARNING
 from qlacs_kernel.keys import natural_key
 
@@ -34,6 +36,8 @@ def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] |
         "seed": m.seed,
         "complete": m.complete() and m.abort_reason is None,
         "aborted": m.abort_reason,
+        "entry_decision": None,  # below, from the rest of the report
+        "entry": None,
         "makespan": m.makespan(),
         "planned_makespan": m.plan.makespan if m.plan else None,
         "lower_bound": m.plan.lower_bound if m.plan else None,
@@ -59,6 +63,8 @@ def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] |
         "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},
         "rejected_messages": _rejections(rejected, m.robots),
     }
+    entry = decide_report(report)
+    report["entry_decision"], report["entry"] = entry.decision, entry.as_dict()
     if extra:
         report.update(extra)
     return report

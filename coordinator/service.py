@@ -19,8 +19,6 @@ from coordinator.core import build_core
 from coordinator.replay import EVENTS_FILE, events, write_events
 from coordinator.settings import (
     EXIT_ABORTED,
-    EXIT_COMPLETE,
-    EXIT_INCOMPLETE,
     CoordinatorSettings,
     store_path,
 )
@@ -31,8 +29,7 @@ from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell, peak_rss_bytes
 
-__all__ = ["CoordinatorSettings", "EXIT_ABORTED", "EXIT_COMPLETE", "EXIT_INCOMPLETE",
-           "RunStore", "build_core", "run"]
+__all__ = ["CoordinatorSettings", "EXIT_ABORTED", "RunStore", "build_core", "run"]
 
 log = logging.getLogger(__name__)
 

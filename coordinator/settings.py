@@ -8,13 +8,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from coordinator.store import STORE_FILE
-from qlacs_kernel import defaults
+from qlacs_kernel import defaults, entry
 from qlacs_kernel.mine import Mine
 
 if TYPE_CHECKING:  # the core runs without Zenoh (in the simulator): only the shell needs it
     from qlacs_kernel.io.bus import BusSettings
 
-EXIT_COMPLETE, EXIT_INCOMPLETE, EXIT_ABORTED = 0, 1, 3
+#: A coordinator exits with its mission's entry code (`qlacs_kernel.entry.exit_code`: 0 clear,
+#: 1 rooms not inspected, 3 aborted, 4 do not enter, 5 rooms inconclusive); 3 too if it is
+#: stopped before it has a report.
+EXIT_ABORTED = entry.EXIT_ABORTED
 
 
 @dataclass(frozen=True, slots=True)

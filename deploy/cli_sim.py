@@ -128,7 +128,8 @@ def _show(s: dict, results: list) -> None:
         out.write(f"  replay: {bad['replay']}\n")
     if len(results) == 1:
         r = results[0]
-        out.write(f"run {r.seed}: {'complete' if r.complete else 'NOT complete'}, makespan "
+        out.write(f"run {r.seed}: {'complete' if r.complete else 'NOT complete'}, entry "
+                  f"{r.entry or 'none'}, makespan "
                   f"{r.makespan}, ended at t={r.end_s:.3f} s, faults: "
                   f"{', '.join(r.faults) or 'none'}\nhash {r.digest}\n")
     out.write(f"{s['runs']} run(s) on {s['mine']} with {s['robots']} robot(s), faults "

@@ -26,6 +26,7 @@ from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
 from deploy.spec import MissionSpec, Placement, SpecError, role_args
+from qlacs_kernel import entry
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
@@ -38,11 +39,11 @@ from qlacs_kernel.simclock import SIM
 
 log = logging.getLogger(__name__)
 
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = entry.EXIT_INTERRUPTED
 MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
-#: Coordinator exit codes that end the mission (complete, incomplete, bad arguments, aborted);
+#: Coordinator exit codes that end the mission (a mission's entry code, or bad arguments);
 #: anything else (killed by a signal, a crash) gets it restarted.
-COORDINATOR_DONE = (0, 1, 2, 3)
+COORDINATOR_DONE = (*entry.MISSION_CODES, entry.EXIT_USAGE)
 #: Robots run at this lower CPU priority. On one machine the rendezvous, the coordinator and
 #: the sensors stand in for the network and the surface: dozens of busy robot processes must
 #: not starve them (a starved rendezvous lets healthy links time out, a starved sensors
@@ -301,13 +302,15 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
 
 
 def mission_code(problem: str | None, report: dict | None) -> int:
-    """The exit code of a mission run or launch: 130 interrupted, 1 a problem or incomplete,
-    0 every room inspected."""
+    """The exit code of a mission run or launch: 130 interrupted, 1 a problem (the mission
+    did not end with a report), else the code of its entry decision (`qlacs_kernel.entry`:
+    4 do not enter, 3 aborted, 1 rooms not inspected, 5 inconclusive, 0 clear)."""
     if problem == "interrupted":
         return EXIT_INTERRUPTED
-    if problem is not None or report is None:
-        return 1
-    return 0 if report.get("complete") else 1
+    code = entry.exit_code(entry.entry_of(report)) if report is not None else None
+    if problem is not None and code != entry.EXIT_DO_NOT_ENTER:  # a known hazard still says so
+        return entry.EXIT_NOT_INSPECTED
+    return entry.EXIT_NOT_INSPECTED if code is None else code
 
 
 def _add_rejections(report: dict, process: str, counts: dict[str, int]) -> None:

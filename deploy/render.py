@@ -11,6 +11,10 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.entry_view import lines as entry_lines
+from deploy.entry_view import names, why
+from qlacs_kernel.entry import entry_of
+
 _VERDICT_STYLE = {"safe": "green", "warning": "yellow", "unsafe": "bold red",
                   "inconclusive": "magenta", None: "dim"}
 
@@ -84,56 +88,30 @@ def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table:
             readings = info.get("readings") or {}
             row += [_reading(readings.get(name)) for name, _ in _SHOWN]
         if reasons:
-            row.append(_why(info.get("reasons") or []))
+            row.append(why(info.get("reasons") or []))
         t.add_row(*row)
     return t
 
 
-def _why(reasons: list[str]) -> str:
-    """Reasons, short: readings that fail the same way are named once ("CH4, O2: ...")."""
-    groups: dict[str, list[str]] = {}
-    for r in reasons:
-        r = r.replace(" (unsafe)", "").replace(" (warning)", "").replace(" (inconclusive)", "")
-        label, sep, problem = r.partition(": ")
-        if not sep:
-            label, problem = "", r
-        groups.setdefault(problem, []).append(label.split(" ")[-1] if label else "")
-    return "; ".join(f"{', '.join(x for x in labels if x)}: {problem}" if any(labels)
-                     else problem for problem, labels in groups.items())
-
-
 def headline(report: dict[str, Any]) -> Text:
+    """The coverage line (below the entry decision): were all rooms inspected, and once."""
     rooms = report["rooms"]
     n = len(rooms)
     if report.get("aborted"):
         return Text(f"Mission {report['mission']} ABORTED: {report['aborted']}", style="bold red")
     if report["complete"]:
         once = not report["duplicates"]
-        text = (f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
-                f"inspected{' exactly once' if once else ''}")
-        return Text(text, style="bold green")
+        return Text(f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
+                    f"inspected{' exactly once' if once else ''}")
     parts = []
     if report["missed"]:
         parts.append(f"{len(report['missed'])} room(s) NOT inspected: "
-                     f"{', '.join(report['missed'])}")
+                     f"{names(report['missed'])}")
     if report.get("unreachable"):
         parts.append(f"{len(report['unreachable'])} unreachable room(s) left out: "
-                     f"{', '.join(report['unreachable'])}")
-    return Text(f"Mission {report['mission']} on {report['mine']}: NOT CLEARED - "
-                + "; ".join(parts), style="bold red")
-
-
-def hazard_lines(report: dict[str, Any]) -> list[Text]:
-    out = []
-    for key, style, label in (("unsafe", "bold red", "UNSAFE - do not enter"),
-                              ("warning", "yellow", "warning"),
-                              ("inconclusive", "magenta", "inconclusive - re-inspect")):
-        if report.get(key):
-            out.append(Text(f"{label}: {', '.join(report[key])}", style=style))
-    if not out and report.get("complete"):
-        out.append(Text("No hazard found: every room is safe by the profile's limits.",
-                        style="green"))
-    return out
+                     f"{names(report['unreachable'])}")
+    return Text(f"Mission {report['mission']} on {report['mine']}: INCOMPLETE - "
+                + "; ".join(parts), style="yellow")
 
 
 def failure_lines(report: dict[str, Any]) -> list[Text]:
@@ -188,9 +166,9 @@ DENIED = "access-denied "
 
 
 def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
-    """The whole end-of-mission summary."""
-    lines: list[Any] = [headline(report), *hazard_lines(report), *failure_lines(report),
-                        Text("")]
+    """The whole end-of-mission summary: the entry decision first, then coverage."""
+    lines: list[Any] = [*entry_lines(entry_of(report)), headline(report),
+                        *failure_lines(report), Text("")]
     lines.append(robots_table(report["robots"]))
     lines.append(rooms_table(report["rooms"]))
     ms, lb = report.get("makespan"), report.get("lower_bound")

@@ -77,9 +77,13 @@ class Limit:
 
 @dataclass(frozen=True, slots=True)
 class Profile:
+    """Named thresholds, and what to do about a reading past its warning level (`actions`:
+    reading name -> the instruction; the entry decision lists it with every warning)."""
+
     name: str
     description: str
     limits: Mapping[str, Limit]
+    actions: Mapping[str, str]
 
 
 _COMMON = {
@@ -92,8 +96,23 @@ _COMMON = {
 }
 
 
+#: What to do about a room with a warning (never an unsafe: nobody enters that room).
+_ACTIONS = {
+    "ch4": ("de-energise electrical equipment and stop all work there but ventilation until "
+            "methane is below {warning:g} %"),
+    "co": "ventilate and re-test; enter only with a personal CO monitor, for as short as possible",
+    "h2s": "ventilate and re-test; enter only with a personal H2S monitor",
+    "no2": "ventilate (diesel exhaust, blasting fumes) and re-test; enter only with a personal "
+           "gas monitor",
+    "rc_mm": "the roof is moving: have the ground support examined before anyone works there",
+}
+
+
 def _profile(name: str, description: str, ch4: Limit) -> Profile:
-    return Profile(name, description, {"ch4": ch4, **_COMMON})
+    limits = {"ch4": ch4, **_COMMON}
+    actions = {k: text.format(warning=limits[k].warning) for k, text in _ACTIONS.items()
+               if limits[k].warning is not None}
+    return Profile(name, description, limits, actions)
 
 
 PROFILES: dict[str, Profile] = {p.name: p for p in (

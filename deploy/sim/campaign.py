@@ -24,6 +24,7 @@ from pathlib import Path
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.schedule import random_schedule
+from qlacs_kernel.entry import DECISIONS
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import robot_ids
 
@@ -59,6 +60,7 @@ class RunResult:
     complete: bool
     makespan: float | None
     shrunk: list[str] | None = None
+    entry: str | None = None  # the report's entry decision (clear, do-not-enter, not-cleared)
 
 
 def _check(c: Campaign, faults: list[FaultSpec], seed: int):
@@ -87,7 +89,8 @@ def run_one(c: Campaign, seed: int) -> RunResult:
     result = RunResult(seed=seed, digest=out.digest, violations=[str(x) for x in found],
                        faults=[f.label for f in faults], end_s=round(out.end_s, 6),
                        complete=bool(out.report and out.report["complete"]),
-                       makespan=out.report["makespan"] if out.report else None)
+                       makespan=out.report["makespan"] if out.report else None,
+                       entry=out.report.get("entry_decision") if out.report else None)
     if found:
         result.shrunk = [f.label for f in shrink(c, seed, faults, found[0].invariant)]
     return result
@@ -158,6 +161,7 @@ def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
         "failed_runs": [{"seed": r.seed, "violations": r.violations, "faults": r.faults,
                          "shrunk": r.shrunk, "replay": replay_command(c, r)} for r in bad],
         "complete": sum(r.complete for r in results),
+        "entry_decisions": {d: sum(r.entry == d for r in results) for d in DECISIONS},
         "hashes": [r.digest for r in results],
         "campaign_hash": _fold(r.digest for r in results),
         "wall_time_s": round(wall_s, 3),

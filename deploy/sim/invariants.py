@@ -9,8 +9,9 @@
   promise);
 - one plan per epoch: every robot that finished its work followed the same routes in each
   epoch (a cut lets each side re-plan without the other; the side that lost is recalled);
-- it ends: the coordinator exited with a mission's code, every process stopped, within the
-  bound in simulated time, and no process spun at one instant.
+- it ends: the coordinator exited, not aborted, with the code of its report's entry decision;
+  every process stopped, within the bound in simulated time, and no process spun at one
+  instant.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 
 from deploy.sim.mission import Outcome
 from deploy.sim.schedule import disturbs_sends
+from qlacs_kernel.entry import entry_of, exit_code
 from qlacs_kernel.hazards import SAFE, classify
 from qlacs_kernel.mine import Mine
 from sensor_sim.truth import GroundTruth
@@ -44,9 +46,10 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
     if r is None:
         v.append(Violation("it ends", "the coordinator wrote no report"))
         return v
-    if out.codes.get("coordinator") not in (0, 1):
-        v.append(Violation("it ends", f"the coordinator exited with {out.codes['coordinator']}"
-                           f" ({r.get('aborted') or 'no reason'})"))
+    code, decided = out.codes.get("coordinator"), exit_code(entry_of(r))
+    if r.get("aborted") or code != decided:
+        v.append(Violation("it ends", f"the coordinator exited with {code}, its report's entry "
+                           f"decision says {decided} ({r.get('aborted') or 'not aborted'})"))
     left = [n for n, c in out.codes.items() if c is None and n not in _killed(out)]
     if out.ended and left:
         v.append(Violation("it ends", f"{', '.join(left)} never exited"))

@@ -18,6 +18,7 @@ from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.entry import EXIT_USAGE, MISSION_CODES
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.mine import Mine
@@ -185,7 +186,7 @@ class _Watch:
     def exited(self, node) -> None:
         """When the coordinator is done, every other process is stopped, as `qlacs run`
         stops its children."""
-        if node.role == "coordinator" and node.code in (0, 1, 2, 3):
+        if node.role == "coordinator" and node.code in (*MISSION_CODES, EXIT_USAGE):
             w = self.world
             w.stopping = True
             for other in w.nodes.values():
