@@ -296,7 +296,8 @@ class Mission:
     def snapshot(self) -> dict[str, Any]:
         """The live state, in the report's field names (what `qlacs status` shows).
 
-        Beside them, for the live view: per robot the size and the largest value of its
+        Rooms not safe also carry their readings and reasons (what the entry decision rests
+        on). Beside them, for the live view: per robot the size and the largest value of its
         Q-table (`q_entries`, `q_max`); the rooms claimed by a live robot and not inspected
         yet (`claimed_rooms`, room -> robot); the newest plan epoch and its makespan; and the
         seconds since the mission started, by the coordinator's clock (`elapsed_s`)."""
@@ -319,9 +320,10 @@ class Mission:
                 "id", "pid", "host", "status", "room", "step", "route_length", "inspected",
                 "ignored", "cost", "entrance")} | {"activity": self.robots[r].activity}
                 | q_summary(entries[r]["q_values"]) for r in robots],
-            "rooms": {room: {k: v for k, v in self.room_view(room).items()
-                             if k in ("inspected_by", "verdict")} for room in self.mine.rooms},
+            "rooms": {room: _live_room(self.room_view(room)) for room in self.mine.rooms},
             "missed": self.missed(),
+            "unreachable": list(self.mine.unreachable),
+            "aborted": self.abort_reason,
             "makespan": self.makespan(),
             "lower_bound": self.plan.lower_bound if self.plan else None,
             "claimed_rooms": {room: rid for rid in robots if self.robots[rid].status == ACTIVE
@@ -351,6 +353,14 @@ class Mission:
                ) -> dict[str, Any]:
         """The mission report (`coordinator.report`), ending at `finished_at` (else now)."""
         return mission_report(self, rejected, extra)
+
+
+def _live_room(view: dict[str, Any]) -> dict[str, Any]:
+    """A room in the snapshot: who inspected it and its verdict; for a room not safe, also
+    what the entry decision rests on (readings, reasons), so `qlacs status` can decide live."""
+    keep = ("inspected_by", "verdict") if view["verdict"] in (None, "safe") else (
+        "inspected_by", "verdict", "readings", "reasons")
+    return {k: view[k] for k in keep}
 
 
 def _grow(old: list[str], new: list[str]) -> list[str]:

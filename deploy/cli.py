@@ -205,7 +205,8 @@ def history(
                                           "list.")] = False,
     limit: Annotated[Optional[int], typer.Option(help="Show only the N newest.")] = None,
 ) -> None:
-    """List past missions, newest first: when, mine, robots, planner, outcome, makespan."""
+    """List past missions, newest first: when, mine, robots, planner, entry decision,
+    outcome, makespan."""
     from deploy import history as hist  # only this command needs it
 
     if limit is not None and limit < 1:

@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 
 from deploy import injector, router, status
+from deploy.entry_view import live_entry
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session
@@ -65,6 +66,8 @@ def status_cmd(
                 raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                        f"{', '.join(connect)}: {_running_hint(secure)}"), 1)
             if as_json:
+                entry = live_entry(snap)  # what status decides, as the report says it
+                snap |= {"entry_decision": entry["decision"], "entry": entry}
                 sys.stdout.write(json.dumps(snap, indent=2) + "\n")
             else:
                 console.print(status.view(snap))

@@ -8,7 +8,7 @@ from typing import Any
 
 from rich.text import Text
 
-from qlacs_kernel.entry import CLEAR, DO_NOT_ENTER, NOT_YET
+from qlacs_kernel.entry import CLEAR, DO_NOT_ENTER, NOT_YET, decide_report
 
 WORDS = {CLEAR: "CLEAR", DO_NOT_ENTER: "DO NOT ENTER", "not-cleared": "NOT CLEARED"}
 STYLE = {CLEAR: "bold green", DO_NOT_ENTER: "bold red", "not-cleared": "bold yellow"}
@@ -21,6 +21,21 @@ def names(rooms: list[str], most: int = NAMES) -> str:
     if len(rooms) <= most:
         return ", ".join(rooms)
     return ", ".join(rooms[:most]) + f" ... (+{len(rooms) - most} more)"
+
+
+def live_entry(snap: dict[str, Any], heard: dict[str, dict[str, Any]] | None = None
+               ) -> dict[str, Any]:
+    """The entry decision as far as a snapshot (and the inspections `heard` on the bus since,
+    room -> verdict, readings, reasons) shows it: the same function as the report's; while
+    the mission runs, the rooms without a verdict are "not inspected yet"."""
+    if isinstance(snap.get("entry"), dict):
+        return snap["entry"]  # a final snapshot, from the report
+    rooms = {room: (info if info.get("verdict") or room not in (heard or {})
+                    else heard[room]) for room, info in (snap.get("rooms") or {}).items()}
+    missed = [room for room, info in rooms.items() if not info.get("verdict")]
+    running = snap.get("phase") not in ("finished", "aborted")
+    return decide_report({**snap, "rooms": rooms, "missed": missed}, running=running
+                         ).as_dict()
 
 
 def _rooms(n: int) -> str:

@@ -36,6 +36,7 @@ from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
 from deploy.spec import MissionSpec
 from qlacs_kernel import defaults, fault_specs
+from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import PLANNERS, robot_ids
 from qlacs_kernel.io.bus import StopFlag
@@ -218,12 +219,17 @@ def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
     problem = outcome.problem
     if problem is None and outcome.report is None:
         problem = f"no report (exit code {outcome.code})"
-    elif problem is None and outcome.code != 0:
-        problem = (f"aborted: {r['aborted']}" if r.get("aborted") else
-                   f"not every room was inspected: missed {','.join(r.get('missed') or [])}")
+    elif problem is None and r.get("aborted"):
+        problem = f"aborted: {r['aborted']}"
+    elif problem is None and not r.get("complete"):
+        problem = f"not every room was inspected: missed {','.join(r.get('missed') or [])}"
     return {
         "planner": planner, "robots": n, "run": k, "seed": seed, "mission": outcome.mission,
-        "complete": bool(r.get("complete")), "makespan": r.get("makespan"),
+        "complete": bool(r.get("complete")),
+        # A run that found a hazard, or could not trust a reading, ran fine: its decision
+        # says what it found (do-not-enter, not-cleared), not a problem.
+        "entry_decision": entry_of(r)["decision"] if outcome.report is not None else None,
+        "makespan": r.get("makespan"),
         "lower_bound": r.get("lower_bound"),
         "mission_time_s": (r["sim_time_s"] if r.get("sim_time_s") is not None
                            else r.get("wall_time_s")),

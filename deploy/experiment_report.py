@@ -20,7 +20,8 @@ from qlacs_kernel.keys import natural_key
 
 MEASURED = "## Measured on this machine"
 #: The per-run fields, in the order of runs.csv (`inspected` becomes one column per robot).
-FIELDS = ("planner", "robots", "run", "seed", "mission", "complete", "makespan", "lower_bound",
+FIELDS = ("planner", "robots", "run", "seed", "mission", "complete", "entry_decision",
+          "makespan", "lower_bound",
           "mission_time_s", "wall_time_s", "learning_bytes", "peak_rss_mb", "inspected",
           "duplicates", "missed", "failures", "deaths", "run_dir", "problem")
 #: What the statistics tables summarise: (row field, label).
@@ -111,11 +112,11 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
             md += _table(
                 ["Run", "Time (s)", "Memory (bytes)",
                  *[f"Inspected states ({rid})" for rid in ids],
-                 "Makespan", "Duplicates", "Missed", *(["Deaths"] if faulty else [])],
+                 "Makespan", "Duplicates", "Missed", *(["Deaths"] if faulty else []), "Entry"],
                 [[str(r["run"]), num(r["mission_time_s"]), num(r["learning_bytes"]),
                   *[",".join(r["inspected"].get(rid, [])) or "-" for rid in ids],
                   num(r["makespan"]), num(r["duplicates"]), num(r["missed"]),
-                  *([num(r["deaths"])] if faulty else [])]
+                  *([num(r["deaths"])] if faulty else []), r.get("entry_decision") or "-"]
                  for r in mine_rows])
             md += [f"Run {r['run']} failed: {r['problem']}" for r in mine_rows if r["problem"]]
             md += [""] if any(r["problem"] for r in mine_rows) else []
@@ -131,10 +132,11 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
             md += _figures(links, f"timeline-{planner}-{n}r", f"{planner}, {n} robots: faults")
     md += ["## Planners side by side", ""]
     md += _table(["Robots", "Planner", "Runs completed", "Median makespan", "Median time (s)",
-                  "Duplicates", "Missed"], [
+                  "Duplicates", "Missed", "Entry"], [
         [str(n), planner, f"{sum(not r['problem'] for r in sel)}/{len(sel)}",
          num(_median(_values(sel, "makespan"))), num(_median(_values(sel, "mission_time_s"))),
-         num(sum(_values(sel, "duplicates"))), num(sum(_values(sel, "missed")))]
+         num(sum(_values(sel, "duplicates"))), num(sum(_values(sel, "missed"))),
+         _decisions(sel)]
         for n in s["robots"] for planner in s["planners"]
         for sel in [[r for r in rows if r["robots"] == n and r["planner"] == planner]]])
     md += [MEASURED, "",
@@ -158,6 +160,15 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
                   for r in rows])
     md += _figures(links, "scaling", "makespan, wall time and memory against team size")
     return "\n".join(md).rstrip("\n") + "\n"
+
+
+def _decisions(rows: list[dict[str, Any]]) -> str:
+    """How many runs ended with each entry decision ("10 clear", "7 clear, 3 not-cleared")."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        d = r.get("entry_decision") or "no report"
+        counts[d] = counts.get(d, 0) + 1
+    return ", ".join(f"{n} {d}" for d, n in counts.items()) or "-"
 
 
 def _figures(links: dict[str, str], stem: str, title: str) -> list[str]:

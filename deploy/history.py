@@ -1,4 +1,5 @@
-"""`qlacs history`: the missions run here, from their stores (`mission.db`) and reports.
+"""`qlacs history`: the missions run here, from their stores (`mission.db`) and reports, each
+with its entry decision (the report's, or for an older report the same function's).
 
 Every `mission.db` under a directory (recursively, so an experiment's OUT works too) is opened
 read-only: listing never creates, migrates or locks a store, and a mission still running keeps
@@ -20,6 +21,8 @@ from rich.table import Table
 from rich.text import Text
 
 from coordinator.store import STORE_FILE, MissionStore, describe_error
+from deploy.entry_view import STYLE, WORDS
+from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ConfigError
 
 
@@ -40,7 +43,8 @@ def entry(db_path: Path) -> dict[str, Any]:
         return base | {"outcome": "unreadable", "reason": str(reason), "started_at": None,
                        "sort_at": _mtime(db_path), "mission": None, "mine": None,
                        "robots": None, "planner": None, "makespan": None, "duplicates": None,
-                       "missed": None, "inspected": None, "report": None}
+                       "missed": None, "inspected": None, "report": None,
+                       "entry_decision": None}
     if not isinstance(meta, dict):
         meta = {}
     started = meta.get("started_at")
@@ -54,13 +58,16 @@ def entry(db_path: Path) -> dict[str, Any]:
         "robots": meta.get("robots"), "planner": meta.get("planner"), "makespan": None,
         "duplicates": sum(len(robots) > 1 for robots in by_room.values()), "missed": None,
         "inspected": len(by_room), "outcome": "unfinished",
-        "reason": "no report: interrupted or crashed (or still running)", "report": None}
+        "reason": "no report: interrupted or crashed (or still running)", "report": None,
+        "entry_decision": None}
     report = _report(db_path.parent / "report.json", store.mission)
     if report is not None:
         missed = report.get("missed") or []
         out |= {"makespan": report.get("makespan"), "missed": len(missed),
                 "duplicates": len(report.get("duplicates") or []), "reason": None,
-                "report": str(db_path.parent / "report.json")}
+                "report": str(db_path.parent / "report.json"),
+                # A report written before reports carried the decision: the same function.
+                "entry_decision": entry_of(report)["decision"]}
         if report.get("complete"):
             out["outcome"] = "complete"
         elif report.get("aborted"):
@@ -120,7 +127,7 @@ def table(entries: list[dict[str, Any]], cwd: Path | None = None) -> Table:
     t.add_column("started", no_wrap=True)
     t.add_column("mission, mine, run dir", overflow="fold")
     t.add_column("team", overflow="fold")
-    t.add_column("outcome", overflow="fold", max_width=20)
+    t.add_column("entry, outcome", overflow="fold", max_width=20)
     for e in entries:
         style = {"complete": "green", "incomplete": "yellow", "aborted": "red",
                  "unreadable": "magenta"}.get(e["outcome"], "")
@@ -132,7 +139,10 @@ def table(entries: list[dict[str, Any]], cwd: Path | None = None) -> Table:
             f"{e['robots']} robot{'s' if e['robots'] != 1 else ''}")
         if e["planner"]:
             team += "\n" + e["planner"]
-        outcome = Text(outcome_text(e), style=style)
+        outcome = Text()
+        if e["entry_decision"]:
+            outcome.append(WORDS[e["entry_decision"]] + "\n", style=STYLE[e["entry_decision"]])
+        outcome.append(outcome_text(e), style=style)
         if e["makespan"] is not None:
             outcome.append(f"\nmakespan {_cell(e['makespan'])}")
         if e["duplicates"] is not None:

@@ -17,8 +17,10 @@ from typing import Any
 
 from rich.text import Text
 
+from deploy.entry_view import live_entry
 from deploy.render import LIVE_EVENTS, clock, verdict_text
 from qlacs_kernel import protocol as p
+from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery
 from qlacs_kernel.keys import Keys, natural_key
@@ -40,7 +42,9 @@ def from_report(report: dict[str, Any]) -> dict[str, Any]:
             "complete": report["complete"], "missed": report["missed"],
             "elapsed_s": (report.get("startup_s") or 0) + (report.get("wall_time_s") or 0),
             "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
-            "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound")}
+            "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound"),
+            "entry": entry_of(report)}
+
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +86,7 @@ class Watch:
         self.alive: dict[str, bool] = {}  # robot -> its token is there (robots seen)
         self.processes: dict[str, bool] = {}  # coordinator / sensors -> token there
         self.inspected: dict[str, tuple[str, str]] = {}  # room -> (robot, verdict), heard
+        self.results: dict[str, dict[str, Any]] = {}  # room -> verdict, readings, reasons
         self.heard: dict[str, set[str]] = {}  # robot -> rooms heard it inspected
         self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
         self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
@@ -196,6 +201,9 @@ class Watch:
             if not self._once("inspected", msg.robot, msg.room):
                 return
             self.inspected.setdefault(msg.room, (msg.robot, msg.verdict))
+            self.results.setdefault(msg.room, {"verdict": msg.verdict,
+                                               "readings": dict(msg.readings),
+                                               "reasons": list(msg.reasons)})
             self.heard.setdefault(msg.robot, set()).add(msg.room)
             self.claims.pop(msg.room, None)
             self.last_q[msg.robot] = msg.q
@@ -347,6 +355,7 @@ class Watch:
             "robots": rows,
             "rooms": rooms,
             "complete": snap.get("complete"),
+            "entry": live_entry({**snap, "phase": self.phase()}, self.results),
             "events": [(clock(e.at - start), e.text) for e in self.events],
             "note": self.note,
         }

@@ -11,8 +11,8 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.entry_view import STYLE, names, short, why
 from deploy.entry_view import lines as entry_lines
-from deploy.entry_view import names, why
 from qlacs_kernel.entry import entry_of
 
 _VERDICT_STYLE = {"safe": "green", "warning": "yellow", "unsafe": "bold red",
@@ -345,6 +345,9 @@ def live_view(frame: dict[str, Any], rooms_full: bool = True, events: int = LIVE
     Every line fits the console's width: long lines are cut, tables fold."""
     rooms = frame.get("rooms") or []
     parts: list[Any] = [_live_header(frame), _live_bar(frame)]
+    if frame.get("entry"):
+        entry = frame["entry"]
+        parts.append(_line(("entry ", "dim"), (short(entry), STYLE.get(entry["decision"], ""))))
     if frame.get("note"):
         parts.append(_line((frame["note"], "yellow")))
     parts += [Text(""), _live_robots(frame.get("robots") or []), Text("")]

@@ -23,6 +23,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.entry_view import STYLE, live_entry, short
 from deploy.monitor import Watch
 from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
 from deploy.render import (
@@ -79,7 +80,9 @@ def view(snap: dict[str, Any]) -> Group:
     bar = Table.grid(padding=(0, 1))
     bar.add_row(ProgressBar(total=max(1, len(rooms)), completed=done, width=40),
                 Text(f"{done}/{len(rooms)} rooms inspected"))
-    parts: list[Any] = [head, bar, robots_table(snap["robots"], live=True)]
+    entry = live_entry(snap)
+    parts: list[Any] = [head, bar, Text(f"entry {short(entry)}", style=STYLE[entry["decision"]]),
+                        robots_table(snap["robots"], live=True)]
     if len(rooms) <= ROOMS_IN_FULL:
         parts.append(rooms_table(rooms, detail=False))
     else:
@@ -253,7 +256,7 @@ def _last_line(watch: Watch, outcome: str) -> str:
     done = sum(1 for r in frame["rooms"] if r[1] == "inspected")
     snap = watch.final or watch.snap or {}
     reason = snap.get("aborted") or watch.aborted
-    return (f"mission {mission} {frame['phase']}: "
+    return (f"mission {mission} {frame['phase']}: entry {short(frame['entry'])}; "
             f"{'complete' if frame.get('complete') else 'NOT complete'}, {done}/"
             f"{len(frame['rooms'])} rooms inspected" + (f" ({reason})" if reason and
                                                         frame["phase"] == "aborted" else ""))

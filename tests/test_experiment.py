@@ -322,8 +322,9 @@ def _row(planner: str, n: int, k: int, **kw) -> dict:
     inspected = {"R1": ["F", "G", "E", "D"], "R2": ["C", "B", "A"]} if n == 2 else {
         "R1": ["C"], "R2": ["F", "E", "D"], "R3": ["B", "A", "G"]}
     row = {"planner": planner, "robots": n, "run": k, "seed": k, "mission": f"m-x-{k}-{n}",
-           "complete": True, "makespan": 7.0 + k, "lower_bound": 7.0,
-           "mission_time_s": 7.0004 + k / 3, "wall_time_s": 1.5 + k, "learning_bytes": 10300 + k,
+           "complete": True, "entry_decision": "clear", "makespan": 7.0 + k,
+           "lower_bound": 7.0, "mission_time_s": 7.0004 + k / 3, "wall_time_s": 1.5 + k,
+           "learning_bytes": 10300 + k,
            "peak_rss_mb": 41.5, "inspected": inspected, "duplicates": 0, "missed": 0,
            "failures": 0, "deaths": 0, "run_dir": f"/o/runs/{planner}-{n}r-{k}",
            "problem": None}
@@ -340,7 +341,7 @@ def _data(rows: list[dict], runs: int = 3) -> dict:
 
 def test_markdown_tables_and_statistics_parse_back():
     rows = [_row("paper", n, k) for n in (2, 3) for k in (1, 2, 3)]
-    rows[4] |= {"duplicates": 1, "learning_bytes": 14936}
+    rows[4] |= {"duplicates": 1, "learning_bytes": 14936, "entry_decision": "do-not-enter"}
     data = _data(rows)
     text = exp_report.report_markdown(data, "paper 2EE (Table 4)", [], Path("/o"))
     parsed = parse_report(text)
@@ -350,6 +351,11 @@ def test_markdown_tables_and_statistics_parse_back():
     stats = parsed["teams"][3, "paper"]["stats"]
     assert stats["Duplicates"]["Max"] == "1" and stats["Memory (bytes)"]["Max"] == "14936"
     assert text.index("## Planners side by side") < text.index(exp_report.MEASURED)
+    # Each run's entry decision, and per team how many runs ended with each.
+    assert [r["Entry"] for r in parsed["teams"][3, "paper"]["runs"]] == [
+        "clear", "do-not-enter", "clear"]
+    side = {int(r["Robots"]): r for r in parsed["side"]}
+    assert side[3]["Entry"] == "2 clear, 1 do-not-enter" and side[2]["Entry"] == "3 clear"
 
 
 def test_markdown_above_measured_depends_only_on_the_command():

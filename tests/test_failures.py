@@ -74,8 +74,11 @@ def test_sensors_killed_are_restarted_and_no_room_comes_out_falsely_safe(qlacs):
     for room, info in r["rooms"].items():  # no reading while they were down: inconclusive
         assert info["verdict"] in ("safe", "inconclusive"), (room, info)
     assert set(r["reinspect"]) == set(r["inconclusive"])
-    assert all(code == 0 for name, code in r["launcher"]["exit_codes"].items()
-               if name != "sensors"), r["launcher"]["exit_codes"]
+    # Inconclusive rooms, none unsafe: not cleared, exit 5 (the coordinator's too).
+    codes = r["launcher"]["exit_codes"]
+    assert r["entry_decision"] == "not-cleared" and run.code == codes["coordinator"] == 5, codes
+    assert all(code == 0 for name, code in codes.items()
+               if name not in ("sensors", "coordinator")), codes
 
 
 def test_frozen_robot_is_replaced_and_rejoins_without_redoing_its_rooms(qlacs):
@@ -224,7 +227,11 @@ def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(qlacs):
         assert report["reinspect"][room], room  # listed for re-inspection, with the reasons
     assert set(report["reinspect"]) == set(report["inconclusive"])
     assert report["missed"] == [] and report["duplicates"] == []
-    assert all(code == 0 for code in report["launcher"]["exit_codes"].values())
+    # E unsafe: do not enter (4), whatever else is inconclusive; else not cleared (5).
+    codes = report["launcher"]["exit_codes"]
+    code = 4 if report["rooms"]["E"]["verdict"] == "unsafe" else 5
+    assert run.code == codes.pop("coordinator") == code, run.stderr
+    assert all(c == 0 for c in codes.values()), codes
 
 
 def test_a_robot_whose_messages_are_dropped_loses_nothing(qlacs):

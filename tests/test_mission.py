@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 
 import pytest
-from conftest import SUBT, needs_shared, processes_mentioning
+from conftest import REPO, SUBT, needs_shared, processes_mentioning
 from invariants import check_complete_mission
 
 from qlacs_kernel.mine_io import load_mine
@@ -39,6 +39,7 @@ def test_2ee_every_room_once_makespan_7(qlacs, robots):
     assert run.code == 0, run.stderr
     report = run.report
     check_complete_mission(report, MINE_2EE)
+    assert report["entry_decision"] == "clear"  # a plain 2EE run: clear, exit 0
     assert report["makespan"] == 7 and report["lower_bound"] == 7
     assert report["planner"] == "minmax"
     # Every robot its own OS process: distinct pids, none the launcher's, the ones it started.
@@ -50,6 +51,28 @@ def test_2ee_every_room_once_makespan_7(qlacs, robots):
     # Default entrances: the exits in turn, F, C, F, C.
     assert [r["entrance"] for r in report["robots"]] == ["F", "C", "F", "C"][:robots]
     assert all(code == 0 for code in launcher["exit_codes"].values()), launcher["exit_codes"]
+    _no_processes_left(run)
+
+
+METHANE_IN_E = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
+
+
+@pytest.mark.parametrize("args, code, decision", [
+    (("--fault", "sensor:*:tg:nan"), 5, "not-cleared"),  # no gas reading can be trusted
+    (("--mine", str(METHANE_IN_E)), 4, "do-not-enter"),  # methane planted in E
+])
+def test_the_exit_code_is_the_entry_decisions(qlacs, args, code, decision):
+    # Issue 14's runs; the same missions in the simulator: tests/test_entry.py.
+    run = qlacs.run("--robots", "3", "--time-scale", "0", *args)
+    assert run.code == code, run.stderr
+    report = run.report
+    assert report["complete"] and report["entry_decision"] == decision
+    assert report["launcher"]["exit_codes"]["coordinator"] == code
+    if decision == "do-not-enter":
+        assert list(report["entry"]["unsafe"]) == ["E"]
+    else:  # every room named, each with why
+        assert sorted(report["entry"]["inconclusive"]) == sorted(MINE_2EE.rooms)
+        assert all(report["entry"]["inconclusive"].values())
     _no_processes_left(run)
 
 

@@ -100,7 +100,10 @@ def test_sensors_killed_are_restarted_and_no_room_comes_out_falsely_safe(seed):
         assert info["verdict"] in ("safe", "inconclusive"), (room, info)
     assert r["inconclusive"]  # some room was read while they were down
     assert set(r["reinspect"]) == set(r["inconclusive"])
-    assert all(code == 0 for name, code in out.codes.items() if name != "sensors"), out.codes
+    # Rooms inconclusive, none unsafe: not cleared, the coordinator exits 5; the rest exit 0.
+    assert r["entry_decision"] == "not-cleared" and out.codes["coordinator"] == 5, out.codes
+    assert all(code == 0 for name, code in out.codes.items()
+               if name not in ("sensors", "coordinator")), out.codes
 
 
 @pytest.mark.parametrize("seed", SEEDS)
