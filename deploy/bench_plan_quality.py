@@ -28,7 +28,8 @@ DEFAULT_SUBT = tuple(
                                                "urban_circuit", "finals") for k in (1, 2, 3))
 
 SharedOpt = Annotated[Path, typer.Option(
-    help="The shared data directory (benchmarks/mtsp, maps/subt).")]
+    help="The benchmark data directory, not in the repository: benchmarks/mtsp (min-max "
+    "mTSP instances) and maps/subt (the *.dot files of osrf/subt's subt_ign/worlds).")]
 
 
 def compare(problem: PlanningProblem, reference: float | None, seed: int, budget: float,
@@ -49,6 +50,8 @@ def compare(problem: PlanningProblem, reference: float | None, seed: int, budget
 def mtsp_rows(data: Path, chosen: list[str], robots: list[int] | None, seed: int,
               budget: float, ortools: OrTools, say: Callable[[str], None]) -> list[dict]:
     """One row per (instance, m): the m listed in bks.json unless --robots gives them."""
+    if not chosen:
+        return []
     bks = load_bks(data / "bks.json")
     todo = [(name, m) for name in chosen for m in (robots or sorted(bks.get(name, {})))]
     rows = []
@@ -114,8 +117,11 @@ def plan_quality(
         if not budget > 0:
             raise ConfigError(f"--budget {budget}: must be > 0 seconds")
         data, maps = shared / "benchmarks" / "mtsp", shared / "maps" / "subt"
-        chosen = pick(instances, _available(data, ".tsv"), "--instances")
-        maps_chosen = pick(subt, _available(maps, ".dot"), "--subt")
+        chosen = pick(instances, _available(data, ".tsv", instances, "--instances"),
+                      "--instances")
+        maps_chosen = pick(subt, _available(maps, ".dot", subt, "--subt"), "--subt")
+        if not chosen and not maps_chosen:
+            raise ConfigError("--instances none and --subt none: nothing to measure")
         mtsp_m = counts(robots, "--robots") if robots else None
         subt_m = counts(subt_robots, "--subt-robots")
         started = start()
@@ -140,11 +146,25 @@ def show(console: Console, rows: list[dict], options: dict) -> None:
     print_quality(console, rows, options["budget"])
 
 
-def _available(folder: Path, suffix: str) -> list[str]:
-    """The benchmark names a folder offers, or a one-line error if it is not there."""
-    if not folder.is_dir():
-        raise ConfigError(f"{folder} is not a directory (give --shared DIR)")
-    return sorted(p.stem for p in folder.iterdir() if p.suffix == suffix)
+#: What each data set is and where it comes from (neither is in the repository).
+_SOURCES = {
+    "--instances": "the min-max mTSP instances, NAME.tsv files and bks.json (the instances of "
+                   "Mahmoudinazlou & Kwon 2024, github.com/Sasanm88/m-TSP)",
+    "--subt": "the DARPA SubT maps, the subt_ign/worlds/*.dot files of github.com/osrf/subt "
+              "(Apache 2.0)",
+}
+
+
+def _available(folder: Path, suffix: str, wanted: str, option: str) -> list[str]:
+    """The benchmark names a folder offers; a one-line error naming what is missing, where to
+    get it and how to point at it, if the folder is not there and the set is wanted."""
+    if folder.is_dir():
+        return sorted(p.stem for p in folder.iterdir() if p.suffix == suffix)
+    if wanted.strip().casefold() == "none":
+        return []
+    raise ConfigError(f"plan-quality needs {folder}: {_SOURCES[option]}; put them there, or "
+                      f"give --shared DIR holding {folder.relative_to(folder.parents[1])}/, "
+                      f"or leave the set out with {option} none")
 
 
 def _quality_table(rows: list[dict], title: str) -> Table:

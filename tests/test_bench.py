@@ -234,6 +234,28 @@ def test_bad_options_are_one_line_errors(args: tuple[str, ...], message: str) ->
     assert result.stderr == f"qlacs: error: {message}\n"
 
 
+def test_plan_quality_without_its_data_says_what_it_needs_and_where_to_get_it(tmp_path):
+    # A fresh clone has no ../shared: one line each, naming the data, its source, the option.
+    mtsp = invoke("plan-quality", "--shared", str(tmp_path), "--no-ortools")
+    assert mtsp.exit_code == 2 and mtsp.stderr.count("\n") == 1
+    assert mtsp.stderr.startswith(f"qlacs: error: plan-quality needs {tmp_path}/benchmarks/mtsp")
+    assert "Sasanm88/m-TSP" in mtsp.stderr and "--instances none" in mtsp.stderr
+    subt = invoke("plan-quality", "--shared", str(tmp_path), "--no-ortools", "--instances",
+                  "none")
+    assert subt.exit_code == 2 and subt.stderr.count("\n") == 1
+    assert "osrf/subt" in subt.stderr and "subt_ign/worlds/*.dot" in subt.stderr
+    assert "--shared DIR" in subt.stderr and "--subt none" in subt.stderr
+    # With only the set that is there, it runs (here: the example mine in the SubT format).
+    (tmp_path / "maps" / "subt").mkdir(parents=True)
+    example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "flooded-drift.dot"
+    (tmp_path / "maps" / "subt" / example.name).write_text(example.read_text())
+    ran = invoke("plan-quality", "--shared", str(tmp_path), "--no-ortools", "--instances",
+                 "none", "--subt", "flooded-drift", "--subt-robots", "2", "--budget", "0.2",
+                 "--out", str(tmp_path / "pq.json"))
+    assert ran.exit_code == 0, ran.stderr
+    assert json.loads((tmp_path / "pq.json").read_text())["rows"][0]["name"] == "flooded-drift"
+
+
 def chain_mine(kind: str, rooms: int, exits: int, seed: int):
     """A stand-in for generate_mine: rooms in a line, the first `exits` of them exits."""
     names = [f"{kind}{k}" for k in range(rooms)]
