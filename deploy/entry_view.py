@@ -63,6 +63,8 @@ def short(entry: dict[str, Any]) -> str:
         parts.append(f"{_rooms(len(pending))} to inspect yet")
     if entry.get("inconclusive"):
         parts.append(f"{_rooms(len(entry['inconclusive']))} inconclusive")
+    if not parts and entry.get("running"):
+        parts.append("every room inspected, the mission has not ended")
     return "NOT CLEARED: " + ", ".join(parts or ["no decision"])
 
 

@@ -63,15 +63,18 @@ class Entry:
     inconclusive: dict[str, list[str]] = field(default_factory=dict)  # room -> reasons
     not_inspected: dict[str, str] = field(default_factory=dict)  # room -> why
     aborted: str | None = None
+    running: bool = False  # decided while the mission runs (`qlacs status`): never clear
 
     def as_dict(self) -> dict[str, Any]:
-        return {"decision": self.decision, "profile": self.profile, "unsafe": self.unsafe,
-                "warnings": self.warnings, "inconclusive": self.inconclusive,
-                "not_inspected": self.not_inspected, "aborted": self.aborted}
+        out = {"decision": self.decision, "profile": self.profile, "unsafe": self.unsafe,
+               "warnings": self.warnings, "inconclusive": self.inconclusive,
+               "not_inspected": self.not_inspected, "aborted": self.aborted}
+        return out | ({"running": True} if self.running else {})
 
 
 def decide(rooms: Mapping[str, Mapping[str, Any]], not_inspected: Mapping[str, str],
-           profile: Profile | None = None, aborted: str | None = None) -> Entry:
+           profile: Profile | None = None, aborted: str | None = None,
+           running: bool = False) -> Entry:
     """The entry decision.
 
     Args:
@@ -80,6 +83,8 @@ def decide(rooms: Mapping[str, Mapping[str, Any]], not_inspected: Mapping[str, s
             the mission such as unreachable ones), with why.
         profile: the thresholds the verdicts were reached by (the default profile if None).
         aborted: why the mission was aborted, if it was: it is then never clear.
+        running: the mission has not ended (a live view): never clear yet, since robots may
+            still report, and an abort would still make it not cleared.
     """
     profile = profile or PROFILES[DEFAULT_PROFILE]
     unsafe: dict[str, list[dict[str, Any]]] = {}
@@ -107,11 +112,12 @@ def decide(rooms: Mapping[str, Mapping[str, Any]], not_inspected: Mapping[str, s
             missing.setdefault(room, "no robot inspected it")
     if unsafe:
         decision = DO_NOT_ENTER
-    elif missing or inconclusive or aborted:
+    elif missing or inconclusive or aborted or running:
         decision = NOT_CLEARED
     else:
         decision = CLEAR
-    return Entry(decision, profile.name, unsafe, warnings, inconclusive, missing, aborted)
+    return Entry(decision, profile.name, unsafe, warnings, inconclusive, missing, aborted,
+                 running)
 
 
 def _past(readings: Mapping[str, Any], profile: Profile, level: str) -> list[dict[str, Any]]:
@@ -195,7 +201,7 @@ def decide_report(report: Mapping[str, Any], profile: Profile | None = None,
     aborted = report.get("aborted")
     return decide(rooms, why_missed(missed, report.get("unreachable") or [],
                                     report.get("robots") or [], aborted, running),
-                  profile, aborted)
+                  profile, aborted, running)
 
 
 def entry_of(report: Mapping[str, Any]) -> dict[str, Any]:

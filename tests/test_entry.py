@@ -158,6 +158,11 @@ def test_status_decides_live_with_the_same_function():
     heard = {"E": {k: r["rooms"]["E"][k] for k in ("verdict", "readings", "reasons")}}
     now = live_entry(running, heard)
     assert now["decision"] == "do-not-enter" and now["unsafe"] == r["entry"]["unsafe"]
+    # Every room heard safe while robots are still out: not cleared until the mission ends.
+    safe = {room: {"inspected_by": ["R1"], "verdict": "safe"} for room in r["rooms"]}
+    assert short(live_entry({**running, "rooms": safe})) == (
+        "NOT CLEARED: every room inspected, the mission has not ended")
+    assert live_entry({**running, "rooms": safe, "phase": "finished"})["decision"] == "clear"
     console = Console(width=80, record=True)
     console.print(live_view({"rooms": [], "robots": [], "entry": now}))
     assert "entry DO NOT ENTER: 1 room unsafe (E)" in console.export_text()
