@@ -195,7 +195,9 @@ def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(seed, t
         assert report["reinspect"][room], room  # listed for re-inspection, with the reasons
     assert set(report["reinspect"]) == set(report["inconclusive"])
     assert report["missed"] == [] and report["duplicates"] == []
-    assert set(out.codes.values()) == {0}, out.codes
+    # E unsafe: do not enter (4), whatever else is inconclusive; else not cleared (5).
+    code = 4 if report["rooms"]["E"]["verdict"] == "unsafe" else 5
+    assert out.codes.pop("coordinator") == code and set(out.codes.values()) == {0}, out.codes
 
 
 @pytest.mark.parametrize("seed", SEEDS)
