@@ -2,8 +2,9 @@
 
 plan-quality puts the min-max planner beside published best known values (the min-max mTSP
 instances in ../shared/benchmarks/mtsp) and beside the lower bound (the DARPA SubT maps in
-../shared/maps/subt; neither is in the repository, `--shared` points elsewhere), with OR-Tools' routing solver run on the same problem, with the same
-time budget, in the same run, so the comparison never mixes machines or days. plan-time
+../shared/maps/subt; neither is in the repository, `--shared` points elsewhere), with
+OR-Tools' routing solver run on the same problem, with the same time budget, in the same run,
+so the comparison never mixes machines or days. plan-time
 measures how planning scales with the mine's size and the number of robots.
 
 Every suite prints a table and writes JSON holding the machine, the command line and every

@@ -287,7 +287,8 @@ def test_live_status_follows_a_mission_to_its_end(qlacs):
             assert re.search(rf"^{rid} ", text, re.M), rid  # a row of the robots table
         assert "Last events" in text and " inspected " in text
         last = text.strip().splitlines()[-1]
-        assert last == f"mission {mission} finished: complete, 7/7 rooms inspected", last
+        assert last == (f"mission {mission} finished: entry CLEAR; complete, 7/7 rooms "
+                        "inspected"), last
         final = text[text.rfind("FINISHED"):]  # the final frame
         assert "7/7 rooms inspected" in final and "not inspected" not in final
         assert run.wait(timeout=60) == 0
@@ -320,7 +321,7 @@ def test_live_status_started_before_the_plan(qlacs, tmp_path):
         assert "plan epoch 1 (minmax)" in text  # heard on the bus, not read in a snapshot
         assert re.search(r"^R1 ", text, re.M) and re.search(r"^R2 ", text, re.M)
         assert text.strip().splitlines()[-1] == (
-            f"mission {mission} finished: complete, 7/7 rooms inspected")
+            f"mission {mission} finished: entry CLEAR; complete, 7/7 rooms inspected")
     finally:
         for proc in reversed(procs):
             stop_group(proc)
