@@ -55,8 +55,9 @@ def command(
 ) -> None:
     """Run the coordinator: plan the routes, collect every inspection, write the report.
 
-    Waits for the robots and a sensors process first. Exits 0 if every room was inspected,
-    1 if the mission ended incomplete, 3 if it was aborted.
+    Waits for the robots and a sensors process first. Exits with the code of the mission's
+    entry decision, first match wins: 4 do not enter (a room is unsafe), 3 aborted, 1 rooms
+    not inspected, 5 rooms inconclusive, 0 clear.
     """
     setup_logging(verbose, "coordinator", zenoh=True, secure=secure is not None)
 

@@ -84,8 +84,9 @@ def run(
     """Run a whole mission on this machine, every role its own process.
 
     Starts the rendezvous, the coordinator, the sensors and the robots on loopback, shows the
-    progress, prints the summary and writes the report. Exits 0 only if every room was
-    inspected.
+    progress, prints the summary (the entry decision first) and writes the report. Exits,
+    first match wins: 4 do not enter (a room is unsafe), 3 aborted, 1 rooms not inspected,
+    5 rooms inconclusive, 0 clear; 2 a bad option or mine, 130 interrupted.
     """
     setup_logging(verbose, "qlacs", secure=secure is not None)
     err_console = Console(stderr=True, highlight=False)
@@ -146,7 +147,8 @@ def launch(
 
     Needs OpenSSH on every host, a key that logs in without a prompt, and qlacs-fleet
     installed there. Stops every remote process however it ends (Ctrl-C included), then
-    prints the summary and writes the report here. Exits 0 only if every room was inspected.
+    prints the summary and writes the report here. Exits as `qlacs run` does: 4 do not enter,
+    3 aborted, 1 rooms not inspected, 5 inconclusive, 0 clear.
     """
     from deploy import remote
 
