@@ -10,7 +10,7 @@ import pytest
 from conftest import REPO
 from rich.console import Console
 
-from deploy import history
+from deploy import history, status
 from deploy.entry_view import live_entry, short
 from deploy.render import live_view, summary
 from deploy.sim import invariants
@@ -165,4 +165,15 @@ def test_status_decides_live_with_the_same_function():
     assert live_entry({**running, "rooms": safe, "phase": "finished"})["decision"] == "clear"
     console = Console(width=80, record=True)
     console.print(live_view({"rooms": [], "robots": [], "entry": now}))
+    assert "entry DO NOT ENTER: 1 room unsafe (E)" in console.export_text()
+
+
+def test_status_once_shows_the_decision():
+    r = _mission([], METHANE).report
+    snap = {"mission": "m", "phase": "running", "mine": r["mine"], "planner": "minmax",
+            "robots": [], "rooms": {room: {k: info[k] for k in ("inspected_by", "verdict",
+                                                                 "readings", "reasons")}
+                                    for room, info in r["rooms"].items()}}
+    console = Console(width=80, record=True)
+    console.print(status.view(snap))
     assert "entry DO NOT ENTER: 1 room unsafe (E)" in console.export_text()

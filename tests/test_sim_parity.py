@@ -20,6 +20,7 @@ def _answers(report: dict) -> dict:
         "verdicts": {room: info["verdict"] for room, info in report["rooms"].items()},
         "makespan": report["makespan"],
         "complete": report["complete"],
+        "entry": report["entry"],  # the same decision, with what it rests on
     }
 
 
@@ -38,3 +39,4 @@ def test_processes_and_the_simulator_give_the_same_mission(qlacs, tmp_path, mine
     simulated = json.loads(out.read_text())
     assert simulated["schema"] == real.report["schema"] == "qlacs.report/1"
     assert _answers(simulated) == _answers(real.report)
+    assert f"run {seed}: complete, entry clear," in sim.stdout
