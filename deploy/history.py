@@ -67,7 +67,7 @@ def entry(db_path: Path) -> dict[str, Any]:
                 "duplicates": len(report.get("duplicates") or []), "reason": None,
                 "report": str(db_path.parent / "report.json"),
                 # A report written before reports carried the decision: the same function.
-                "entry_decision": entry_of(report)["decision"]}
+                "entry_decision": _decision(report)}
         if report.get("complete"):
             out["outcome"] = "complete"
         elif report.get("aborted"):
@@ -75,6 +75,14 @@ def entry(db_path: Path) -> dict[str, Any]:
         else:
             out["outcome"] = "incomplete"
     return out
+
+
+def _decision(report: dict[str, Any]) -> str | None:
+    """The report's entry decision; None for a report too damaged to say."""
+    try:
+        return entry_of(report)["decision"]
+    except (AttributeError, TypeError, KeyError, ValueError):
+        return None
 
 
 def _describe_any(err: Exception) -> str:

@@ -147,6 +147,9 @@ def test_an_old_report_gets_the_same_decision_from_the_same_function(tmp_path):
     console = Console(width=80, record=True)
     console.print(history.table([listed]))
     assert "DO NOT ENTER" in console.export_text()
+    # A report too damaged to decide from is listed, without a decision.
+    (run / "report.json").write_text(json.dumps({**old, "rooms": ["E"]}))
+    assert history.find(tmp_path)[0]["entry_decision"] is None
 
 
 def test_status_decides_live_with_the_same_function():
