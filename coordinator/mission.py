@@ -356,11 +356,12 @@ class Mission:
 
 
 def _live_room(view: dict[str, Any]) -> dict[str, Any]:
-    """A room in the snapshot: who inspected it and its verdict; for a room not safe, also
-    what the entry decision rests on (readings, reasons), so `qlacs status` can decide live."""
-    keep = ("inspected_by", "verdict") if view["verdict"] in (None, "safe") else (
-        "inspected_by", "verdict", "readings", "reasons")
-    return {k: view[k] for k in keep}
+    """A room in the snapshot: who inspected it, its verdict (and whether it was re-inspected,
+    where the view says); for a room not safe, also what the entry decision rests on
+    (readings, reasons), so `qlacs status` can decide live."""
+    keep = ("inspected_by", "verdict", "reinspected") + (
+        () if view["verdict"] in (None, "safe") else ("readings", "reasons"))
+    return {k: view[k] for k in keep if k in view}
 
 
 def _grow(old: list[str], new: list[str]) -> list[str]:
