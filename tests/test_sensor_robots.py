@@ -24,8 +24,8 @@ def test_a_robot_whose_gas_sensor_reads_low_is_suspect_and_e_is_re_inspected_uns
                     "--fault", "robot-sensor:R5:tg:low:factor=0.1")
     r = run.report
     assert r is not None, run.stderr
-    # 0 today; 4 (do-not-enter) once the entry decision (issue 14 section 1) is in.
-    assert run.code in (0, 4), run.stderr
+    assert run.code == 4, run.stderr  # do-not-enter: E, from the re-inspection
+    assert r["entry"]["decision"] == "do-not-enter" and list(r["entry"]["unsafe"]) == ["E"]
     e = r["rooms"]["E"]
     assert len(e["inspections"]) == 2, (e, r["robots"], r["failures"])
     first, second = e["inspections"]

@@ -100,7 +100,10 @@ def test_sensors_killed_are_restarted_and_no_room_comes_out_falsely_safe(seed):
         assert info["verdict"] in ("safe", "inconclusive"), (room, info)
     assert r["inconclusive"]  # some room was read while they were down
     assert set(r["reinspect"]) == set(r["inconclusive"])
-    assert all(code == 0 for name, code in out.codes.items() if name != "sensors"), out.codes
+    # Rooms inconclusive, none unsafe: not cleared, the coordinator exits 5; the rest exit 0.
+    assert r["entry_decision"] == "not-cleared" and out.codes["coordinator"] == 5, out.codes
+    assert all(code == 0 for name, code in out.codes.items()
+               if name not in ("sensors", "coordinator")), out.codes
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -192,7 +195,9 @@ def test_every_sensor_fault_mode_gives_the_right_verdict_or_inconclusive(seed, t
         assert report["reinspect"][room], room  # listed for re-inspection, with the reasons
     assert set(report["reinspect"]) == set(report["inconclusive"])
     assert report["missed"] == [] and report["duplicates"] == []
-    assert set(out.codes.values()) == {0}, out.codes
+    # E unsafe: do not enter (4), whatever else is inconclusive; else not cleared (5).
+    code = 4 if report["rooms"]["E"]["verdict"] == "unsafe" else 5
+    assert out.codes.pop("coordinator") == code and set(out.codes.values()) == {0}, out.codes
 
 
 @pytest.mark.parametrize("seed", SEEDS)

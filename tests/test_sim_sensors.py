@@ -11,6 +11,7 @@ from conftest import REPO
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.schedule import parse
+from qlacs_kernel.entry import entry_of, exit_code
 from qlacs_kernel.mine_io import load_mine
 
 METHANE_IN_E = load_mine(str(REPO / "docs" / "examples" / "2ee-methane-in-E.json"))
@@ -21,7 +22,9 @@ def simulated(robots: int, *faults: str, seed: int = 1, time_scale: float = 0.0)
     out = simulate(spec, [parse(f) for f in faults], seed=seed)
     assert out.report is not None and out.ended, out.codes
     assert invariants.check(out, METHANE_IN_E, spec.seed) == []
-    assert set(out.codes.values()) == {0}, out.codes
+    codes = dict(out.codes)
+    assert codes.pop("coordinator") == exit_code(entry_of(out.report)), out.codes
+    assert set(codes.values()) == {0}, out.codes
     return out.report
 
 
@@ -57,6 +60,7 @@ def test_the_robot_that_inspects_e_reads_gas_low_e_is_re_inspected_and_stands_un
     assert e["verdict"] == "unsafe" and e["reinspected"] and e["readings"]["ch4"] > 1.5
     assert e["inspected_by"] == [rid, second["robot"]]
     assert r["duplicates"] == [] and r["missed"] == [] and r["unsafe"] == ["E"]
+    assert r["entry"]["decision"] == "do-not-enter" and list(r["entry"]["unsafe"]) == ["E"]
     suspect = robot(r, rid)["sensor_suspect"]
     assert list(suspect) == ["tg"] and suspect["tg"]["room"] == "E"
     assert all(not robot(r, x["id"])["sensor_suspect"] for x in r["robots"] if x["id"] != rid)
@@ -89,6 +93,7 @@ def test_with_every_gas_sensor_failing_every_room_is_still_inspected_and_none_is
     r = simulated(3, "sensor:*:tg:nan")
     assert r["missed"] == [] and r["duplicates"] == []
     assert {info["verdict"] for info in r["rooms"].values()} == {"inconclusive"}
+    assert r["entry"]["decision"] == "not-cleared"
     assert all(x["sensor_suspect"] for x in r["robots"])
 
 
