@@ -17,6 +17,7 @@ Actions are carried out in the order given, once the event that produced them is
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -227,9 +228,11 @@ def error(text: str) -> Log:
     return Log(logging.ERROR, text)
 
 
+@functools.lru_cache(maxsize=1 << 14)
 def key_matches(expr: str, key: str) -> bool:
     """Whether key expression `expr` (chunks, ``*`` one chunk, ``**`` any number) matches
-    `key`, as Zenoh matches a subscription against a put (the simulator routes with it)."""
+    `key`, as Zenoh matches a subscription against a put (the simulator routes with it).
+    Cached: a process meets the same few expressions and keys again and again."""
     return _match(expr.split("/"), key.split("/"))
 
 

@@ -12,6 +12,7 @@ n), whatever order the queries arrive in.
 
 from __future__ import annotations
 
+import functools
 import math
 import statistics
 import zlib
@@ -37,6 +38,14 @@ _KINDS = {"rc": 1, "tg": 2}
 
 def _room_code(room: str) -> int:
     return zlib.crc32(room.encode())
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _baseline(seed: int, room: str) -> dict[str, float]:
+    """A normal room's truth (cached: the simulator and the invariants build the same mine's
+    truth for every mission; callers copy it)."""
+    rng = np.random.default_rng([seed, _room_code(room)])
+    return {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in BASELINE.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,11 +74,13 @@ class GroundTruth:
         self.seed = seed
         self.truth: dict[str, dict[str, float]] = {}
         for room in rooms:
-            rng = np.random.default_rng([seed, _room_code(room)])
-            values = {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in BASELINE.items()}
+            values = dict(_baseline(seed, room))
             values.update({k: float(v) for k, v in planted.get(room, {}).items()})
             self.truth[room] = values
         self._count: dict[tuple[str, str], int] = {}
+        #: Where the noise comes from: `noise` here; the simulator, which runs the same
+        #: queries in many missions, hands in a memoised copy of the very same function.
+        self.noise = noise
 
     def knows(self, room: str) -> bool:
         return room in self.truth
@@ -78,13 +89,10 @@ class GroundTruth:
         """One query of sensor `kind` (rc or tg) in `room`: samples and reference readings."""
         n = self._count.get((room, kind), 0)
         self._count[(room, kind)] = n + 1
-        rng = np.random.default_rng([self.seed, _room_code(room), _KINDS[kind], n])
         specs = [READINGS[name] for name in sensor_readings(kind)]
-        sigma = np.array([[s.sigma] for s in specs])
-        bound = np.array([[s.accuracy] for s in specs])
-        noise = np.clip(rng.normal(0.0, sigma, (len(specs), SAMPLES + 1)), -bound, bound)
+        rows = self.noise(self.seed, room, kind, n)
         samples, reference = {}, {}
-        for spec, row in zip(specs, noise.tolist()):
+        for spec, row in zip(specs, rows):
             samples[spec.name] = [_floor(spec, self.truth[room][spec.name] + e)
                                   for e in row[:SAMPLES]]
             reference[spec.name] = _floor(spec, spec.reference + row[SAMPLES])
@@ -93,6 +101,16 @@ class GroundTruth:
     def read(self, room: str, kind: str) -> dict[str, float | None]:
         """One noisy reading of sensor `kind` in `room`: the median of one query's samples."""
         return self.sample(room, kind).values()
+
+
+def noise(seed: int, room: str, kind: str, n: int) -> list[list[float]]:
+    """The noise of the n-th query of sensor `kind` in `room`: per reading of the sensor,
+    `SAMPLES` sample errors and the reference's, each bounded by the instrument's accuracy."""
+    rng = np.random.default_rng([seed, _room_code(room), _KINDS[kind], n])
+    specs = [READINGS[name] for name in sensor_readings(kind)]
+    sigma = np.array([[s.sigma] for s in specs])
+    bound = np.array([[s.accuracy] for s in specs])
+    return np.clip(rng.normal(0.0, sigma, (len(specs), SAMPLES + 1)), -bound, bound).tolist()
 
 
 def _floor(spec: Reading, value: float) -> float:

@@ -4,7 +4,8 @@ The planners are pure and deterministic without a time budget (`qlacs_kernel.pla
 same mine, starts, rooms and seed give the same plan. A campaign plans the same first plan in
 every run, and many runs re-plan the same rounds, so the simulator hands the coordinator's and
 the robots' cores memoised copies of the very same functions. With a time budget nothing is
-memoised (the result then depends on the machine)."""
+memoised (the result then depends on the machine). The sensors' noise is the same: the n-th
+query of a room's sensor draws the same noise in every mission with the mission's seed."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ from typing import Any
 from coordinator.routes import make_plan
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.replan import replan
+from sensor_sim import truth
 
 _PLANS: dict[tuple, Any] = {}
 _REPLANS: dict[tuple, Any] = {}
+_NOISE: dict[tuple, list[list[float]]] = {}
 _LIMIT = 10_000
 
 
@@ -44,3 +47,13 @@ def replan_memo(mine: Mine, starts: dict, remaining: list, seed: int, current=No
             _REPLANS.clear()
         _REPLANS[key] = replan(mine, starts, remaining, seed, current=current)
     return _REPLANS[key]
+
+
+def noise(seed: int, room: str, kind: str, n: int) -> list[list[float]]:
+    key = (seed, room, kind, n)
+    rows = _NOISE.get(key)
+    if rows is None:
+        if len(_NOISE) >= 10 * _LIMIT:
+            _NOISE.clear()
+        rows = _NOISE[key] = truth.noise(seed, room, kind, n)
+    return rows

@@ -103,8 +103,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
     lease_ms = int(round(spec.profile.lease_s * 1000))
     world.add("coordinator", "coordinator", lambda: _coordinator(coord, store))
-    world.add("sensors", "sensors", lambda: SensorsCore(
-        MISSION, mine, seed=spec.seed, faults=start_faults, wall_offset=WALL0))
+    world.add("sensors", "sensors", lambda: _sensors(mine, spec.seed, start_faults))
     for i, rid in enumerate(robots):
         rs = RobotSettings(robot=rid, mission=MISSION, entrance=entrances[rid],
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
@@ -131,6 +130,12 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
 def _coordinator(settings: CoordinatorSettings, store: SimStore):
     core = build_core(settings, store, wall0=WALL0, pid=1)
     core.plan_with = memo.plan
+    return core
+
+
+def _sensors(mine: Mine, seed: int, faults: tuple[SensorFault, ...]) -> SensorsCore:
+    core = SensorsCore(MISSION, mine, seed=seed, faults=faults, wall_offset=WALL0)
+    core.truth.noise = memo.noise
     return core
 
 

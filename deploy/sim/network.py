@@ -18,6 +18,7 @@ machine.
 
 from __future__ import annotations
 
+import functools
 import random
 from dataclasses import dataclass
 
@@ -80,7 +81,7 @@ class Links:
         self.extra_loss = 0.0  # a loss burst from the fault schedule
 
     def connected(self, a: str, b: str) -> bool:
-        return a == b or not any((a in c) != (b in c) for c in self.cut)
+        return not self.cut or a == b or not any((a in c) != (b in c) for c in self.cut)
 
     def latency(self) -> float:
         r = self.rng.random()
@@ -118,9 +119,11 @@ class Links:
         return self.rng.uniform(0.0, self.p.cut_lag_s)
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def intersects(a: str, b: str) -> bool:
     """Whether key expressions `a` and `b` (``*`` one chunk, ``**`` any) have a key in
-    common, as Zenoh routes a query to a queryable or a put to a subscription."""
+    common, as Zenoh routes a query to a queryable or a put to a subscription (cached: a
+    mission routes the same few keys all the time)."""
     return _inter(a.split("/"), b.split("/"))
 
 
