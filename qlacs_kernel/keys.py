@@ -22,6 +22,7 @@ qlacs/<m>/clock/wait/<id>       robot -> simulated clock: what it waits for
 
 from __future__ import annotations
 
+import functools
 import re
 import secrets
 import time
@@ -147,9 +148,11 @@ class Keys:
 
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def natural_key(name: str) -> tuple:
     """Sort key putting "A" before "B", "R2" before "R10" and "2" before "10"; total and
-    deterministic (names that compare equal by it are then ordered by themselves)."""
+    deterministic (names that compare equal by it are then ordered by themselves). Cached:
+    the same robot and room names are sorted again and again."""
     chunks = tuple(
         (0, int(part), part) if part[0].isdecimal() else (1, part.casefold(), part)
         for part in re.findall(r"\d+|\D+", name)

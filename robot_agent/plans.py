@@ -31,12 +31,34 @@ def walk(robot: str, raw: list, outside: str) -> Walk:
 
 def plan_mine(plan: p.Plan) -> tuple[Mine | None, str | None]:
     """The mine as the plan describes it (doors, exits, rooms in the coordinator's order, so
-    that shortest paths and tie-breaks are the coordinator's); or None and why not."""
+    that shortest paths and tie-breaks are the coordinator's); or None and why not.
+
+    Remembered by the plan's mine fields (a `Mine` is immutable): every plan of a mission
+    describes the same mine, and in the simulator every robot of a process reads it."""
+    key = (plan.mine, plan.outside, tuple(plan.rooms), tuple(map(tuple, plan.edges)),
+           tuple(plan.exits))
+    try:
+        known = _MINES.get(key)
+    except TypeError:  # a door that is not plain values: built (and refused) afresh
+        return _build(plan)
+    if known is None:
+        known = _build(plan)
+        if len(_MINES) >= _MINES_KEPT:
+            _MINES.clear()
+        _MINES[key] = known
+    return known
+
+
+def _build(plan: p.Plan) -> tuple[Mine | None, str | None]:
     try:
         return build_mine(name=plan.mine, source="builtin:plan", edges=plan.edges,
                           exits=plan.exits, outside=plan.outside, rooms=plan.rooms), None
     except MineError as err:
         return None, str(err)
+
+
+_MINES: dict[tuple, tuple[Mine | None, str | None]] = {}
+_MINES_KEPT = 64
 
 
 def show_route(w: Walk) -> str:

@@ -256,11 +256,12 @@ class World(Lifecycle):
         self.record(f"{node.name} put {key}", _canon(payload))
         for obs in self.observers:
             obs("put", node.name, key, payload, self.now)
+        event = fx.Received(key, payload)  # one (immutable) event for every subscriber
         for dst in self.nodes.values():
             if dst.state not in ("up", "frozen") or not self._subscribed(dst, key):
                 continue
             for t in self.links.deliveries(node.name, dst.name, self.now):
-                self.at(t, self._arrive, dst.name, fx.Received(key, payload), node.name)
+                self.at(t, self._arrive, dst.name, event, node.name)
 
     def _subscribed(self, node: Node, key: str) -> bool:
         hit = node.matches.get(key)
@@ -336,7 +337,34 @@ class World(Lifecycle):
 
 def _canon(payload: bytes) -> bytes:
     """A message as the event log hashes it: its envelope without what the machine measured
-    (planning seconds), and no body for reports and snapshots."""
+    (planning seconds), and no body for reports and snapshots: msgpack of
+    ``[t, from, seq, ts, body]``.
+
+    Most messages carry neither, and their envelope ends with the body (the encoder's order),
+    so the body's bytes are taken as they are rather than unpacked and packed again: the same
+    bytes, at a fraction of the cost."""
+    try:
+        u = msgpack.Unpacker(raw=False)
+        u.feed(payload)
+        if u.read_map_header() == 6:
+            head = {}
+            for _ in range(5):
+                name = u.unpack()
+                head[name] = u.unpack()
+            if (u.unpack() == "b" and head.keys() == _HEAD
+                    and head["t"] not in _UNPACKED):
+                four = msgpack.packb([head["t"], head["from"], head["seq"], head["ts"]])
+                return b"\x95" + four[1:] + payload[u.tell():]
+    except Exception:
+        pass
+    return _canon_unpacked(payload)
+
+
+_HEAD = frozenset({"v", "t", "from", "seq", "ts"})
+_UNPACKED = UNLOGGED | {"plan"}  # the messages whose body changes (plans: planning_time_s)
+
+
+def _canon_unpacked(payload: bytes) -> bytes:
     try:
         env = msgpack.unpackb(payload, raw=False)
     except Exception:
