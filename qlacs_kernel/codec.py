@@ -188,16 +188,21 @@ def _shape(cls: type) -> _Shape:
     return shape
 
 
+# The checks see what msgpack decoded: builtin values of exactly these types (never a
+# subclass), so an exact type test says it, and costs a third of `isinstance` pairs.
+_NUMS = frozenset({int, float})
+
+
 def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+    return type(v) is int
 
 
 def _is_num(v: Any) -> bool:
-    return _is_int(v) or isinstance(v, float)
+    return type(v) in _NUMS
 
 
 def _is_str(v: Any) -> bool:
-    return isinstance(v, str)
+    return type(v) is str
 
 
 _SCALARS: dict[Any, typing.Callable[[Any], bool]] = {
@@ -222,19 +227,27 @@ def _checker(hint: Any) -> typing.Callable[[Any], bool]:
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin in (Union, types.UnionType):
+        if len(args) == 2 and type(None) in args:  # X | None
+            one = _checker(next(h for h in args if h is not type(None)))
+            return lambda v: v is None or one(v)
         alts = tuple(_checker(h) for h in args)
         return lambda v: any(c(v) for c in alts)
     if origin is list:
         item = _checker(args[0])
         if item is _is_str:
-            return lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)
-        return lambda v: isinstance(v, list) and all(map(item, v))
+            return lambda v: type(v) is list and all(type(x) is str for x in v)
+        if item is _is_num:
+            return lambda v: type(v) is list and all(type(x) in _NUMS for x in v)
+        return lambda v: type(v) is list and all(map(item, v))
     if origin is dict:
         key, item = _checker(args[0]), _checker(args[1])
+        if key is _is_str and item is _is_num:
+            return lambda v: (type(v) is dict and all(type(k) is str for k in v)
+                              and all(type(x) in _NUMS for x in v.values()))
         if key is _is_str:
-            return lambda v: (isinstance(v, dict) and all(isinstance(k, str) for k in v)
+            return lambda v: (type(v) is dict and all(type(k) is str for k in v)
                               and all(map(item, v.values())))
-        return lambda v: (isinstance(v, dict) and all(map(key, v))
+        return lambda v: (type(v) is dict and all(map(key, v))
                           and all(map(item, v.values())))
     raise TypeError(f"no wire check for the type hint {hint!r}")
 
