@@ -12,7 +12,7 @@ import typer
 
 from deploy.cli_mission import EntrancesOpt, PlannerOpt, SeedOpt, entrance_list
 from deploy.sim import campaign as camp
-from deploy.sim import schedule
+from deploy.sim import engines, schedule
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.network import Profile
 from qlacs_kernel import defaults
@@ -50,6 +50,12 @@ def sim(
         help="The simulated links, e.g. latency=5,jitter=2,loss=0.01,dup=0.01,reorder=0.05,"
         "lease=1000,cut-lag=10 (ms for latency, jitter and lease).")] = None,
     workers: Annotated[int, typer.Option(help="Processes to spread the runs over.")] = 1,
+    engine: Annotated[str, typer.Option(
+        help="Where the runs go: local (this machine, --workers processes) or dask (an "
+        "existing Dask cluster; pip install 'qlacs-fleet[cluster]').")] = "local",
+    scheduler: Annotated[Optional[str], typer.Option(
+        metavar="ADDRESS", help="The Dask scheduler, e.g. tcp://host:8786 (--engine dask).")
+                         ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     report: Annotated[Optional[Path], typer.Option(
         help="Write the last run's report (qlacs.report/1) to this file.")] = None,
@@ -65,6 +71,7 @@ def sim(
         m = load_mine(mine, skip_unreachable=skip_unreachable)
         if runs < 1 or workers < 1:
             raise ConfigError("--runs and --workers must be 1 or more")
+        engines.check(engine, scheduler)
         if time_scale < 0:
             raise ConfigError(f"--time-scale {time_scale}: must be 0 or more")
         given = tuple(schedule.parse(x) for x in fault or ())
@@ -82,7 +89,8 @@ def sim(
                        time_scale=time_scale, time_budget_s=time_budget,
                        profile=Profile.parse(net))
         c = camp.Campaign(spec=spec, runs=runs, seed=first, faults=mode, given=given,
-                          workers=workers, horizon_s=_horizon(spec))
+                          workers=workers, engine=engine, scheduler=scheduler,
+                          horizon_s=_horizon(spec))
         results, wall_s = camp.timed(c)
     except QlacsError as err:
         raise fail(err) from None

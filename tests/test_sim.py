@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -106,9 +107,54 @@ def test_a_planted_bug_is_found_within_200_seeds_and_replays(monkeypatch):
     (("--fault", "bogus:R1"), "unknown action 'bogus'"),
     (("--net", "loss=2"), "loss 2 is out of range"),
     (("--faults", "no-such-file.txt"), "cannot be read"),
+    (("--engine", "dask"), "--engine dask needs --scheduler ADDRESS"),
 ])
 def test_bad_input_is_one_line_naming_it(args, says):
     out = _sim("--robots", "2", *args)
     assert out.returncode == 2 and out.stdout == ""
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and says in lines[0], out.stderr
+
+
+@pytest.mark.parametrize("engine, scheduler, says", [
+    ("ray", None, "--engine 'ray': use one of local, dask"),
+    ("dask", None, "--engine dask needs --scheduler ADDRESS"),
+    ("local", "tcp://127.0.0.1:1", "--scheduler is for --engine dask"),
+])
+def test_a_bad_engine_choice_is_refused_before_anything_runs(engine, scheduler, says):
+    from deploy.sim import engines
+    from qlacs_kernel.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=re.escape(says)):
+        engines.check(engine, scheduler)
+
+
+def test_the_dask_engine_gives_every_run_the_hash_it_has_here(monkeypatch):
+    """A run's result does not depend on where it ran: the same campaign over a Dask cluster
+    (in-process here) and in this process. Skipped without the `cluster` extra, which CI
+    does not install (see pyproject.toml): run it with `pip install -e '.[test,cluster]'`."""
+    distributed = pytest.importorskip("distributed")
+    from deploy.sim import engines
+
+    monkeypatch.setattr(engines, "DASK_CHUNK", 4)  # three tasks over two workers
+    spec = SimSpec(mine=MINE, robots=3)
+    here = list(camp.run(camp.Campaign(spec=spec, runs=12, seed=11)))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        there = list(camp.run(camp.Campaign(spec=spec, runs=12, seed=11, engine="dask",
+                                            scheduler=cluster.scheduler_address)))
+    assert [r.seed for r in there] == list(range(11, 23))
+    assert [r.digest for r in there] == [r.digest for r in here]
+    assert not any(r.violations for r in there)
+
+
+def test_an_unreachable_dask_scheduler_is_an_error_naming_it(monkeypatch):
+    pytest.importorskip("distributed")
+    from deploy.sim import engines
+    from qlacs_kernel.errors import ConfigError
+
+    monkeypatch.setattr(engines, "CONNECT_TIMEOUT_S", 1)
+    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=2), engine="dask",
+                      scheduler="tcp://127.0.0.1:9")
+    with pytest.raises(ConfigError, match="tcp://127.0.0.1:9: no Dask scheduler reached"):
+        list(camp.run(c))

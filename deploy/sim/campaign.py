@@ -5,23 +5,22 @@ that still break it and comes with the command that replays it exactly.
 Run i of a campaign with seed S runs on seed S + i: the network's draws and the random
 schedule come from it (from separate generators, so a schedule given as ``--fault`` options
 replays on the same network). Runs are independent, so they spread over worker processes
-(`--workers`) and give the same results wherever they ran, in the order of their seeds.
+(`--workers`) or a Dask cluster (`--engine dask`, `deploy.sim.engines`) and give the same
+results wherever they ran, in the order of their seeds.
 """
 
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
 import os
 import shlex
 import time
 import traceback
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from deploy.sim import invariants
+from deploy.sim import engines, invariants
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.schedule import random_schedule
 from qlacs_kernel.fault_specs import FaultSpec
@@ -39,6 +38,8 @@ class Campaign:
     faults: str = "random"  # random | none | given (the `given` list)
     given: tuple[FaultSpec, ...] = ()
     workers: int = 1
+    engine: str = "local"  # local (this process, or --workers processes) | dask
+    scheduler: str | None = None  # the Dask scheduler's address, for the dask engine
     horizon_s: float = 10.0  # random faults fall in the first this many seconds after the plan
 
     def schedule(self, seed: int) -> list[FaultSpec]:
@@ -131,18 +132,13 @@ def _chunk(c: Campaign, seeds: list[int]) -> list[RunResult]:
 
 
 def run(c: Campaign) -> Iterator[RunResult]:
-    """Every run, in seed order."""
+    """Every run, in seed order, on the campaign's engine (`deploy.sim.engines`)."""
     seeds = [c.seed + i for i in range(c.runs)]
-    workers = max(1, min(c.workers, len(seeds)))
-    if workers == 1:
-        for s in seeds:
-            yield run_one(c, s)
-        return
-    chunks = [seeds[i::workers] for i in range(workers)]
-    ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold Zenoh
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        results = [r for rs in pool.map(_chunk, [c] * workers, chunks) for r in rs]
-    yield from sorted(results, key=lambda r: r.seed)
+    engines.check(c.engine, c.scheduler)
+    if c.engine == "dask":
+        yield from engines.dask(_chunk, c, seeds, c.scheduler or "")
+    else:
+        yield from engines.local(_chunk, c, seeds, c.workers)
 
 
 def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
@@ -162,6 +158,7 @@ def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
         "campaign_hash": _fold(r.digest for r in results),
         "wall_time_s": round(wall_s, 3),
         "workers": c.workers,
+        "engine": c.engine,
         "cpus": os.cpu_count(),
     }
 
