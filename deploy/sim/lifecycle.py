@@ -122,26 +122,31 @@ class Lifecycle:
             for watcher in self.nodes.values():
                 delay = self.links.crash_notice() if crash else self.links.latency()
                 self.at(self.now + delay, self._see, watcher.name, key, False)
-        node.tokens = []
+        self._drop_tokens(node)
         node.wake_token += 1  # its pending wake-up is void
         node.wake_pending = None
-        for seen in [k for k in self._visible if k[0] == node.name]:
-            del self._visible[seen]  # what it saw dies with it
+        self._visible.pop(node.name, None)  # what it saw dies with it
         for run in node.queries:
             run.done = True
         node.queries = []
+
+    def _drop_tokens(self, node: Node) -> None:
+        """The process holds no token any more (only processes up or frozen hold any)."""
+        for key in node.tokens:
+            self._holders[key] -= 1
+        node.tokens = []
 
     def _see(self, watcher: str, key: str, alive: bool) -> None:
         w = self.nodes[watcher]
         if w.state in ("crashed", "exited", "down"):
             return
-        if alive and not any(o.state in ("up", "frozen") and key in o.tokens
-                             for o in self.nodes.values()):
+        if alive and not self._holders.get(key):
             return  # withdrawn meanwhile
         if not any(intersects(expr, key) for expr in w.watches):
             return
-        if self._visible.get((watcher, key), False) == alive:
+        seen = self._visible.setdefault(watcher, {})
+        if seen.get(key, False) == alive:
             return
-        self._visible[(watcher, key)] = alive
+        seen[key] = alive
         self.record(f"{watcher} sees {key} {'up' if alive else 'down'}")
         self.deliver(watcher, fx.Liveliness(key, alive))

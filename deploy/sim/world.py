@@ -83,7 +83,8 @@ class World(Lifecycle):
         self._seq = itertools.count()
         self._qids = itertools.count(1)
         self._asked: dict[tuple[str, int], tuple[_QueryRun, str]] = {}  # (node, qid) -> query
-        self._visible: dict[tuple[str, str], bool] = {}  # (watcher, token key) -> seen alive
+        self._visible: dict[str, dict[str, bool]] = {}  # watcher -> token key -> seen alive
+        self._holders: dict[str, int] = {}  # token key -> processes that hold it now
         self._hash = hashlib.sha256()
         self.keep_log, self.log_text = keep_log, log_text
         self.log: list[str] = []
@@ -148,7 +149,8 @@ class World(Lifecycle):
         node.state, node.lives = "up", node.lives + 1
         node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
         node.matches = {}
-        node.tokens, node.queued, node.code = [], [], None
+        self._drop_tokens(node)
+        node.queued, node.code = [], None
         self.record(f"{name} start")
         self._act(node, node.core.start(self.now))
 
@@ -204,6 +206,7 @@ class World(Lifecycle):
             node.offers[a.key] = a.fixed
         elif isinstance(a, fx.Declare):
             node.tokens.append(a.key)
+            self._holders[a.key] = self._holders.get(a.key, 0) + 1
             self.record(f"{node.name} declares {a.key}")
             for w in self.nodes.values():
                 if self.links.connected(node.name, w.name):
@@ -211,6 +214,7 @@ class World(Lifecycle):
         elif isinstance(a, fx.Undeclare):
             if a.key in node.tokens:
                 node.tokens.remove(a.key)
+                self._holders[a.key] -= 1
                 for w in self.nodes.values():
                     self.at(self.now + self.links.latency(), self._see, w.name, a.key, False)
         elif isinstance(a, fx.Log):
