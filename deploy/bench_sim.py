@@ -7,8 +7,10 @@
   every run checked against the invariants;
 - fleet: one mission of many robots on a large generated mine, planning included.
 
-Times are in-process (`time.perf_counter`) around `deploy.sim`'s own calls; the machine and
-the code's fingerprint go in the JSON as for every suite. A violation is a failed row (exit 1).
+Times are the process's own CPU time (`time.process_time`) around `deploy.sim`'s own calls, so
+that other work on a shared machine does not count (it still slows the caches; quiet-machine
+figures are lower); the wall time is in the JSON beside it. The machine and the code's
+fingerprint go in the JSON as for every suite. A violation is a failed row (exit 1).
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ def _mission_row(repeats: int, seed: int) -> dict:
     spec, faults = SimSpec(mine=mine, robots=3, seed=seed), [parse("kill:R2:after=1")]
     times, errors = [], []
     for i in range(repeats + 1):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = simulate(spec, faults, seed=seed + i)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
         errors += [str(v) for v in invariants.check(out, mine, seed)]
     return {"name": "2EE, 3 robots, kill:R2:after=1", "robots": 3, "runs": repeats + 1,
             "cold_ms": round(times[0] * 1000, 2),
@@ -54,7 +56,7 @@ def _campaign_row(runs: int, seed: int, say) -> dict:
 
     mine = generate_mine("grid", 30, 2, 7)
     per = [runs // 4 + (1 if i < runs % 4 else 0) for i in range(4)]
-    t0 = time.perf_counter()
+    t0, w0 = time.process_time(), time.perf_counter()
     bad, done = [], 0
     for robots, n in zip((3, 4, 5, 6), per):
         c = camp.Campaign(spec=SimSpec(mine=mine, mine_spec="grid 30", robots=robots,
@@ -64,9 +66,10 @@ def _campaign_row(runs: int, seed: int, say) -> dict:
             done += 1
             bad += [f"seed {r.seed}, {robots} robots: {v}" for v in r.violations]
         say(f"campaign: {done}/{runs} runs")
-    total = time.perf_counter() - t0
+    total = time.process_time() - t0
     return {"name": "grid 30 rooms, 3-6 robots, random faults", "robots": "3-6", "runs": runs,
             "total_s": round(total, 2), "ms_per_run": round(1000 * total / max(runs, 1), 2),
+            "wall_s": round(time.perf_counter() - w0, 2),
             "violations": len(bad), "errors": bad[:5]}
 
 
@@ -75,15 +78,16 @@ def _fleet_row(robots: int, rooms: int, budget: float, seed: int) -> dict:
     from deploy.sim.mission import SimSpec, simulate
     from qlacs_kernel.mine_gen import generate_mine
 
-    t0 = time.perf_counter()
+    t0, w0 = time.process_time(), time.perf_counter()
     mine = generate_mine("grid", rooms, max(2, robots // 50), seed)
     spec = SimSpec(mine=mine, robots=robots, seed=seed, time_budget_s=budget)
     out = simulate(spec, [], seed=seed)
-    total = time.perf_counter() - t0
+    total = time.process_time() - t0
     r = out.report or {}
     errors = [str(v) for v in invariants.check(out, mine, seed)]
     return {"name": f"grid {len(mine.rooms)} rooms, {robots} robots, no faults",
             "robots": robots, "runs": 1, "total_s": round(total, 2),
+            "wall_s": round(time.perf_counter() - w0, 2),
             "planning_s": r.get("planning_time_s"), "makespan": r.get("makespan"),
             "sim_end_s": round(out.end_s, 3), "complete": bool(r.get("complete")),
             "errors": errors[:5]}
@@ -128,7 +132,7 @@ def sim(
 
 
 def sim_table(rows: list[dict]) -> Table:
-    table = Table(title="sim: the real cores on a simulated network and clock",
+    table = Table(title="sim: the real cores on a simulated network and clock (CPU time)",
                   title_justify="left", **TABLE_STYLE)
     for head in ("row", "runs", "figure", "violations"):
         table.add_column(head, justify="left" if head in ("row", "figure") else "right")
