@@ -225,8 +225,8 @@ class Brain:
 
     def needs_round(self) -> bool:
         """Robots of the plan died that it does not leave out yet, and rooms are left."""
-        lost = (self.dead - self.plan_dead) & set(self.routes)
-        return bool(lost) and not self.all_inspected() and self.epoch > 0
+        lost = any(r in self.routes for r in self.dead - self.plan_dead)
+        return lost and not self.all_inspected() and self.epoch > 0
 
     def commit_point(self, step: int) -> tuple[int, str, float]:
         """Where we will stand when we switch: the visit `step` (the room we are in, undecided,
