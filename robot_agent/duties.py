@@ -39,8 +39,9 @@ class Duties:
         """Results of other robots we hold that the store has not acknowledged (of dead
         robots only, with `dead_only`): at the end we stay until it has them all, since we may
         be the last who heard them (their robot may be dead, or cut off from the store)."""
-        return any(rooms and (rid in self.brain.dead or not dead_only)
-                   for rid, rooms in self.held.items())
+        if dead_only:  # the dead are few; the robots that reported, many
+            return any(self.held.get(rid) for rid in self.brain.dead)
+        return any(self.held.values())
 
     def _relay(self, now: float) -> None:
         """Send on the unacknowledged results of dead robots (every survivor does: the store

@@ -82,8 +82,6 @@ class Hearing:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms:
                     held.pop(room, None)
-                if not held:  # nothing of theirs held: no entry (`holding` scans the entries)
-                    self.held.pop(msg.robot, None)
                 return
             for room in msg.rooms:
                 self.run.unacked.pop(room, None)
