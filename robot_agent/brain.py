@@ -292,10 +292,9 @@ class Brain:
     def needs_round(self) -> bool:
         """Robots of the plan died that it does not leave out yet, and rooms are left; or
         rooms no healthy robot is planned to visit, and a healthy robot to give them to."""
-        lost = (self.dead - self.plan_dead) & set(self.routes)
-        if lost:
+        if any(r in self.routes for r in self.dead - self.plan_dead):
             return not self.all_inspected() and self.epoch > 0
-        return bool(self.healthy()) and bool(self._orphans())
+        return bool(self._orphans()) and bool(self.healthy())  # _orphans is cheap without doubt
 
     def commit_point(self, step: int) -> tuple[int, str, float]:
         """Where we will stand when we switch: the visit `step` (the room we are in, undecided,

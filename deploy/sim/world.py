@@ -83,7 +83,8 @@ class World(Lifecycle):
         self._seq = itertools.count()
         self._qids = itertools.count(1)
         self._asked: dict[tuple[str, int], tuple[_QueryRun, str]] = {}  # (node, qid) -> query
-        self._visible: dict[tuple[str, str], bool] = {}  # (watcher, token key) -> seen alive
+        self._visible: dict[str, dict[str, bool]] = {}  # watcher -> token key -> seen alive
+        self._holders: dict[str, int] = {}  # token key -> processes that hold it now
         self._hash = hashlib.sha256()
         self.keep_log, self.log_text = keep_log, log_text
         self.log: list[str] = []
@@ -148,7 +149,8 @@ class World(Lifecycle):
         node.state, node.lives = "up", node.lives + 1
         node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
         node.matches = {}
-        node.tokens, node.queued, node.code = [], [], None
+        self._drop_tokens(node)
+        node.queued, node.code = [], None
         self.record(f"{name} start")
         self._act(node, node.core.start(self.now))
 
@@ -204,6 +206,7 @@ class World(Lifecycle):
             node.offers[a.key] = a.fixed
         elif isinstance(a, fx.Declare):
             node.tokens.append(a.key)
+            self._holders[a.key] = self._holders.get(a.key, 0) + 1
             self.record(f"{node.name} declares {a.key}")
             for w in self.nodes.values():
                 if self.links.connected(node.name, w.name):
@@ -211,6 +214,7 @@ class World(Lifecycle):
         elif isinstance(a, fx.Undeclare):
             if a.key in node.tokens:
                 node.tokens.remove(a.key)
+                self._holders[a.key] -= 1
                 for w in self.nodes.values():
                     self.at(self.now + self.links.latency(), self._see, w.name, a.key, False)
         elif isinstance(a, fx.Log):
@@ -256,11 +260,12 @@ class World(Lifecycle):
         self.record(f"{node.name} put {key}", _canon(payload))
         for obs in self.observers:
             obs("put", node.name, key, payload, self.now)
+        event = fx.Received(key, payload)  # one (immutable) event for every subscriber
         for dst in self.nodes.values():
             if dst.state not in ("up", "frozen") or not self._subscribed(dst, key):
                 continue
             for t in self.links.deliveries(node.name, dst.name, self.now):
-                self.at(t, self._arrive, dst.name, fx.Received(key, payload), node.name)
+                self.at(t, self._arrive, dst.name, event, node.name)
 
     def _subscribed(self, node: Node, key: str) -> bool:
         hit = node.matches.get(key)
@@ -336,7 +341,34 @@ class World(Lifecycle):
 
 def _canon(payload: bytes) -> bytes:
     """A message as the event log hashes it: its envelope without what the machine measured
-    (planning seconds), and no body for reports and snapshots."""
+    (planning seconds), and no body for reports and snapshots: msgpack of
+    ``[t, from, seq, ts, body]``.
+
+    Most messages carry neither, and their envelope ends with the body (the encoder's order),
+    so the body's bytes are taken as they are rather than unpacked and packed again: the same
+    bytes, at a fraction of the cost."""
+    try:
+        u = msgpack.Unpacker(raw=False)
+        u.feed(payload)
+        if u.read_map_header() == 6:
+            head = {}
+            for _ in range(5):
+                name = u.unpack()
+                head[name] = u.unpack()
+            if (u.unpack() == "b" and head.keys() == _HEAD
+                    and head["t"] not in _UNPACKED):
+                four = msgpack.packb([head["t"], head["from"], head["seq"], head["ts"]])
+                return b"\x95" + four[1:] + payload[u.tell():]
+    except Exception:
+        pass
+    return _canon_unpacked(payload)
+
+
+_HEAD = frozenset({"v", "t", "from", "seq", "ts"})
+_UNPACKED = UNLOGGED | {"plan"}  # the messages whose body changes (plans: planning_time_s)
+
+
+def _canon_unpacked(payload: bytes) -> bytes:
     try:
         env = msgpack.unpackb(payload, raw=False)
     except Exception:
