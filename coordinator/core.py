@@ -190,7 +190,10 @@ class CoordinatorCore(Plans):
         elif self.m.phase == "planning":
             self.wake_at = self.now  # planned: publish it as soon as the batch is out
         else:
-            times = [t for t in (self.mission_deadline, self.recovering_until) if t is not None]
+            due = self.m.return_due()
+            times = [t for t in (self.mission_deadline, self.recovering_until,
+                                 None if due is None else self.now + due - self.m.wall)
+                     if t is not None]
             if self._fetch_wanted and self._fetch is None:
                 times.append(self.now if self._last_fetch is None
                              else self._last_fetch + FETCH_PERIOD_S)

@@ -21,6 +21,9 @@ from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
 
 ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
+#: Seconds a robot resumed from an injected pause has for its token to come back (Zenoh: up
+#: to 0.65 s after a heal) before a mission that waits only for it may end without it.
+RETURN_GRACE_S = 2.0
 _WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
 
 
@@ -82,6 +85,9 @@ class Mission:
         self.plan_at: float | None = None
         self.finished_at: float | None = None
         self.abort_reason: str | None = None
+        #: Robots paused by an injected fault (`FaultNotice`): None while paused, then the
+        #: wall time until which the mission waits for them to come back (`RETURN_GRACE_S`).
+        self.returning: dict[str, float | None] = {}
 
     # -- updates ------------------------------------------------------------------------------
 
@@ -181,6 +187,14 @@ class Mission:
             self.failure(msg.target).setdefault("killed_at", msg.at)
         elif msg.action == "pause" and msg.target in self.robots:
             self.failure(msg.target).setdefault("paused_at", msg.at)
+            self.returning[msg.target] = None
+        elif msg.action == "resume" and msg.target in self.returning:
+            self.returning[msg.target] = self.wall + RETURN_GRACE_S
+
+    def return_due(self) -> float | None:
+        """The wall time the mission next stops waiting for a resumed robot (None: none)."""
+        return min((t for t in self.returning.values() if t is not None and t > self.wall),
+                   default=None)
 
     def on_claim(self, msg: p.RoomClaimed) -> None:
         rooms = self.claims.setdefault(msg.robot, [])
@@ -230,7 +244,10 @@ class Mission:
     def finished(self, alive: set[str] = frozenset()) -> bool:  # type: ignore[assignment]
         """Every planned robot has shut down (and the store holds every result it reported)
         or died; a robot declared dead whose token is back (it was frozen or cut off) is
-        waited for until it hands over what it holds."""
+        waited for until it hands over what it holds, and so is one paused by an injected
+        fault until RETURN_GRACE_S after its resume (it comes back, learns it was declared
+        dead and hands over: its fate is `recalled`, in the report as in its log; ending
+        before, the report said `dead`, `recalled: false`)."""
         if self.plan is None:
             return False
         return all(self._settled(r, r in alive) for r in self.plan.robots)
@@ -240,7 +257,8 @@ class Mission:
         if v.status == ACTIVE:
             return False
         if v.final is None:
-            return v.status == DEAD and not alive
+            back = self.returning.get(rid, 0.0)
+            return v.status == DEAD and not alive and back is not None and back <= self.wall
         return set(v.final.inspected) <= self._stored.get(rid, set())
 
     def missed(self) -> list[str]:

@@ -24,11 +24,11 @@ FETCH_TIMEOUT_S = 1.0
 
 @dataclass
 class Fetch:
-    """A query of the robots' plans in flight: the newest epoch heard, and per epoch who
-    sent it first and its routes (survivors must agree)."""
+    """A query of the robots' plans in flight: every epoch heard (the first reply of each),
+    and per epoch who sent it first and its routes (survivors must agree)."""
 
     tag: str
-    best: tuple[p.Plan, bytes] | None = None
+    plans: dict[int, tuple[p.Plan, bytes]] = field(default_factory=dict)
     seen: dict[int, tuple[str, dict]] = field(default_factory=dict)
 
 
@@ -115,10 +115,13 @@ class Plans(RobotIntake):
         assert f is not None
         if isinstance(e, fx.QueryDone):
             self._fetch = None
-            if f.best is None:
+            if not f.plans:
                 self._fetch_wanted = True  # no robot answered: ask again
-            else:
-                self._new_plan(*f.best)
+            # Every epoch newer than ours, in order: a robot still on epoch 2 while others
+            # follow 3 must not make the mission's record (report, progress, status) jump
+            # from 1 to 3.
+            for epoch in sorted(f.plans):
+                self._new_plan(*f.plans[epoch])
             return
         if e.payload is None:
             return
@@ -134,8 +137,7 @@ class Plans(RobotIntake):
             self.m.disagreements += 1
             self._log(fx.error, f"survivors disagree on plan epoch {plan.epoch}: {first[0]} "
                       f"and {plan.by} computed different routes")
-        if f.best is None or plan.epoch > f.best[0].epoch:
-            f.best = (plan, e.payload)
+        f.plans.setdefault(plan.epoch, (plan, e.payload))
 
     def _new_plan(self, plan: p.Plan, payload: bytes) -> None:
         """Record a survivors' plan and publish it for everyone who follows the mission."""

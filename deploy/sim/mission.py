@@ -201,6 +201,10 @@ class _Watch:
             w.crash(f.target, restart=f.target in ("coordinator", "sensors"))
         elif f.action == "pause":
             w.freeze(f.target, f.duration or 0.0)
+            # As `qlacs run`'s injector does: the coordinator hears of the pause and of the
+            # resume (when `qlacs run` would send SIGCONT), and waits for the robot to return.
+            self._notice("pause", f.target)
+            w.at(w.now + (f.duration or 0.0), self._notice, "resume", f.target)
         elif f.action == "cut":
             w.cut(frozenset(f.target.split("+")), f.duration or 0.0)
         elif f.action == "loss":
@@ -213,6 +217,13 @@ class _Watch:
                                               params=dict(f.params)), ts=0.0)
             w.at(w.now + w.links.latency(), w.deliver, target,
                  fx.Received(self.keys.fault(target), payload))
+
+    def _notice(self, action: str, target: str) -> None:
+        w = self.world
+        payload = self.enc.encode(p.FaultNotice(action=action, target=target, at=WALL0 + w.now,
+                                                pid=0), ts=0.0)
+        w.at(w.now + w.links.latency(), w.deliver, "coordinator",
+             fx.Received(self.keys.fault_notice, payload))
 
     def _loss_over(self) -> None:
         self.world.links.extra_loss = 0.0
