@@ -165,6 +165,8 @@ class Mission:
     def on_commit(self, msg: p.ReplanCommit) -> None:
         """A survivor's re-plan commit: when it learnt of each death."""
         for rid, at in msg.detected.items():
+            if rid in self.robots and self.robots[rid].status == SHUTDOWN:
+                continue  # it shut down: its token's withdrawal was taken for a death
             f = self.failure(rid)
             if f.get("robots_detected_at") is None or at < f["robots_detected_at"]:
                 f["robots_detected_at"] = at
@@ -357,6 +359,8 @@ class Mission:
             f = dict(self.failures[rid])
             if f.get("detected_at") is None and f.get("robots_detected_at") is None:
                 continue  # a kill notice for a robot that never died (or not yet)
+            if rid in self.robots and self.robots[rid].status == SHUTDOWN:
+                continue  # it shut down normally: survivors took its leaving for a death
             start = f.get("killed_at") or f.get("paused_at")
             first = min(x for x in (f.get("detected_at"), f.get("robots_detected_at"))
                         if x is not None)

@@ -146,8 +146,19 @@ class Brain:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
 
-    def heard_done(self, robot: str) -> None:
+    def heard_done(self, robot: str, inspected=()) -> None:
+        """A robot shut down: its work is over, and it did not die. Each subscription has its
+        own thread into the inbox, so its token's withdrawal (after its final ack) can come
+        before its shutdown: a death counted from that is taken back, with the rooms it
+        inspected, unless a plan already left it out (before, survivors committed re-plans
+        without robots that had shut down, and the report listed them as lost)."""
         self.done.add(robot)
+        if robot in self.dead and robot not in self.plan_dead:
+            self.dead.discard(robot)
+            self.detected.pop(robot, None)
+            for room in inspected:
+                self.inspected_by.setdefault(room, robot)
+                self.lost.discard(room)
 
     def heard_commit(self, c: p.ReplanCommit, at: float) -> None:
         """Another robot's commit: keep it, and believe the deaths it reports."""

@@ -251,6 +251,9 @@ class Recovery:
             b.cancel_round()
             return
         dead = frozenset((b.dead | b.plan_dead) & set(b.routes))
+        if not b.needs_round():
+            b.cancel_round()  # the death it was for was taken back (the robot shut down)
+            return
         if dead != b.round.dead:
             self._commit(b.open_round(self.run.step, self.wall(now)), now)
         elif b.round_ready():

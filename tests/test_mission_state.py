@@ -67,3 +67,20 @@ def test_inspected_sets_only_grow():
     m.on_state(p.RobotState(**state, inspected=["F"]))  # an older state arriving late
     assert m.robots["R1"].inspected == ["F", "G"]
 
+
+
+def test_a_robot_that_shut_down_is_never_a_failure():
+    """Survivors that took its token's withdrawal for a death commit a re-plan naming it: it
+    shut down, so it is neither dead nor a failure in the report (a fault-free 12-robot run
+    ended "R7 lost ... lower bound 47 before the failures")."""
+    m = _mission()
+    commit = p.ReplanCommit(robot="R2", base_epoch=1, step=1, room="B", cost=1.0,
+                            dead=["R1"], detected={"R1": 5.0}, inspected=[])
+    m.on_commit(commit)  # before its shutdown is in
+    m.on_shutdown(p.RobotShutdown(robot="R1", pid=10, entrance="F", exit="F",
+                                  path=["F", "H"], inspected=["F"], ignored=[], cost=1.0,
+                                  q_values={}, rss_bytes=1, learning_bytes=1))
+    m.on_commit(commit)  # and after
+    assert m.failure_entries() == []
+    report = m.report({})
+    assert report["failures"] == [] and report["robots"][0]["status"] == "shutdown"

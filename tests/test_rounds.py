@@ -161,3 +161,22 @@ def test_robots_counted_dead_while_cut_off_are_alive_again_unless_a_plan_left_th
     b.dead.add("R3")
     b.heard_alive("R3")
     assert "R3" in b.dead
+
+
+def test_a_robot_heard_shut_down_after_its_token_vanished_did_not_die():
+    """Its token's withdrawal (after its final ack) can be handled before its shutdown, which
+    comes on another subscription: the death is taken back, its rooms stay inspected, and no
+    round is needed (before, survivors committed re-plans without it and the report listed it
+    lost). One a plan already left out stays out."""
+    brains, _ = _brains(3)
+    b = brains["R2"]
+    b.heard_q("R1", "G", 50.0, inspected=True)
+    b.heard_dead("R1", 0.5)
+    assert "R1" in b.dead and "G" in b.lost and b.needs_round()
+    b.heard_done("R1", ["G"])
+    assert "R1" not in b.dead and "R1" not in b.detected and "G" not in b.lost
+    assert b.inspected_by["G"] == "R1" and not b.needs_round()
+    b.plan_dead.add("R3")
+    b.dead.add("R3")
+    b.heard_done("R3", [])
+    assert "R3" in b.dead

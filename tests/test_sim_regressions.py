@@ -3,8 +3,12 @@ invariant before its fix, and must hold them all now."""
 
 from __future__ import annotations
 
-import pytest
+import io
 
+import pytest
+from rich.console import Console
+
+from deploy.render import summary
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.network import Profile
@@ -46,6 +50,26 @@ CASES = [
      1, 0.1, 50200, ["cut:R3+R4:at=1.297,for=3.577", "loss:net:p=0.447,at=0.042,for=1.279"],
      None),
 ]
+
+
+
+@pytest.mark.parametrize("scale", [0.2, 0.3, 0.5])
+def test_a_paused_robot_is_recalled_in_the_report_as_in_its_log(scale):
+    """Issue 14: `pause:R3:at=1,for=2` ended before R3 was back (the others finished while it
+    was frozen) and the report said `dead`, `recalled: false`, while R3, resumed, recalled
+    itself. The coordinator, told of the pause, waits for R3 to come back and hand over."""
+    spec = SimSpec(mine=MINE, robots=3, seed=1, time_scale=scale)
+    out = simulate(spec, [parse("pause:R3:at=1,for=2")], seed=1)
+    assert invariants.check(out, MINE, 1) == []
+    r3 = {r["id"]: r for r in out.report["robots"]}["R3"]
+    assert (r3["status"], r3["recalled"]) == ("dead", True)
+    assert [f["robot"] for f in out.report["failures"]] == ["R3"]
+    console = Console(width=200, record=True, file=io.StringIO())
+    console.print(summary(out.report))
+    text = console.export_text()
+    assert "R3 came back after it was declared dead: recalled" in text
+    assert "dead, back" in text  # its row in the robots table
+
 
 LOSSY = Profile.parse("loss=0.05,dup=0.05,reorder=0.1,latency=2,jitter=3")
 
