@@ -28,6 +28,9 @@ from qlacs_kernel.io.cli_options import (
     setup_logging,
 )
 
+ForceOpt = Annotated[bool, typer.Option(
+    "--force", help="Start a fleet even with more robots than rooms, or more than this "
+    "machine's memory holds (the estimate: 41 MB per robot process, measured).")]
 PlannerOpt = Annotated[str, typer.Option(
     help="minmax: split the rooms so the slowest robot finishes first; paper: every robot a "
     "full-coverage route, the broadcast makes each skip what another inspected.")]
@@ -80,6 +83,7 @@ def run(
         "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
     clock: Clock = defaults.CLOCK,
     secure: Secure = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -96,6 +100,7 @@ def run(
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
             timeout_s=timeout, verbose=verbose, topology=topology, clock=clock, secure=secure,
+            force=force,
             faults=fault_specs.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
@@ -141,6 +146,7 @@ def launch(
                        ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
     verbose: Verbose = 0,
+    force: ForceOpt = False,
 ) -> None:
     """Run a mission on many hosts over SSH: each process on the host the inventory names.
 
@@ -156,7 +162,7 @@ def launch(
         inv = remote.load_inventory(inventory)
         setup_logging(verbose, "qlacs", secure=inv.secure is not None)
         outcome = remote.launch(inv, emit, StopFlag().install(), mission=mission,
-                                run_dir=run_dir, timeout_s=timeout)
+                                run_dir=run_dir, timeout_s=timeout, force=force)
     except QlacsError as err:
         raise fail(err) from None
     for host, lines in outcome.left_running.items():

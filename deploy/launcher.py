@@ -25,7 +25,7 @@ from pathlib import Path
 from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
-from deploy.spec import MissionSpec, Placement, SpecError, role_args
+from deploy.spec import MissionSpec, Placement, SpecError, available_memory, role_args
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
@@ -169,6 +169,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     t_start = time.monotonic()
     s = s.with_mission()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
+    s.check_fleet(len(mine.rooms), available_memory())
     entrances = s.check_mine(mine)
     mission = s.mission
     run_dir = s.run_dir or Path("qlacs-runs") / mission

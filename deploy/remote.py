@@ -36,6 +36,7 @@ from qlacs_kernel.io.bus import BusSettings, Inbox, StopFlag, close_session, ope
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import Identity
 from qlacs_kernel.keys import Keys, natural_key
+from qlacs_kernel.mine_io import BUILTIN_MINES, load_mine
 
 __all__ = ["Inventory", "LaunchOutcome", "launch", "load_inventory"]
 
@@ -183,11 +184,17 @@ def commands(inv: Inventory, spec: MissionSpec, report: str = "report.json"
 def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
            mission: str | None = None, run_dir: Path | None = None,
            timeout_s: float = defaults.MISSION_TIMEOUT_S,
-           ready_timeout_s: float = defaults.JOIN_TIMEOUT_S) -> LaunchOutcome:
+           ready_timeout_s: float = defaults.JOIN_TIMEOUT_S, force: bool = False
+           ) -> LaunchOutcome:
     """Run one mission on the inventory's hosts; never leaves a process of it running."""
     t0 = time.monotonic()
     spec = replace(inv.spec, mission=mission, timeout_s=timeout_s,
-                   join_timeout_s=ready_timeout_s).with_mission()
+                   join_timeout_s=ready_timeout_s, force=force).with_mission()
+    # The fleet's check of `qlacs run`; the mine only if it is readable here (it may be on
+    # the coordinator's host only), the memory not at all (the robots run elsewhere).
+    here = spec.mine.strip().casefold() in BUILTIN_MINES or Path(spec.mine).is_file()
+    spec.check_fleet(len(load_mine(spec.mine, skip_unreachable=spec.skip_unreachable).rooms)
+                     if here else None, None)
     if shutil.which("ssh") is None:
         raise ConfigError("qlacs launch needs the OpenSSH client (ssh) on this machine")
     mission = spec.mission

@@ -28,7 +28,7 @@ MODULES = {"rendezvous": "deploy", "coordinator": "coordinator", "sensors": "sen
 OPTIONS = {"robots": "--robots", "planner": "--planner", "time_scale": "--time-scale",
            "clock": "--clock", "lease_ms": "--lease-ms", "timeout_s": "--timeout",
            "join_timeout_s": "--join-timeout", "robots_per_host": "robots per host",
-           "topology": "--topology"}
+           "topology": "--topology", "force": "--force"}
 
 
 class SpecError(ConfigError):
@@ -80,6 +80,8 @@ class MissionSpec:
     secure: Path | None = None
     #: The most robot processes one host runs (None: every robot, on one machine).
     robots_per_host: int | None = None
+    #: Start a fleet `check_fleet` refuses (more robots than rooms, or beyond the memory).
+    force: bool = False
 
     def __post_init__(self) -> None:
         self.check()
@@ -119,6 +121,31 @@ class MissionSpec:
                                   f"{mine.name}")
         return resolve_entrances(mine, robot_ids(self.robots), self.entrances)
 
+    def check_fleet(self, rooms: int | None, memory_bytes: int | None) -> None:
+        """Refuse, before anything starts, a fleet with more robots than the mine's `rooms`,
+        or whose robots (on the busiest host) will not fit in `memory_bytes` (the host's
+        available memory; None: not known here), unless `force`. The estimate is measured
+        figures (`defaults.ROBOT_RSS_MB` per robot, `defaults.MISSION_RSS_MB` for the rest).
+        Before, `qlacs run --robots 1000` started ~200 processes and 4 GB before anything
+        said no."""
+        if self.force:
+            return
+        if rooms is not None and self.robots > rooms:
+            raise SpecError("robots", str(self.robots), f"more robots than the mine's {rooms} "
+                            "room(s): the extra robots would have nothing to inspect (--force "
+                            "starts them anyway)")
+        if memory_bytes is None:
+            return
+        per_host = self.robots_per_host or self.robots
+        need = (per_host * defaults.ROBOT_RSS_MB + defaults.MISSION_RSS_MB) * 1_000_000
+        if need > memory_bytes:
+            fits = max(0, (memory_bytes // 1_000_000 - defaults.MISSION_RSS_MB)
+                       // defaults.ROBOT_RSS_MB)
+            raise SpecError("robots", str(self.robots), f"needs about {need / 1e9:.1f} GB "
+                            f"({defaults.ROBOT_RSS_MB} MB per robot process) and this machine "
+                            f"has {memory_bytes / 1e9:.1f} GB available: at most {fits} "
+                            "robots fit (--force starts them anyway)")
+
     def with_mission(self) -> MissionSpec:
         """This spec with its mission id: the given one, else a new one."""
         return self if self.mission is not None else replace(self, mission=new_mission_id())
@@ -129,6 +156,21 @@ class MissionSpec:
         if self.lease_ms is not None:
             return self.lease_ms
         return fleet_lease_ms(self.robots_per_host or self.robots)
+
+
+def available_memory() -> int | None:
+    """This machine's available memory in bytes (Linux `MemAvailable`), None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)

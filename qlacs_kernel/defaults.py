@@ -32,3 +32,9 @@ ROBOTS_PER_LEASE = 8
 CLOCK = "wall"
 #: After a restart, how long the coordinator gives robots to show they are alive.
 RECOVER_GRACE_S = 3.0
+#: Peak resident memory of one robot process, and of the rest of a mission on one machine
+#: (the coordinator, the sensors and `qlacs run` itself), in MB: measured (docs/BENCHMARKS.md,
+#: VmHWM: a robot about 41 MB on 2EE; the coordinator 60 MB). `qlacs run` refuses a fleet
+#: whose estimate does not fit this machine's available memory, unless `--force`.
+ROBOT_RSS_MB = 41
+MISSION_RSS_MB = 200
