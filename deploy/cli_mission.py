@@ -114,6 +114,8 @@ def _end_of_mission(outcome, err_console: Console, as_json: bool, stopped: str,
     """The end of `qlacs run` and `qlacs launch`: the interruption, the problem, then the
     report (JSON, or the summary); exits with the mission's code."""
     if outcome.code == launcher.EXIT_INTERRUPTED:
+        if as_json and outcome.report is not None:  # what was gathered, marked interrupted
+            sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
         err_console.print(f"interrupted: every process of mission {outcome.mission} {stopped}"
                           f"; logs in {outcome.run_dir / 'logs'}", markup=False)
         raise typer.Exit(outcome.code)

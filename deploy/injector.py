@@ -20,7 +20,7 @@ from pathlib import Path
 
 from deploy.status import fetch_snapshot
 from qlacs_kernel import protocol as p
-from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.errors import EXIT_INTERRUPTED, ConfigError
 from qlacs_kernel.fault_specs import ANY_ROBOT, FaultSpec, parse_fault, resolve, sensor_text
 from qlacs_kernel.io.bus import StopFlag, reliable_put
 from qlacs_kernel.keys import Keys
@@ -198,7 +198,6 @@ def _deliver(pid: int, sig: int) -> bool:
 # `qlacs fault`: one fault against a running mission
 
 LIVE_SENDER = "qlacs-fault"
-EXIT_INTERRUPTED = 130
 
 
 def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str], None],

@@ -26,7 +26,7 @@ from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
 from deploy.spec import MissionSpec, Placement, SpecError, available_memory, role_args
-from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.errors import EXIT_INTERRUPTED, ConfigError
 from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
 from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
@@ -38,7 +38,10 @@ from qlacs_kernel.simclock import SIM
 
 log = logging.getLogger(__name__)
 
-EXIT_INTERRUPTED = 130
+#: On Ctrl-C, how long the children have to stop on SIGTERM before they are killed: with the
+#: launcher's own stop, `qlacs run` is back within 3 s, start-up included (issue 14: a big
+#: fleet took 2 min 47 s).
+INTERRUPT_GRACE_S = 1.0
 MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
 #: Coordinator exit codes that end the mission (complete, incomplete, bad arguments, aborted);
 #: anything else (killed by a signal, a crash) gets it restarted.
@@ -277,13 +280,17 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         if injector is not None:
             injector.close()  # nothing stays SIGSTOPped
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
-        outcome.exit_codes = launcher.close()  # the children first, whatever happens next
+        # The children first, whatever happens next.
+        outcome.exit_codes = launcher.close(
+            INTERRUPT_GRACE_S if stop.is_set() else 3.0)
         if progress is not None:
             progress.close()
         if session is not None:
-            close_session(session)
+            close_session(session, 0.5 if stop.is_set() else 3.0)
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
     outcome.report = _read_report(report_path)
+    if outcome.problem == "interrupted":
+        outcome.report = interrupted_report(outcome.report, mission, mine.name)
     if outcome.report is not None:
         outcome.report["launcher"] = {
             "pid": os.getpid(), "endpoint": endpoint, "run_dir": str(run_dir),
@@ -299,6 +306,18 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"
     outcome.code = mission_code(outcome.problem, outcome.report)
     return outcome
+
+
+def interrupted_report(report: dict | None, mission: str, mine: str) -> dict:
+    """What a mission stopped by Ctrl-C gathered: the coordinator's report (it writes one as
+    it stops), or, stopped before it could, an empty one; either way `complete: false`,
+    `interrupted: true`."""
+    out = dict(report) if report is not None else {
+        "schema": "qlacs.report/1", "mission": mission, "mine": mine, "robots": [],
+        "rooms": {}, "missed": [], "duplicates": [], "failures": [],
+        "aborted": "interrupted before the coordinator wrote a report"}
+    out.update(complete=False, interrupted=True)
+    return out
 
 
 def mission_code(problem: str | None, report: dict | None) -> int:

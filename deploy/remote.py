@@ -25,7 +25,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from deploy.inventory import Host, Inventory, load_inventory
-from deploy.launcher import COORDINATOR_DONE, log_tail, mission_code, parse_report
+from deploy.launcher import (
+    COORDINATOR_DONE,
+    interrupted_report,
+    log_tail,
+    mission_code,
+    parse_report,
+)
 from deploy.progress import Progress
 from deploy.router import READY
 from deploy.spec import MissionSpec, Placement, role_args
@@ -273,6 +279,8 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     if report is None and outcome.problem != "interrupted":
         raw = rl.fetch(inv.roles["coordinator"], f"{rl.remote_dir()}/{remote_report}")
         report = parse_report(raw)
+    if outcome.problem == "interrupted":
+        report = interrupted_report(report, mission, spec.mine)
     if report is not None:
         report["launcher"] = {"inventory": inv.source, "hosts": {
             n: {"host": c.host.name, "ssh": c.host.ssh} for n, c in rl.children.items()},

@@ -6,6 +6,9 @@ its `exit_code`, never a traceback.
 
 from __future__ import annotations
 
+#: The exit code of a command stopped by Ctrl-C (SIGINT) or SIGTERM: 128 + SIGINT.
+EXIT_INTERRUPTED = 130
+
 
 class QlacsError(Exception):
     """Base of every error that is the user's to fix (bad input, bad option, bad file)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import time
 from contextlib import contextmanager
 
 import pytest
@@ -140,6 +141,46 @@ def test_ctrl_c_stops_everything(qlacs):
     report = json.loads((qlacs.tmp / mission / "report.json").read_text())
     assert report["complete"] is False and "signal" in report["aborted"]
     assert any(info["inspected_by"] for info in report["rooms"].values())
+
+
+def test_json_and_ctrl_c_print_the_partial_report_within_3_s(qlacs, tmp_path):
+    """Issue 14: `--json` with Ctrl-C prints what was gathered as JSON on stdout, marked
+    `complete: false`, `interrupted: true`, and every process is stopped within 3 s."""
+    mission, endpoint = qlacs.mission_id(), qlacs.endpoint()
+    err = tmp_path / "stderr.log"
+    with open(err, "wb") as e:
+        run = subprocess.Popen(qlacs.cmd("run", "--json", "--robots", "3", "--time-scale", "1",
+                                         "--mission", mission, "--listen", endpoint,
+                                         "--run-dir", str(tmp_path / mission)),
+                               stdout=subprocess.PIPE, stderr=e, stdin=subprocess.DEVNULL,
+                               start_new_session=True)
+    try:
+        wait_for(lambda: " inspected " in err.read_text(), 30, "a first inspection")
+        t0 = time.monotonic()
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 130, err.read_text()
+    report = json.loads(out)
+    assert report["interrupted"] is True and report["complete"] is False
+    assert any(info["inspected_by"] for info in report["rooms"].values())
+    assert took < 3.0, f"{took:.2f} s"
+    assert processes_mentioning(mission) == []
+
+
+def test_a_fleet_that_does_not_fit_is_refused_at_once(qlacs, tmp_path):
+    """`--robots 1000`: one line, exit 2, in under 5 s, nothing started (no run directory);
+    `--force` is how to start it anyway."""
+    t0 = time.monotonic()
+    out = qlacs.call("run", "--robots", "1000", "--run-dir", str(tmp_path / "run"))
+    assert time.monotonic() - t0 < 5.0
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "--robots 1000" in out.stderr and "--force" in out.stderr
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_killed_launcher_takes_its_processes_with_it(qlacs):

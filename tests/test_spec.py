@@ -222,3 +222,19 @@ def test_checks_that_need_the_mine_are_the_specs_too(tmp_path):
     with pytest.raises(ConfigError, match="needs --clock wall"):
         exp.prepare(exp.Settings(out=tmp_path / "e", clock="sim", faults=("drop:R1:for=1",)))
     assert not (tmp_path / "e").exists()
+
+
+def test_a_fleet_is_refused_when_it_does_not_fit_unless_forced():
+    """More robots than rooms, or beyond the memory (41 MB a robot): refused, named by the
+    option; `--force` starts it anyway. The busiest host's robots count."""
+    spec = MissionSpec(robots=8)
+    with pytest.raises(SpecError, match="more robots than the mine's 7 room"):
+        spec.check_fleet(7, None)
+    need = (100 * defaults.ROBOT_RSS_MB + defaults.MISSION_RSS_MB) * 1_000_000
+    big = MissionSpec(robots=100)
+    big.check_fleet(500, need)
+    with pytest.raises(SpecError, match="at most 99 robots fit") as err:
+        big.check_fleet(500, need - 1)
+    assert str(err.value).startswith("--robots 100: needs about 4.3 GB")
+    replace(big, force=True).check_fleet(7, 1)
+    MissionSpec(robots=100, robots_per_host=10).check_fleet(500, need // 5)
