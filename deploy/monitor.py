@@ -17,6 +17,7 @@ from typing import Any
 
 from rich.text import Text
 
+from deploy.lost import LostRule
 from deploy.render import LIVE_EVENTS, clock, verdict_text
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
@@ -69,7 +70,9 @@ class Watch:
     what to draw.
 
     A snapshot lags the bus by up to a poll; what the bus said only adds to it (a room heard
-    inspected stays inspected, a robot whose token vanished shows LOST at once)."""
+    inspected stays inspected). A robot whose token vanished is LOST by the rule progress
+    lines follow (`deploy.lost.LostRule`: no shutdown within the grace; before, status said
+    LOST at once for robots that had shut down normally): `tick` applies it as time passes."""
 
     def __init__(self, keys: Keys, now: Callable[[], float] = time.time) -> None:
         self.keys = keys
@@ -93,6 +96,7 @@ class Watch:
         self.note: str | None = None
         self.changed = True
         self._seen: set[tuple[Any, ...]] = set()
+        self.lost = LostRule()
 
     # -- feeding ------------------------------------------------------------------------------
 
@@ -174,8 +178,17 @@ class Watch:
                 f"{len(names)} robots are up: {', '.join(names)}")
             self._say(text, "", "up", names)
         elif up and before is False:
-            self._say(f"{rid} is reachable again", "yellow")
+            if self.lost.back(rid):
+                self._say(f"{rid} is reachable again", "yellow")
         elif not up and before and not self._out(rid):
+            self.lost.vanished(rid, self.now())
+
+    def tick(self) -> None:
+        """Time passes: robots whose token vanished and that did not shut down meanwhile are
+        LOST now."""
+        for rid in self.lost.due(self.now()):
+            if self._out(rid):
+                continue
             self._drop_claims(rid)
             self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
 
@@ -213,6 +226,7 @@ class Watch:
             if not self._once("shutdown", msg.robot):
                 return
             self.shutdown.add(msg.robot)
+            self.lost.shut_down(msg.robot)
             if msg.status == "recalled":
                 self._say(f"{msg.robot} is back but was declared dead: recalled, its "
                           f"{len(msg.inspected)} result(s) kept", "yellow")
@@ -357,6 +371,8 @@ class Watch:
             alive, doing = "-", "shut down"
         elif status == "dead" or rid in self.dead:
             alive, doing = ("back", "recalled") if token else ("dead", "-")
+        elif token is False and self.lost.pending(rid):
+            alive, doing = "?", r.get("activity") or "-"  # gone, or shutting down: not known yet
         elif token is False:
             alive, doing = "LOST", "-"
         elif token or status == "active":

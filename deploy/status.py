@@ -2,10 +2,11 @@
 
 The live view is what the coordinator's snapshot queryable says (asked twice a second, in a
 thread of its own), brought up to date by what the bus says in between: the robots' decisions,
-their liveliness tokens (a robot is shown LOST the moment its token vanishes), plans, faults
-and aborts. It ends when the coordinator puts its report, when the coordinator stops answering,
-or on Ctrl-C; it never writes on the bus. What it knows is kept by `deploy.monitor.Watch`;
-this module asks the coordinator, feeds the watch and draws it.
+their liveliness tokens (a robot is LOST when its token vanished and no shutdown of it
+follows: `deploy.lost`, the rule progress lines follow), plans, faults and aborts. It ends
+when the coordinator puts its report, when the coordinator stops answering, or on Ctrl-C; it
+never writes on the bus. What it knows is kept by `deploy.monitor.Watch`; this module asks
+the coordinator, feeds the watch and draws it.
 """
 
 from __future__ import annotations
@@ -147,6 +148,7 @@ def _pump(inbox: Inbox, watch: Watch, timeout: float) -> None:
     first = inbox.get(timeout)
     for d in ([first] if first is not None else []) + inbox.drain():
         watch.on_delivery(d)
+    watch.tick()
 
 
 def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = POLL_S) -> int:

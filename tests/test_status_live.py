@@ -76,6 +76,8 @@ def _busy_watch(robots: int, rooms: list[str], inspected: int) -> monitor.Watch:
     for i in range(robots):
         w.on_delivery(Delivery("alive", keys.alive("robot", f"R{i + 1}"), b"", True))
     w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", False))
+    w.now.t += 1.0  # past the grace: no shutdown of R2 came, it is LOST
+    w.tick()
     w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RoomInspected(
         robot="R1", room=rooms[-1], epoch=1, step=3, cost=12.5, verdict="unsafe",
         reasons=["CH4 2.31 % at or above 1.5 % (unsafe)"] * 3, readings={"ch4": 2.31},
@@ -174,6 +176,31 @@ def test_a_robot_that_shuts_down_is_not_lost():
     rows = {r["id"]: r for r in w.frame()["robots"]}
     assert rows["R1"]["doing"] == "shut down" and rows["R1"]["alive"] == "-"
     assert not any("LOST" in str(t) for _, t in w.frame()["events"])
+
+
+def test_a_robot_whose_token_vanished_before_its_shutdown_is_not_lost():
+    """The token's withdrawal handled before the shutdown (another subscription): within the
+    grace of `deploy.lost`, status says nothing, then that it shut down; LOST only once the
+    grace is over with no shutdown (before, status said LOST at once)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    w.on_snapshot(_snapshot(2, ROOMS_2EE, 0))
+    for rid in ("R1", "R2"):
+        w.on_delivery(Delivery("alive", keys.alive("robot", rid), b"", True))
+        w.on_delivery(Delivery("alive", keys.alive("robot", rid), b"", False))
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert rows["R1"]["alive"] == "?" and rows["R2"]["alive"] == "?"
+    w.now.t += 0.2
+    w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RobotShutdown(
+        robot="R1", pid=1, entrance="F", exit="F", path=["F", "H"], inspected=["F"],
+        ignored=[], cost=3, q_values={}, rss_bytes=1, learning_bytes=1)), True))
+    w.now.t += 1.0
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert rows["R1"]["doing"] == "shut down" and rows["R2"]["alive"] == "LOST"
+    lost = [str(t) for _, t in w.frame()["events"] if "LOST" in str(t)]
+    assert lost == ["R2 LOST (its liveliness token vanished)"]
 
 
 # ---------------------------------------------------------------------------------------------
