@@ -18,6 +18,7 @@ from typing import Any
 from rich.text import Text
 
 from deploy.lost import LostRule
+from deploy.monitor_rows import robot_row
 from deploy.render import LIVE_EVENTS, clock, verdict_text
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
@@ -54,16 +55,6 @@ class Event:
     names: tuple[str, ...] = ()
 
 
-def _q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
-    if "q_entries" in robot:
-        return robot.get("q_entries"), robot.get("q_max")
-    q = robot.get("q_values")
-    if not isinstance(q, dict):
-        return None, None
-    values = [v for acts in q.values() if isinstance(acts, dict) for v in acts.values()]
-    return len(values), (max(values) if values else None)
-
-
 class Watch:
     """What the live view knows: the coordinator's last snapshot (or its final report), brought
     up to date by what the bus said since. No I/O: `deploy.status.live` feeds it; `frame` is
@@ -88,10 +79,13 @@ class Watch:
         self.heard: dict[str, set[str]] = {}  # robot -> rooms heard it inspected
         self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
         self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
+        #: robot -> (step, room, cost) of the last decision or shutdown heard from it
+        self.last_heard: dict[str, tuple[int, str, float]] = {}
         self.shutdown: set[str] = set()
         self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
         self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
         self.epoch = 0  # newest plan heard on the bus
+        self.makespan: float | None = None  # its makespan
         self.aborted: str | None = None
         self.note: str | None = None
         self.changed = True
@@ -212,11 +206,13 @@ class Watch:
             self.heard.setdefault(msg.robot, set()).add(msg.room)
             self.claims.pop(msg.room, None)
             self.last_q[msg.robot] = msg.q
+            self._heard_at(msg.robot, msg.step, msg.room, msg.cost)
             why = f" - {msg.reasons[0]}" if msg.reasons and msg.verdict != "safe" else ""
             self._say(Text.assemble(f"{msg.robot} inspected {msg.room}: ",
                                     verdict_text(msg.verdict), f" (Q {msg.q:g}){why}"))
         elif isinstance(msg, p.RoomIgnored):
             self.last_q[msg.robot] = msg.q
+            self._heard_at(msg.robot, msg.step, msg.room, msg.cost)
             self.changed = True
             if self._once("ignored", msg.robot, msg.room, msg.step):
                 by = self._inspector(msg.room)
@@ -227,6 +223,7 @@ class Watch:
                 return
             self.shutdown.add(msg.robot)
             self.lost.shut_down(msg.robot)
+            self._heard_at(msg.robot, len(msg.path), msg.path[-1] if msg.path else "", msg.cost)
             if msg.status == "recalled":
                 self._say(f"{msg.robot} is back but was declared dead: recalled, its "
                           f"{len(msg.inspected)} result(s) kept", "yellow")
@@ -251,11 +248,16 @@ class Watch:
                 except ProtocolError:
                     continue
 
+    def _heard_at(self, rid: str, step: int, room: str, cost: float) -> None:
+        if step >= self.last_heard.get(rid, (-1,))[0]:
+            self.last_heard[rid] = (step, room, cost)
+
     def _plan(self, plan: p.Plan) -> None:
         if plan.epoch <= self.epoch:
             return
         self.epoch = plan.epoch
         self.routes = {rid: len(walk) for rid, walk in plan.routes.items()}
+        self.makespan = plan.makespan
         for rid in plan.dead:
             self.dead.add(rid)
             self._drop_claims(rid)
@@ -332,7 +334,7 @@ class Watch:
         snap = self.final or self.snap or {}
         robots = self._robots()
         ids = list(robots) + sorted((r for r in self.alive if r not in robots), key=natural_key)
-        rows = [self._robot_row(rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
+        rows = [robot_row(self, rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
         claimed = {room: rid for room, rid in (snap.get("claimed_rooms") or {}).items()
                    if not self._gone(rid)} if self.final is None else {}
         claimed.update({room: rid for room, rid in self.claims.items() if not self._gone(rid)})
@@ -355,7 +357,8 @@ class Watch:
             "planner": snap.get("planner"),
             "elapsed_s": self.elapsed(),
             "epoch": max(self.epoch, snap.get("plan_epoch") or 0),
-            "makespan": snap.get("planned_makespan"),
+            "makespan": (self.makespan if self.final is None and self.epoch > (
+                snap.get("plan_epoch") or 0) else snap.get("planned_makespan")),
             "lower_bound": snap.get("lower_bound"),
             "up": sum(1 for r in rows if r["alive"] == "yes"),
             "robots": rows,
@@ -364,27 +367,3 @@ class Watch:
             "events": [(clock(e.at - start), e.text) for e in self.events],
             "note": self.note,
         }
-
-    def _robot_row(self, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
-        status, token = r.get("status"), self.alive.get(rid)
-        if self._out(rid):
-            alive, doing = "-", "shut down"
-        elif status == "dead" or rid in self.dead:
-            alive, doing = ("back", "recalled") if token else ("dead", "-")
-        elif token is False and self.lost.pending(rid):
-            alive, doing = "?", r.get("activity") or "-"  # gone, or shutting down: not known yet
-        elif token is False:
-            alive, doing = "LOST", "-"
-        elif token or status == "active":
-            alive, doing = "yes", r.get("activity") or "joining"
-        else:
-            alive, doing = "?", "-"
-        route = r.get("route_length") or 0
-        if self.epoch > (snap.get("plan_epoch") or 0) and rid in self.routes:
-            route = self.routes[rid]
-        entries, qmax = _q_summary(r)
-        return {"id": rid, "alive": alive, "doing": doing, "room": r.get("room"),
-                "step": r.get("step", 0), "route_length": route,
-                "inspected": len(set(r.get("inspected") or []) | self.heard.get(rid, set())),
-                "cost": r.get("cost"), "q_entries": entries, "q_max": qmax,
-                "q_last": self.last_q.get(rid)}

@@ -263,7 +263,9 @@ def _live_header(f: dict[str, Any]) -> Table:
     plan = f"plan epoch {f['epoch']}" if f.get("epoch") else "no plan yet"
     if f.get("makespan") is not None:
         plan += f", makespan {_num(f['makespan'])}"
-        if f.get("lower_bound") is not None:
+        # The bound is epoch 1's (every robot from its entrance): a re-plan is another
+        # problem, and "makespan 5 (bound 7)" after a death read as a contradiction.
+        if f.get("lower_bound") is not None and f.get("epoch") == 1:
             plan += f" (bound {_num(f['lower_bound'])})"
     head.add_row(_line(f"{f.get('mine') or '?'} / {f.get('planner') or '?'}, {plan}"),
                  Text(f"robots up {f.get('up', 0)}/{len(f.get('robots') or [])}"))

@@ -203,6 +203,37 @@ def test_a_robot_whose_token_vanished_before_its_shutdown_is_not_lost():
     assert lost == ["R2 LOST (its liveliness token vanished)"]
 
 
+def test_a_row_is_never_older_than_the_last_message_heard_from_its_robot():
+    """The snapshot lags the bus: a robot heard deciding a later visit shows that visit (its
+    room, step and cost) until a snapshot is as far; after a re-plan the header shows the new
+    makespan, without epoch 1's bound beside it ("makespan 5 (bound 7)" after a death)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    snap = _snapshot(2, ROOMS_2EE, 0)
+    snap["plan_epoch"], snap["planned_makespan"], snap["lower_bound"] = 1, 7.0, 7.0
+    for r in snap["robots"]:
+        r.update(step=1, room="F", cost=0.0)
+    w.on_snapshot(snap)
+    w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RoomInspected(
+        robot="R1", room="G", epoch=1, step=2, cost=1.0, verdict="safe", reasons=[],
+        readings={}, q=50.0)), True))
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R1"]["room"], rows["R1"]["step"], rows["R1"]["cost"]) == ("G", 2, 1.0)
+    assert (rows["R2"]["room"], rows["R2"]["step"]) == ("F", 1)
+    later = dict(snap, robots=[dict(r) for r in snap["robots"]])
+    later["robots"][0].update(step=4, room="E", cost=2.0)
+    w.on_snapshot(later)
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R1"]["room"], rows["R1"]["step"]) == ("E", 4)
+    assert "makespan 7 (bound 7)" in "\n".join(_lines(live_view(w.frame())))
+    w.on_delivery(Delivery("plan", keys.plan, _enc("coordinator", p.Plan(
+        epoch=2, planner="minmax", seed=1, mine="x", outside="H", rooms=ROOMS_2EE,
+        routes={"R1": [["F", 0], ["H", 5]]}, makespan=5, lower_bound=7,
+        planning_time_s=0.01, dead=["R2"], by="R1")), True))
+    text = "\n".join(_lines(live_view(w.frame())))
+    assert "plan epoch 2, makespan 5" in text and "bound" not in text
+
+
 # ---------------------------------------------------------------------------------------------
 # Real processes, in a pseudo-terminal
 
