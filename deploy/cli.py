@@ -8,10 +8,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
 
 from coordinator import cli as coordinator_cli
-from deploy import bench, cli_bus, cli_mission, cli_sim
+from deploy import bench, cli_bus, cli_mission, cli_sim, consoles
 from deploy.cli_mission import EntrancesOpt, PlannerOpt, SeedOpt, entrance_list
 from deploy.render import summary
 from qlacs_kernel import defaults
@@ -63,7 +62,7 @@ def plan(
     if as_json:
         sys.stdout.write(json.dumps(data, indent=2) + "\n")
         return
-    out = Console(highlight=False)
+    out = consoles.console()
     out.print(f"{m.name}: {len(m.rooms)} rooms, exits {', '.join(m.exits)}; planner "
               f"{planner}, seed {seed}")
     for rid in ids:
@@ -113,7 +112,7 @@ def certs_init(
         raise fail(err) from None
     except OSError as err:
         raise fail(ConfigError(f"{err.filename or directory}: {err.strerror or err}")) from None
-    console = Console(highlight=False)
+    console = consoles.console()
     if issued:
         console.print(f"issued {len(issued)} certificate(s) in {directory}: "
                       f"{', '.join(issued)}", markup=False)
@@ -148,7 +147,7 @@ def mine_check(
         }, indent=2) + "\n")
         return
     far = max(m.rooms, key=lambda r: closure.cost(r, m.outside))
-    out = Console(highlight=False)
+    out = consoles.console()
     out.print(f"{m.name} ({m.source}): {len(m.rooms)} rooms, {len(m.edges)} doors, "
               f"exits {', '.join(m.exits)}, outside {m.outside}")
     out.print(f"farthest room from the outside: {far} (cost {closure.cost(far, m.outside):g})")
@@ -217,7 +216,7 @@ def history(
     if not entries:
         typer.echo(f"no missions found under {directory}")
         return
-    console = Console(highlight=False, width=min(Console().width, 80))
+    console = consoles.console(width=80)
     console.print(hist.table(entries, Path.cwd()))
     if any(e["outcome"] == "unfinished" for e in entries):
         console.print("unfinished: no report (interrupted or crashed, or still running)")
@@ -256,7 +255,7 @@ def replay(
     if as_json:
         sys.stdout.write(json.dumps(report, indent=2) + "\n")
         return
-    Console(highlight=False).print(summary(report, [
+    consoles.console().print(summary(report, [
         f"Rebuilt from {run_dir / rebuilt.STORE_FILE} and its {len(events)} events.",
         f"Written to {where}: report.json, {rebuilt.EVENTS_FILE}, "
         + ", ".join(f.name for f in files)]))

@@ -9,9 +9,8 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
 
-from deploy import injector, router, status
+from deploy import consoles, injector, router, status
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session
@@ -57,7 +56,7 @@ def status_cmd(
                                             secure=secure))
     except QlacsError as err:
         raise fail(err) from None
-    console = Console(highlight=False)
+    console = consoles.console()
     try:
         if once:
             snap = status.fetch_snapshot(session, keys, timeout=3.0)
@@ -97,7 +96,7 @@ def fault_cmd(
     kill and pause signal a robot running on this host; drop, delay and sensor faults, and a
     kill of the coordinator or the sensors, are sent over the bus. at=S waits S seconds first.
     """
-    console = Console(highlight=False)
+    console = consoles.console()
     try:
         if not connect:
             raise ConfigError("give --connect ENDPOINT: the mission's rendezvous, e.g. "

@@ -12,7 +12,7 @@ from typing import Annotated, NoReturn, Optional
 import typer
 from rich.console import Console
 
-from deploy import launcher
+from deploy import consoles, launcher
 from deploy.render import summary
 from qlacs_kernel import defaults, fault_specs
 from qlacs_kernel.errors import QlacsError
@@ -92,7 +92,7 @@ def run(
     inspected.
     """
     setup_logging(verbose, "qlacs", secure=secure is not None)
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
     try:
         settings = launcher.RunSettings(
@@ -126,7 +126,7 @@ def _end_of_mission(outcome, err_console: Console, as_json: bool, stopped: str,
     if as_json:
         sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
     else:
-        Console(highlight=False).print(summary(outcome.report, [
+        consoles.console().print(summary(outcome.report, [
             f"Wall time {outcome.wall_time_s:.2f} s in all ({started}, mission run, "
             f"everything stopped).",
             f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
@@ -158,7 +158,7 @@ def launch(
     """
     from deploy import remote
 
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
     try:
         inv = remote.load_inventory(inventory)
@@ -214,7 +214,7 @@ def experiment(
     from deploy import experiment as exp  # only this command needs it
 
     setup_logging(verbose, "qlacs")
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     try:
         prepared = exp.prepare(exp.Settings(
             out=out, robots=exp.parse_robots(robots), runs=runs,

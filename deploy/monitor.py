@@ -19,7 +19,8 @@ from rich.text import Text
 
 from deploy.lost import LostRule
 from deploy.monitor_rows import robot_row
-from deploy.render import LIVE_EVENTS, clock, verdict_text
+from deploy.render import verdict_text
+from deploy.render_live import LIVE_EVENTS, clock
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery
@@ -330,7 +331,7 @@ class Watch:
         return clock(self.elapsed())
 
     def frame(self) -> dict[str, Any]:
-        """What to draw, for `deploy.render.live_view`."""
+        """What to draw, for `deploy.render_live.live_view`."""
         snap = self.final or self.snap or {}
         robots = self._robots()
         ids = list(robots) + sorted((r for r in self.alive if r not in robots), key=natural_key)

@@ -1,5 +1,6 @@
-"""Human views of a mission for a mine engineer: the summary after `qlacs run`, and the tables
-`qlacs status` shows. Plain rich tables that fit 80 columns."""
+"""Human views of a mission for a mine engineer: the summary after `qlacs run` (and `qlacs
+replay`). Plain rich tables that fit 80 columns on a terminal; off one (`deploy.consoles`)
+nothing is wrapped. The live view of `qlacs status` is `deploy.render_live`."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ from typing import Any
 
 from rich import box
 from rich.console import Group
-from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
@@ -30,24 +30,26 @@ def verdict_text(verdict: str | None) -> Text:
                 style=_VERDICT_STYLE.get(verdict, ""))
 
 
-def robots_table(robots: list[dict[str, Any]], live: bool = False) -> Table:
+def robots_table(robots: list[dict[str, Any]], counts: bool = False) -> Table:
+    """One row per robot; with `counts` (a big mine) how many rooms it inspected and ignored
+    rather than their names (a robot's 100 room names made a row 20 lines high)."""
     t = Table(title="Robots", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
-    for col in ("robot", "pid", "status", "from", "exit" if not live else "room",
-                "inspected", "ignored", "cost", "memory" if not live else "progress"):
-        t.add_column(col, overflow="fold")
+    for col in ("robot", "pid", "status", "from", "exit", "inspected", "ignored", "cost",
+                "memory"):
+        t.add_column(col, overflow="fold", justify="right" if counts and col in (
+            "inspected", "ignored") else "left")
+
+    def rooms(names: list[str] | None) -> str:
+        return str(len(names or [])) if counts else ",".join(names or []) or "-"
+
     for r in robots:
-        last = (r.get("exit") or "-") if not live else (r.get("room") or "-")
-        if live:
-            extra = f"{r.get('step', 0)}/{r.get('route_length', 0)}"
-        else:
-            extra = _mb(r.get("rss_bytes"))
         status = r.get("status", "?")
         style = {"dead": "bold red", "shutdown": "green"}.get(status, "")
         if r.get("recalled"):
             status = "dead, back"
         t.add_row(r["id"], str(r.get("pid") or "-"), Text(status, style=style),
-                  r.get("entrance") or "-", last, ",".join(r.get("inspected") or []) or "-",
-                  ",".join(r.get("ignored") or []) or "-", _num(r.get("cost")), extra)
+                  r.get("entrance") or "-", r.get("exit") or "-", rooms(r.get("inspected")),
+                  rooms(r.get("ignored")), _num(r.get("cost")), _mb(r.get("rss_bytes")))
     return t
 
 
@@ -59,13 +61,16 @@ def _reading(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}".rstrip("0").rstrip(".")
 
 
-def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table:
+def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table | Text:
     """Rooms with verdicts; with `detail`, the key readings and why a room is not safe. A large
-    mine shows only the rooms that are not safe (the title says how many others are)."""
+    mine shows only the rooms that are not safe (the title says how many others are), or one
+    line if every room is safe (not a table header over no rows)."""
     shown = rooms
     title = "Rooms"
     if len(rooms) > ROOMS_IN_FULL:
         shown = {r: i for r, i in rooms.items() if i.get("verdict") != "safe"}
+        if not shown:
+            return Text(f"Rooms: all {len(rooms)} inspected and safe.")
         title = f"Rooms not safe ({len(rooms) - len(shown)} of {len(rooms)} rooms safe)"
     t = Table(title=title, box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
     t.add_column("room")
@@ -76,7 +81,7 @@ def rooms_table(rooms: dict[str, dict[str, Any]], detail: bool = True) -> Table:
             t.add_column(label, justify="right")
     reasons = detail and any(i.get("reasons") for i in shown.values())
     if reasons:
-        t.add_column("why", overflow="fold", max_width=30)
+        t.add_column("why", overflow="fold")  # folds on a terminal; off one, one line
     for room, info in shown.items():
         row: list[Any] = [room, ",".join(info.get("inspected_by") or []) or "-",
                           verdict_text(info.get("verdict"))]
@@ -191,7 +196,7 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     """The whole end-of-mission summary."""
     lines: list[Any] = [headline(report), *hazard_lines(report), *failure_lines(report),
                         Text("")]
-    lines.append(robots_table(report["robots"]))
+    lines.append(robots_table(report["robots"], counts=len(report["rooms"]) > ROOMS_IN_FULL))
     lines.append(rooms_table(report["rooms"]))
     ms, lb = report.get("makespan"), report.get("lower_bound")
     if ms is not None:
@@ -202,9 +207,9 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
         lines.append(Text(f"Makespan {_num(ms)}, lower bound {_num(lb)}{gap}; planner "
                           f"{report['planner']}, seed {report['seed']}, planned in "
                           f"{report.get('planning_time_s') or 0:.3f} s."))
-    dups = report.get("duplicates") or []
-    lines.append(Text(f"Duplicates: {', '.join(dups) if dups else 'none'}; missed: "
-                      f"{', '.join(report['missed']) if report['missed'] else 'none'}."))
+    dups, missed = report.get("duplicates") or [], report["missed"]
+    lines.append(Text(f"Duplicates: {_names(dups) if dups else 'none'}; missed: "
+                      f"{_names(missed) if missed else 'none'}."))
     secure = (report.get("launcher") or {}).get("secure")
     if secure:
         refused = sum(n for k, n in ((report.get("rejected_messages") or {}).get("by_kind")
@@ -224,105 +229,6 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     return Group(*lines)
 
 
-# ---------------------------------------------------------------------------------------------
-# The live view of `qlacs status`: one frame, built from what `deploy.monitor.Watch` knows.
-
-LIVE_EVENTS = 8
-#: A mine with more rooms than this is summed up in a few lines instead of a row per room.
-LIVE_ROOMS_IN_FULL = 30
-_PHASE_STYLE = {"running": "bold cyan", "finished": "bold green", "aborted": "bold red"}
-_ROOM_STATE_STYLE = {"inspected": "green", "claimed": "cyan", "not inspected": "dim"}
-_ALIVE_STYLE = {"yes": "green", "LOST": "bold red", "dead": "bold red", "back": "yellow",
-                "-": "dim", "?": "dim"}
-
-
-def clock(seconds: float | None) -> str:
-    """Elapsed time as m:ss (h:mm:ss past an hour)."""
-    if seconds is None:
-        return "-"
-    h, rest = divmod(int(max(0.0, seconds)), 3600)
-    m, s = divmod(rest, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
-
-
-def _line(*parts: Any) -> Text:
-    """One line that is cut with an ellipsis rather than wrapped."""
-    text = Text.assemble(*parts)
-    text.no_wrap, text.overflow = True, "ellipsis"
-    return text
-
-
-def _live_header(f: dict[str, Any]) -> Table:
-    head = Table.grid(expand=True, padding=(0, 1))
-    head.add_column(ratio=1, no_wrap=True, overflow="ellipsis")
-    head.add_column(justify="right", no_wrap=True)
-    phase = f.get("phase") or "?"
-    head.add_row(_line(("mission ", "dim"), (str(f.get("mission")), "bold"), "  ",
-                       (phase.upper(), _PHASE_STYLE.get(phase, "yellow"))),
-                 Text(f"elapsed {clock(f.get('elapsed_s'))}"))
-    plan = f"plan epoch {f['epoch']}" if f.get("epoch") else "no plan yet"
-    if f.get("makespan") is not None:
-        plan += f", makespan {_num(f['makespan'])}"
-        # The bound is epoch 1's (every robot from its entrance): a re-plan is another
-        # problem, and "makespan 5 (bound 7)" after a death read as a contradiction.
-        if f.get("lower_bound") is not None and f.get("epoch") == 1:
-            plan += f" (bound {_num(f['lower_bound'])})"
-    head.add_row(_line(f"{f.get('mine') or '?'} / {f.get('planner') or '?'}, {plan}"),
-                 Text(f"robots up {f.get('up', 0)}/{len(f.get('robots') or [])}"))
-    return head
-
-
-def _live_bar(f: dict[str, Any]) -> Table:
-    rooms = f.get("rooms") or []
-    done = sum(1 for r in rooms if r[1] == "inspected")
-    claimed = sum(1 for r in rooms if r[1] == "claimed")
-    bar = Table.grid(padding=(0, 1))
-    bar.add_row(ProgressBar(total=max(1, len(rooms)), completed=done, width=36),
-                _line(f"{done}/{len(rooms)} rooms inspected"
-                      + (f", {claimed} claimed" if claimed else "")))
-    return bar
-
-
-def _live_robots(robots: list[dict[str, Any]]) -> Table:
-    t = Table(title="Robots", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False,
-              show_edge=False, collapse_padding=True)
-    # Minimum widths for what changes as the mission goes on, so that columns do not shift
-    # from one frame to the next.
-    t.add_column("robot", overflow="fold")
-    t.add_column("alive", no_wrap=True, min_width=5)
-    t.add_column("doing", no_wrap=True, min_width=9)
-    t.add_column("room", overflow="fold", min_width=4)
-    t.add_column("step", justify="right", no_wrap=True, min_width=5)
-    t.add_column("insp", justify="right")
-    t.add_column("cost", justify="right", min_width=5)
-    t.add_column("Q n", justify="right", min_width=3)
-    t.add_column("Q max", justify="right")
-    t.add_column("Q last", justify="right")
-    for r in robots:
-        alive = r.get("alive") or "?"
-        steps = f"{r.get('step', 0)}/{r['route_length']}" if r.get("route_length") else "-"
-        t.add_row(r["id"], Text(alive, style=_ALIVE_STYLE.get(alive, "")),
-                  Text(r.get("doing") or "-", style="green" if r.get("doing") == "shut down"
-                       else ""),
-                  r.get("room") or "-", steps, str(r.get("inspected", 0)), _num(r.get("cost")),
-                  str(r["q_entries"]) if r.get("q_entries") is not None else "-",
-                  _num(r.get("q_max")), _num(r.get("q_last")))
-    return t
-
-
-def _live_rooms_table(rooms: list[tuple[str, str, str, str | None]]) -> Table:
-    t = Table(title="Rooms", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False,
-              show_edge=False)
-    t.add_column("room", overflow="fold")
-    t.add_column("state", overflow="fold", min_width=13)
-    t.add_column("by", overflow="fold", min_width=3)
-    t.add_column("verdict", overflow="fold", min_width=12)
-    for room, state, by, verdict in rooms:
-        t.add_row(room, Text(state, style=_ROOM_STATE_STYLE.get(state, "")), by or "-",
-                  verdict_text(verdict) if verdict else Text("-", style="dim"))
-    return t
-
-
 def _names(names: list[str], budget: int = 150) -> str:
     """As many names as fit in about `budget` characters, then how many more."""
     out: list[str] = []
@@ -335,53 +241,9 @@ def _names(names: list[str], budget: int = 150) -> str:
     return ", ".join(out)
 
 
-def _live_rooms_summary(rooms: list[tuple[str, str, str, str | None]]) -> Group:
-    """A big mine in a few lines: counts, the rooms not safe, the claims, the rooms left."""
-    done = [r for r in rooms if r[1] == "inspected"]
-    claimed = [r for r in rooms if r[1] == "claimed"]
-    left = [r[0] for r in rooms if r[1] != "inspected"]
-    counts = {v: sum(1 for r in done if r[3] == v) for v in ("safe", "warning", "unsafe",
-                                                             "inconclusive")}
-    shown = ", ".join(f"{n} {v.upper() if v == 'unsafe' else v}" for v, n in counts.items() if n)
-    lines: list[Any] = [Text("Rooms", style="italic"),
-                        _line(f"{len(done)} of {len(rooms)} inspected"
-                              + (f" ({shown})" if shown else "")
-                              + f"; {len(claimed)} claimed, {len(left) - len(claimed)} "
-                              "not inspected")]
-    bad = [r for r in done if r[3] != "safe"]
-    if bad:
-        lines.append(_line("not safe: ", *[
-            part for i, (room, _, by, verdict) in enumerate(bad) for part in (
-                (", " if i else ""), (room, ""), " ", verdict_text(verdict), f" ({by})")]))
-    if claimed:
-        lines.append(_line("claimed: " + ", ".join(f"{r[0]} by {r[2]}" for r in claimed)))
-    if left:
-        lines.append(Text(f"left ({len(left)}): {_names(left)}"))
-    return Group(*lines)
+# The live view of `qlacs status` (`deploy.render_live`), re-exported: imported here last, as
+# it takes the helpers above from this module.
+from deploy.render_live import LIVE_EVENTS, clock, live_view  # noqa: E402
 
-
-def live_view(frame: dict[str, Any], rooms_full: bool = True, events: int = LIVE_EVENTS
-              ) -> Group:
-    """One frame of `qlacs status`: header, progress, robots, rooms, the last events.
-
-    `frame` is what `deploy.monitor.Watch.frame` builds; `rooms_full` asks for a row per room
-    (granted up to LIVE_ROOMS_IN_FULL rooms), `events` how many of the last events to show.
-    Every line fits the console's width: long lines are cut, tables fold."""
-    rooms = frame.get("rooms") or []
-    parts: list[Any] = [_live_header(frame), _live_bar(frame)]
-    if frame.get("note"):
-        parts.append(_line((frame["note"], "yellow")))
-    parts += [Text(""), _live_robots(frame.get("robots") or []), Text("")]
-    if rooms_full and len(rooms) <= LIVE_ROOMS_IN_FULL:
-        parts.append(_live_rooms_table(rooms))
-    else:
-        parts.append(_live_rooms_summary(rooms))
-    parts.append(Text(""))
-    if events > 0:
-        parts.append(Text("Last events", style="italic"))
-        shown = (frame.get("events") or [])[-events:]
-        for stamp, text in shown:
-            parts.append(_line((f"{stamp:>7} ", "dim"), text))
-        if not shown:
-            parts.append(Text("(none yet)", style="dim"))
-    return Group(*parts)
+__all__ = ["LIVE_EVENTS", "clock", "live_view", "rooms_table", "robots_table", "summary",
+           "verdict_text"]

@@ -20,19 +20,10 @@ from typing import Any
 
 from rich.console import Console, Group
 from rich.live import Live
-from rich.progress_bar import ProgressBar
-from rich.table import Table
-from rich.text import Text
 
 from deploy.monitor import Watch
 from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
-from deploy.render import (
-    LIVE_EVENTS,
-    ROOMS_IN_FULL,
-    live_view,
-    robots_table,
-    rooms_table,
-)
+from deploy.render_live import LIVE_EVENTS, live_view
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Inbox, StopFlag
@@ -71,23 +62,12 @@ def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] 
 
 
 def view(snap: dict[str, Any]) -> Group:
-    rooms = snap["rooms"]
-    done = sum(1 for r in rooms.values() if r["inspected_by"])
-    head = Table.grid(padding=(0, 1))
-    head.add_row(Text(f"mission {snap['mission']}", style="bold"),
-                 Text(snap["phase"], style="bold green" if snap["phase"] == "finished" else ""),
-                 Text(f"{snap['mine']} / {snap['planner']}"))
-    bar = Table.grid(padding=(0, 1))
-    bar.add_row(ProgressBar(total=max(1, len(rooms)), completed=done, width=40),
-                Text(f"{done}/{len(rooms)} rooms inspected"))
-    parts: list[Any] = [head, bar, robots_table(snap["robots"], live=True)]
-    if len(rooms) <= ROOMS_IN_FULL:
-        parts.append(rooms_table(rooms, detail=False))
-    else:
-        left = [r for r, v in rooms.items() if not v["inspected_by"]]
-        parts.append(Text(f"{len(left)} room(s) left: " + ", ".join(left[:40])
-                          + (" ..." if len(left) > 40 else "")))
-    return Group(*parts)
+    """`qlacs status --once`: the live view's frame of one snapshot, the same columns (before,
+    another table: pid, from, room lists, none of the live view's alive, doing or Q), without
+    the events (one snapshot has none)."""
+    watch = Watch(Keys(snap["mission"]))
+    watch.on_snapshot(snap)
+    return live_view(watch.frame(), events=0)
 
 
 class _Poller:

@@ -24,7 +24,7 @@ from rich.cells import cell_len
 from rich.console import Console
 
 from deploy import monitor, status
-from deploy.render import live_view
+from deploy.render_live import live_view
 from qlacs_kernel import protocol as p
 from qlacs_kernel.io.bus import Delivery
 from qlacs_kernel.keys import Keys
