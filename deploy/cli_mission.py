@@ -28,6 +28,10 @@ from qlacs_kernel.io.cli_options import (
     setup_logging,
 )
 
+LogsOpt = Annotated[int, typer.Option(
+    "--verbose", "-v", count=True, help="Every process logs to RUN_DIR/logs/NAME.log "
+    "(coordinator, sensors, R1...) at INFO; -v: this command logs at INFO too; -vv: every "
+    "log at DEBUG.")]
 ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Start a fleet even with more robots than rooms, or more than this "
     "machine's memory holds (the estimate: 41 MB per robot process, measured).")]
@@ -71,7 +75,7 @@ def run(
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")
                        ] = defaults.MISSION_TIMEOUT_S,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
-    verbose: Verbose = 0,
+    verbose: LogsOpt = 0,
     fault: Annotated[Optional[list[str]], typer.Option(
         "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1 or "
         "pause:R1:at=1,for=2 (repeatable; grammar in the README).")] = None,
@@ -90,6 +94,9 @@ def run(
     Starts the rendezvous, the coordinator, the sensors and the robots on loopback, shows the
     progress, prints the summary and writes the report. Exits 0 only if every room was
     inspected.
+
+    Logs: each process's in RUN_DIR/logs/ (coordinator.log, sensors.log, R1.log, ...;
+    RUN_DIR defaults to qlacs-runs/MISSION), and the report in RUN_DIR/report.json.
     """
     setup_logging(verbose, "qlacs", secure=secure is not None)
     err_console = consoles.console(stderr=True)
@@ -147,7 +154,7 @@ def launch(
     as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON.")
                        ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
-    verbose: Verbose = 0,
+    verbose: LogsOpt = 0,
     force: ForceOpt = False,
 ) -> None:
     """Run a mission on many hosts over SSH: each process on the host the inventory names.
@@ -155,6 +162,9 @@ def launch(
     Needs OpenSSH on every host, a key that logs in without a prompt, and qlacs-fleet
     installed there. Stops every remote process however it ends (Ctrl-C included), then
     prints the summary and writes the report here. Exits 0 only if every room was inspected.
+
+    Logs: each process's, copied here, in RUN_DIR/logs/ (RUN_DIR defaults to
+    qlacs-runs/MISSION), and the report in RUN_DIR/report.json.
     """
     from deploy import remote
 
@@ -164,7 +174,8 @@ def launch(
         inv = remote.load_inventory(inventory)
         setup_logging(verbose, "qlacs", secure=inv.secure is not None)
         outcome = remote.launch(inv, emit, StopFlag().install(), mission=mission,
-                                run_dir=run_dir, timeout_s=timeout, force=force)
+                                run_dir=run_dir, timeout_s=timeout, force=force,
+                                verbose=verbose)
     except QlacsError as err:
         raise fail(err) from None
     for host, lines in outcome.left_running.items():

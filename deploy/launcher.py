@@ -62,7 +62,6 @@ class RunSettings(MissionSpec):
     listen: str | None = None  # the rendezvous's endpoint (None: a free loopback port)
     report: Path | None = None
     run_dir: Path | None = None
-    verbose: int = 0
     #: mesh: every robot a peer (direct links); routed: robots are clients of the rendezvous
     #: (a star: n links instead of n(n-1)/2); auto: routed beyond ROUTED_FROM robots.
     topology: str = "auto"

@@ -190,12 +190,13 @@ def commands(inv: Inventory, spec: MissionSpec, report: str = "report.json"
 def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
            mission: str | None = None, run_dir: Path | None = None,
            timeout_s: float = defaults.MISSION_TIMEOUT_S,
-           ready_timeout_s: float = defaults.JOIN_TIMEOUT_S, force: bool = False
-           ) -> LaunchOutcome:
+           ready_timeout_s: float = defaults.JOIN_TIMEOUT_S, force: bool = False,
+           verbose: int = 0) -> LaunchOutcome:
     """Run one mission on the inventory's hosts; never leaves a process of it running."""
     t0 = time.monotonic()
     spec = replace(inv.spec, mission=mission, timeout_s=timeout_s,
-                   join_timeout_s=ready_timeout_s, force=force).with_mission()
+                   join_timeout_s=ready_timeout_s, force=force,
+                   verbose=verbose).with_mission()
     # The fleet's check of `qlacs run`; the mine only if it is readable here (it may be on
     # the coordinator's host only), the memory not at all (the robots run elsewhere).
     here = spec.mine.strip().casefold() in BUILTIN_MINES or Path(spec.mine).is_file()

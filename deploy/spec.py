@@ -82,6 +82,8 @@ class MissionSpec:
     robots_per_host: int | None = None
     #: Start a fleet `check_fleet` refuses (more robots than rooms, or beyond the memory).
     force: bool = False
+    #: The processes' log level: 0 or 1 INFO, 2 DEBUG (`-v`, `-vv`).
+    verbose: int = 0
 
     def __post_init__(self) -> None:
         self.check()
@@ -198,10 +200,11 @@ def role_args(spec: MissionSpec, role: str, where: Placement) -> tuple[str, list
     secure = ["--secure", str(spec.secure)] if spec.secure is not None else []
     connect = [x for endpoint in where.connect for x in ("--connect", endpoint)]
     listen = ["--listen", where.listen] if where.listen else []
+    debug = ["-vv"] if spec.verbose >= 2 else []
     if role == "rendezvous":
-        return MODULES[role], ["router", *listen, *lease, *connect, *secure]
+        return MODULES[role], ["router", *listen, *lease, *connect, *secure, *debug]
     common = [*connect, *listen, "--mission", spec.mission, *lease, "--clock", spec.clock,
-              *secure]
+              *secure, *debug]
     mine = ["--mine", spec.mine] + (["--skip-unreachable"] if spec.skip_unreachable else [])
     join = ["--join-timeout", str(spec.join_timeout_s)]
     if role == "coordinator":

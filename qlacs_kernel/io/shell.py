@@ -95,7 +95,10 @@ class Shell:
                         continue  # nothing happened and nothing is due
                     events = [fx.Wake()]
                 actions: list = []
+                debug = self.log.isEnabledFor(logging.DEBUG)  # -vv: every event and put
                 for event in events:
+                    if debug:
+                        self.log.debug("event %s", _show(event))
                     actions += core.handle(event, self.now())
                     if any(isinstance(a, fx.Exit) for a in actions):
                         break
@@ -119,6 +122,7 @@ class Shell:
 
     def _do(self, a: Any) -> None:
         if isinstance(a, fx.Put):
+            self.log.debug("put %s (%d bytes)", a.key, len(a.payload))
             self._sender.put(a.key, a.payload)
         elif isinstance(a, fx.Log):
             self.log.log(a.level, "%s", a.text)
@@ -263,3 +267,11 @@ def _params(query: Any) -> dict[str, str]:
         return {str(k): str(v) for k, v in dict(query.parameters).items()}
     except Exception:  # parameters that do not parse are no parameters
         return {}
+
+
+def _show(event: Any) -> str:
+    """An event for the debug log: its type and key, not its payload."""
+    key = getattr(event, "key", None)
+    size = len(getattr(event, "payload", None) or b"")
+    return f"{type(event).__name__}" + (f" {key}" if key else "") + (
+        f" ({size} bytes)" if size else "")
