@@ -241,8 +241,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             for role in ("coordinator", "sensors"):
                 child = current[role]
                 code = child.proc.poll()
-                if code is None:
-                    continue
+                if code is None or (role == "sensors" and code == 0):
+                    continue  # running, or the sensors ended with the mission (its report)
                 if code == 2:  # it refused its arguments: starting it again cannot help
                     outcome.problem = f"the {role} process refused to start: {_last_line(child)}"
                     break

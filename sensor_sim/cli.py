@@ -49,7 +49,11 @@ def command(
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
-    """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine."""
+    """Serve roof-crack (rc) and toxic-gas (tg) readings for every room of the mine.
+
+    Ends (exit 0) when the mission's coordinator publishes its report, as the coordinator
+    ends with the mission, or on Ctrl-C / SIGTERM.
+    """
     try:
         faults = tuple(parse_sensor_fault(text) for text in fault or ())
     except ConfigError as err:

@@ -1,5 +1,6 @@
 """The sensors' sans-IO core: queries on ``qlacs/<m>/sensor/<room>/<kind>`` and fault commands
-on ``qlacs/<m>/fault/sensors`` in, replies and log lines out (`qlacs_kernel.effects`).
+on ``qlacs/<m>/fault/sensors`` in, replies and log lines out (`qlacs_kernel.effects`); it ends
+when the coordinator publishes the mission's report.
 
 A reply carries, beside each value, the samples behind it and the sensor's reading of its
 built-in reference, so the robot can judge it. Faults corrupt, drop or delay replies. A dropped
@@ -95,6 +96,7 @@ class SensorsCore:
         return [
             fx.Offer(self.keys.sensors_all),
             fx.Subscribe(self.keys.fault(FAULT_TARGET)),
+            fx.Subscribe(self.keys.report),
             fx.Declare(self.keys.alive("sensors", self.ident)),
             fx.info(f"sensors for {len(self.rooms)} rooms of {self.mine.name} ready (mission "
                     f"{self.keys.mission}){''.join(f'; fault {f}' for f in self.initial)}"),
@@ -150,6 +152,11 @@ class SensorsCore:
 
     def _received(self, msg: fx.Received, now: float) -> list:
         try:
+            if msg.key == self.keys.report:
+                # The mission is over (finished or aborted): nobody will read a sensor again.
+                # The sensors end, as the coordinator does (before, they ran until stopped).
+                p.decode(msg.payload, expect=p.Report, sender="coordinator")
+                return [fx.info("the mission's report is published: stopping"), *self._stop()]
             return self._command(p.decode(msg.payload, expect=p.Fault).msg, now)
         except ProtocolError as err:
             return self._reject(err, msg.key)

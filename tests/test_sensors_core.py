@@ -65,11 +65,25 @@ def logs(actions: list, level: int = logging.WARNING) -> list[str]:
 def test_start_offers_the_sensor_keys_takes_fault_commands_and_says_it_is_alive():
     core = SensorsCore(MISSION, MINE, faults=[parse_sensor_fault("A:tg:nan")])
     actions = core.start(5.0)
-    assert actions[:3] == [fx.Offer(KEYS.sensors_all), fx.Subscribe(KEYS.fault("sensors")),
-                           fx.Declare(KEYS.alive("sensors", "main"))]
+    assert actions[:4] == [fx.Offer(KEYS.sensors_all), fx.Subscribe(KEYS.fault("sensors")),
+                           fx.Subscribe(KEYS.report), fx.Declare(KEYS.alive("sensors", "main"))]
     assert logs(actions, logging.INFO) == [
         f"sensors for 7 rooms of {MINE.name} ready (mission m1); fault A:tg:nan"]
     assert core.wake_at is None
+
+
+def test_the_sensors_end_when_the_missions_report_is_published():
+    """As the coordinator ends with the mission: a report on the report key (from the
+    coordinator) stops the sensors; anything else there is rejected and they go on."""
+    core = make()
+    core.start(0.0)
+    fake = p.Encoder("R1").encode(p.Report(report={"mission": "m1"}))
+    assert not any(isinstance(a, fx.Exit) for a in core.handle(
+        fx.Received(KEYS.report, fake), 1.0))
+    report = p.Encoder("coordinator").encode(p.Report(report={"mission": "m1"}))
+    actions = core.handle(fx.Received(KEYS.report, report), 2.0)
+    assert fx.Exit(0) in actions
+    assert "the mission's report is published: stopping" in logs(actions, logging.INFO)
 
 
 def test_a_known_sensor_gets_the_seeded_reading():
