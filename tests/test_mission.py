@@ -6,6 +6,7 @@ in the simulator, on the same cores: tests/test_sim_failures.py."""
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 from conftest import SUBT, needs_shared, processes_mentioning
@@ -51,6 +52,25 @@ def test_2ee_every_room_once_makespan_7(qlacs, robots):
     assert [r["entrance"] for r in report["robots"]] == ["F", "C", "F", "C"][:robots]
     assert all(code == 0 for code in launcher["exit_codes"].values()), launcher["exit_codes"]
     _no_processes_left(run)
+    _a_stream_that_does_not_contradict_itself(run.stderr, robots)
+
+
+def _a_stream_that_does_not_contradict_itself(stderr: str, robots: int) -> None:
+    """Issue 14: the progress lines' times never decrease, the plan line comes before the
+    first inspection, each robot's shutdown after its inspections; no LOST in a run without
+    faults; one line per line (stderr is not a terminal: nothing wrapped)."""
+    lines = [line for line in stderr.splitlines() if re.match(r"\[\s*[0-9.]+s\] ", line)]
+    stamps = [float(re.match(r"\[\s*([0-9.]+)s\]", line).group(1)) for line in lines]
+    assert stamps == sorted(stamps), lines
+    texts = [line.split("] ", 1)[1] for line in lines]
+    plan = next(i for i, t in enumerate(texts) if t.startswith("plan epoch 1"))
+    assert plan < min(i for i, t in enumerate(texts) if " inspected " in t), texts
+    for rid in (f"R{i + 1}" for i in range(robots)):
+        down = next(i for i, t in enumerate(texts) if t.startswith(f"{rid} shut down"))
+        assert all(i < down for i, t in enumerate(texts) if t.startswith(f"{rid} inspected"))
+    assert not any("LOST" in t for t in texts), texts
+    first = stderr.splitlines()[0]  # over 80 columns, on one line
+    assert first.startswith("mission ") and ", run directory " in first, first
 
 
 @needs_shared
