@@ -107,9 +107,10 @@ class Lines:
             self.say(f"{rid} LOST (its liveliness token vanished)")
 
     def close(self) -> None:
+        """The end: every held line. Tokens that vanished within the grace are not called
+        LOST: the launcher closes this after it stopped every process itself (before, a
+        mission whose coordinator refused to start ended with every robot LOST)."""
         self.release(force=True)
-        for rid in self.lost.due(float("inf")):
-            self.say(f"{rid} LOST (its liveliness token vanished)")
 
     # -- hearing ------------------------------------------------------------------------------
 

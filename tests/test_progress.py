@@ -122,3 +122,17 @@ def test_a_robot_that_shut_down_is_never_lost_whatever_the_order():
     lines.take(_token("R2", False), 11.0)
     lines.tick(11.0 + LOST_GRACE_S)
     assert out[-1].endswith("R2 LOST (its liveliness token vanished)")
+
+
+def test_robots_the_launcher_stopped_at_the_end_are_not_called_lost():
+    """`close` comes after the launcher stopped every process: tokens vanishing then are not
+    deaths (a mission whose coordinator refused to start ended with every robot LOST)."""
+    lines, out, _ = _lines()
+    for rid in ("R1", "R2"):
+        lines.take(_token(rid, True), 0.0)
+    lines.take(_inspected("R1", "F"), 0.5)  # held: no plan came
+    for rid in ("R1", "R2"):
+        lines.take(_token(rid, False), 1.0)
+    lines.close()
+    assert not any("LOST" in line for line in out), out
+    assert "R1 inspected F" in out[-1]  # what was held is shown
