@@ -83,6 +83,7 @@ class Watch:
         #: robot -> (step, room, cost) of the last decision or shutdown heard from it
         self.last_heard: dict[str, tuple[int, str, float]] = {}
         self.shutdown: set[str] = set()
+        self.recalled: set[str] = set()  # came back after it was declared dead
         self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
         self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
         self.epoch = 0  # newest plan heard on the bus
@@ -223,6 +224,8 @@ class Watch:
             if not self._once("shutdown", msg.robot):
                 return
             self.shutdown.add(msg.robot)
+            if msg.status == "recalled":
+                self.recalled.add(msg.robot)
             self.lost.shut_down(msg.robot)
             self._heard_at(msg.robot, len(msg.path), msg.path[-1] if msg.path else "", msg.cost)
             if msg.status == "recalled":

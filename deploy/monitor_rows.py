@@ -25,10 +25,14 @@ def q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
 
 def robot_row(w: Watch, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
     status, token = r.get("status"), w.alive.get(rid)
-    if w._out(rid):
+    # Declared dead, came back, handed over: `dead` (recalled) as in the report, not "shut
+    # down" (status said so once it left, while the report said dead, recalled: true).
+    recalled = rid in w.recalled or bool(r.get("recalled"))
+    if w._out(rid) and not recalled and status != "dead":
         alive, doing = "-", "shut down"
-    elif status == "dead" or rid in w.dead:
-        alive, doing = ("back", "recalled") if token else ("dead", "-")
+    elif status == "dead" or rid in w.dead or recalled:
+        alive = "back" if token else "dead"
+        doing = "recalled" if recalled or token else "-"
     elif token is False and w.lost.pending(rid):
         alive, doing = "?", r.get("activity") or "-"  # gone, or shutting down: not known yet
     elif token is False:

@@ -234,6 +234,28 @@ def test_a_row_is_never_older_than_the_last_message_heard_from_its_robot():
     assert "plan epoch 2, makespan 5" in text and "bound" not in text
 
 
+def test_a_recalled_robot_is_dead_recalled_as_in_the_report():
+    """Declared dead, back, handed over and left: `dead` / `recalled`, as the report says
+    (status showed it "shut down" once it left)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    snap = _snapshot(2, ROOMS_2EE, 0)
+    snap["robots"][1]["status"] = "dead"
+    w.on_snapshot(snap)
+    w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", True))
+    w.on_delivery(Delivery("event", keys.robot_event("R2"), _enc("R2", p.RobotShutdown(
+        robot="R2", pid=1, entrance="C", exit=None, path=["C"], inspected=["C"], ignored=[],
+        cost=0, q_values={}, rss_bytes=1, learning_bytes=1, status="recalled")), True))
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R2"]["alive"], rows["R2"]["doing"]) == ("back", "recalled")
+    w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", False))
+    w.now.t += 1.0
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R2"]["alive"], rows["R2"]["doing"]) == ("dead", "recalled")
+    assert not any("LOST" in str(t) for _, t in w.frame()["events"])
+
+
 # ---------------------------------------------------------------------------------------------
 # Real processes, in a pseudo-terminal
 
