@@ -159,7 +159,8 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
             for room, who in taken.items():
                 by.setdefault(who, []).append(room)
             text += "; its rooms taken over: " + ", ".join(
-                f"{','.join(rooms)} by {who}" for who, rooms in by.items())
+                f"{_names(rooms, 60) if len(rooms) > 8 else ','.join(rooms)} by {who}"
+                for who, rooms in by.items())
         out.append(Text(text, style="yellow"))
     for r in report.get("robots") or []:
         if r.get("recalled"):

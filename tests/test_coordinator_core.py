@@ -230,6 +230,24 @@ def test_a_replan_is_fetched_from_the_robots_and_republished(tmp_path):
     assert d.core.m.plans[-1].epoch == 2
 
 
+def test_every_newer_epoch_a_fetch_brings_is_recorded_in_order(tmp_path):
+    """One robot still serves epoch 2 while another follows 3: both are recorded and
+    published, 2 then 3 (the report said 1 -> 3: only the newest was kept)."""
+    d = planned(tmp_path)
+    d.alive("R2", up=False)
+    (query,) = of(fx.Query, d.state("R1", "F", epoch=3, status="moving"))
+    for epoch, by in ((3, "R1"), (2, "R1")):
+        plan = p.Plan(epoch=epoch, planner="minmax", seed=1, mine="2ee", outside="H",
+                      rooms=list(MINE.rooms), routes={"R1": [["F", 0.0], ["H", 1.0]]},
+                      makespan=1.0, lower_bound=1.0, planning_time_s=0.01, dead=["R2"],
+                      by=by, made_at=WALL0 + epoch)
+        d.feed(fx.Reply(query.tag, K.robot_plan("R1"), p.Encoder(by).encode(plan, WALL0)))
+    acts = d.feed(fx.QueryDone(query.tag))
+    assert [args[0] for args in persists(acts, "save_plan")] == [2, 3]
+    assert [m.epoch for m in puts(acts, K.plan)] == [2, 3]
+    assert [plan.epoch for plan in d.core.m.plans] == [1, 2, 3]
+
+
 def test_no_reply_to_a_fetch_means_asking_again_later(tmp_path):
     d = planned(tmp_path)
     (query,) = of(fx.Query, d.state("R1", "F", epoch=2, status="moving"))
