@@ -225,6 +225,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
         for rid, (module, args) in procs.items():
+            if stop.is_set():
+                break  # Ctrl-C while starting a big fleet: start no more
             launcher.start(rid, module, args, nice=ROBOT_NICE)
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
