@@ -24,6 +24,8 @@ ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
 #: Seconds a robot resumed from an injected pause has for its token to come back (Zenoh: up
 #: to 0.65 s after a heal) before a mission that waits only for it may end without it.
 RETURN_GRACE_S = 2.0
+#: The longest a paused robot is waited for if no resume is heard (its operator died with it).
+PAUSE_WAIT_S = 60.0
 _WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
 
 
@@ -85,9 +87,10 @@ class Mission:
         self.plan_at: float | None = None
         self.finished_at: float | None = None
         self.abort_reason: str | None = None
-        #: Robots paused by an injected fault (`FaultNotice`): None while paused, then the
-        #: wall time until which the mission waits for them to come back (`RETURN_GRACE_S`).
-        self.returning: dict[str, float | None] = {}
+        #: Robots paused by an injected fault (`FaultNotice`): the wall time until which the
+        #: mission waits for them to come back (PAUSE_WAIT_S while paused, RETURN_GRACE_S
+        #: after the resume).
+        self.returning: dict[str, float] = {}
 
     # -- updates ------------------------------------------------------------------------------
 
@@ -189,14 +192,13 @@ class Mission:
             self.failure(msg.target).setdefault("killed_at", msg.at)
         elif msg.action == "pause" and msg.target in self.robots:
             self.failure(msg.target).setdefault("paused_at", msg.at)
-            self.returning[msg.target] = None
+            self.returning[msg.target] = self.wall + PAUSE_WAIT_S
         elif msg.action == "resume" and msg.target in self.returning:
             self.returning[msg.target] = self.wall + RETURN_GRACE_S
 
     def return_due(self) -> float | None:
         """The wall time the mission next stops waiting for a resumed robot (None: none)."""
-        return min((t for t in self.returning.values() if t is not None and t > self.wall),
-                   default=None)
+        return min((t for t in self.returning.values() if t > self.wall), default=None)
 
     def on_claim(self, msg: p.RoomClaimed) -> None:
         rooms = self.claims.setdefault(msg.robot, [])
@@ -247,9 +249,9 @@ class Mission:
         """Every planned robot has shut down (and the store holds every result it reported)
         or died; a robot declared dead whose token is back (it was frozen or cut off) is
         waited for until it hands over what it holds, and so is one paused by an injected
-        fault until RETURN_GRACE_S after its resume (it comes back, learns it was declared
-        dead and hands over: its fate is `recalled`, in the report as in its log; ending
-        before, the report said `dead`, `recalled: false`)."""
+        fault, until RETURN_GRACE_S after its resume (PAUSE_WAIT_S at most): it comes back,
+        learns it was declared dead and hands over, so its fate is `recalled`, in the report
+        as in its log (ending before, the report said `dead`, `recalled: false`)."""
         if self.plan is None:
             return False
         return all(self._settled(r, r in alive) for r in self.plan.robots)
@@ -259,8 +261,7 @@ class Mission:
         if v.status == ACTIVE:
             return False
         if v.final is None:
-            back = self.returning.get(rid, 0.0)
-            return v.status == DEAD and not alive and back is not None and back <= self.wall
+            return v.status == DEAD and not alive and self.returning.get(rid, 0.0) <= self.wall
         return set(v.final.inspected) <= self._stored.get(rid, set())
 
     def missed(self) -> list[str]:
