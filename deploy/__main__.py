@@ -1,3 +1,3 @@
-from deploy.entry import main
+from deploy.start import main
 
 main()
