@@ -146,14 +146,15 @@ class Brain:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
 
-    def heard_done(self, robot: str, inspected=()) -> None:
-        """A robot shut down: its work is over, and it did not die. Each subscription has its
-        own thread into the inbox, so its token's withdrawal (after its final ack) can come
-        before its shutdown: a death counted from that is taken back, with the rooms it
-        inspected, unless a plan already left it out (before, survivors committed re-plans
-        without robots that had shut down, and the report listed them as lost)."""
+    def heard_done(self, robot: str, inspected=(), recalled: bool = False) -> None:
+        """A robot shut down: its work is over. Each subscription has its own thread into the
+        inbox, so its token's withdrawal (after its final ack) can come before its shutdown:
+        a death counted from that is taken back, with the rooms it inspected, unless a plan
+        already left it out or it was `recalled` (declared dead, back, its walk not done:
+        its rooms still need a re-plan; found by the simulator). Before, survivors committed
+        re-plans without robots that had shut down, and the report listed them as lost."""
         self.done.add(robot)
-        if robot in self.dead and robot not in self.plan_dead:
+        if robot in self.dead and robot not in self.plan_dead and not recalled:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
             for room in inspected:

@@ -114,7 +114,7 @@ class Hearing:
             b.heard_progress(msg.robot, msg.step + 1)
         elif isinstance(msg, p.RobotShutdown):
             b.heard_progress(msg.robot, len(b.routes.get(msg.robot, ())))
-            b.heard_done(msg.robot, msg.inspected)
+            b.heard_done(msg.robot, msg.inspected, recalled=msg.status == "recalled")
         elif isinstance(msg, p.ReplanCommit):
             b.heard_commit(msg, self.wall0 + now)
 

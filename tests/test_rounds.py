@@ -180,3 +180,7 @@ def test_a_robot_heard_shut_down_after_its_token_vanished_did_not_die():
     b.dead.add("R3")
     b.heard_done("R3", [])
     assert "R3" in b.dead
+    other = brains["R1"]  # one that comes back recalled (its walk not done) stays dead
+    other.heard_dead("R2", 1.0)
+    other.heard_done("R2", [], recalled=True)
+    assert "R2" in other.dead and other.needs_round()

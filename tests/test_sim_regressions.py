@@ -49,6 +49,9 @@ CASES = [
     ("robots that had shut down each planned alone when a fifth robot was cut off", GRID, 5,
      1, 0.1, 50200, ["cut:R3+R4:at=1.297,for=3.577", "loss:net:p=0.447,at=0.042,for=1.279"],
      None),
+    ("a recalled robot's shutdown took its death back: its rooms were planned for no one",
+     MINE, 4, 1, 0.1, 4740, ["pause:R4:at=1.546,for=1.664", "sensor:C:rc:slow"],
+     lambda r: not r["missed"]),
 ]
 
 
