@@ -239,6 +239,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 break
             code = current["coordinator"].proc.poll()
             if code in COORDINATOR_DONE:
+                if code == 2:  # it refused its arguments or its store
+                    outcome.problem = ("the coordinator process refused to start: "
+                                       f"{_last_line(current['coordinator'])}")
                 break
             for role in ("coordinator", "sensors"):
                 child = current[role]
@@ -290,6 +293,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             close_session(session, 0.5 if stop.is_set() else 3.0)
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
     outcome.report = _read_report(report_path)
+    if outcome.report is not None and outcome.report.get("mission") != mission:
+        # Another mission's, left in a reused run directory: not ours to show (it was shown,
+        # and a coordinator that refused that directory's store ended the run with exit 0).
+        outcome.report = None
     if outcome.problem == "interrupted":
         outcome.report = interrupted_report(outcome.report, mission, mine.name)
     if outcome.report is not None:
@@ -311,13 +318,13 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
 
 def interrupted_report(report: dict | None, mission: str, mine: str) -> dict:
     """What a mission stopped by Ctrl-C gathered: the coordinator's report (it writes one as
-    it stops), or, stopped before it could, an empty one; either way `complete: false`,
-    `interrupted: true`."""
+    it stops: aborted, `complete: false`; or the finished one, if it had finished), or,
+    stopped before it could, an empty one (`complete: false`); `interrupted: true`."""
     out = dict(report) if report is not None else {
-        "schema": "qlacs.report/1", "mission": mission, "mine": mine, "robots": [],
-        "rooms": {}, "missed": [], "duplicates": [], "failures": [],
+        "schema": "qlacs.report/1", "mission": mission, "mine": mine, "complete": False,
+        "robots": [], "rooms": {}, "missed": [], "duplicates": [], "failures": [],
         "aborted": "interrupted before the coordinator wrote a report"}
-    out.update(complete=False, interrupted=True)
+    out["interrupted"] = True  # `complete` as the coordinator wrote it: false unless it was
     return out
 
 
