@@ -44,6 +44,15 @@ class LostRule:
         """Its token vanished and the grace is not over: not known yet."""
         return rid in self._vanished
 
+    def confirm(self, rid: str) -> bool:
+        """Another source says it died (a plan leaves it out): LOST now, without the grace, if
+        its token is gone; True if that is news."""
+        if rid in self._vanished:
+            del self._vanished[rid]
+            self.lost.add(rid)
+            return True
+        return False
+
     def due(self, now: float) -> list[str]:
         """The robots that are LOST as of `now` and were not said to be before, in the order
         their tokens vanished."""

@@ -146,6 +146,9 @@ class Lines:
         if plan.epoch <= self.epoch:
             return
         self.epoch = plan.epoch
+        for rid in plan.dead:  # the death first: the re-plan comes from it
+            if self.lost.confirm(rid):
+                self.say(f"{rid} LOST (its liveliness token vanished)")
         if plan.epoch == 1:
             self.on_plan()
             lines = [f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, "

@@ -136,3 +136,15 @@ def test_robots_the_launcher_stopped_at_the_end_are_not_called_lost():
     lines.close()
     assert not any("LOST" in line for line in out), out
     assert "R1 inspected F" in out[-1]  # what was held is shown
+
+
+def test_a_robot_a_re_plan_leaves_out_is_lost_before_the_re_plan_line():
+    """Its token vanished, and within the grace a re-plan without it comes: LOST first."""
+    lines, out, _ = _lines()
+    lines.take(_plan(), 0.0)
+    lines.take(_token("R2", True), 0.0)
+    lines.take(_token("R2", False), 1.0)
+    lines.take(_plan(epoch=2), 1.1)
+    lines.tick(5.0)
+    lost, replan = _order(out, "R2 LOST", "plan epoch 2")
+    assert lost < replan and sum("LOST" in line for line in out) == 1, out
