@@ -265,6 +265,8 @@ class Watch:
         for rid in plan.dead:
             self.dead.add(rid)
             self._drop_claims(rid)
+            if self.lost.confirm(rid):  # the death before the re-plan it caused
+                self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
         if plan.epoch == 1:
             self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, lower "
                       f"bound {plan.lower_bound:g}")
