@@ -21,6 +21,9 @@ class LostRule:
         self.grace_s = grace_s
         self.shutdown: set[str] = set()
         self.lost: set[str] = set()  # called LOST (and not back since)
+        #: Ever called LOST: the coordinator counted them dead too (it does at once), so one
+        #: that shuts down later is `recalled` in the report, whatever it says of itself.
+        self.called: set[str] = set()
         self._vanished: dict[str, float] = {}  # robot -> when its token vanished
 
     def vanished(self, rid: str, now: float) -> None:
@@ -50,6 +53,7 @@ class LostRule:
         if rid in self._vanished:
             del self._vanished[rid]
             self.lost.add(rid)
+            self.called.add(rid)
             return True
         return False
 
@@ -60,4 +64,5 @@ class LostRule:
         for rid in out:
             del self._vanished[rid]
             self.lost.add(rid)
+            self.called.add(rid)
         return out

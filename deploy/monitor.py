@@ -224,11 +224,11 @@ class Watch:
             if not self._once("shutdown", msg.robot):
                 return
             self.shutdown.add(msg.robot)
-            if msg.status == "recalled":
-                self.recalled.add(msg.robot)
+            if msg.status == "recalled" or msg.robot in self.lost.called:
+                self.recalled.add(msg.robot)  # as the report will say (`deploy.lost`)
             self.lost.shut_down(msg.robot)
             self._heard_at(msg.robot, len(msg.path), msg.path[-1] if msg.path else "", msg.cost)
-            if msg.status == "recalled":
+            if msg.robot in self.recalled:
                 self._say(f"{msg.robot} is back but was declared dead: recalled, its "
                           f"{len(msg.inspected)} result(s) kept", "yellow")
             else:

@@ -185,9 +185,11 @@ class Lines:
                        then=lambda: self.shown.setdefault(robot, set()).add(room))
             self.on_inspected(robot)  # a fault after it (its line first, if it can be)
         elif isinstance(msg, p.RobotShutdown) and msg.robot not in self.shutdown:
+            # Called LOST before: the report has it dead, recalled (the robot may not know).
+            recalled = msg.status == "recalled" or msg.robot in self.lost.called
             self.lost.shut_down(msg.robot)
             robot, rooms = msg.robot, set(msg.inspected)
-            if msg.status == "recalled":
+            if recalled:
                 text = (f"{robot} is back but was declared dead: recalled, its "
                         f"{len(rooms)} result(s) kept")
             else:

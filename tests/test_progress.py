@@ -148,3 +148,19 @@ def test_a_robot_a_re_plan_leaves_out_is_lost_before_the_re_plan_line():
     lines.tick(5.0)
     lost, replan = _order(out, "R2 LOST", "plan epoch 2")
     assert lost < replan and sum("LOST" in line for line in out) == 1, out
+
+
+def test_a_robot_called_lost_that_shuts_down_later_is_recalled_as_in_the_report():
+    """Frozen past the grace (LOST), back, and out without learning it had been declared dead
+    (no re-plan): it says `shutdown`, the coordinator counted it dead, the report says
+    recalled; the line says so too (it said "shut down outside")."""
+    lines, out, _ = _lines()
+    lines.take(_plan(), 0.0)
+    lines.take(_token("R2", True), 0.0)
+    lines.take(_token("R2", False), 1.0)
+    lines.tick(1.0 + LOST_GRACE_S)
+    lines.take(_token("R2", True), 3.0)
+    lines.take(_inspected("R2", "C"), 3.1)
+    lines.take(_shutdown("R2", ["C"]), 3.2)
+    assert "R2 is reachable again" in out[-3]
+    assert out[-1].endswith("R2 is back but was declared dead: recalled, its 1 result(s) kept")
