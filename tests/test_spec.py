@@ -238,3 +238,14 @@ def test_a_fleet_is_refused_when_it_does_not_fit_unless_forced():
     assert str(err.value).startswith("--robots 100: needs about 4.3 GB")
     replace(big, force=True).check_fleet(7, 1)
     MissionSpec(robots=100, robots_per_host=10).check_fleet(500, need // 5)
+
+
+def test_minus_vv_makes_every_process_log_at_debug():
+    """`-vv` reaches every role's command line (each logs every event and put); `-v` and
+    none leave their logs at INFO."""
+    here = Placement(connect=("tcp/127.0.0.1:7447",), robot="R1")
+    for verbose, extra in ((0, []), (1, []), (2, ["-vv"])):
+        spec = MissionSpec(verbose=verbose).with_mission()
+        for role in ("rendezvous", "coordinator", "sensors", "robot"):
+            _, args = role_args(spec, role, here)
+            assert [a for a in args if a.startswith("-v")] == extra, (role, args)
