@@ -169,9 +169,9 @@ class Lines:
         def shown_epoch() -> None:
             self.shown_epoch = max(self.shown_epoch, epoch)
 
-        # A re-plan's line after the previous plan's (each plan is put once, in order).
+        # Plans come on one key, in order (an older one is dropped above): nothing to wait for.
         for i, text in enumerate(lines):
-            self._hold(lambda e=epoch: self.shown_epoch >= e - 1, text,
+            self._hold(lambda: True, text,
                        then=shown_epoch if i == len(lines) - 1 else (lambda: None))
 
     def _event(self, msg: p.Message) -> None:

@@ -164,3 +164,13 @@ def test_a_robot_called_lost_that_shuts_down_later_is_recalled_as_in_the_report(
     lines.take(_shutdown("R2", ["C"]), 3.2)
     assert "R2 is reachable again" in out[-3]
     assert out[-1].endswith("R2 is back but was declared dead: recalled, its 1 result(s) kept")
+
+
+def test_a_re_plan_whose_predecessor_never_came_is_shown_at_once():
+    """Epoch 3 without epoch 2 (no robot served it any more): its lines, and the inspections
+    under it, are not held."""
+    lines, out, _ = _lines()
+    lines.take(_plan(), 0.0)
+    lines.take(_inspected("R1", "E", epoch=3), 1.0)
+    lines.take(_plan(epoch=3), 1.1)
+    assert any("plan epoch 3" in line for line in out) and "R1 inspected E" in out[-1]
