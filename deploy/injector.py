@@ -20,7 +20,8 @@ from pathlib import Path
 
 from deploy.status import fetch_snapshot
 from qlacs_kernel import protocol as p
-from qlacs_kernel.errors import EXIT_INTERRUPTED, ConfigError
+from qlacs_kernel.entry import EXIT_INTERRUPTED
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import ANY_ROBOT, FaultSpec, parse_fault, resolve, sensor_text
 from qlacs_kernel.io.bus import StopFlag, reliable_put
 from qlacs_kernel.keys import Keys

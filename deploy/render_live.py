@@ -11,6 +11,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from deploy.entry_view import STYLE, short
 from deploy.render import _names, _num, verdict_text
 
 LIVE_EVENTS = 8
@@ -154,6 +155,9 @@ def live_view(frame: dict[str, Any], rooms_full: bool = True, events: int = LIVE
     Every line fits the console's width: long lines are cut, tables fold."""
     rooms = frame.get("rooms") or []
     parts: list[Any] = [_Header(frame), _live_bar(frame)]
+    if frame.get("entry"):
+        entry = frame["entry"]
+        parts.append(_line(("entry ", "dim"), (short(entry), STYLE.get(entry["decision"], ""))))
     if frame.get("note"):
         parts.append(_line((frame["note"], "yellow")))
     parts += [Text(""), _live_robots(frame.get("robots") or []), Text("")]

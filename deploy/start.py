@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import sys
 
-from qlacs_kernel.errors import EXIT_INTERRUPTED
-
 
 def main() -> None:
     try:
@@ -20,6 +18,8 @@ def main() -> None:
 
         cli_main()
     except KeyboardInterrupt:
+        from qlacs_kernel.entry import EXIT_INTERRUPTED  # here: the try must cover imports
+
         argv = sys.argv[1:]
         if "--json" in argv and argv[:1] in (["run"], ["launch"]):
             sys.stdout.write(json.dumps({"complete": False, "interrupted": True,

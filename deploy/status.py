@@ -21,6 +21,7 @@ from typing import Any
 from rich.console import Console, Group
 from rich.live import Live
 
+from deploy.entry_view import short
 from deploy.monitor import Watch
 from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
 from deploy.render_live import LIVE_EVENTS, live_view
@@ -235,7 +236,7 @@ def _last_line(watch: Watch, outcome: str) -> str:
     done = sum(1 for r in frame["rooms"] if r[1] == "inspected")
     snap = watch.final or watch.snap or {}
     reason = snap.get("aborted") or watch.aborted
-    return (f"mission {mission} {frame['phase']}: "
+    return (f"mission {mission} {frame['phase']}: entry {short(frame['entry'])}; "
             f"{'complete' if frame.get('complete') else 'NOT complete'}, {done}/"
             f"{len(frame['rooms'])} rooms inspected" + (f" ({reason})" if reason and
                                                         frame["phase"] == "aborted" else ""))

@@ -9,7 +9,7 @@ import os
 import re
 
 import pytest
-from conftest import SUBT, needs_shared, processes_mentioning
+from conftest import REPO, SUBT, needs_shared, processes_mentioning
 from invariants import check_complete_mission
 
 from qlacs_kernel.mine_io import load_mine
@@ -40,6 +40,7 @@ def test_2ee_every_room_once_makespan_7(qlacs, robots):
     assert run.code == 0, run.stderr
     report = run.report
     check_complete_mission(report, MINE_2EE)
+    assert report["entry_decision"] == "clear"  # a plain 2EE run: clear, exit 0
     assert report["makespan"] == 7 and report["lower_bound"] == 7
     assert report["planner"] == "minmax"
     # Every robot its own OS process: distinct pids, none the launcher's, the ones it started.
@@ -71,6 +72,28 @@ def _a_stream_that_does_not_contradict_itself(stderr: str, robots: int) -> None:
     assert not any("LOST" in t for t in texts), texts
     first = stderr.splitlines()[0]  # over 80 columns, on one line
     assert first.startswith("mission ") and ", run directory " in first, first
+
+
+METHANE_IN_E = REPO / "docs" / "examples" / "2ee-methane-in-E.json"
+
+
+@pytest.mark.parametrize("args, code, decision", [
+    (("--fault", "sensor:*:tg:nan"), 5, "not-cleared"),  # no gas reading can be trusted
+    (("--mine", str(METHANE_IN_E)), 4, "do-not-enter"),  # methane planted in E
+])
+def test_the_exit_code_is_the_entry_decisions(qlacs, args, code, decision):
+    # Issue 14's runs; the same missions in the simulator: tests/test_entry.py.
+    run = qlacs.run("--robots", "3", "--time-scale", "0", *args)
+    assert run.code == code, run.stderr
+    report = run.report
+    assert report["complete"] and report["entry_decision"] == decision
+    assert report["launcher"]["exit_codes"]["coordinator"] == code
+    if decision == "do-not-enter":
+        assert list(report["entry"]["unsafe"]) == ["E"]
+    else:  # every room named, each with why
+        assert sorted(report["entry"]["inconclusive"]) == sorted(MINE_2EE.rooms)
+        assert all(report["entry"]["inconclusive"].values())
+    _no_processes_left(run)
 
 
 @needs_shared
