@@ -68,11 +68,13 @@ def test_a_mission_across_four_hosts_completes(hosts, tmp_path):
     assert r["complete"] and r["duplicates"] == [] and r["missed"] == []
     assert all(len(v["inspected_by"]) == 1 for v in r["rooms"].values())
     assert {x["id"]: x["status"] for x in r["robots"]} == dict.fromkeys(agents, "shutdown")
-    # The sensors and the rendezvous serve until stopped; a SIGTERM stops them cleanly.
-    for proc in (sensors, h.procs[0]):
-        assert proc.poll() is None
-        os.killpg(proc.pid, signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+    # The sensors end with the mission (the coordinator's report); the rendezvous serves
+    # until stopped, and a SIGTERM stops it cleanly.
+    assert sensors.wait(timeout=10) == 0, (tmp_path / "sensors.log").read_text()
+    rendezvous = h.procs[0]
+    assert rendezvous.poll() is None
+    os.killpg(rendezvous.pid, signal.SIGTERM)
+    assert rendezvous.wait(timeout=10) == 0
 
 
 
@@ -110,9 +112,9 @@ def test_a_cut_robot_host_is_replanned_and_on_healing_does_no_duplicate_work(hos
     assert coordinator.wait(timeout=120) == 0, coord_log.read_text()
     for rid, proc in agents.items():
         assert proc.wait(timeout=60) == 0, (tmp_path / f"{rid}.log").read_text()
-    for proc in (sensors, h.procs[0]):
-        os.killpg(proc.pid, signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+    assert sensors.wait(timeout=10) == 0  # they end with the mission's report
+    os.killpg(h.procs[0].pid, signal.SIGTERM)
+    assert h.procs[0].wait(timeout=10) == 0
     r = json.loads(report.read_text())
     # The survivors, who re-plan, notice within the lease (1 s; a little for the log line).
     for rid in ("R1", "R3"):
