@@ -23,6 +23,11 @@ from qlacs_kernel.mine import Mine
 from qlacs_kernel.trust import Trust
 
 ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
+#: Seconds a robot resumed from an injected pause has for its token to come back (Zenoh: up
+#: to 0.65 s after a heal) before a mission that waits only for it may end without it.
+RETURN_GRACE_S = 2.0
+#: The longest a paused robot is waited for if no resume is heard (its operator died with it).
+PAUSE_WAIT_S = 60.0
 
 
 @dataclass
@@ -87,6 +92,10 @@ class Mission:
         self.plan_at: float | None = None
         self.finished_at: float | None = None
         self.abort_reason: str | None = None
+        #: Robots paused by an injected fault (`FaultNotice`): the wall time until which the
+        #: mission waits for them to come back (PAUSE_WAIT_S while paused, RETURN_GRACE_S
+        #: after the resume).
+        self.returning: dict[str, float] = {}
 
     # -- updates ------------------------------------------------------------------------------
 
@@ -165,6 +174,8 @@ class Mission:
     def on_commit(self, msg: p.ReplanCommit) -> None:
         """A survivor's re-plan commit: when it learnt of each death."""
         for rid, at in msg.detected.items():
+            if rid in self.robots and self.robots[rid].status == SHUTDOWN:
+                continue  # it shut down: its token's withdrawal was taken for a death
             f = self.failure(rid)
             if f.get("robots_detected_at") is None or at < f["robots_detected_at"]:
                 f["robots_detected_at"] = at
@@ -187,6 +198,13 @@ class Mission:
             self.failure(msg.target).setdefault("killed_at", msg.at)
         elif msg.action == "pause" and msg.target in self.robots:
             self.failure(msg.target).setdefault("paused_at", msg.at)
+            self.returning[msg.target] = self.wall + PAUSE_WAIT_S
+        elif msg.action == "resume" and msg.target in self.returning:
+            self.returning[msg.target] = self.wall + RETURN_GRACE_S
+
+    def return_due(self) -> float | None:
+        """The wall time the mission next stops waiting for a resumed robot (None: none)."""
+        return min((t for t in self.returning.values() if t > self.wall), default=None)
 
     def on_claim(self, msg: p.RoomClaimed) -> None:
         rooms = self.claims.setdefault(msg.robot, [])
@@ -236,7 +254,10 @@ class Mission:
     def finished(self, alive: set[str] = frozenset()) -> bool:  # type: ignore[assignment]
         """Every planned robot has shut down (and the store holds every result it reported)
         or died; a robot declared dead whose token is back (it was frozen or cut off) is
-        waited for until it hands over what it holds."""
+        waited for until it hands over what it holds, and so is one paused by an injected
+        fault, until RETURN_GRACE_S after its resume (PAUSE_WAIT_S at most): it comes back,
+        learns it was declared dead and hands over, so its fate is `recalled`, in the report
+        as in its log (ending before, the report said `dead`, `recalled: false`)."""
         if self.plan is None:
             return False
         return all(self._settled(r, r in alive) for r in self.plan.robots)
@@ -246,7 +267,7 @@ class Mission:
         if v.status == ACTIVE:
             return False
         if v.final is None:
-            return v.status == DEAD and not alive
+            return v.status == DEAD and not alive and self.returning.get(rid, 0.0) <= self.wall
         return set(v.final.inspected) <= self._stored.get(rid, set())
 
     def missed(self) -> list[str]:
@@ -343,6 +364,8 @@ class Mission:
             f = dict(self.failures[rid])
             if f.get("detected_at") is None and f.get("robots_detected_at") is None:
                 continue  # a kill notice for a robot that never died (or not yet)
+            if rid in self.robots and self.robots[rid].status == SHUTDOWN:
+                continue  # it shut down normally: survivors took its leaving for a death
             start = f.get("killed_at") or f.get("paused_at")
             first = min(x for x in (f.get("detected_at"), f.get("robots_detected_at"))
                         if x is not None)

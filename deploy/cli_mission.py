@@ -12,7 +12,7 @@ from typing import Annotated, NoReturn, Optional
 import typer
 from rich.console import Console
 
-from deploy import launcher
+from deploy import consoles, launcher
 from deploy.render import summary
 from qlacs_kernel import defaults, fault_specs
 from qlacs_kernel.errors import QlacsError
@@ -28,6 +28,13 @@ from qlacs_kernel.io.cli_options import (
     setup_logging,
 )
 
+LogsOpt = Annotated[int, typer.Option(
+    "--verbose", "-v", count=True, help="Every process logs to RUN_DIR/logs/NAME.log "
+    "(coordinator, sensors, R1...) at INFO; -v: this command logs at INFO too; -vv: every "
+    "log at DEBUG.")]
+ForceOpt = Annotated[bool, typer.Option(
+    "--force", help="Start a fleet even with more robots than rooms, or more than this "
+    "machine's memory holds (the estimate: 41 MB per robot process, measured).")]
 PlannerOpt = Annotated[str, typer.Option(
     help="minmax: split the rooms so the slowest robot finishes first; paper: every robot a "
     "full-coverage route, the broadcast makes each skip what another inspected.")]
@@ -68,7 +75,7 @@ def run(
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")
                        ] = defaults.MISSION_TIMEOUT_S,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
-    verbose: Verbose = 0,
+    verbose: LogsOpt = 0,
     fault: Annotated[Optional[list[str]], typer.Option(
         "--fault", metavar="SPEC", help="Inject a fault, e.g. kill:R2:after=1, "
         "pause:R1:at=1,for=2 or robot-sensor:R2:tg:low:factor=0.1 (repeatable; grammar in the "
@@ -81,6 +88,7 @@ def run(
         "kill-one.toml with seed = 7 and [[fault]] tables.")] = None,
     clock: Clock = defaults.CLOCK,
     secure: Secure = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -88,9 +96,12 @@ def run(
     progress, prints the summary (the entry decision first) and writes the report. Exits,
     first match wins: 4 do not enter (a room is unsafe), 3 aborted, 1 rooms not inspected,
     5 rooms inconclusive, 0 clear; 2 a bad option or mine, 130 interrupted.
+
+    Logs: each process's in RUN_DIR/logs/ (coordinator.log, sensors.log, R1.log, ...;
+    RUN_DIR defaults to qlacs-runs/MISSION), and the report in RUN_DIR/report.json.
     """
     setup_logging(verbose, "qlacs", secure=secure is not None)
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
     try:
         settings = launcher.RunSettings(
@@ -98,6 +109,7 @@ def run(
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
             timeout_s=timeout, verbose=verbose, topology=topology, clock=clock, secure=secure,
+            force=force,
             faults=fault_specs.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:
@@ -111,6 +123,8 @@ def _end_of_mission(outcome, err_console: Console, as_json: bool, stopped: str,
     """The end of `qlacs run` and `qlacs launch`: the interruption, the problem, then the
     report (JSON, or the summary); exits with the mission's code."""
     if outcome.code == launcher.EXIT_INTERRUPTED:
+        if as_json and outcome.report is not None:  # what was gathered, marked interrupted
+            sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
         err_console.print(f"interrupted: every process of mission {outcome.mission} {stopped}"
                           f"; logs in {outcome.run_dir / 'logs'}", markup=False)
         raise typer.Exit(outcome.code)
@@ -121,7 +135,7 @@ def _end_of_mission(outcome, err_console: Console, as_json: bool, stopped: str,
     if as_json:
         sys.stdout.write(json.dumps(outcome.report, indent=2) + "\n")
     else:
-        Console(highlight=False).print(summary(outcome.report, [
+        consoles.console().print(summary(outcome.report, [
             f"Wall time {outcome.wall_time_s:.2f} s in all ({started}, mission run, "
             f"everything stopped).",
             f"Report: {outcome.report_path}   Logs: {outcome.run_dir / 'logs'}"]))
@@ -142,7 +156,8 @@ def launch(
     as_json: Annotated[bool, typer.Option("--json", help="Print only the report JSON.")
                        ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
-    verbose: Verbose = 0,
+    verbose: LogsOpt = 0,
+    force: ForceOpt = False,
 ) -> None:
     """Run a mission on many hosts over SSH: each process on the host the inventory names.
 
@@ -150,16 +165,20 @@ def launch(
     installed there. Stops every remote process however it ends (Ctrl-C included), then
     prints the summary and writes the report here. Exits as `qlacs run` does: 4 do not enter,
     3 aborted, 1 rooms not inspected, 5 inconclusive, 0 clear.
+
+    Logs: each process's, copied here, in RUN_DIR/logs/ (RUN_DIR defaults to
+    qlacs-runs/MISSION), and the report in RUN_DIR/report.json.
     """
     from deploy import remote
 
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     emit = (lambda line: None) if quiet else (lambda line: err_console.print(line, markup=False))
     try:
         inv = remote.load_inventory(inventory)
         setup_logging(verbose, "qlacs", secure=inv.secure is not None)
         outcome = remote.launch(inv, emit, StopFlag().install(), mission=mission,
-                                run_dir=run_dir, timeout_s=timeout)
+                                run_dir=run_dir, timeout_s=timeout, force=force,
+                                verbose=verbose)
     except QlacsError as err:
         raise fail(err) from None
     for host, lines in outcome.left_running.items():
@@ -209,7 +228,7 @@ def experiment(
     from deploy import experiment as exp  # only this command needs it
 
     setup_logging(verbose, "qlacs")
-    err_console = Console(stderr=True, highlight=False)
+    err_console = consoles.console(stderr=True)
     try:
         prepared = exp.prepare(exp.Settings(
             out=out, robots=exp.parse_robots(robots), runs=runs,

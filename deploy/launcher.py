@@ -25,7 +25,7 @@ from pathlib import Path
 from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
-from deploy.spec import MissionSpec, Placement, SpecError, role_args
+from deploy.spec import MissionSpec, Placement, SpecError, available_memory, role_args
 from qlacs_kernel import entry
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
@@ -40,6 +40,10 @@ from qlacs_kernel.simclock import SIM
 log = logging.getLogger(__name__)
 
 EXIT_INTERRUPTED = entry.EXIT_INTERRUPTED
+#: On Ctrl-C, how long the children have to stop on SIGTERM before they are killed: with the
+#: launcher's own stop, `qlacs run` is back within 3 s, start-up included (issue 14: a big
+#: fleet took 2 min 47 s).
+INTERRUPT_GRACE_S = 1.0
 MAX_RESTARTS = 5  # per supervised role; beyond that the mission is given up
 #: Coordinator exit codes that end the mission (a mission's entry code, or bad arguments);
 #: anything else (killed by a signal, a crash) gets it restarted.
@@ -60,7 +64,6 @@ class RunSettings(MissionSpec):
     listen: str | None = None  # the rendezvous's endpoint (None: a free loopback port)
     report: Path | None = None
     run_dir: Path | None = None
-    verbose: int = 0
     #: mesh: every robot a peer (direct links); routed: robots are clients of the rendezvous
     #: (a star: n links instead of n(n-1)/2); auto: routed beyond ROUTED_FROM robots.
     topology: str = "auto"
@@ -170,6 +173,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     t_start = time.monotonic()
     s = s.with_mission()
     mine = load_mine(s.mine, skip_unreachable=s.skip_unreachable)
+    s.check_fleet(len(mine.rooms), available_memory())
     entrances = s.check_mine(mine)
     mission = s.mission
     run_dir = s.run_dir or Path("qlacs-runs") / mission
@@ -223,6 +227,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         for role, (module, args) in roles.items():
             current[role] = launcher.start(role, module, args)
         for rid, (module, args) in procs.items():
+            if stop.is_set():
+                break  # Ctrl-C while starting a big fleet: start no more
             launcher.start(rid, module, args, nice=ROBOT_NICE)
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
@@ -235,12 +241,15 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                 break
             code = current["coordinator"].proc.poll()
             if code in COORDINATOR_DONE:
+                if code == 2:  # it refused its arguments or its store
+                    outcome.problem = ("the coordinator process refused to start: "
+                                       f"{_last_line(current['coordinator'])}")
                 break
             for role in ("coordinator", "sensors"):
                 child = current[role]
                 code = child.proc.poll()
-                if code is None:
-                    continue
+                if code is None or (role == "sensors" and code == 0):
+                    continue  # running, or the sensors ended with the mission (its report)
                 if code == 2:  # it refused its arguments: starting it again cannot help
                     outcome.problem = f"the {role} process refused to start: {_last_line(child)}"
                     break
@@ -277,13 +286,21 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         if injector is not None:
             injector.close()  # nothing stays SIGSTOPped
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
-        outcome.exit_codes = launcher.close()  # the children first, whatever happens next
+        # The children first, whatever happens next.
+        outcome.exit_codes = launcher.close(
+            INTERRUPT_GRACE_S if stop.is_set() else 3.0)
         if progress is not None:
             progress.close()
         if session is not None:
-            close_session(session)
+            close_session(session, 0.5 if stop.is_set() else 3.0)
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
     outcome.report = _read_report(report_path)
+    if outcome.report is not None and outcome.report.get("mission") != mission:
+        # Another mission's, left in a reused run directory: not ours to show (it was shown,
+        # and a coordinator that refused that directory's store ended the run with exit 0).
+        outcome.report = None
+    if outcome.problem == "interrupted":
+        outcome.report = interrupted_report(outcome.report, mission, mine.name)
     if outcome.report is not None:
         outcome.report["launcher"] = {
             "pid": os.getpid(), "endpoint": endpoint, "run_dir": str(run_dir),
@@ -299,6 +316,18 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"
     outcome.code = mission_code(outcome.problem, outcome.report)
     return outcome
+
+
+def interrupted_report(report: dict | None, mission: str, mine: str) -> dict:
+    """What a mission stopped by Ctrl-C gathered: the coordinator's report (it writes one as
+    it stops: aborted, `complete: false`; or the finished one, if it had finished), or,
+    stopped before it could, an empty one (`complete: false`); `interrupted: true`."""
+    out = dict(report) if report is not None else {
+        "schema": "qlacs.report/1", "mission": mission, "mine": mine, "complete": False,
+        "robots": [], "rooms": {}, "missed": [], "duplicates": [], "failures": [],
+        "aborted": "interrupted before the coordinator wrote a report"}
+    out["interrupted"] = True  # `complete` as the coordinator wrote it: false unless it was
+    return out
 
 
 def mission_code(problem: str | None, report: dict | None) -> int:

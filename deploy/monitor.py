@@ -18,8 +18,10 @@ from typing import Any
 from rich.text import Text
 
 from deploy.entry_view import live_entry
-from deploy.render import LIVE_EVENTS, clock, verdict_text
-from deploy.render_sensors import suspect_text
+from deploy.lost import LostRule
+from deploy.monitor_rows import robot_row
+from deploy.render import verdict_text
+from deploy.render_live import LIVE_EVENTS, clock
 from qlacs_kernel import protocol as p
 from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ProtocolError
@@ -58,23 +60,15 @@ class Event:
     names: tuple[str, ...] = ()
 
 
-def _q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
-    if "q_entries" in robot:
-        return robot.get("q_entries"), robot.get("q_max")
-    q = robot.get("q_values")
-    if not isinstance(q, dict):
-        return None, None
-    values = [v for acts in q.values() if isinstance(acts, dict) for v in acts.values()]
-    return len(values), (max(values) if values else None)
-
-
 class Watch:
     """What the live view knows: the coordinator's last snapshot (or its final report), brought
     up to date by what the bus said since. No I/O: `deploy.status.live` feeds it; `frame` is
     what to draw.
 
     A snapshot lags the bus by up to a poll; what the bus said only adds to it (a room heard
-    inspected stays inspected, a robot whose token vanished shows LOST at once)."""
+    inspected stays inspected). A robot whose token vanished is LOST by the rule progress
+    lines follow (`deploy.lost.LostRule`: no shutdown within the grace; before, status said
+    LOST at once for robots that had shut down normally): `tick` applies it as time passes."""
 
     def __init__(self, keys: Keys, now: Callable[[], float] = time.time) -> None:
         self.keys = keys
@@ -92,14 +86,19 @@ class Watch:
         self.claims: dict[str, str] = {}  # room -> robot, heard claimed and not inspected
         self.last_q: dict[str, float] = {}  # robot -> Q of its last decision
         self.suspect: dict[str, set[str]] = {}  # robot -> sensor kinds heard not trusted
+        #: robot -> (step, room, cost) of the last decision or shutdown heard from it
+        self.last_heard: dict[str, tuple[int, str, float]] = {}
         self.shutdown: set[str] = set()
+        self.recalled: set[str] = set()  # came back after it was declared dead
         self.dead: set[str] = set()  # left out of a plan, or in a re-plan commit
         self.routes: dict[str, int] = {}  # robot -> visits of its route in plan `epoch`
         self.epoch = 0  # newest plan heard on the bus
+        self.makespan: float | None = None  # its makespan
         self.aborted: str | None = None
         self.note: str | None = None
         self.changed = True
         self._seen: set[tuple[Any, ...]] = set()
+        self.lost = LostRule()
 
     # -- feeding ------------------------------------------------------------------------------
 
@@ -181,8 +180,17 @@ class Watch:
                 f"{len(names)} robots are up: {', '.join(names)}")
             self._say(text, "", "up", names)
         elif up and before is False:
-            self._say(f"{rid} is reachable again", "yellow")
+            if self.lost.back(rid):
+                self._say(f"{rid} is reachable again", "yellow")
         elif not up and before and not self._out(rid):
+            self.lost.vanished(rid, self.now())
+
+    def tick(self) -> None:
+        """Time passes: robots whose token vanished and that did not shut down meanwhile are
+        LOST now."""
+        for rid in self.lost.due(self.now()):
+            if self._out(rid):
+                continue
             self._drop_claims(rid)
             self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
 
@@ -209,6 +217,7 @@ class Watch:
             self.heard.setdefault(msg.robot, set()).add(msg.room)
             self.claims.pop(msg.room, None)
             self.last_q[msg.robot] = msg.q
+            self._heard_at(msg.robot, msg.step, msg.room, msg.cost)
             why = f" - {msg.reasons[0]}" if msg.reasons and msg.verdict != "safe" else ""
             again = " (re-inspection)" if msg.recheck else ""
             self._say(Text.assemble(f"{msg.robot} inspected {msg.room}{again}: ",
@@ -220,6 +229,7 @@ class Watch:
                               f"{msg.room} are not trusted", "yellow")
         elif isinstance(msg, p.RoomIgnored):
             self.last_q[msg.robot] = msg.q
+            self._heard_at(msg.robot, msg.step, msg.room, msg.cost)
             self.changed = True
             if self._once("ignored", msg.robot, msg.room, msg.step):
                 by = self._inspector(msg.room)
@@ -229,7 +239,11 @@ class Watch:
             if not self._once("shutdown", msg.robot):
                 return
             self.shutdown.add(msg.robot)
-            if msg.status == "recalled":
+            if msg.status == "recalled" or msg.robot in self.lost.called:
+                self.recalled.add(msg.robot)  # as the report will say (`deploy.lost`)
+            self.lost.shut_down(msg.robot)
+            self._heard_at(msg.robot, len(msg.path), msg.path[-1] if msg.path else "", msg.cost)
+            if msg.robot in self.recalled:
                 self._say(f"{msg.robot} is back but was declared dead: recalled, its "
                           f"{len(msg.inspected)} result(s) kept", "yellow")
             else:
@@ -253,14 +267,21 @@ class Watch:
                 except ProtocolError:
                     continue
 
+    def _heard_at(self, rid: str, step: int, room: str, cost: float) -> None:
+        if step >= self.last_heard.get(rid, (-1,))[0]:
+            self.last_heard[rid] = (step, room, cost)
+
     def _plan(self, plan: p.Plan) -> None:
         if plan.epoch <= self.epoch:
             return
         self.epoch = plan.epoch
         self.routes = {rid: len(walk) for rid, walk in plan.routes.items()}
+        self.makespan = plan.makespan
         for rid in plan.dead:
             self.dead.add(rid)
             self._drop_claims(rid)
+            if self.lost.confirm(rid):  # the death before the re-plan it caused
+                self._say(f"{rid} LOST (its liveliness token vanished)", "bold red")
         if plan.epoch == 1:
             self._say(f"plan epoch 1 ({plan.planner}): makespan {plan.makespan:g}, lower "
                       f"bound {plan.lower_bound:g}")
@@ -330,11 +351,11 @@ class Watch:
         return clock(self.elapsed())
 
     def frame(self) -> dict[str, Any]:
-        """What to draw, for `deploy.render.live_view`."""
+        """What to draw, for `deploy.render_live.live_view`."""
         snap = self.final or self.snap or {}
         robots = self._robots()
         ids = list(robots) + sorted((r for r in self.alive if r not in robots), key=natural_key)
-        rows = [self._robot_row(rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
+        rows = [robot_row(self, rid, robots.get(rid, {"id": rid}), snap) for rid in ids]
         claimed = {room: rid for room, rid in (snap.get("claimed_rooms") or {}).items()
                    if not self._gone(rid)} if self.final is None else {}
         claimed.update({room: rid for room, rid in self.claims.items() if not self._gone(rid)})
@@ -357,7 +378,8 @@ class Watch:
             "planner": snap.get("planner"),
             "elapsed_s": self.elapsed(),
             "epoch": max(self.epoch, snap.get("plan_epoch") or 0),
-            "makespan": snap.get("planned_makespan"),
+            "makespan": (self.makespan if self.final is None and self.epoch > (
+                snap.get("plan_epoch") or 0) else snap.get("planned_makespan")),
             "lower_bound": snap.get("lower_bound"),
             "up": sum(1 for r in rows if r["alive"] == "yes"),
             "robots": rows,
@@ -367,28 +389,3 @@ class Watch:
             "events": [(clock(e.at - start), e.text) for e in self.events],
             "note": self.note,
         }
-
-    def _robot_row(self, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
-        status, token = r.get("status"), self.alive.get(rid)
-        if self._out(rid):
-            alive, doing = "-", "shut down"
-        elif status == "dead" or rid in self.dead:
-            alive, doing = ("back", "recalled") if token else ("dead", "-")
-        elif token is False:
-            alive, doing = "LOST", "-"
-        elif token or status == "active":
-            alive, doing = "yes", r.get("activity") or "joining"
-        else:
-            alive, doing = "?", "-"
-        route = r.get("route_length") or 0
-        if self.epoch > (snap.get("plan_epoch") or 0) and rid in self.routes:
-            route = self.routes[rid]
-        entries, qmax = _q_summary(r)
-        suspect = set(r.get("sensor_suspect") or ()) | self.suspect.get(rid, set())
-        if suspect:
-            doing += f" ({suspect_text(dict.fromkeys(suspect))})"
-        return {"id": rid, "alive": alive, "doing": doing, "room": r.get("room"),
-                "step": r.get("step", 0), "route_length": route,
-                "inspected": len(set(r.get("inspected") or []) | self.heard.get(rid, set())),
-                "cost": r.get("cost"), "q_entries": entries, "q_max": qmax,
-                "q_last": self.last_q.get(rid)}

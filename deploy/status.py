@@ -2,10 +2,11 @@
 
 The live view is what the coordinator's snapshot queryable says (asked twice a second, in a
 thread of its own), brought up to date by what the bus says in between: the robots' decisions,
-their liveliness tokens (a robot is shown LOST the moment its token vanishes), plans, faults
-and aborts. It ends when the coordinator puts its report, when the coordinator stops answering,
-or on Ctrl-C; it never writes on the bus. What it knows is kept by `deploy.monitor.Watch`;
-this module asks the coordinator, feeds the watch and draws it.
+their liveliness tokens (a robot is LOST when its token vanished and no shutdown of it
+follows: `deploy.lost`, the rule progress lines follow), plans, faults and aborts. It ends
+when the coordinator puts its report, when the coordinator stops answering, or on Ctrl-C; it
+never writes on the bus. What it knows is kept by `deploy.monitor.Watch`; this module asks
+the coordinator, feeds the watch and draws it.
 """
 
 from __future__ import annotations
@@ -19,20 +20,11 @@ from typing import Any
 
 from rich.console import Console, Group
 from rich.live import Live
-from rich.progress_bar import ProgressBar
-from rich.table import Table
-from rich.text import Text
 
-from deploy.entry_view import STYLE, live_entry, short
+from deploy.entry_view import short
 from deploy.monitor import Watch
 from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
-from deploy.render import (
-    LIVE_EVENTS,
-    ROOMS_IN_FULL,
-    live_view,
-    robots_table,
-    rooms_table,
-)
+from deploy.render_live import LIVE_EVENTS, live_view
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Inbox, StopFlag
@@ -71,25 +63,12 @@ def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] 
 
 
 def view(snap: dict[str, Any]) -> Group:
-    rooms = snap["rooms"]
-    done = sum(1 for r in rooms.values() if r["inspected_by"])
-    head = Table.grid(padding=(0, 1))
-    head.add_row(Text(f"mission {snap['mission']}", style="bold"),
-                 Text(snap["phase"], style="bold green" if snap["phase"] == "finished" else ""),
-                 Text(f"{snap['mine']} / {snap['planner']}"))
-    bar = Table.grid(padding=(0, 1))
-    bar.add_row(ProgressBar(total=max(1, len(rooms)), completed=done, width=40),
-                Text(f"{done}/{len(rooms)} rooms inspected"))
-    entry = live_entry(snap)
-    parts: list[Any] = [head, bar, Text(f"entry {short(entry)}", style=STYLE[entry["decision"]]),
-                        robots_table(snap["robots"], live=True)]
-    if len(rooms) <= ROOMS_IN_FULL:
-        parts.append(rooms_table(rooms, detail=False))
-    else:
-        left = [r for r, v in rooms.items() if not v["inspected_by"]]
-        parts.append(Text(f"{len(left)} room(s) left: " + ", ".join(left[:40])
-                          + (" ..." if len(left) > 40 else "")))
-    return Group(*parts)
+    """`qlacs status --once`: the live view's frame of one snapshot, the same columns (before,
+    another table: pid, from, room lists, none of the live view's alive, doing or Q), without
+    the events (one snapshot has none)."""
+    watch = Watch(Keys(snap["mission"]))
+    watch.on_snapshot(snap)
+    return live_view(watch.frame(), events=0)
 
 
 class _Poller:
@@ -150,6 +129,7 @@ def _pump(inbox: Inbox, watch: Watch, timeout: float) -> None:
     first = inbox.get(timeout)
     for d in ([first] if first is not None else []) + inbox.drain():
         watch.on_delivery(d)
+    watch.tick()
 
 
 def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = POLL_S) -> int:

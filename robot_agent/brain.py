@@ -19,13 +19,11 @@ commits, so every survivor computes the same plan, epoch + 1, with or without th
 Dead sets are merged: a commit naming more dead robots makes the others re-commit with the union.
 A room a dead robot claimed but never reported is in no commit, so it is planned again.
 
-Suspect sensors (`qlacs_kernel.trust`). A room whose result is not trusted awaits re-inspection:
-the ignore rule does not skip it, and a robot none of whose sensors is suspect inspects it when
-it gets there. A robot with a suspect sensor clears no room while a healthy robot lives: it
-passes rooms nobody inspected (deciding its visit without inspecting or ignoring, so the room
-stays to be inspected) and shuts down. Rooms that no healthy robot is planned to visit (ones a
-suspect robot held, or awaiting re-inspection) open a re-plan round as a death does; the
-round's plan gives them to the healthy robots and walks the suspect ones out.
+Suspect sensors (`qlacs_kernel.trust`). The ignore rule never skips a room awaiting
+re-inspection. A robot with a suspect sensor clears no room while a healthy robot lives: it
+passes rooms nobody inspected (no Q update, the room stays to be inspected). Rooms no healthy
+robot is planned to visit open a re-plan round as a death does; its plan gives them to the
+healthy robots and walks the suspect ones out.
 """
 
 from __future__ import annotations
@@ -172,8 +170,18 @@ class Brain:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
 
-    def heard_done(self, robot: str) -> None:
+    def heard_done(self, robot: str, inspected=(), recalled: bool = False) -> None:
+        """A robot shut down: its work is over. Its token's withdrawal (after its final ack)
+        can come before its shutdown (each subscription has its own thread into the inbox): a
+        death counted from that is taken back with its rooms, unless a plan already left it
+        out or it was `recalled` (declared dead, back, its walk not done: its rooms still need
+        a re-plan; found by the simulator)."""
         self.done.add(robot)
+        if robot in self.dead and robot not in self.plan_dead and not recalled:
+            self.heard_alive(robot)
+            for room in inspected:
+                self.inspected_by.setdefault(room, robot)
+                self.lost.discard(room)
 
     def heard_commit(self, c: p.ReplanCommit, at: float) -> None:
         """Another robot's commit: keep it, and believe the deaths it reports."""

@@ -214,3 +214,26 @@ def test_a_suspect_sensor_opens_a_round_that_gives_its_rooms_to_the_healthy_robo
                                         verdict="safe", reasons=[], readings={}, q=50.0,
                                         recheck=True))
     assert first not in r3.trust.pending() and r3.next_action(0) == "ignore"
+
+
+def test_a_robot_heard_shut_down_after_its_token_vanished_did_not_die():
+    """Its token's withdrawal (after its final ack) can be handled before its shutdown, which
+    comes on another subscription: the death is taken back, its rooms stay inspected, and no
+    round is needed (before, survivors committed re-plans without it and the report listed it
+    lost). One a plan already left out stays out."""
+    brains, _ = _brains(3)
+    b = brains["R2"]
+    b.heard_q("R1", "G", 50.0, inspected=True)
+    b.heard_dead("R1", 0.5)
+    assert "R1" in b.dead and "G" in b.lost and b.needs_round()
+    b.heard_done("R1", ["G"])
+    assert "R1" not in b.dead and "R1" not in b.detected and "G" not in b.lost
+    assert b.inspected_by["G"] == "R1" and not b.needs_round()
+    b.plan_dead.add("R3")
+    b.dead.add("R3")
+    b.heard_done("R3", [])
+    assert "R3" in b.dead
+    other = brains["R1"]  # one that comes back recalled (its walk not done) stays dead
+    other.heard_dead("R2", 1.0)
+    other.heard_done("R2", [], recalled=True)
+    assert "R2" in other.dead and other.needs_round()

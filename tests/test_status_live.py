@@ -24,7 +24,7 @@ from rich.cells import cell_len
 from rich.console import Console
 
 from deploy import monitor, status
-from deploy.render import live_view
+from deploy.render_live import live_view
 from qlacs_kernel import protocol as p
 from qlacs_kernel.io.bus import Delivery
 from qlacs_kernel.keys import Keys
@@ -76,6 +76,8 @@ def _busy_watch(robots: int, rooms: list[str], inspected: int) -> monitor.Watch:
     for i in range(robots):
         w.on_delivery(Delivery("alive", keys.alive("robot", f"R{i + 1}"), b"", True))
     w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", False))
+    w.now.t += 1.0  # past the grace: no shutdown of R2 came, it is LOST
+    w.tick()
     w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RoomInspected(
         robot="R1", room=rooms[-1], epoch=1, step=3, cost=12.5, verdict="unsafe",
         reasons=["CH4 2.31 % at or above 1.5 % (unsafe)"] * 3, readings={"ch4": 2.31},
@@ -173,6 +175,84 @@ def test_a_robot_that_shuts_down_is_not_lost():
     w.on_delivery(Delivery("alive", keys.alive("robot", "R1"), b"", False))
     rows = {r["id"]: r for r in w.frame()["robots"]}
     assert rows["R1"]["doing"] == "shut down" and rows["R1"]["alive"] == "-"
+    assert not any("LOST" in str(t) for _, t in w.frame()["events"])
+
+
+def test_a_robot_whose_token_vanished_before_its_shutdown_is_not_lost():
+    """The token's withdrawal handled before the shutdown (another subscription): within the
+    grace of `deploy.lost`, status says nothing, then that it shut down; LOST only once the
+    grace is over with no shutdown (before, status said LOST at once)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    w.on_snapshot(_snapshot(2, ROOMS_2EE, 0))
+    for rid in ("R1", "R2"):
+        w.on_delivery(Delivery("alive", keys.alive("robot", rid), b"", True))
+        w.on_delivery(Delivery("alive", keys.alive("robot", rid), b"", False))
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert rows["R1"]["alive"] == "?" and rows["R2"]["alive"] == "?"
+    w.now.t += 0.2
+    w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RobotShutdown(
+        robot="R1", pid=1, entrance="F", exit="F", path=["F", "H"], inspected=["F"],
+        ignored=[], cost=3, q_values={}, rss_bytes=1, learning_bytes=1)), True))
+    w.now.t += 1.0
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert rows["R1"]["doing"] == "shut down" and rows["R2"]["alive"] == "LOST"
+    lost = [str(t) for _, t in w.frame()["events"] if "LOST" in str(t)]
+    assert lost == ["R2 LOST (its liveliness token vanished)"]
+
+
+def test_a_row_is_never_older_than_the_last_message_heard_from_its_robot():
+    """The snapshot lags the bus: a robot heard deciding a later visit shows that visit (its
+    room, step and cost) until a snapshot is as far; after a re-plan the header shows the new
+    makespan, without epoch 1's bound beside it ("makespan 5 (bound 7)" after a death)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    snap = _snapshot(2, ROOMS_2EE, 0)
+    snap["plan_epoch"], snap["planned_makespan"], snap["lower_bound"] = 1, 7.0, 7.0
+    for r in snap["robots"]:
+        r.update(step=1, room="F", cost=0.0)
+    w.on_snapshot(snap)
+    w.on_delivery(Delivery("event", keys.robot_event("R1"), _enc("R1", p.RoomInspected(
+        robot="R1", room="G", epoch=1, step=2, cost=1.0, verdict="safe", reasons=[],
+        readings={}, q=50.0)), True))
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R1"]["room"], rows["R1"]["step"], rows["R1"]["cost"]) == ("G", 2, 1.0)
+    assert (rows["R2"]["room"], rows["R2"]["step"]) == ("F", 1)
+    later = dict(snap, robots=[dict(r) for r in snap["robots"]])
+    later["robots"][0].update(step=4, room="E", cost=2.0)
+    w.on_snapshot(later)
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R1"]["room"], rows["R1"]["step"]) == ("E", 4)
+    assert "makespan 7 (bound 7)" in "\n".join(_lines(live_view(w.frame())))
+    w.on_delivery(Delivery("plan", keys.plan, _enc("coordinator", p.Plan(
+        epoch=2, planner="minmax", seed=1, mine="x", outside="H", rooms=ROOMS_2EE,
+        routes={"R1": [["F", 0], ["H", 5]]}, makespan=5, lower_bound=7,
+        planning_time_s=0.01, dead=["R2"], by="R1")), True))
+    text = "\n".join(_lines(live_view(w.frame())))
+    assert "plan epoch 2, makespan 5" in text and "bound" not in text
+
+
+def test_a_recalled_robot_is_dead_recalled_as_in_the_report():
+    """Declared dead, back, handed over and left: `dead` / `recalled`, as the report says
+    (status showed it "shut down" once it left)."""
+    keys = Keys("m1")
+    w = monitor.Watch(keys, now=_Clock())
+    snap = _snapshot(2, ROOMS_2EE, 0)
+    snap["robots"][1]["status"] = "dead"
+    w.on_snapshot(snap)
+    w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", True))
+    w.on_delivery(Delivery("event", keys.robot_event("R2"), _enc("R2", p.RobotShutdown(
+        robot="R2", pid=1, entrance="C", exit=None, path=["C"], inspected=["C"], ignored=[],
+        cost=0, q_values={}, rss_bytes=1, learning_bytes=1, status="recalled")), True))
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R2"]["alive"], rows["R2"]["doing"]) == ("back", "recalled")
+    w.on_delivery(Delivery("alive", keys.alive("robot", "R2"), b"", False))
+    w.now.t += 1.0
+    w.tick()
+    rows = {r["id"]: r for r in w.frame()["robots"]}
+    assert (rows["R2"]["alive"], rows["R2"]["doing"]) == ("dead", "recalled")
     assert not any("LOST" in str(t) for _, t in w.frame()["events"])
 
 
