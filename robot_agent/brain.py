@@ -41,8 +41,7 @@ from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 PASS = "pass"
 
 Walk = list[tuple[str, float]]
-#: Shared Q for a room known inspected only from a commit (its Q-value was not heard): any
-#: value > 0 makes eq 11 ignore the room.
+#: Shared Q of a room known inspected only from a commit: any value > 0 makes eq 11 ignore it.
 _HEARD = 1e-9
 
 
