@@ -4,6 +4,7 @@ gives the same report, also while another process takes a CPU), and `qlacs repla
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -102,7 +103,9 @@ def _order(run_dir) -> list[tuple]:
 def test_the_same_seed_gives_the_same_run_on_the_simulated_clock_even_under_load(qlacs):
     args = ("--robots", "3", "--clock", "sim", "--fault", "kill:R2:after=2", "--seed", "4")
     first = qlacs.run(*args)
-    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    # Busy until this test's process is gone, even if the test itself is killed.
+    burner = subprocess.Popen([sys.executable, "-c",
+                               f"import os\nwhile os.getppid() == {os.getpid()}: pass"])
     try:
         second = qlacs.run(*args)
     finally:
