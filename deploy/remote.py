@@ -21,12 +21,14 @@ import shutil
 import subprocess
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from deploy.inventory import Host, Inventory, load_inventory
 from deploy.launcher import (
     COORDINATOR_DONE,
+    INTERRUPT_GRACE_S,
     interrupted_report,
     log_tail,
     mission_code,
@@ -136,23 +138,27 @@ class RemoteLauncher:
                 c.proc.wait()
         return {n: c.proc.returncode for n, c in self.children.items()}
 
-    def sweep(self) -> dict[str, list[str]]:
+    def sweep(self, timeout_s: float = 30.0) -> dict[str, list[str]]:
         """Stop anything of this mission still running on any host (a process whose wrapper
-        was killed, so its connection's end did not stop it); what was found, per host."""
+        was killed, so its connection's end did not stop it); what was found, per host. The
+        hosts are swept at once, each within `timeout_s` (short after a Ctrl-C)."""
         command = f"QLACS_WORKDIR={shlex.quote(self.remote_dir())} " + shlex.join(
             ["sh", "-c", SWEEP])
-        found: dict[str, list[str]] = {}
-        for host in {c.host.name: c.host for c in self.children.values()}.values():
+
+        def one(host: Host) -> list[str]:
             try:
                 out = subprocess.run(self.ssh(host, command), capture_output=True, text=True,
-                                     timeout=30, stdin=subprocess.DEVNULL)
+                                     timeout=timeout_s, stdin=subprocess.DEVNULL)
             except subprocess.TimeoutExpired:
-                found[host.name] = ["(the host did not answer the sweep)"]
-                continue
-            lines = [line for line in out.stdout.splitlines() if line.strip()]
-            if lines:
-                found[host.name] = lines
-        return found
+                return ["(the host did not answer the sweep)"]
+            return [line for line in out.stdout.splitlines() if line.strip()]
+
+        hosts = list({c.host.name: c.host for c in self.children.values()}.values())
+        if not hosts:
+            return {}
+        with ThreadPoolExecutor(max_workers=len(hosts)) as pool:
+            found = dict(zip((h.name for h in hosts), pool.map(one, hosts)))
+        return {name: lines for name, lines in found.items() if lines}
 
     def fetch(self, host_name: str, path: str) -> bytes | None:
         try:
@@ -270,12 +276,13 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
     except _Interrupted:
         outcome.problem = "interrupted"
     finally:
-        outcome.exit_codes = rl.close()
-        outcome.left_running = rl.sweep()
+        quick = outcome.problem == "interrupted"  # Ctrl-C: back within 3 s, as qlacs run
+        outcome.exit_codes = rl.close(INTERRUPT_GRACE_S if quick else 5.0)
+        outcome.left_running = rl.sweep(1.5 if quick else 30.0)
         if progress is not None:
             progress.close()
         if session is not None:
-            close_session(session)
+            close_session(session, 0.5 if quick else 3.0)
     report = report_msg[0] if report_msg else None
     if report is None and outcome.problem != "interrupted":
         raw = rl.fetch(inv.roles["coordinator"], f"{rl.remote_dir()}/{remote_report}")

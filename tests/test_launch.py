@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -150,7 +151,10 @@ def test_ctrl_c_during_a_launch_stops_every_remote_process(ssh_hosts, tmp_path):
     proc, mission, log = _launch(h, inventory, tmp_path)
     wait_for(lambda: "plan epoch 1" in log.read_text(), 90, "the plan")
     assert any(mission in c for c in _ours(h))  # the mission runs on the hosts
+    t0 = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=60) == 130, log.read_text()
+    took = time.monotonic() - t0
     assert "interrupted" in log.read_text()
+    assert took < 3.0, f"{took:.2f} s"  # issue 14: Ctrl-C returns within 3 s, as qlacs run
     wait_for(lambda: not any(mission in c for c in _ours(h)), 10, "the remote processes to end")
