@@ -232,9 +232,10 @@ class Mission:
             if not (room in self.mine.rooms and recs and not any(r.robot == rid for r in recs)):
                 continue
             # On the simulated clock "after it died" is decided by simulated time (arrival
-            # order on the bus is not the order things happened in).
-            after = (recs[0].t >= died_t if died_t is not None and recs[0].t is not None
-                     else recs[0].at >= since)
+            # order on the bus is not the order things happened in). Strictly after: a room
+            # inspected at the very instant of the death was not taken over, it was planned so.
+            after = (recs[0].t > died_t if died_t is not None and recs[0].t is not None
+                     else recs[0].at > since)
             if after:
                 out.setdefault(room, recs[0].robot)
         return out

@@ -130,8 +130,16 @@ class Launcher:
         self.children[name] = child
         return child
 
-    def close(self, grace_s: float = 3.0) -> dict[str, int | None]:
-        """SIGTERM every child's process group, wait, then SIGKILL what is left, and reap."""
+    def close(self, grace_s: float = 3.0, settle_s: float = 0.0) -> dict[str, int | None]:
+        """Give children that end by themselves `settle_s` to do so (the sensors end with the
+        report: a SIGTERM in their interpreter's last moments killed them, exit -15), then
+        SIGTERM every child's process group, wait, SIGKILL what is left, and reap."""
+        settle = time.monotonic() + settle_s
+        for c in self.children.values():
+            try:
+                c.proc.wait(timeout=max(0.0, settle - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
         for c in self.children.values():
             if c.proc.poll() is None:
                 _signal_group(c.proc, signal.SIGTERM)
@@ -288,7 +296,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         outcome.children = {n: c.proc.pid for n, c in launcher.children.items()}
         # The children first, whatever happens next.
         outcome.exit_codes = launcher.close(
-            INTERRUPT_GRACE_S if stop.is_set() else 3.0)
+            INTERRUPT_GRACE_S if stop.is_set() else 3.0,
+            settle_s=0.0 if stop.is_set() or outcome.problem else 1.0)
         if progress is not None:
             progress.close()
         if session is not None:
