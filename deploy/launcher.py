@@ -25,13 +25,13 @@ from pathlib import Path
 from deploy import injector as fault_injector
 from deploy.progress import Progress
 from deploy.simclock import ClockServer
-from deploy.spec import MissionSpec, Placement, SpecError, available_memory, role_args
+from deploy.spec import MissionSpec, Placement, SpecError, role_args
 from qlacs_kernel import entry
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
 from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
-from qlacs_kernel.io.files import write_json
+from qlacs_kernel.io.files import available_memory, write_json
 from qlacs_kernel.io.security import AccessWatch, Identity, read_fleet
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
@@ -134,27 +134,26 @@ class Launcher:
         """Give children that end by themselves `settle_s` to do so (the sensors end with the
         report: a SIGTERM in their interpreter's last moments killed them, exit -15), then
         SIGTERM every child's process group, wait, SIGKILL what is left, and reap."""
-        settle = time.monotonic() + settle_s
-        for c in self.children.values():
-            try:
-                c.proc.wait(timeout=max(0.0, settle - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+        self._wait_all(settle_s)
         for c in self.children.values():
             if c.proc.poll() is None:
                 _signal_group(c.proc, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for c in self.children.values():
-            try:
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+        self._wait_all(grace_s)
         for c in self.children.values():
             if c.proc.poll() is None:
                 log.warning("%s did not stop on SIGTERM; killing it", c.name)
             _signal_group(c.proc, signal.SIGKILL)  # the group may hold grandchildren
             c.proc.wait()
         return {name: c.proc.returncode for name, c in self.children.items()}
+
+    def _wait_all(self, within_s: float) -> None:
+        """Wait until every child has ended, or `within_s` has passed."""
+        deadline = time.monotonic() + within_s
+        for c in self.children.values():
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:

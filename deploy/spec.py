@@ -160,21 +160,6 @@ class MissionSpec:
         return fleet_lease_ms(self.robots_per_host or self.robots)
 
 
-def available_memory() -> int | None:
-    """This machine's available memory in bytes (Linux `MemAvailable`), None if unknown."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 @dataclass(frozen=True)
 class Placement:
     """Where one process runs and how it joins the bus."""

@@ -27,6 +27,7 @@ import zenoh
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
 
@@ -250,13 +251,9 @@ def peak_rss_bytes() -> int:
     """This process's peak resident memory. From /proc (VmHWM) where there is one: getrusage's
     ru_maxrss keeps, across fork and exec, the peak of the process that forked us, so every
     child of `qlacs run` reported the launcher's (59 MB) instead of its own (about 40 MB)."""
-    try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
+    found = proc_kib("/proc/self/status", "VmHWM")
+    if found is not None:
+        return found
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
