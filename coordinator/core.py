@@ -36,6 +36,7 @@ from coordinator.settings import (
 )
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.entry import exit_code
 from qlacs_kernel.errors import ProtocolError, QlacsError, Tally
 from qlacs_kernel.keys import Keys
@@ -79,12 +80,13 @@ class CoordinatorCore(Plans):
     def __init__(self, s: CoordinatorSettings, *, wall0: float = 0.0,
                  recovered: Recovered | None = None, pid: int = 0,
                  rss: Callable[[], int] = lambda: 0,
-                 refused: Callable[[], dict[str, int]] = dict) -> None:
+                 refused: Callable[[], dict[str, int]] = dict, auth: Auth | None = None) -> None:
         self.s = s
         self.keys = Keys(s.mission)
         self.wall0 = wall0
         self.pid, self._rss, self._refused = pid, rss, refused
-        self.enc = p.Encoder("coordinator")
+        self.auth = auth if auth is not None else Auth(s.mission)  # signs, checks: see auth.py
+        self.enc = self.auth.encoder("coordinator")
         self.recovered = recovered is not None
         self.m = recovered.mission if recovered else Mission(
             s.mission, s.mine, s.robots, s.planner, s.seed, started=wall0)
@@ -204,25 +206,28 @@ class CoordinatorCore(Plans):
         k = self.keys
         if isinstance(e, fx.Received):
             chunks = k.chunks(e.key)
-            if fx.key_matches(k.robot_states, e.key):
-                self._robot_message(chunks[1], True, e.payload)
-            elif fx.key_matches(k.robot_events, e.key):
-                self._robot_message(chunks[1], False, e.payload)
+            state = fx.key_matches(k.robot_states, e.key)
+            robot = state or fx.key_matches(k.robot_events, e.key)
+            env = self.auth.open(e.key, e.payload, sender=chunks[1] if robot else None)
+            if env is None:
+                return  # the network delivered it twice
+            if robot:
+                self._robot_message(chunks[1], state, env.msg)
             elif e.key == k.fault("coordinator"):
-                f = p.decode(e.payload, expect=p.Fault).msg
+                f = p.expect_type(env.msg, p.Fault)
                 if f.action != "kill":
                     raise ProtocolError("shape", f"fault {f.action!r} is not one the "
                                         "coordinator takes")
                 self._out.append(fx.Crash())
                 self._gone = True
             elif e.key == k.fault_notice:
-                msg = p.decode(e.payload, expect=p.FaultNotice).msg
+                msg = p.expect_type(env.msg, p.FaultNotice)
                 self.m.on_fault(msg)
                 self._event("fault", asdict(msg))
                 self._log(fx.warning, f"fault injected: {msg.action} {msg.target} "
                           f"(pid {msg.pid})")
             elif e.key == k.clock_tick and self.sim_now is not None:
-                tick = p.decode(e.payload, expect=p.ClockTick).msg
+                tick = p.expect_type(env.msg, p.ClockTick)
                 self.sim_now = max(self.sim_now, tick.now)
         elif isinstance(e, fx.Liveliness):
             chunks = k.chunks(e.key)
@@ -236,7 +241,7 @@ class CoordinatorCore(Plans):
             if e.key == k.snapshot:
                 snap = p.Snapshot(mission=self.s.mission, phase=self.m.phase,
                                   state=self.m.snapshot())
-                self._out.append(fx.Answer(e.qid, k.snapshot, self._encode(snap)))
+                self._out.append(fx.Answer(e.qid, k.snapshot, self._encode(snap, k.snapshot)))
             else:
                 self._out.append(fx.Decline(e.qid))
         elif isinstance(e, (fx.Reply, fx.QueryDone)) and self._fetch is not None:
@@ -291,7 +296,8 @@ class CoordinatorCore(Plans):
         self._log(fx.error, f"mission {self.s.mission} aborted: {reason}")
         self.m.abort_reason = reason
         self.m.phase = "aborted"
-        self._out.append(fx.Put(self.keys.control, self._encode(p.Abort(reason=reason))))
+        self._out.append(fx.Put(self.keys.control, self._encode(p.Abort(reason=reason),
+                                                                      self.keys.control)))
 
     def _after_recovery(self) -> None:
         """The grace is over: a robot of the plan that is still active in the store but shows
@@ -346,7 +352,8 @@ class CoordinatorCore(Plans):
         self._persist("write_report", self.report, self.s.report)
         if self.s.report is not None:
             self._log(fx.info, f"report written to {self.s.report}")
-        self._out.append(fx.Put(self.keys.report, self._encode(p.Report(report=self.report))))
+        self._out.append(fx.Put(self.keys.report, self._encode(p.Report(report=self.report),
+                                                                      self.keys.report)))
 
     def _linger(self) -> None:
         if self.changed_after_report:

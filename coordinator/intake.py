@@ -16,6 +16,7 @@ from coordinator.replay import ROBOT_FIELDS
 from coordinator.settings import CoordinatorSettings
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys
 
@@ -28,6 +29,7 @@ class RobotIntake:
     s: CoordinatorSettings
     keys: Keys
     enc: p.Encoder
+    auth: Auth
     m: Mission
     now: float
     sim_now: float | None  # the clock --clock sim gave last, else None
@@ -42,8 +44,8 @@ class RobotIntake:
     def _wall(self) -> float:
         raise NotImplementedError
 
-    def _encode(self, msg: p.Message) -> bytes:
-        return self.enc.encode(msg, self._wall())
+    def _encode(self, msg: p.Message, key: str) -> bytes:
+        return self.enc.encode(msg, self._wall(), key)
 
     def _log(self, level: Any, text: str) -> None:
         self._out.append(level(text))
@@ -76,8 +78,9 @@ class RobotIntake:
 
     # -- messages ---------------------------------------------------------------------------
 
-    def _robot_message(self, rid: str, state: bool, payload: bytes) -> None:
-        msg = p.decode(payload, expect=(p.RobotState,) if state else EVENTS, sender=rid).msg
+    def _robot_message(self, rid: str, state: bool, msg: p.Message) -> None:
+        """A message from robot `rid` (decoded and authenticated by `auth.open`)."""
+        p.expect_type(msg, (p.RobotState,) if state else EVENTS)
         t = getattr(msg, "t", None)
         if self.sim_now is not None and t is not None and t > self.sim_now:
             self.sim_now = t  # what a robot did at t may come before the tick that says t
@@ -89,9 +92,11 @@ class RobotIntake:
         elif isinstance(msg, p.RoomInspected):
             self._result(msg)
         elif isinstance(msg, p.ResultRelay):
+            home = self.keys.robot_event(msg.of)
             for one in msg.results:  # each is checked as if its own robot had sent it
-                self._result(p.decode(one, expect=p.RoomInspected, sender=msg.of).msg,
-                             relayed_by=rid)
+                inner = p.decode(one, expect=p.RoomInspected, sender=msg.of)
+                self.auth.check(home, inner)  # signed by that robot, for its own key
+                self._result(inner.msg, relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
             if self._check_room(msg.room):
                 m.on_ignored(msg)
@@ -180,7 +185,7 @@ class RobotIntake:
             final = bool(view and view.final and set(view.final.inspected) <= set(stored)
                          and self._epochs.get(rid, 0) <= self._latest_epoch())
             self._out.append(fx.Put(self.keys.ack(rid), self._encode(
-                p.Ack(robot=rid, rooms=stored, final=final))))
+                p.Ack(robot=rid, rooms=stored, final=final), self.keys.ack(rid))))
         self._acks = set()
 
     def _latest_epoch(self) -> int:

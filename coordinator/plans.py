@@ -73,7 +73,7 @@ class Plans(RobotIntake):
                      makespan=plan.makespan, lower_bound=plan.lower_bound,
                      planning_time_s=plan.planning_time_s, made_at=m.plan_at,
                      edges=[[a, b, w] for a, b, w in mine.edges], exits=list(mine.exits))
-        self.plan_payload = self.enc.encode(msg, m.plan_at)
+        self.plan_payload = self.enc.encode(msg, m.plan_at, self.keys.plan)
         m.plans = [msg]
         self._persist("save_plan", 1, self.plan_payload, {"by": "coordinator", "dead": [],
                                                           "at": msg.made_at})
@@ -126,7 +126,7 @@ class Plans(RobotIntake):
         if e.payload is None:
             return
         try:
-            plan = p.decode(e.payload, expect=p.Plan).msg
+            plan = self.auth.open(e.key, e.payload, expect=p.Plan, fresh=False).msg
         except ProtocolError as err:
             self._reject(err, self.keys.robot_plans)
             return
@@ -151,7 +151,7 @@ class Plans(RobotIntake):
             self._save_robot(rid)
             self._save_failure(rid)
         # Republished under our name: the plan key is the coordinator's.
-        self.plan_payload = self._encode(plan)
+        self.plan_payload = self._encode(plan, self.keys.plan)
         self._out += [fx.Serve(self.keys.plan, self.plan_payload),
                       fx.Put(self.keys.plan, self.plan_payload)]
         why = (f"leaves out {','.join(plan.dead)}" if plan.dead else

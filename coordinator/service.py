@@ -28,6 +28,7 @@ from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "RunStore", "build_core", "run"]
 
@@ -69,7 +70,9 @@ def run(settings: CoordinatorSettings) -> int:
     try:
         with RunStore.open(store_path(settings), settings.mission) as store:
             core = build_core(settings, store, wall0=time.time() - time.monotonic(),
-                              pid=os.getpid(), rss=peak_rss_bytes, refused=AccessWatch.counts)
+                              pid=os.getpid(), rss=peak_rss_bytes, refused=AccessWatch.counts,
+                              auth=process_auth(settings.mission, settings.bus.identity,
+                                                boot_nonce()))
             code = Shell(session, stop, store=store, logger=log).run(core)
     finally:
         close_or_exit(session, code)

@@ -28,6 +28,8 @@ from qlacs_kernel.io.cli_options import (
     fail,
     setup_logging,
 )
+from qlacs_kernel.io.security import Identity
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import Keys, check_id
 
 
@@ -112,9 +114,11 @@ def fault_cmd(
     except QlacsError as err:
         raise fail(err) from None
     try:
+        identity = Identity(secure.resolve(), "operator") if secure else None
         code = injector.inject_live(spec, session, keys, ", ".join(connect),
                                     lambda line: console.print(line, markup=False),
-                                    StopFlag().install())
+                                    StopFlag().install(),
+                                    process_auth(keys.mission, identity, boot_nonce()))
     except QlacsError as err:
         raise fail(err) from None
     finally:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from deploy.status import fetch_snapshot
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.entry import EXIT_INTERRUPTED
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import ANY_ROBOT, FaultSpec, parse_fault, resolve, sensor_text
@@ -63,14 +64,14 @@ class FaultInjector:
     def __init__(self, specs: Iterable[FaultSpec], *, pid_of: Callable[[str], int | None],
                  publish: Callable[[str, bytes], None], keys: Keys,
                  emit: Callable[[str], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, auth: Auth | None = None) -> None:
         self._pending = [s for s in specs if not s.at_start]
         self._pid_of = pid_of
         self._publish = publish
         self._keys = keys
         self._emit = emit
         self._clock = clock
-        self._enc = p.Encoder(SENDER)
+        self._enc = (auth or Auth(keys.mission)).encoder(SENDER)
         self._t0: float | None = None
         self._inspections: dict[str, int] = {}
         self._paused: list[_Paused] = []
@@ -163,12 +164,14 @@ class FaultInjector:
                 at: float | None = None) -> None:
         at = time.time() if at is None else at
         self._publish(self._keys.fault_notice, self._enc.encode(
-            p.FaultNotice(action=action, target=target, at=at, pid=pid)))
+            p.FaultNotice(action=action, target=target, at=at, pid=pid),
+            key=self._keys.fault_notice))
         self._record(action, target, pid, detail, at)
 
     def _send(self, spec: FaultSpec) -> None:
         self._publish(self._keys.fault(spec.target), self._enc.encode(
-            p.Fault(action=spec.action, target=spec.target, params=spec.params)))
+            p.Fault(action=spec.action, target=spec.target, params=spec.params),
+            key=self._keys.fault(spec.target)))
         self._record(spec.action, spec.target, None, f"sent {describe(spec)} to "
                      f"{spec.target} {spec.when()}", time.time())
 
@@ -202,7 +205,7 @@ LIVE_SENDER = "qlacs-fault"
 
 
 def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str], None],
-                stop: StopFlag) -> int:
+                stop: StopFlag, auth: Auth | None = None) -> int:
     """Inject one fault into the mission the coordinator at `where` runs; returns the exit code
     (130 if interrupted). A pause always ends with SIGCONT, Ctrl-C included."""
     spec = _live_spec(text, _snapshot(session, keys, where))
@@ -211,10 +214,10 @@ def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str],
         if stop.wait(spec.at):
             say("cancelled: nothing injected")
             return EXIT_INTERRUPTED
-    enc = p.Encoder(LIVE_SENDER)
+    enc = (auth or Auth(keys.mission)).encoder(LIVE_SENDER)
 
     def put(msg: p.Message, key: str) -> None:
-        reliable_put(session, key, enc.encode(msg))
+        reliable_put(session, key, enc.encode(msg, key=key))
 
     if spec.action in ("kill", "pause") and spec.on_robot:
         pid = _local_pid(spec.target, _snapshot(session, keys, where), keys.mission)

@@ -33,6 +33,7 @@ from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_sessi
 from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.io.files import available_memory, write_json
 from qlacs_kernel.io.security import AccessWatch, Identity, read_fleet
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.simclock import SIM
@@ -221,12 +222,13 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             return child.proc.pid if child is not None and child.proc.poll() is None else None
 
         progress = Progress(keys, session, emit)
+        progress.auth = auth = process_auth(mission, identity, boot_nonce())
         injector = fault_injector.FaultInjector(
-            list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say,
+            list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say, auth=auth,
             publish=lambda key, payload: reliable_put(session, key, payload))
         if s.clock == SIM:
             # The clock fires the faults while it stands still (see deploy.simclock).
-            clock = ClockServer(session, keys, injector)
+            clock = ClockServer(session, keys, injector, auth=auth.fork())
             progress.clock = clock
         else:
             progress.on_plan = lambda: injector.start(time.monotonic())

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from deploy.lost import LostRule
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery, Inbox
 from qlacs_kernel.keys import Keys, natural_key
@@ -48,6 +49,7 @@ class Lines:
                  on_inspected: Callable[[str], None] = lambda robot: None) -> None:
         self.keys = keys
         self.emit = emit
+        self.auth = Auth(keys.mission)  # the launcher's, in a secure mission: checks signatures
         self.on_plan = on_plan
         self.on_inspected = on_inspected
         self.epoch = 0  # the newest plan heard
@@ -126,11 +128,13 @@ class Lines:
         if d.channel == "alive" and len(chunks) == 3:
             self._token(chunks[2], d.put)
         elif d.channel == "plan":
-            self._plan(p.decode(d.payload, expect=p.Plan).msg)
+            self._plan(self.auth.open(d.key, d.payload, expect=p.Plan, fresh=False).msg)
         elif d.channel == "control":
-            self.say(f"ABORT: {p.decode(d.payload, expect=p.Abort).msg.reason}")
+            self.say("ABORT: " + self.auth.open(d.key, d.payload, expect=p.Abort,
+                                                fresh=False).msg.reason)
         elif d.channel == "event" and len(chunks) == 3:
-            self._event(p.decode(d.payload, sender=chunks[1]).msg)
+            # What the view shows is signed by who it names; a repeat is shown once anyway.
+            self._event(self.auth.open(d.key, d.payload, sender=chunks[1], fresh=False).msg)
 
     def _token(self, rid: str, up: bool) -> None:
         if up and rid not in self.seen_alive:

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.keys import Keys
@@ -30,12 +31,13 @@ class ClockServer:
     (its `fire_sim` and `next_at`); `now` is the simulated time of the last tick."""
 
     def __init__(self, session, keys: Keys, injector, on_tick: Callable[[float], None]
-                 = lambda now: None) -> None:
+                 = lambda now: None, auth: Auth | None = None) -> None:
         self._session = session
         self._keys = keys
         self._injector = injector
         self._on_tick = on_tick
-        self._enc = p.Encoder("clock")
+        self._auth = auth or Auth(keys.mission)  # its own: its replay windows are its own
+        self._enc = self._auth.encoder("clock")
         self._stop = StopFlag()
         self._inbox = Inbox(session, self._stop)
         self._inbox.subscribe(keys.clock_waits, "wait")
@@ -81,14 +83,15 @@ class ClockServer:
                 else:
                     self.core.lost(chunks[2])
         elif d.channel == "plan" and self.core is None:
-            plan = p.decode(d.payload, expect=p.Plan).msg
+            plan = self._auth.open(d.key, d.payload, expect=p.Plan, fresh=False).msg
             self.core = ClockCore(sorted(plan.routes))
             for rid in self._gone_early:
                 self.core.lost(rid)
             self._injector.start(0.0)
         elif d.channel == "wait" and len(chunks) == 3 and self.core is not None:
-            wait = p.decode(d.payload, expect=p.ClockWait, sender=chunks[2]).msg
-            self.core.update(wait)
+            env = self._auth.open(d.key, d.payload, expect=p.ClockWait, sender=chunks[2])
+            if env is not None:  # not a duplicate
+                self.core.update(env.msg)
 
     def _step(self) -> bool:
         """Fire what is due, or move the clock on; True if something happened."""
@@ -106,6 +109,7 @@ class ClockServer:
         tick = core.advance(t)
         self.now = tick.now
         reliable_put(self._session, self._keys.clock_tick,
-                     self._enc.encode(p.ClockTick(now=tick.now, seq=tick.seq)))
+                     self._enc.encode(p.ClockTick(now=tick.now, seq=tick.seq),
+                                      key=self._keys.clock_tick))
         self._on_tick(tick.now)
         return True

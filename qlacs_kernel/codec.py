@@ -1,9 +1,12 @@
 """The one strict msgpack codec of the wire protocol: the envelope, the message registry, and
 the checks every decoded message passes. The messages themselves are `qlacs_kernel.protocol`.
 
-Every message travels in one envelope::
+Every message travels in one envelope, followed (in a signed mission) by its signature::
 
-    {"v": 1, "t": "<tag>", "from": "<sender id>", "seq": <int>, "ts": <unix seconds>, "b": {...}}
+    {"v": 2, "t": "<tag>", "from": "<sender id>", "i": <incarnation>, "seq": <int>,
+     "ts": <unix seconds>, "b": {...}} <signature bytes>
+
+What is signed and how it is checked is `qlacs_kernel.auth`.
 """
 
 
@@ -20,7 +23,7 @@ import msgpack
 
 from qlacs_kernel.errors import ProtocolError
 
-VERSION = 1
+VERSION = 2
 #: Largest payload accepted for most messages; plans, snapshots and reports may be larger.
 MAX_PAYLOAD = 1 << 20
 MAX_LARGE_PAYLOAD = 32 << 20
@@ -51,18 +54,22 @@ def message(tag: str, *, large: bool = False):
 
 @dataclass(slots=True)
 class Encoder:
-    """Stamps envelopes for one sender with a growing sequence number."""
+    """Stamps envelopes for one sender with its incarnation and a growing sequence number;
+    `sign(key, tag, envelope bytes)` gives the signature that follows them (none: unsigned)."""
 
     sender: str
     seq: int = field(default=0)
+    incarnation: int = 0
+    sign: typing.Callable[[str, str, bytes], bytes] | None = None
 
-    def encode(self, msg: Message, ts: float | None = None) -> bytes:
-        """One envelope, stamped `ts` (unix seconds; a sans-IO core passes its own wall time,
-        None reads the clock)."""
+    def encode(self, msg: Message, ts: float | None = None, key: str = "") -> bytes:
+        """One envelope for `key` (what the signature covers), stamped `ts` (unix seconds; a
+        sans-IO core passes its own wall time, None reads the clock)."""
         self.seq += 1
-        env = {"v": VERSION, "t": msg.TAG, "from": self.sender, "seq": self.seq,
-               "ts": time.time() if ts is None else ts, "b": _body(msg)}
-        return msgpack.packb(env, use_bin_type=True)
+        env = {"v": VERSION, "t": msg.TAG, "from": self.sender, "i": self.incarnation,
+               "seq": self.seq, "ts": time.time() if ts is None else ts, "b": _body(msg)}
+        raw = msgpack.packb(env, use_bin_type=True)
+        return raw + self.sign(key, msg.TAG, raw) if self.sign is not None else raw
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +78,9 @@ class Envelope:
     seq: int
     ts: float
     msg: Message
+    incarnation: int = 0
+    signed: bytes = b""  # the envelope's own bytes, which the signature covers
+    signature: bytes = b""  # what followed them (empty: unsigned)
 
 
 def _body(msg: Message) -> dict[str, Any]:
@@ -98,13 +108,20 @@ def decode(payload: bytes | bytearray | memoryview, *,
             if len(_MEMO) >= _MEMO_LIMIT:
                 _MEMO.clear()
             _MEMO[raw] = env
-    if expect is not None and not isinstance(env.msg, expect):
-        raise ProtocolError("type", f"{env.msg.TAG} is not expected here")
+    if expect is not None:
+        expect_type(env.msg, expect)
     if sender is not None:
         claimed = getattr(env.msg, "robot", env.sender)
         if env.sender != sender or claimed != sender:
             raise ProtocolError("sender", f"{env.sender!r} published under {sender!r}'s key")
     return env
+
+
+def expect_type(msg: Message, expect: tuple[type, ...] | type) -> Message:
+    """`msg`, if it is of a type allowed where it came; else ProtocolError."""
+    if not isinstance(msg, expect):
+        raise ProtocolError("type", f"{msg.TAG} is not expected here")
+    return msg
 
 
 #: Envelopes decoded before, by their bytes: on when many cores in one process receive the
@@ -123,8 +140,11 @@ def remember_decoded(on: bool) -> None:
 def _unpack(raw: bytes) -> Envelope:
     if len(raw) > MAX_LARGE_PAYLOAD:
         raise ProtocolError("oversized", f"{len(raw)} bytes")
+    signature = b""
     try:
         env = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except msgpack.ExtraData as extra:  # a signature follows the envelope
+        env, signature = extra.unpacked, bytes(extra.extra)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise ProtocolError("malformed", f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(env, dict):
@@ -136,13 +156,18 @@ def _unpack(raw: bytes) -> Envelope:
         raise ProtocolError("type", f"unknown message type {env.get('t')!r}")
     if not cls.LARGE and len(raw) > MAX_PAYLOAD:
         raise ProtocolError("oversized", f"{cls.TAG} of {len(raw)} bytes")
-    if set(env) != {"v", "t", "from", "seq", "ts", "b"}:
+    if env.keys() != _FIELDS:
         raise ProtocolError("shape", f"envelope fields {sorted(map(str, env))}")
-    who, seq, ts, body = env["from"], env["seq"], env["ts"], env["b"]
-    if (not isinstance(who, str) or not _is_int(seq) or not _is_num(ts)
+    who, inc, seq, ts, body = env["from"], env["i"], env["seq"], env["ts"], env["b"]
+    if (not isinstance(who, str) or not _is_int(seq) or not _is_int(inc) or not _is_num(ts)
             or not isinstance(body, dict)):
         raise ProtocolError("shape", "envelope field of the wrong type")
-    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=_build(cls, body))
+    return Envelope(sender=who, seq=int(seq), ts=float(ts), msg=_build(cls, body),
+                    incarnation=inc, signed=raw[:len(raw) - len(signature)],
+                    signature=signature)
+
+
+_FIELDS = frozenset({"v", "t", "from", "i", "seq", "ts", "b"})
 
 
 def _build(cls: type[Message], body: dict[str, Any]) -> Message:

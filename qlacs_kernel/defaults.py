@@ -38,3 +38,7 @@ RECOVER_GRACE_S = 3.0
 #: whose estimate does not fit this machine's available memory, unless `--force`.
 ROBOT_RSS_MB = 41
 MISSION_RSS_MB = 200
+#: Sequence numbers per sender a receiver remembers (`qlacs_kernel.auth`): one this far behind
+#: the newest heard is refused as replayed. A network reorders by a few messages, a process
+#: receiving on several keys by its queue's depth: far fewer than this.
+REPLAY_WINDOW = 1024

@@ -23,6 +23,7 @@ from qlacs_kernel.codec import (  # noqa: F401  (the codec's names, used as prot
     Envelope,
     Message,
     decode,
+    expect_type,
     finite_or_none,
     message,
     remember_decoded,

@@ -14,6 +14,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore
@@ -48,7 +49,8 @@ def run(settings: AgentSettings) -> int:
     try:
         core = RobotCore(c, wall0=time.time() - time.monotonic(),
                          pid=os.getpid(), host=socket.gethostname(), rss=peak_rss_bytes,
-                         refused=AccessWatch.counts)
+                         refused=AccessWatch.counts,
+                         auth=process_auth(c.mission, settings.bus.identity, boot_nonce()))
         code = Shell(session, stop, logger=log).run(core)
     finally:
         close_or_exit(session, code)

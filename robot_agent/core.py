@@ -24,6 +24,7 @@ import msgpack
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError, Tally
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import SIM, SIM_DIGITS
@@ -49,12 +50,15 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
                  rss: Callable[[], int] = lambda: 0,
-                 refused: Callable[[], dict[str, int]] | None = None) -> None:
+                 refused: Callable[[], dict[str, int]] | None = None,
+                 auth: Auth | None = None) -> None:
         self.s = s
         self.keys = Keys(s.mission)
         self.wall0 = wall0
         self.pid, self.host, self._rss = pid, host, rss
-        self.out = Outbox(s.robot, wall0)
+        #: Signs what we send and checks what we receive (`qlacs_kernel.auth`).
+        self.auth = auth if auth is not None else Auth(s.mission)
+        self.out = Outbox(s.robot, wall0, self.auth)
         self.brain = Brain(s.robot, outside="H")
         self.run = Run()
         self.rejected = Tally(f"robot {s.robot}", refused)
@@ -77,7 +81,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         self._join_until = self._join_next = 0.0
         self._join_started = 0.0
         self._travel: tuple[int, float] | None = None  # (step, arrival time)
-        self._final: tuple[bytes, float, float] | None = None  # (payload, next send, deadline)
+        self._final: tuple[p.RobotShutdown, float, float] | None = None  # (it, next, deadline)
         self._tags = 0
         self._queries: dict[str, str] = {}  # tag -> what it asks (plan, sensor, reach, alive)
         # The simulated clock (--clock sim): the last tick, what we wait for, what we tell it.
@@ -337,7 +341,8 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
                               untrusted=list(reading.untrusted),
                               recheck=room in b.trust.pending())
         b.heard_inspection(msg)
-        r.unacked[room] = self.out.send(self.keys.robot_event(self.s.robot), msg, now)
+        self.out.send(self.keys.robot_event(self.s.robot), msg, now)
+        r.unacked[room] = msg
         self._last_resend = now
         self.info(f"inspected {room} at cost {cost:g}: {verdict.verdict}")
         for kind, why in b.trust.suspect.get(self.s.robot, {}).items():
@@ -364,16 +369,16 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
             ignored=list(r.ignored), cost=r.cost, q_values=self.brain.table.q,
             rss_bytes=self._rss(), learning_bytes=len(msgpack.packb(self.brain.table.q)),
             status=r.status, rejected=dict(self.rejected.counts), t=self.t())
-        payload = self.out.send(self.keys.robot_event(self.s.robot), final, now)
+        self.out.send(self.keys.robot_event(self.s.robot), final, now)
         self.publish_state(now)
-        self._final = (payload, now + FINAL_RESEND_S, now + self.s.ack_timeout_s)
+        self._final = (final, now + FINAL_RESEND_S, now + self.s.ack_timeout_s)
         self._last_relay = now  # the others' results get a resend period to be acknowledged
         self.phase = FINAL
 
     def _final_wait(self, now: float) -> None:
         r = self.run
         assert self._final is not None
-        payload, next_send, deadline = self._final
+        final, next_send, deadline = self._final
         if (r.final_acked and not r.unacked and not self.holding()) or (
                 self._interrupted):
             if r.recalled:
@@ -389,5 +394,5 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
                       f"{self.s.ack_timeout_s:.0f} s; {len(r.unacked)} result(s) unconfirmed")
             self.exit(EXIT_FAILED)
         elif now >= next_send:
-            self._final = (payload, now + FINAL_RESEND_S, deadline)
-            self.out.put(self.keys.robot_event(self.s.robot), payload, now)
+            self._final = (final, now + FINAL_RESEND_S, deadline)
+            self.out.send(self.keys.robot_event(self.s.robot), final, now)

@@ -22,8 +22,8 @@ class Duties:
         if r.unacked and now - self._last_resend >= RESEND_S:
             # Results the store has not confirmed yet go out again until it does.
             self._last_resend = now
-            for payload in list(r.unacked.values()):
-                self.out.put(self.keys.robot_event(self.s.robot), payload, now)
+            for msg in list(r.unacked.values()):
+                self.out.send(self.keys.robot_event(self.s.robot), msg, now)
         if now - self._last_relay >= RESEND_S:
             self._relay(now)
         self.out.flush_due(now)
@@ -82,7 +82,7 @@ class Duties:
         self.out.actions.append(fx.Put(self.keys.clock_wait(self.s.robot), self.out.encode(
             p.ClockWait(robot=self.s.robot, seen=told[0], busy=busy, until=told[2],
                         step=told[3], heard=dict(told[4]), gone=list(told[5]),
-                        inspected=told[6]), now)))
+                        inspected=told[6]), now, self.keys.clock_wait(self.s.robot))))
 
     def _next_wake(self, now: float) -> float | None:
         """The earliest time a duty falls due. Everything due now was done in this step, so

@@ -21,7 +21,8 @@ class Hearing:
             what = self._queries.get(ev.tag)
             if what == "plan" and ev.payload is not None:
                 try:
-                    self.adopt(p.decode(ev.payload, expect=p.Plan).msg, ev.payload, now)
+                    env = self.auth.open(ev.key, ev.payload, expect=p.Plan, fresh=False)
+                    self.adopt(env.msg, ev.payload, now)
                 except ProtocolError as err:
                     self.reject(err, ev.key)
             elif what in ("sensor", "reach", "alive"):
@@ -53,28 +54,31 @@ class Hearing:
     def _received(self, key: str, payload: bytes, now: float) -> None:
         chunks = self.keys.chunks(key)
         head = chunks[0] if chunks else ""
+        if head == "robot" and chunks[1:2] == [self.s.robot]:
+            return  # our own publication
+        opened = self.auth.open(key, payload, sender=chunks[1] if head == "robot" and len(
+            chunks) == 3 else None)
+        if opened is None:
+            return  # the network delivered it twice
+        msg = opened.msg
         if head == "clock" and chunks[1:] == ["tick"]:
-            tick = p.decode(payload, expect=p.ClockTick).msg
+            tick = p.expect_type(msg, p.ClockTick)
             if tick.seq > self._seen:
                 self.sim_now, self._seen = tick.now, tick.seq
         elif head == "robot":
             if len(chunks) != 3:
                 raise ProtocolError("shape", f"unexpected key {key}")
-            sender = chunks[1]
-            if sender == self.s.robot:
-                return  # our own publication
-            env = p.decode(payload, sender=sender,
-                           expect=(p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
-                                   p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
-            if isinstance(env.msg, p.RoomInspected):
-                self.held.setdefault(sender, {})[env.msg.room] = bytes(payload)
-            self._learn(env.msg, now)
+            p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
+                          p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+            if isinstance(msg, p.RoomInspected):
+                self.held.setdefault(chunks[1], {})[msg.room] = bytes(payload)
+            self._learn(msg, now)
         elif head == "plan":
-            self.adopt(p.decode(payload, expect=p.Plan).msg, payload, now)
+            self.adopt(p.expect_type(msg, p.Plan), payload, now)
         elif head == "fault":
-            self.warn(self.out.fault(p.decode(payload, expect=p.Fault).msg, now))
+            self.warn(self.out.fault(p.expect_type(msg, p.Fault), now))
         elif head == "ack":
-            msg = p.decode(payload, expect=p.Ack).msg
+            msg = p.expect_type(msg, p.Ack)
             if len(chunks) != 2 or chunks[1] != msg.robot:
                 raise ProtocolError("sender", f"ack for {msg.robot!r} on {key}")
             self.brain.heard_stored(msg.rooms)
@@ -88,7 +92,7 @@ class Hearing:
             if msg.final:
                 self.run.final_acked = True
         elif head == "control":
-            self.run.aborted = p.decode(payload, expect=p.Abort).msg.reason
+            self.run.aborted = p.expect_type(msg, p.Abort).reason
 
     def _learn(self, msg: p.Message, now: float) -> None:
         b = self.brain
@@ -131,3 +135,4 @@ class Hearing:
             return
         if step > self._heard.get(msg.robot, 0):
             self._heard[msg.robot] = step
+

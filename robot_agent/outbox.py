@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 
 
@@ -17,6 +18,7 @@ class Outbox:
 
     sender: str
     wall0: float  # unix seconds at now = 0
+    auth: Auth
     actions: list = field(default_factory=list)
     drop_until: float = 0.0
     delay_until: float = 0.0
@@ -24,10 +26,12 @@ class Outbox:
     delayed: list[tuple[float, str, bytes]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.enc = p.Encoder(self.sender)
+        self.enc = self.auth.encoder(self.sender)
 
-    def encode(self, msg: p.Message, now: float) -> bytes:
-        return self.enc.encode(msg, ts=self.wall0 + now)
+    def encode(self, msg: p.Message, now: float, key: str) -> bytes:
+        """`msg` signed for `key`. Each send is encoded anew (a re-send too): receivers drop
+        a sequence number they have heard as the network's duplicate."""
+        return self.enc.encode(msg, ts=self.wall0 + now, key=key)
 
     def put(self, key: str, payload: bytes, now: float) -> None:
         """Publish, unless an injected fault drops or delays what we send."""
@@ -39,7 +43,7 @@ class Outbox:
         self.actions.append(fx.Put(key, payload))
 
     def send(self, key: str, msg: p.Message, now: float) -> bytes:
-        payload = self.encode(msg, now)
+        payload = self.encode(msg, now, key)
         self.put(key, payload, now)
         return payload
 

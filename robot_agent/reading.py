@@ -65,7 +65,7 @@ class Reading:
             return
         kind = rd.pending[ev.tag]
         try:
-            msg = p.decode(ev.payload, expect=p.SensorReading).msg
+            msg = self.auth.open(ev.key, ev.payload, expect=p.SensorReading, fresh=False).msg
         except ProtocolError as err:
             self.reject(err, self.keys.sensor(rd.room, kind))
             return

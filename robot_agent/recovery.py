@@ -344,7 +344,7 @@ class Recovery:
                       dead=sorted(b.round.dead | b.plan_dead, key=natural_key), by=self.s.robot,
                       made_at=self.wall(now), edges=self.plan.edges, exits=self.plan.exits,
                       t=self.t())
-        self.adopt(plan, self.out.encode(plan, now), now)
+        self.adopt(plan, self.out.encode(plan, now, self.keys.plan), now)
 
     def recovery_wakes(self) -> list[float]:
         """When failure handling wants to look in next."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from qlacs_kernel import defaults
+from qlacs_kernel import protocol as p
 from qlacs_kernel.simclock import WALL
 
 JOIN, MOVE, TRAVEL, DECIDE, READ, FINAL, DONE = (
@@ -37,7 +38,7 @@ class Run:
     cost: float = 0.0
     step: int = 0
     status: str = "joining"
-    unacked: dict[str, bytes] = field(default_factory=dict)  # room -> encoded RoomInspected
+    unacked: dict[str, p.RoomInspected] = field(default_factory=dict)  # room -> our result
     final_acked: bool = False
     aborted: str | None = None
     recalled: bool = False

@@ -25,6 +25,7 @@ import numpy as np
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ConfigError, ProtocolError, Tally
 from qlacs_kernel.keys import SENSOR_KINDS, Keys
 from qlacs_kernel.mine import Mine
@@ -69,7 +70,8 @@ class SensorsCore:
     def __init__(self, mission: str, mine: Mine, *, seed: int = 1, ident: str = "main",
                  faults: Iterable[SensorFault] = (), sim_clock: bool = False,
                  wall_offset: float = 0.0,
-                 refused: Callable[[], dict[str, int]] | None = None) -> None:
+                 refused: Callable[[], dict[str, int]] | None = None,
+                 auth: Auth | None = None) -> None:
         self.keys = Keys(mission)
         self.mine = mine
         self.rooms = list(mine.rooms)
@@ -81,7 +83,8 @@ class SensorsCore:
         self.sim_clock = sim_clock
         self.wall_offset = wall_offset
         self.refused = refused
-        self.enc = p.Encoder(f"sensors-{ident}")
+        self.auth = auth if auth is not None else Auth(mission)  # signs, checks: see auth.py
+        self.enc = self.auth.encoder(f"sensors-{ident}")
         self.served = 0
         self._tally = Tally("sensors")
         self.wake_at = None
@@ -128,7 +131,8 @@ class SensorsCore:
                                  self._fault_time(now), robot=q.params.get("robot") or None)
         if fate.output is None:
             return [fx.Decline(q.qid)]  # the querier's get ends with no reply
-        payload = self.enc.encode(reading(room, kind, fate.output), ts=self.wall_offset + now)
+        payload = self.enc.encode(reading(room, kind, fate.output), ts=self.wall_offset + now,
+                                  key=q.key)
         if fate.delay_s > 0:
             heapq.heappush(self._late, (now + fate.delay_s, next(self._order), q.qid, q.key,
                                         payload))
@@ -153,12 +157,16 @@ class SensorsCore:
 
     def _received(self, msg: fx.Received, now: float) -> list:
         try:
-            if msg.key == self.keys.report:
+            report = msg.key == self.keys.report
+            env = self.auth.open(msg.key, msg.payload, expect=p.Report if report else p.Fault,
+                                 sender="coordinator" if report else None)
+            if env is None:
+                return []  # the network delivered it twice
+            if report:
                 # The mission is over (finished or aborted): nobody will read a sensor again.
                 # The sensors end, as the coordinator does (before, they ran until stopped).
-                p.decode(msg.payload, expect=p.Report, sender="coordinator")
                 return [fx.info("the mission's report is published: stopping"), *self._stop()]
-            return self._command(p.decode(msg.payload, expect=p.Fault).msg, now)
+            return self._command(env.msg, now)
         except ProtocolError as err:
             return self._reject(err, msg.key)
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
 from sensor_sim.core import FAULT_TARGET, SensorsCore, reading
@@ -43,7 +44,8 @@ def core(settings: SensorSettings) -> SensorsCore:
     return SensorsCore(settings.mission, settings.mine, seed=settings.seed,
                        ident=settings.ident, faults=settings.faults,
                        sim_clock=settings.clock == "sim",
-                       wall_offset=time.time() - time.monotonic(), refused=AccessWatch.counts)
+                       wall_offset=time.time() - time.monotonic(), refused=AccessWatch.counts,
+                       auth=process_auth(settings.mission, settings.bus.identity, boot_nonce()))
 
 
 def run(settings: SensorSettings) -> int:

@@ -111,10 +111,10 @@ def _publish_garbage(endpoint: str, keys: Keys) -> int:
     bad_payloads = [
         b"\xc1\xff not msgpack",
         json.dumps({"v": 1}).encode(),
-        p.Encoder("x").encode(p.Abort(reason="x")).replace(b"\xa1v\x01", b"\xa1v\x63"),
-        msgpack.packb({"v": 1, "t": "no.such.type", "from": "x", "seq": 1,
+        p.Encoder("x").encode(p.Abort(reason="x")).replace(b"\xa1v\x02", b"\xa1v\x63"),
+        msgpack.packb({"v": p.VERSION, "i": 0, "t": "no.such.type", "from": "x", "seq": 1,
                                      "ts": 0.0, "b": {}}),
-        msgpack.packb({"v": 1, "t": "ack", "from": "x", "seq": 1, "ts": 0.0,
+        msgpack.packb({"v": p.VERSION, "i": 0, "t": "ack", "from": "x", "seq": 1, "ts": 0.0,
                                      "b": {"robot": 5}}),
         # A well-formed message, but too big for its type.
         p.Encoder("x").encode(p.Ack(robot="R1", rooms=["A" * 1000] * 1100, final=False)),

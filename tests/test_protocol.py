@@ -40,7 +40,7 @@ def test_round_trip(msg):
 
 
 def _env(**over):
-    env = {"v": 1, "t": "ack", "from": "coordinator", "seq": 1, "ts": 1.0,
+    env = {"v": p.VERSION, "i": 0, "t": "ack", "from": "coordinator", "seq": 1, "ts": 1.0,
            "b": {"robot": "R1", "rooms": [], "final": False}}
     env.update(over)
     return msgpack.packb(env)
@@ -50,14 +50,14 @@ def _env(**over):
     (b"\xc1\xff garbage", "malformed"),
     (b"", "malformed"),
     (msgpack.packb([1, 2, 3]), "malformed"),
-    (_env(v=2), "version"),
+    (_env(v=1), "version"),
     (_env(t="robot.teleport"), "type"),
     (_env(b={"robot": "R1", "rooms": "A", "final": False}), "shape"),
     (_env(b={"robot": "R1", "rooms": []}), "shape"),
     (_env(b={"robot": "R1", "rooms": [], "final": False, "extra": 1}), "shape"),
     (_env(b={"robot": "R1", "rooms": [], "final": 1}), "shape"),
     (_env(seq="1"), "shape"),
-    (msgpack.packb({"v": 1, "t": "ack", "from": "c", "seq": 1, "ts": 1.0,
+    (msgpack.packb({"v": p.VERSION, "i": 0, "t": "ack", "from": "c", "seq": 1, "ts": 1.0,
                     "b": {"robot": "R1", "rooms": ["x" * (1 << 20)], "final": False}}),
      "oversized"),
 ])
@@ -72,8 +72,8 @@ def _state(**over):
             "room": "F", "step": 1, "cost": 0.0, "inspected": ["F"], "ignored": [],
             "q": {"F": {"inspect": 50.0}}}
     body.update(over)
-    return msgpack.packb({"v": 1, "t": "robot.state", "from": "R1", "seq": 1, "ts": 1.0,
-                          "b": body})
+    return msgpack.packb({"v": p.VERSION, "i": 0, "t": "robot.state", "from": "R1", "seq": 1,
+                          "ts": 1.0, "b": body})
 
 
 @pytest.mark.parametrize("over", [
@@ -137,7 +137,8 @@ json_values = st.recursive(st.none() | st.booleans() | st.integers(-(2**63), 2**
 @given(st.sampled_from([m.TAG for m in SAMPLES]), st.dictionaries(st.text(max_size=12),
                                                                  json_values, max_size=8))
 def test_decoder_never_crashes_on_bodies(tag, body):
-    raw = msgpack.packb({"v": 1, "t": tag, "from": "x", "seq": 1, "ts": 0.0, "b": body})
+    raw = msgpack.packb({"v": p.VERSION, "i": 0, "t": tag, "from": "x", "seq": 1, "ts": 0.0,
+                         "b": body})
     try:
         p.decode(raw)
     except ProtocolError:

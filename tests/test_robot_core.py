@@ -32,7 +32,12 @@ def plan_message(robots: list[str], epoch: int = 1, dead: list[str] | None = Non
                  rooms=list(MINE.rooms), routes=walks, makespan=plan.makespan,
                  lower_bound=plan.lower_bound, planning_time_s=0.0, dead=dead or [],
                  by="coordinator", edges=[list(e) for e in MINE.edges], exits=list(MINE.exits))
-    return p.Encoder("coordinator").encode(msg, 0.0)
+    return COORDINATOR.encode(msg, 0.0)
+
+
+#: One sender's encoder for every message a test sends as it: a receiver drops a sequence
+#: number it has heard (the network's duplicate).
+COORDINATOR = p.Encoder("coordinator")
 
 
 class Robot:

@@ -25,6 +25,9 @@ MINE = load_mine("2ee")
 _qids = iter(range(1, 1_000_000))
 
 
+#: One encoder for every fault a test sends: a receiver drops a sequence number it has heard.
+OPERATOR = p.Encoder("test")
+
 def make(*faults: str, seed: int = 1, sim_clock: bool = False, now: float = 0.0,
          **kw) -> SensorsCore:
     core = SensorsCore(MISSION, MINE, seed=seed, faults=[parse_sensor_fault(f) for f in faults],
@@ -56,7 +59,7 @@ def read(core: SensorsCore, room: str, kind: str, now: float = 0.0,
 
 def command(core: SensorsCore, action: str, params: dict, now: float = 0.0,
             target: str = "sensors") -> list:
-    payload = p.Encoder("test").encode(p.Fault(action=action, target=target, params=params))
+    payload = OPERATOR.encode(p.Fault(action=action, target=target, params=params))
     return core.handle(fx.Received(KEYS.fault("sensors"), payload), now)
 
 

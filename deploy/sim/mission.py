@@ -18,6 +18,7 @@ from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.entry import EXIT_USAGE, MISSION_CODES
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
@@ -103,13 +104,13 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
         mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s)
     start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
     lease_ms = int(round(spec.profile.lease_s * 1000))
-    world.add("coordinator", "coordinator", lambda: _coordinator(coord, store))
-    world.add("sensors", "sensors", lambda: _sensors(mine, spec.seed, start_faults))
+    world.add("coordinator", "coordinator", lambda auth: _coordinator(coord, store, auth))
+    world.add("sensors", "sensors", lambda auth: _sensors(mine, spec.seed, start_faults, auth))
     for i, rid in enumerate(robots):
         rs = RobotSettings(robot=rid, mission=MISSION, entrance=entrances[rid],
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
                            join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms)
-        world.add(rid, "robot", lambda rs=rs, i=i: _robot(rs, 100 + i))
+        world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth))
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited
@@ -128,20 +129,20 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                    problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
 
 
-def _coordinator(settings: CoordinatorSettings, store: SimStore):
-    core = build_core(settings, store, wall0=WALL0, pid=1)
+def _coordinator(settings: CoordinatorSettings, store: SimStore, auth: Auth):
+    core = build_core(settings, store, wall0=WALL0, pid=1, auth=auth)
     core.plan_with = memo.plan
     return core
 
 
-def _sensors(mine: Mine, seed: int, faults: tuple[SensorFault, ...]) -> SensorsCore:
-    core = SensorsCore(MISSION, mine, seed=seed, faults=faults, wall_offset=WALL0)
+def _sensors(mine: Mine, seed: int, faults: tuple[SensorFault, ...], auth: Auth) -> SensorsCore:
+    core = SensorsCore(MISSION, mine, seed=seed, faults=faults, wall_offset=WALL0, auth=auth)
     core.truth.noise = memo.noise
     return core
 
 
-def _robot(settings: RobotSettings, pid: int) -> RobotCore:
-    core = RobotCore(settings, wall0=WALL0, pid=pid, host="sim")
+def _robot(settings: RobotSettings, pid: int, auth: Auth) -> RobotCore:
+    core = RobotCore(settings, wall0=WALL0, pid=pid, host="sim", auth=auth)
     core.brain.replanner = memo.replan_memo
     return core
 
@@ -159,7 +160,7 @@ class _Watch:
         self.acked: set[tuple[str, str]] = set()
         self.adopted: dict[int, dict[str, dict]] = {}
         self.inspections: dict[str, list[str]] = {}
-        self.enc = p.Encoder("operator")
+        self.enc = world.auth("operator", 1).encoder("operator")
 
     def saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
         k = self.keys
@@ -220,14 +221,15 @@ class _Watch:
         else:  # drop, delay, a sensor fault: a message its target applies to itself
             target = "sensors" if f.action == "sensor" else f.target
             payload = self.enc.encode(p.Fault(action=f.action, target=target,
-                                              params=dict(f.params)), ts=0.0)
+                                              params=dict(f.params)), ts=0.0,
+                                      key=self.keys.fault(target))
             w.at(w.now + w.links.latency(), w.deliver, target,
                  fx.Received(self.keys.fault(target), payload))
 
     def _notice(self, action: str, target: str) -> None:
         w = self.world
         payload = self.enc.encode(p.FaultNotice(action=action, target=target, at=WALL0 + w.now,
-                                                pid=0), ts=0.0)
+                                                pid=0), ts=0.0, key=self.keys.fault_notice)
         w.at(w.now + w.links.latency(), w.deliver, "coordinator",
              fx.Received(self.keys.fault_notice, payload))
 

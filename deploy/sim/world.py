@@ -21,19 +21,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import msgpack
-
+from deploy.sim.canon import canon as _canon
 from deploy.sim.lifecycle import Lifecycle
 from deploy.sim.network import Links, Profile, intersects
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth, HashKeyring, identity_of
 from qlacs_kernel.keys import Keys
 
 STOP_AFTER_S = 0.01  # after the coordinator exits, the others get their stop signal
 BUSY_WAKES = 10_000  # wake-ups of one node at one instant that make it a busy loop
-#: Fields whose values are measured on the machine (not simulated): left out of the log hash.
-VOLATILE = frozenset({"planning_time_s"})
-UNLOGGED = frozenset({"report", "snapshot"})  # bodies too large and too machine-bound to log
 
 
 @dataclass
@@ -75,6 +72,7 @@ class World(Lifecycle):
                  log_text: bool = False) -> None:
         self.keys = Keys(mission)
         self.seed = seed
+        self.keyring = HashKeyring(seed)  # one secret per identity, held here only
         self.links = Links(profile, random.Random(f"net:{seed}"))
         self.profile = profile
         self.nodes: dict[str, Node] = {}
@@ -139,14 +137,20 @@ class World(Lifecycle):
 
     # -- processes --------------------------------------------------------------------------
 
+    def auth(self, name: str, incarnation: int) -> Auth:
+        """What node `name` signs with (its own identity's key only) and checks with (the
+        world's keyring, which answers whether a signature is right and gives no key away)."""
+        return Auth(self.keys.mission, self.keyring.signer(identity_of(name)), self.keyring,
+                    incarnation=incarnation)
+
     def start(self, name: str) -> None:
         node = self.nodes[name]
         if self.stopping and node.state == "restarting":
             node.state = "crashed"  # the mission ended meanwhile: not started again
             self.running -= 1
             return
-        node.core = node.make()
         node.state, node.lives = "up", node.lives + 1
+        node.core = node.make(self.auth(name, node.lives))
         node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
         node.matches = {}
         self._drop_tokens(node)
@@ -337,50 +341,6 @@ class World(Lifecycle):
             run.done = True
             self.nodes[run.node].queries.remove(run)
             self.deliver(run.node, fx.QueryDone(run.tag))
-
-
-def _canon(payload: bytes) -> bytes:
-    """A message as the event log hashes it: its envelope without what the machine measured
-    (planning seconds), and no body for reports and snapshots: msgpack of
-    ``[t, from, seq, ts, body]``.
-
-    Most messages carry neither, and their envelope ends with the body (the encoder's order),
-    so the body's bytes are taken as they are rather than unpacked and packed again: the same
-    bytes, at a fraction of the cost."""
-    try:
-        u = msgpack.Unpacker(raw=False)
-        u.feed(payload)
-        if u.read_map_header() == 6:
-            head = {}
-            for _ in range(5):
-                name = u.unpack()
-                head[name] = u.unpack()
-            if (u.unpack() == "b" and head.keys() == _HEAD
-                    and head["t"] not in _UNPACKED):
-                four = msgpack.packb([head["t"], head["from"], head["seq"], head["ts"]])
-                return b"\x95" + four[1:] + payload[u.tell():]
-    except Exception:
-        pass
-    return _canon_unpacked(payload)
-
-
-_HEAD = frozenset({"v", "t", "from", "seq", "ts"})
-_UNPACKED = UNLOGGED | {"plan"}  # the messages whose body changes (plans: planning_time_s)
-
-
-def _canon_unpacked(payload: bytes) -> bytes:
-    try:
-        env = msgpack.unpackb(payload, raw=False)
-    except Exception:
-        return payload
-    if not isinstance(env, dict):
-        return payload
-    body = env.get("b")
-    if env.get("t") in UNLOGGED:
-        body = None
-    elif isinstance(body, dict) and VOLATILE & body.keys():
-        body = {k: v for k, v in body.items() if k not in VOLATILE}
-    return msgpack.packb([env.get("t"), env.get("from"), env.get("seq"), env.get("ts"), body])
 
 
 def decode(payload: bytes) -> p.Message | None:
