@@ -239,8 +239,8 @@ class CoordinatorCore(Plans):
                 (self.sensors_alive.add if e.alive else self.sensors_alive.discard)(chunks[2])
         elif isinstance(e, fx.Asked):
             if e.key == k.snapshot:
-                snap = p.Snapshot(mission=self.s.mission, phase=self.m.phase,
-                                  state=self.m.snapshot())
+                snap = p.Snapshot(mission=self.s.mission, phase=self.m.phase, state={
+                    **self.m.snapshot(), "rejected": {**self.rejected, **self._refused()}})
                 self._out.append(fx.Answer(e.qid, k.snapshot, self._encode(snap, k.snapshot)))
             else:
                 self._out.append(fx.Decline(e.qid))

@@ -92,10 +92,13 @@ class RobotIntake:
         elif isinstance(msg, p.RoomInspected):
             self._result(msg)
         elif isinstance(msg, p.ResultRelay):
-            home = self.keys.robot_event(msg.of)
-            for one in msg.results:  # each is checked as if its own robot had sent it
-                inner = p.decode(one, expect=p.RoomInspected, sender=msg.of)
-                self.auth.check(home, inner)  # signed by that robot, for its own key
+            # Each is checked as if its own robot had sent it, signed by that robot for its
+            # own key; one that is not makes the whole relay a lie: none of it is stored.
+            home, inners = self.keys.robot_event(msg.of), []
+            for one in msg.results:
+                inners.append(p.decode(one, expect=p.RoomInspected, sender=msg.of))
+                self.auth.check(home, inners[-1])
+            for inner in inners:
                 self._result(inner.msg, relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
             if self._check_room(msg.room):

@@ -22,6 +22,7 @@ from rich.text import Text
 
 from coordinator.store import STORE_FILE, MissionStore, describe_error
 from deploy.entry_view import STYLE, WORDS
+from qlacs_kernel.auth import refusal_lines
 from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ConfigError
 
@@ -69,6 +70,8 @@ def entry(db_path: Path) -> dict[str, Any]:
         missed = report.get("missed") or []
         out |= {"makespan": report.get("makespan"), "missed": len(missed),
                 "duplicates": len(report.get("duplicates") or []), "reason": None,
+                "refused": refusal_lines((report.get("rejected_messages") or {}).get(
+                    "by_kind") or {}),
                 "report": str(db_path.parent / "report.json"),
                 # A report written before reports carried the decision: the same function.
                 "entry_decision": _decision(report)}
@@ -160,6 +163,8 @@ def table(entries: list[dict[str, Any]], cwd: Path | None = None) -> Table:
         if e["duplicates"] is not None:
             outcome.append(f"\n{e['duplicates'] or 'no'} duplicate"
                            f"{'' if e['duplicates'] == 1 else 's'}")
+        for line in e.get("refused") or []:
+            outcome.append("\n" + line, style="red")
         t.add_row(local_time(e["started_at"]).replace(" ", "\n"), what, team, outcome)
     return t
 

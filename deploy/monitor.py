@@ -23,6 +23,7 @@ from deploy.monitor_rows import robot_row
 from deploy.render import verdict_text
 from deploy.render_live import LIVE_EVENTS, clock
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import refusal_lines
 from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery
@@ -46,7 +47,8 @@ def from_report(report: dict[str, Any]) -> dict[str, Any]:
             "elapsed_s": (report.get("startup_s") or 0) + (report.get("wall_time_s") or 0),
             "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
             "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound"),
-            "entry": entry_of(report)}
+            "entry": entry_of(report),
+            "rejected": (report.get("rejected_messages") or {}).get("by_kind") or {}}
 
 
 
@@ -388,4 +390,5 @@ class Watch:
             "entry": live_entry({**snap, "phase": self.phase()}, self.results),
             "events": [(clock(e.at - start), e.text) for e in self.events],
             "note": self.note,
+            "refused": refusal_lines(snap.get("rejected") or {}),  # what the summary says
         }

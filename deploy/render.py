@@ -14,6 +14,7 @@ from rich.text import Text
 from deploy.entry_view import lines as entry_lines
 from deploy.entry_view import names, why
 from deploy.render_sensors import sensor_lines, suspect_text
+from qlacs_kernel.auth import parse_refusal, refusal_lines
 from qlacs_kernel.entry import entry_of
 
 _VERDICT_STYLE = {"safe": "green", "warning": "yellow", "unsafe": "bold red",
@@ -158,7 +159,11 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
     bad = report.get("rejected_messages") or {}
     denied = {k.removeprefix(DENIED): n for k, n in (bad.get("by_kind") or {}).items()
               if k.startswith(DENIED)}
-    rest = {k: n for k, n in (bad.get("by_kind") or {}).items() if not k.startswith(DENIED)}
+    forged = refusal_lines(bad.get("by_kind") or {})
+    out += [Text(line[0].upper() + line[1:] + " (none of it believed).", style="red")
+            for line in forged]
+    rest = {k: n for k, n in (bad.get("by_kind") or {}).items()
+            if not k.startswith(DENIED) and parse_refusal(k) is None}
     if denied:
         where = ", ".join(f"{p} {sum(n for k, n in c.items() if k.startswith(DENIED))}"
                           for p, c in sorted((bad.get("by_process") or {}).items())

@@ -160,6 +160,7 @@ def live_view(frame: dict[str, Any], rooms_full: bool = True, events: int = LIVE
         parts.append(_line(("entry ", "dim"), (short(entry), STYLE.get(entry["decision"], ""))))
     if frame.get("note"):
         parts.append(_line((frame["note"], "yellow")))
+    parts += [_line((line, "red")) for line in frame.get("refused") or []]
     parts += [Text(""), _live_robots(frame.get("robots") or []), Text("")]
     if rooms_full and len(rooms) <= LIVE_ROOMS_IN_FULL:
         parts.append(_live_rooms_table(rooms))

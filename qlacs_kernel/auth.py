@@ -56,6 +56,21 @@ def parse_refusal(kind: str) -> tuple[str, str] | None:
     return (sender, reason) if reason in REASONS else None
 
 
+def refusal_lines(by_kind: dict[str, int]) -> list[str]:
+    """What every view says of the authentication refusals among a report's (or snapshot's)
+    rejected messages: one line per claimed sender, with its count per reason."""
+    by: dict[str, dict[str, int]] = {}
+    for kind, n in by_kind.items():
+        found = parse_refusal(kind)
+        if found is not None:
+            reasons = by.setdefault(found[0], {})
+            reasons[found[1]] = reasons.get(found[1], 0) + n
+    return [f"refused {sum(r.values())} message(s) claiming to be {sender}: "
+            + ", ".join(f"{why.replace('-', ' ')}" + (f" ({n})" if len(r) > 1 else "")
+                        for why, n in sorted(r.items()))
+            for sender, r in sorted(by.items())]
+
+
 class AuthError(ProtocolError):
     """A message refused as unauthentic; `kind` names the reason and the claimed sender."""
 

@@ -5,6 +5,7 @@ published, or right after a robot's N-th inspection."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,8 +89,10 @@ class Outcome:
 
 
 def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: bool = False,
-             log_text: bool = False, bound_s: float | None = None) -> Outcome:
-    """Run one mission with `faults` on a network seeded with `seed`."""
+             log_text: bool = False, bound_s: float | None = None,
+             extra: Callable[[World], None] | None = None) -> Outcome:
+    """Run one mission with `faults` on a network seeded with `seed`; `extra` may add nodes
+    of its own to the world before it starts (an attacker, in tests)."""
     p.remember_decoded(True)  # every message reaches many cores here: decode it once
     mine = spec.mine
     robots = robot_ids(spec.robots)
@@ -111,6 +114,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
                            join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms)
         world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth))
+    if extra is not None:
+        extra(world)
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited
