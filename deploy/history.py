@@ -29,7 +29,8 @@ from qlacs_kernel.errors import ConfigError
 
 def entry(db_path: Path) -> dict[str, Any]:
     """What `qlacs history` shows of one store (and the report beside it)."""
-    base: dict[str, Any] = {"store": str(db_path), "run_dir": str(db_path.parent)}
+    base: dict[str, Any] = {"store": str(db_path), "run_dir": str(db_path.parent),
+                            "refused": []}  # the report's authentication refusals, in words
     try:
         store = MissionStore.open_read_only(db_path)
         try:

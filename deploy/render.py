@@ -203,8 +203,10 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     secure = (report.get("launcher") or {}).get("secure")
     if secure:
         refused = sum(n for k, n in ((report.get("rejected_messages") or {}).get("by_kind")
-                                     or {}).items() if k.startswith(DENIED))
-        lines.append(Text(f"Secure: every link mutual TLS with access control (certificates "
+                                     or {}).items()
+                      if k.startswith(DENIED) or parse_refusal(k) is not None)
+        lines.append(Text(f"Secure: every link mutual TLS with access control, every message "
+                          f"signed by its sender (certificates "
                           f"in {secure['directory']}); "
                           + (f"{refused} message(s) refused." if refused
                              else "nothing was refused.")))

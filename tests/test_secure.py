@@ -16,6 +16,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, close_session, open_session
 from qlacs_kernel.io.security import FLEET, Identity, acl, read_fleet
+from qlacs_kernel.io.signing import process_auth
 from qlacs_kernel.keys import Keys
 
 pytestmark = pytest.mark.processes
@@ -79,6 +80,13 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
                 robot="R1", room=room, epoch=1, step=1, cost=0.0, verdict="unsafe",
                 reasons=["forged"], readings={"ch4": FORGED_CH4}, q=0.0)))
         rogue.put(keys.plan, p.Encoder("coordinator").encode(p.Abort(reason="forged")))
+        # On R2's own key, which the access rules let it use, a result R2's key did not sign
+        # (another CA's R2 key did): the signature check refuses it, counted as R2's.
+        thief = process_auth(mission, Identity(other, "R2"), 1).encoder("R2")
+        rogue.put(keys.robot_event("R2"), thief.encode(p.RoomInspected(
+            robot="R2", room="A", epoch=1, step=1, cost=0.0, verdict="unsafe",
+            reasons=["forged"], readings={"ch4": FORGED_CH4}, q=0.0),
+            key=keys.robot_event("R2")))
         assert proc.wait(timeout=90) == 0, log.read_text()
     finally:
         for s in opened:
@@ -99,9 +107,12 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
     # a second link of a pair for a while) is refused, and counted, on each.
     assert bad["by_process"]["coordinator"]["access-denied put"] >= 2, bad
     assert bad["by_process"]["rendezvous"]["access-denied put"] >= 3, bad
-    assert bad["by_kind"]["access-denied put"] == bad["total"], bad
+    assert bad["by_process"]["coordinator"]["refused R2: bad-signature"] >= 1, bad
+    assert bad["by_kind"]["access-denied put"] + sum(
+        n for k, n in bad["by_kind"].items() if k.startswith("refused R2: ")) == bad["total"]
     text = " ".join(log.read_text().split())  # the summary wraps at the terminal's width
     assert "Access control refused" in text and "Secure: every link mutual TLS" in text
+    assert "message(s) claiming to be R2: bad signature" in text
     assert f"{bad['total']} message(s) refused." in text
 
 
