@@ -73,7 +73,9 @@ def status_cmd(
             else:
                 console.print(status.view(snap))
             return
-        code = status.live(session, keys, console, stop or StopFlag().install())
+        identity = Identity(secure.resolve(), "operator") if secure else None
+        code = status.live(session, keys, console, stop or StopFlag().install(),
+                           auth=process_auth(keys.mission, identity, boot_nonce()))
         if code:
             raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                    f"{', '.join(connect)}: {_running_hint(secure)}"), 1)

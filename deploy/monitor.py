@@ -23,7 +23,7 @@ from deploy.monitor_rows import robot_row
 from deploy.render import verdict_text
 from deploy.render_live import LIVE_EVENTS, clock
 from qlacs_kernel import protocol as p
-from qlacs_kernel.auth import refusal_lines
+from qlacs_kernel.auth import Auth, refusal_lines
 from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Delivery
@@ -73,7 +73,7 @@ class Watch:
     LOST at once for robots that had shut down normally): `tick` applies it as time passes."""
 
     def __init__(self, keys: Keys, now: Callable[[], float] = time.time) -> None:
-        self.keys = keys
+        self.keys, self.auth = keys, Auth(keys.mission)  # secure: checks every signature
         self.now = now
         self.started = now()
         self.snap: dict[str, Any] | None = None
@@ -142,18 +142,21 @@ class Watch:
             else:
                 self._process_token(chunks[1], d.put)
         elif d.channel == "event" and len(chunks) == 3:
-            self._robot_event(p.decode(d.payload, expect=_EVENT_TYPES, sender=chunks[1]).msg)
+            self._robot_event(self._open(d, _EVENT_TYPES, chunks[1]))
         elif d.channel == "plan":
-            self._plan(p.decode(d.payload, expect=p.Plan).msg)
+            self._plan(self._open(d, p.Plan))
         elif d.channel == "control":
-            reason = p.decode(d.payload, expect=p.Abort).msg.reason
+            reason = self._open(d, p.Abort).reason
             if self.aborted is None:
                 self.aborted = reason
                 self._say(f"ABORT: {reason}", "bold red")
         elif d.channel == "fault":
-            self._fault(p.decode(d.payload, expect=(p.Fault, p.FaultNotice)).msg)
+            self._fault(self._open(d, (p.Fault, p.FaultNotice)))
         elif d.channel == "report" and self.final is None:
-            self.on_report(p.decode(d.payload, expect=p.Report).msg.report)
+            self.on_report(self._open(d, p.Report).report)
+
+    def _open(self, d: Delivery, expect, sender: str | None = None) -> p.Message:
+        return self.auth.open(d.key, d.payload, expect=expect, sender=sender, fresh=False).msg
 
     def _say(self, text: str | Text, style: str = "", kind: str = "",
              names: tuple[str, ...] = ()) -> None:
@@ -263,9 +266,10 @@ class Watch:
                 self._say(f"{msg.robot} relays {len(msg.results)} result(s) of {msg.of}",
                           "yellow")
             for payload in msg.results:
-                try:
-                    self._robot_event(p.decode(payload, expect=p.RoomInspected,
-                                               sender=msg.of).msg)
+                try:  # shown only if its own robot signed it
+                    inner = p.decode(payload, expect=p.RoomInspected, sender=msg.of)
+                    self.auth.check(self.keys.robot_event(msg.of), inner)
+                    self._robot_event(inner.msg)
                 except ProtocolError:
                     continue
 

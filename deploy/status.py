@@ -26,6 +26,7 @@ from deploy.monitor import Watch
 from deploy.monitor import from_report as from_report  # re-exported: an entry point of status
 from deploy.render_live import LIVE_EVENTS, live_view
 from qlacs_kernel import protocol as p
+from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.io.bus import Inbox, StopFlag
 from qlacs_kernel.keys import Keys
@@ -132,7 +133,8 @@ def _pump(inbox: Inbox, watch: Watch, timeout: float) -> None:
     watch.tick()
 
 
-def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = POLL_S) -> int:
+def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float = POLL_S,
+         auth: Auth | None = None) -> int:
     """Show the mission live until it ends (its report arrives), the coordinator goes away,
     or Ctrl-C (SIGINT or SIGTERM, through `stop`); returns 1 if no coordinator answered at
     all, else 0.
@@ -141,6 +143,7 @@ def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float 
     second did, and at most every FRAME_S. It hides the cursor while it runs and shows it
     again however the view ends."""
     watch = Watch(keys)
+    watch.auth = auth or watch.auth  # a secure mission's: what it shows is signed
     inbox = Inbox(session, stop)
     for key, channel in ((keys.report, "report"), (keys.robot_events, "event"),
                          (keys.plan, "plan"), (keys.control, "control"),
