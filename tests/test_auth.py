@@ -215,3 +215,22 @@ def test_a_plain_decode_error_is_still_its_own_kind():
     with pytest.raises(ProtocolError) as err:
         auth("coordinator").open(K.robot_event("R1"), b"\xc1 garbage")
     assert err.value.kind == "malformed"
+
+
+# -- a robot's core ------------------------------------------------------------------------
+
+
+def test_a_robot_obeys_no_abort_another_key_signed():
+    from robot_agent.core import RobotCore
+    from robot_agent.state import RobotSettings
+
+    robot = RobotCore(RobotSettings(robot="R1", mission="m1"), auth=auth("R1"))
+    robot.start(0.0)
+    forged = auth("R2").encoder("coordinator").encode(p.Abort(reason="forged"), 0.0, K.control)
+    robot.handle(fx.Received(K.control, forged), 0.1)
+    assert robot.run.aborted is None
+    real = auth("coordinator").encoder("coordinator").encode(p.Abort(reason="real"), 0.0,
+                                                             K.control)
+    robot.handle(fx.Received(K.control, real), 0.2)
+    assert robot.run.aborted == "real"
+    assert robot.rejected.counts == {"refused coordinator: bad-signature": 1}
