@@ -62,7 +62,9 @@ def status_cmd(
     console = consoles.console()
     try:
         if once:
-            snap = status.fetch_snapshot(session, keys, timeout=3.0)
+            identity = Identity(secure.resolve(), "operator") if secure else None
+            snap = status.fetch_snapshot(session, keys, timeout=3.0, auth=process_auth(
+                keys.mission, identity, boot_nonce()))
             if snap is None:
                 raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                        f"{', '.join(connect)}: {_running_hint(secure)}"), 1)

@@ -208,7 +208,7 @@ def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str],
                 stop: StopFlag, auth: Auth | None = None) -> int:
     """Inject one fault into the mission the coordinator at `where` runs; returns the exit code
     (130 if interrupted). A pause always ends with SIGCONT, Ctrl-C included."""
-    spec = _live_spec(text, _snapshot(session, keys, where))
+    spec = _live_spec(text, _snapshot(session, keys, where, auth))
     if spec.at:
         say(f"waiting {spec.at:g} s (Ctrl-C cancels)")
         if stop.wait(spec.at):
@@ -220,7 +220,7 @@ def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str],
         reliable_put(session, key, enc.encode(msg, key=key))
 
     if spec.action in ("kill", "pause") and spec.on_robot:
-        pid = _local_pid(spec.target, _snapshot(session, keys, where), keys.mission)
+        pid = _local_pid(spec.target, _snapshot(session, keys, where, auth), keys.mission)
         return _signal_live(spec, pid, put, keys, say, stop)
     if spec.action == "kill":  # the coordinator or the sensors: their pid is not published
         put(p.Fault(action="kill", target=spec.target, params={}), keys.fault(spec.target))
@@ -234,8 +234,8 @@ def inject_live(text: str, session, keys: Keys, where: str, say: Callable[[str],
     return 0
 
 
-def _snapshot(session, keys: Keys, where: str) -> dict:
-    snap = fetch_snapshot(session, keys, timeout=3.0)
+def _snapshot(session, keys: Keys, where: str, auth: Auth | None) -> dict:
+    snap = fetch_snapshot(session, keys, timeout=3.0, auth=auth)
     if snap is None:
         raise ConfigError(f"no coordinator of mission {keys.mission} answered at {where}: is "
                           "the mission running?")

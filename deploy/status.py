@@ -42,8 +42,10 @@ GONE_WITH_ROBOTS_S = 15.0  # the same while robots are alive (a coordinator rest
 REPORT_GRACE_S = 1.0  # a snapshot says finished: wait this long for the full report
 
 
-def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] | None:
+def fetch_snapshot(session, keys: Keys, timeout: float = 3.0, auth: Auth | None = None
+                   ) -> dict[str, Any] | None:
     """Ask the coordinator for the mission as it stands; None if none answered in `timeout`.
+    `auth`: a secure mission's, so that only a snapshot the coordinator signed is believed.
 
     Asks again until the deadline: a session that has just opened may not yet have learnt
     where the coordinator's queryable is."""
@@ -54,7 +56,9 @@ def fetch_snapshot(session, keys: Keys, timeout: float = 3.0) -> dict[str, Any] 
             if reply.ok is None:
                 continue
             try:
-                snap = p.decode(reply.ok.payload.to_bytes(), expect=p.Snapshot).msg
+                snap = (auth or Auth(keys.mission)).open(
+                    str(reply.ok.key_expr), reply.ok.payload.to_bytes(), expect=p.Snapshot,
+                    fresh=False).msg
             except ProtocolError:
                 continue
             return {"mission": snap.mission, "phase": snap.phase, **snap.state}
@@ -76,7 +80,9 @@ class _Poller:
     """Asks the coordinator for its snapshot every `period_s`, in a thread of its own, so that
     a slow or missing coordinator (a query waits up to a second) never holds up the view."""
 
-    def __init__(self, session, keys: Keys, wake: Callable[[], None], period_s: float) -> None:
+    def __init__(self, session, keys: Keys, wake: Callable[[], None], period_s: float,
+                 auth: Auth) -> None:
+        self._auth = auth
         self.results: queue.SimpleQueue[tuple[float, dict[str, Any] | None]] = (
             queue.SimpleQueue())
         self._quit = threading.Event()
@@ -87,7 +93,7 @@ class _Poller:
     def _run(self, session, keys: Keys, wake: Callable[[], None], period_s: float) -> None:
         while not self._quit.is_set():
             try:
-                snap = fetch_snapshot(session, keys, timeout=1.0)
+                snap = fetch_snapshot(session, keys, timeout=1.0, auth=self._auth)
             except Exception as exc:  # the session closing under it: we are stopping
                 log.debug("snapshot query: %s", exc)
                 snap = None
@@ -150,7 +156,7 @@ def live(session, keys: Keys, console: Console, stop: StopFlag, period_s: float 
                          (keys.fault("*"), "fault")):
         inbox.subscribe(key, channel)
     inbox.watch_liveliness(keys.alive_all("*"), "alive")
-    poller = _Poller(session, keys, inbox.wake, period_s)
+    poller = _Poller(session, keys, inbox.wake, period_s, watch.auth)
     try:
         if not _first_answer(watch, inbox, poller, console, stop):
             return 0 if stop.is_set() else 1
