@@ -2,9 +2,14 @@
 
 Made with the `cryptography` package (no `openssl` command needed): ECDSA P-256 keys in PKCS#8
 PEM (what Zenoh's TLS reads), the CA valid 10 years, process certificates 1 year, each with its
-name as common name and subject alternative name. Private keys are written mode 0600. Running it
-again on the same directory keeps what is there and issues only the missing names, signed by
-the same CA; a directory holding another CA's files is refused.
+name as common name and subject alternative name. The directory is made 0700, private keys
+0600, certificates and the fleet list 0644, whatever the umask. Running it again on the same
+directory keeps what is there and issues only the missing names, signed by the same CA; a
+directory holding another CA's files is refused.
+
+`qlacs certs export DIR NAMES OUT`: what one host needs and nothing more: the CA's certificate,
+every public certificate of the fleet (a receiver checks its peers' signatures with them), the
+fleet list, and the private keys of the names that run there; never `ca.key`.
 """
 
 from __future__ import annotations
@@ -22,12 +27,11 @@ from qlacs_kernel.io.security import (
     CA_KEY,
     FLEET,
     SERVICES,
-    USERS,
     cert_path,
     check_name,
+    check_permissions,
     key_path,
     read_fleet,
-    read_users,
 )
 
 CA_DAYS = 3650
@@ -47,6 +51,7 @@ def init(directory: Path, robots: int, extra: list[str]) -> tuple[list[str], lis
     if directory.exists() and not directory.is_dir():
         raise ConfigError(f"{directory}: exists and is not a directory")
     directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(directory, 0o700)
     ca_cert_file, ca_key_file = directory / CA_CERT, directory / CA_KEY
     if ca_cert_file.exists() != ca_key_file.exists():
         raise ConfigError(f"{directory}: has {CA_CERT if ca_cert_file.exists() else CA_KEY} "
@@ -63,8 +68,7 @@ def init(directory: Path, robots: int, extra: list[str]) -> tuple[list[str], lis
         ca_key = _new_key()
         ca_cert = _ca_certificate(ca_key)
         _write_key(ca_key_file, ca_key)
-        ca_cert_file.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
-    users = read_users(directory / USERS) if (directory / USERS).exists() else {}
+        _write_public(ca_cert_file, ca_cert.public_bytes(serialization.Encoding.PEM))
     known = read_fleet(directory) if (directory / FLEET).exists() else []
     issued, kept = [], []
     for name in names:
@@ -73,21 +77,55 @@ def init(directory: Path, robots: int, extra: list[str]) -> tuple[list[str], lis
         else:
             key = _new_key()
             _write_key(key_path(directory, name), key)
-            cert_path(directory, name).write_bytes(
-                _leaf_certificate(name, key, ca_cert, ca_key).public_bytes(
-                    serialization.Encoding.PEM))
+            _write_public(cert_path(directory, name),
+                          _leaf_certificate(name, key, ca_cert, ca_key).public_bytes(
+                              serialization.Encoding.PEM))
             issued.append(name)
-        users.setdefault(name, secrets.token_urlsafe(18))
-    _write_private(directory / USERS,
-                   "".join(f"{u}:{pw}\n" for u, pw in users.items()).encode())
     every = known + [n for n in names if n not in known]
-    (directory / FLEET).write_text(json.dumps({"names": every}, indent=2) + "\n")
+    _write_public(directory / FLEET, (json.dumps({"names": every}, indent=2) + "\n").encode())
     return issued, kept
+
+
+def export(directory: Path, names: list[str], out: Path) -> list[Path]:
+    """Write to `out` (made 0700; it must not exist, or be empty) one host's part of
+    `directory`: see the module doc. Returns the files written."""
+    if not names:
+        raise ConfigError("certs export: name at least one process (NAME, or NAME,NAME...)")
+    fleet = read_fleet(directory)
+    for name in names:
+        check_name(name)
+        if name not in fleet:
+            raise ConfigError(f"{directory}: no certificate for {name!r} in {FLEET} (issue it "
+                              f"with: qlacs certs init {directory} --name {name})")
+    public = [directory / CA_CERT, directory / FLEET] + [cert_path(directory, n) for n in fleet]
+    for path in public + [key_path(directory, n) for n in names]:
+        if not path.is_file():
+            raise ConfigError(f"{directory}: {path.name} is missing (make it with: qlacs certs "
+                              f"init {directory})")
+    check_permissions(directory, public, [key_path(directory, n) for n in names])
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(f"{out}: exists and is not an empty directory (an export is "
+                          "written whole, never over another)")
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    written = []
+    for path in public:
+        _write_public(out / path.name, path.read_bytes())
+        written.append(out / path.name)
+    for name in names:
+        _write_private(key_path(out, name), key_path(directory, name).read_bytes())
+        written.append(key_path(out, name))
+    return written
 
 
 def _new_key():
     from cryptography.hazmat.primitives.asymmetric import ec
     return ec.generate_private_key(ec.SECP256R1())
+
+
+def _write_public(path: Path, data: bytes) -> None:
+    path.write_bytes(data)
+    os.chmod(path, 0o644)
 
 
 def _write_private(path: Path, data: bytes) -> None:

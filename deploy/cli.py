@@ -95,13 +95,12 @@ def certs_init(
         "--name", metavar="NAME", help="A certificate for one more process name, e.g. a "
         "robot id of your own (repeatable).")] = None,
 ) -> None:
-    """Make a development CA and a certificate per process: rendezvous, coordinator,
-    sensors, operator (status and fault) and each robot.
+    """Make a development CA and a certificate per process: rendezvous, relay (the routed
+    topology's rendezvous), coordinator, sensors, operator (status and fault) and each robot.
 
     Run it again with more robots or names to add certificates signed by the same CA.
-    Copy DIR, without ca.key, to every host of the mission (each process needs ca.pem, its
-    own NAME.pem and NAME.key, users.txt and fleet.json; ca.key stays where certificates are
-    made)."""
+    DIR holds every private key and ca.key: keep it where certificates are made, and give
+    each host only its part, `qlacs certs export DIR NAMES OUT` (`qlacs launch` does)."""
     from deploy import certs  # the cryptography package: only this command needs it
 
     try:
@@ -121,6 +120,33 @@ def certs_init(
     console.print(f"CA: {directory / 'ca.pem'} (its key {directory / 'ca.key'} signs new "
                   "certificates: keep it off the robots)", markup=False)
     console.print(f"use: qlacs run --secure {directory}", markup=False)
+
+
+@certs_app.command("export")
+def certs_export(
+    directory: Annotated[Path, typer.Argument(metavar="DIR", help="A directory `qlacs certs "
+                                              "init` made.")],
+    names: Annotated[str, typer.Argument(metavar="NAME", help="The process(es) that run on "
+                                         "the host, comma-separated (e.g. R1,R2).")],
+    out: Annotated[Path, typer.Argument(metavar="OUT", help="Directory to write (new, or "
+                                        "empty).")],
+) -> None:
+    """What one host needs and nothing more: the CA certificate, every public certificate of
+    the fleet and its list, and the private keys of NAME only (never ca.key). Copy OUT to the
+    host and give its processes `--secure OUT`."""
+    from deploy import certs
+
+    try:
+        written = certs.export(directory, [n.strip() for n in names.split(",") if n.strip()],
+                               out)
+    except QlacsError as err:
+        raise fail(err) from None
+    except OSError as err:
+        raise fail(ConfigError(f"{err.filename or out}: {err.strerror or err}")) from None
+    keys = [p.name for p in written if p.suffix == ".key"]
+    consoles.console().print(f"exported {len(written)} file(s) to {out}: private key(s) "
+                             f"{', '.join(keys)}, {len(written) - len(keys)} public",
+                             markup=False)
 
 
 mine_app = typer.Typer(no_args_is_help=True, help="Look at mine files.")

@@ -188,7 +188,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     endpoint = s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}"
     identity = None
     if s.secure is not None:
-        identity = Identity(s.secure.resolve(), "rendezvous")
+        # The routed topology's rendezvous forwards everyone's messages to its clients, so it
+        # is the `relay`; a mesh's rendezvous publishes only its own (security.acl).
+        identity = Identity(s.secure.resolve(), "relay" if s.routed() else "rendezvous")
         identity.check()
         names = read_fleet(identity.directory)
         missing = [r for r in robot_ids(s.robots) if r not in names]

@@ -16,7 +16,7 @@ from deploy.inventory import load_inventory
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ConfigError, MineError, ProtocolError
 from qlacs_kernel.fault_specs import parse_fault
-from qlacs_kernel.io.security import read_fleet, read_users
+from qlacs_kernel.io.security import read_fleet
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import parse_sensor_fault
 
@@ -167,14 +167,11 @@ def test_fault_specs_of_any_text_parse_or_give_a_config_error(text):
 
 
 @fuzz
-@given(st.binary(max_size=200), st.binary(max_size=200))
-def test_security_files_of_any_bytes_read_or_give_a_config_error(tmp_path_factory, users,
-                                                                  fleet):
+@given(st.binary(max_size=200))
+def test_a_fleet_list_of_any_bytes_reads_or_gives_a_config_error(tmp_path_factory, fleet):
     d = tmp_path_factory.mktemp("sec")
-    (d / "users.txt").write_bytes(users)
     (d / "fleet.json").write_bytes(fleet)
-    for read in (lambda: read_users(d / "users.txt"), lambda: read_fleet(d)):
-        try:
-            read()
-        except ConfigError:
-            pass
+    try:
+        read_fleet(d)
+    except ConfigError:
+        pass

@@ -5,6 +5,7 @@ intruders are sessions opened here, each the way an intruder would try."""
 from __future__ import annotations
 
 import json
+import os
 import stat
 import time
 
@@ -114,8 +115,8 @@ def test_certs_init_makes_a_ca_and_certificates_and_adds_without_replacing(qlacs
     first = (d / "R1.pem").read_bytes()
     _certs(qlacs, d, "--robots", "3", "--name", "scout-7")
     assert (d / "R1.pem").read_bytes() == first  # kept, not issued again
-    assert read_fleet(d) == ["rendezvous", "coordinator", "sensors", "operator", "R1", "R2",
-                             "R3", "scout-7"]
+    assert read_fleet(d) == ["rendezvous", "relay", "coordinator", "sensors", "operator", "R1",
+                             "R2", "R3", "scout-7"]
     ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
     for name in read_fleet(d):
         cert = x509.load_pem_x509_certificate((d / f"{name}.pem").read_bytes())
@@ -124,12 +125,63 @@ def test_certs_init_makes_a_ca_and_certificates_and_adds_without_replacing(qlacs
                                ec.ECDSA(cert.signature_hash_algorithm))  # signed by this CA
         assert stat.S_IMODE((d / f"{name}.key").stat().st_mode) == 0o600
     assert stat.S_IMODE((d / "ca.key").stat().st_mode) == 0o600
-    assert stat.S_IMODE((d / "users.txt").stat().st_mode) == 0o600
+    assert not (d / "users.txt").exists()  # no passwords: see docs/security.md
     # Another CA's key beside this certificate: refused, nothing written.
-    (d / "ca.key").write_bytes((tmp_path / "x").write_bytes(b"") or b"garbage")
+    (d / "ca.key").write_bytes(b"garbage")
     out = qlacs.call("certs", "init", str(d), "--name", "R9")
     assert out.returncode == 2 and "cannot read its CA" in out.stderr, out.stderr
     assert "Traceback" not in out.stderr and not (d / "R9.pem").exists()
+
+
+def _modes(directory):
+    return {p.name: stat.S_IMODE(p.stat().st_mode) for p in [directory, *directory.iterdir()]}
+
+
+def test_certs_are_private_whatever_the_umask_and_an_export_holds_only_its_keys(qlacs,
+                                                                                 tmp_path):
+    d, host = tmp_path / "certs", tmp_path / "host-a"
+    old = os.umask(0)
+    try:
+        _certs(qlacs, d, "--robots", "2")
+        out = qlacs.call("certs", "export", str(d), "R1,R2", str(host))
+    finally:
+        os.umask(old)
+    assert out.returncode == 0 and "private key(s) R1.key, R2.key" in out.stdout, out.stderr
+    names = read_fleet(d)
+    assert _modes(d) == {"certs": 0o700, "ca.key": 0o600, "ca.pem": 0o644, "fleet.json": 0o644,
+                         **{f"{n}.pem": 0o644 for n in names},
+                         **{f"{n}.key": 0o600 for n in names}}
+    # The host gets the CA certificate, every public certificate (to check its peers' signatures)
+    # and its own processes' keys: never ca.key, never another process's key.
+    assert _modes(host) == {"host-a": 0o700, "ca.pem": 0o644, "fleet.json": 0o644,
+                            **{f"{n}.pem": 0o644 for n in names}, "R1.key": 0o600,
+                            "R2.key": 0o600}
+    Identity(host, "R2").settings()  # enough to run R2
+    with pytest.raises(ConfigError, match="private key coordinator.key for 'coordinator' is "
+                       "missing"):
+        Identity(host, "coordinator").settings()
+    again = qlacs.call("certs", "export", str(d), "R1", str(host))
+    assert again.returncode == 2 and "not an empty directory" in again.stderr
+    nobody = qlacs.call("certs", "export", str(d), "R7", str(tmp_path / "x"))
+    assert nobody.returncode == 2 and "no certificate for 'R7'" in nobody.stderr
+
+
+@pytest.mark.parametrize(("path", "mode", "says"), [
+    ("", 0o777, "directory .* is writable by others"),
+    ("rendezvous.key", 0o640, "private key .*rendezvous.key is open to others"),
+    ("rendezvous.key", 0o604, "private key .*rendezvous.key is open to others"),
+    ("ca.pem", 0o666, "file .*ca.pem is writable by others"),
+])
+def test_a_process_refuses_a_security_directory_others_may_change_or_read(qlacs, tmp_path,
+                                                                          path, mode, says):
+    d = tmp_path / "certs"
+    _certs(qlacs, d, "--robots", "1")
+    os.chmod(d / path, mode)
+    with pytest.raises(ConfigError, match=says):
+        Identity(d, "rendezvous").settings()
+    out = qlacs.call("run", "--secure", str(d), "--robots", "1")  # checked before it starts
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "by others" in out.stderr or "to others" in out.stderr, out.stderr
 
 
 def test_the_access_rules_bind_each_robot_to_its_own_keys():
@@ -143,7 +195,12 @@ def test_the_access_rules_bind_each_robot_to_its_own_keys():
     plan_writers = [who for who, ids in policy.items() for rid in ids
                     if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
                     and any(k in ("qlacs/*/plan", "qlacs/**") for k in by_id[rid]["key_exprs"])]
-    assert sorted(plan_writers) == ["coordinator", "rendezvous"]  # the router forwards
+    # The routed topology's rendezvous forwards everyone's messages; a mesh's publishes only
+    # its own (faults, the clock), never a plan or an abort.
+    assert sorted(plan_writers) == ["coordinator", "relay"]
+    assert {k for rid in policy["rendezvous"] for k in by_id[rid]["key_exprs"]
+            if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]} == {
+        "qlacs/*/fault/**", "qlacs/*/clock/tick"}
 
 
 def test_secure_settings_name_what_is_missing_or_wrong(qlacs, tmp_path):

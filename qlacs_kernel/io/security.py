@@ -1,21 +1,29 @@
-"""The `--secure` profile: mutual TLS, user/password and access control for every session.
+"""The `--secure` profile: mutual TLS and access control for every session, and the checks of
+a security directory's files.
 
-A security directory (made by `qlacs certs init DIR`) holds a development CA, one certificate
-and key per process name, the user/password dictionary and `fleet.json`, the list of names.
+A security directory (made by `qlacs certs init DIR`, or one host's part of it by `qlacs certs
+export`) holds a development CA's certificate, the public certificate of every process name,
+the private key of the names that run on this host, and `fleet.json`, the list of names.
 Every process of a secure mission opens its session with:
 
 - mutual TLS on every link, plain TCP refused (`transport/link/protocols: ["tls"]`): a process
-  without a certificate from this CA cannot open a link;
-- user/password authentication (a second factor: a certificate and key alone do not let in;
-  every process holds the dictionary, as each checks who connects to it);
+  without a certificate from this CA cannot open a link. No user/password: in a mesh every
+  process listens, so every host would hold every password (Zenoh's dictionary is plain text),
+  and a password kept beside the key it would second is stolen with it (docs/security.md);
 - access control (ACL) on what it receives, by the certificate's common name: a robot may only
   publish, serve and hold tokens under its own keys, only the coordinator publishes plans,
-  acks, the report and aborts, only the sensors serve readings. Every process enforces it on
-  what arrives over each of its links, so a forged message is dropped by every process it
-  reaches, and each drop is counted there (`AccessWatch`, from Zenoh's own log).
+  acks, the report and aborts, only the sensors serve readings, the rendezvous only the faults
+  and the clock it publishes itself. Every process enforces it on what arrives over each of
+  its links, so a forged message is dropped by every process it reaches, and each drop is
+  counted there (`AccessWatch`, from Zenoh's own log).
 
-Names: `rendezvous` (the router, which forwards for everyone; `qlacs run` is one), `coordinator`,
-`sensors`, `operator` (the console commands: status, fault), and one per robot id.
+Names: `rendezvous` (`qlacs run`'s session, `qlacs router`), `relay` (the rendezvous of the
+routed topology, whose robots are its clients: it forwards everyone's messages, so it may put
+on every key), `coordinator`, `sensors`, `operator` (the console commands: status, fault),
+and one per robot id.
+
+Permissions are checked as ssh checks its keys: a directory or a private key others may
+write, or a private key others may read, is refused before any session opens.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import json
 import logging
 import os
 import re
+import stat
 import sys
 import threading
 from dataclasses import dataclass
@@ -38,9 +47,8 @@ log = logging.getLogger(__name__)
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"  # stays with whoever issues certificates; no process reads it
-USERS = "users.txt"
 FLEET = "fleet.json"
-SERVICES = ("rendezvous", "coordinator", "sensors", "operator")
+SERVICES = ("rendezvous", "relay", "coordinator", "sensors", "operator")
 #: Zenoh's log target for access-control decisions, which `AccessWatch` reads.
 ACL_LOG_TARGET = "zenoh::net::routing::interceptor::access_control"
 
@@ -70,11 +78,11 @@ class Identity:
         return {"CA certificate": self.directory / CA_CERT,
                 "certificate": cert_path(self.directory, self.name),
                 "private key": key_path(self.directory, self.name),
-                "user/password dictionary": self.directory / USERS,
                 "fleet list": self.directory / FLEET}
 
     def check(self) -> None:
-        """Raise ConfigError naming the first missing file (and how to make it)."""
+        """Raise ConfigError naming the first missing file (and how to make it), or the first
+        file whose permissions let others change it or read the key."""
         if not self.directory.is_dir():
             raise ConfigError(f"--secure {self.directory}: no such directory (make one with "
                               f"qlacs certs init {self.directory})")
@@ -85,15 +93,13 @@ class Identity:
                         else f"qlacs certs init {self.directory}")
                 raise ConfigError(f"--secure {self.directory}: {what} {path.name} for "
                                   f"{self.name!r} is missing (make it with: {hint})")
+        check_permissions(self.directory, [p for w, p in self.files().items()
+                                           if w != "private key"],
+                          [key_path(self.directory, self.name)])
 
     def settings(self) -> list[tuple[str, Any]]:
         """The Zenoh settings for this process (to insert into its config)."""
         self.check()
-        users = read_users(self.directory / USERS)
-        if self.name not in users:
-            raise ConfigError(f"--secure {self.directory}: {USERS} has no password for "
-                              f"{self.name!r} (make it with: qlacs certs init {self.directory} "
-                              f"--name {self.name})")
         names = read_fleet(self.directory)
         files = self.files()
         ca, cert, key = (str(files[k].resolve()) for k in
@@ -109,33 +115,29 @@ class Identity:
             # Hosts are addressed by IP and move; identity is the CA-signed common name, which
             # the access control below checks, not the address a certificate was made for.
             ("transport/link/tls/verify_name_on_connect", False),
-            ("transport/auth/usrpwd/user", self.name),
-            ("transport/auth/usrpwd/password", users[self.name]),
-            ("transport/auth/usrpwd/dictionary_file", str((self.directory / USERS).resolve())),
-            # Two peers that learn of each other both connect, and Zenoh 1.10 refuses the
-            # second link of a pair when user/password is on (eclipse-zenoh/zenoh#2577): at
-            # times neither survived, and a robot never reached the coordinator. Only the
-            # peer with the greater id connects, so there is one link per pair.
+            # Two peers that learn of each other both connect; only the peer with the greater
+            # id does, so there is one link per pair (with user/password on, Zenoh 1.10
+            # refused the second link of a pair, eclipse-zenoh/zenoh#2577, and at times
+            # neither survived; one link per pair is kept without it).
             ("scouting/gossip/autoconnect_strategy",
              {"peer": {"to_router": "always", "to_peer": "greater-zid"}}),
             ("access_control", acl(names)),
         ]
 
 
-def read_users(path: Path) -> dict[str, str]:
-    users: dict[str, str] = {}
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the user/password dictionary ({exc})") from None
-    for n, line in enumerate(text.splitlines(), 1):
-        if not line.strip():
-            continue
-        user, sep, password = line.partition(":")
-        if not sep or not user or not password:
-            raise ConfigError(f"{path} line {n}: expected user:password")
-        users[user] = password
-    return users
+def check_permissions(directory: Path, public: list[Path], keys: list[Path]) -> None:
+    """Refuse (ConfigError) a directory or file others may write, or a key others may read."""
+    for path in (directory, *public, *keys):
+        mode = stat.S_IMODE(path.stat().st_mode)
+        if mode & 0o022:
+            what = "directory" if path == directory else "file"
+            raise ConfigError(f"--secure {directory}: {what} {path} is writable by others "
+                              f"(mode {mode:04o}): chmod go-w {path}")
+    for key in keys:
+        mode = stat.S_IMODE(key.stat().st_mode)
+        if mode & 0o077:
+            raise ConfigError(f"--secure {directory}: private key {key} is open to others "
+                              f"(mode {mode:04o}): chmod 600 {key}")
 
 
 def read_fleet(directory: Path) -> list[str]:
@@ -182,11 +184,13 @@ def acl(names: list[str]) -> dict[str, Any]:
         _rule("sensors-serve", _SERVE, [f"{m}/sensor/*/*"]),
         _rule("sensors-token", ["liveliness_token"], [f"{m}/alive/sensors/*"]),
         _rule("operator-faults", _PUBLISH, [f"{m}/fault/**"]),
+        # What `qlacs run`'s own session publishes: the faults it injects, the simulated clock.
+        _rule("rendezvous-publish", _PUBLISH, [f"{m}/fault/**", f"{m}/clock/tick"]),
     ]
     # One subject per certificate name, so each message a process receives is judged by
     # exactly one subject: Zenoh then logs one decision per message, which `AccessWatch`
     # counts (with overlapping subjects it logs one line per subject tried).
-    own = {"rendezvous": ["everything"],
+    own = {"rendezvous": ["rendezvous-publish"], "relay": ["everything"],
            "coordinator": ["coordinator-publish", "coordinator-serve", "coordinator-token"],
            "sensors": ["sensors-serve", "sensors-token"], "operator": ["operator-faults"]}
     for name in names:
