@@ -24,7 +24,7 @@ from coordinator.settings import (
 )
 from coordinator.store import MissionStore
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import CapGate, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell, peak_rss_bytes
@@ -68,9 +68,11 @@ def run(settings: CoordinatorSettings) -> int:
     code = EXIT_ABORTED
     try:
         with RunStore.open(store_path(settings), settings.mission) as store:
+            gate = CapGate()
             core = build_core(settings, store, wall0=time.time() - time.monotonic(),
-                              pid=os.getpid(), rss=peak_rss_bytes, refused=AccessWatch.counts)
-            code = Shell(session, stop, store=store, logger=log).run(core)
+                              pid=os.getpid(), rss=peak_rss_bytes,
+                              refused=lambda: {**AccessWatch.counts(), **gate.counts()})
+            code = Shell(session, stop, store=store, logger=log, gate=gate).run(core)
     finally:
         close_or_exit(session, code)
     return code

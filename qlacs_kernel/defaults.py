@@ -38,3 +38,11 @@ RECOVER_GRACE_S = 3.0
 #: whose estimate does not fit this machine's available memory, unless `--force`.
 ROBOT_RSS_MB = 41
 MISSION_RSS_MB = 200
+#: What one sender may make a process take in (`qlacs_kernel.caps`): messages per second and
+#: the burst above it, bytes per second and the burst above it. A 2EE robot sends a few
+#: messages a second; 200 rooms at time scale 0.05, 72 in one second. Every message of a
+#: robot grows with the mine (a 10,000-room robot's final account is up to 870 KB).
+CAP_MESSAGES_PER_S = 500.0
+CAP_MESSAGES_BURST = 1000.0
+CAP_BYTES_PER_S = 2.0 * (1 << 20)
+CAP_BYTES_BURST = 4.0 * (1 << 20)

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, replace
 
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, CapGate, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell, peak_rss_bytes
 from qlacs_kernel.keys import check_id
@@ -46,10 +46,11 @@ def run(settings: AgentSettings) -> int:
     session = open_session(settings.bus)
     code = EXIT_FAILED
     try:
+        gate = CapGate()
         core = RobotCore(c, wall0=time.time() - time.monotonic(),
                          pid=os.getpid(), host=socket.gethostname(), rss=peak_rss_bytes,
-                         refused=AccessWatch.counts)
-        code = Shell(session, stop, logger=log).run(core)
+                         refused=lambda: {**AccessWatch.counts(), **gate.counts()})
+        code = Shell(session, stop, logger=log, gate=gate).run(core)
     finally:
         close_or_exit(session, code)
     return code

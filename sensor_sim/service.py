@@ -9,7 +9,7 @@ import logging
 import time
 from dataclasses import dataclass
 
-from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, CapGate, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
 from qlacs_kernel.io.shell import Shell
 from qlacs_kernel.mine import Mine
@@ -38,12 +38,15 @@ class SensorSettings:
         check_rooms(self.faults, self.mine.rooms)
 
 
-def core(settings: SensorSettings) -> SensorsCore:
-    """The core of these settings, stamping envelopes with wall time (monotonic `now` on)."""
+def core(settings: SensorSettings, gate: CapGate | None = None) -> SensorsCore:
+    """The core of these settings, stamping envelopes with wall time (monotonic `now` on);
+    it counts what `gate` drops among its rejected messages."""
+    caps = gate.counts if gate is not None else dict
     return SensorsCore(settings.mission, settings.mine, seed=settings.seed,
                        ident=settings.ident, faults=settings.faults,
                        sim_clock=settings.clock == "sim",
-                       wall_offset=time.time() - time.monotonic(), refused=AccessWatch.counts)
+                       wall_offset=time.time() - time.monotonic(),
+                       refused=lambda: {**AccessWatch.counts(), **caps()})
 
 
 def run(settings: SensorSettings) -> int:
@@ -51,7 +54,8 @@ def run(settings: SensorSettings) -> int:
     session = open_session(settings.bus)
     code = 1
     try:
-        code = Shell(session, stop, logger=log).run(core(settings))
+        gate = CapGate()
+        code = Shell(session, stop, logger=log, gate=gate).run(core(settings, gate))
     finally:
         close_or_exit(session, code)
     return code

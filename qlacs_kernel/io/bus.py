@@ -24,9 +24,10 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import defaults
+from qlacs_kernel.caps import Caps, sender_of
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.security import ACL_LOG_TARGET, AccessWatch, Identity
-from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD
+from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD, MAX_PAYLOAD
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +79,11 @@ class BusSettings:
             # was cut; a link silent for a lease is dead anyway.
             ("transport/link/tx/queue/congestion_control/block/wait_before_close",
              self.lease_ms * 1000),
+            # Zenoh drops a put on a key of small messages beyond twice what the decoder takes
+            # before Python sees it. It does not say so (no log, no counter Python can read),
+            # so below that the shell's caps (`CapGate`) drop, and count, what is too large.
+            ("low_pass_filter", [{"id": "small-keys", "flows": ["ingress"], "messages": ["put"],
+                                  "key_exprs": SMALL_KEYS, "size_limit": 2 * MAX_PAYLOAD}]),
         ]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
@@ -104,6 +110,9 @@ class BusSettings:
 
 #: The largest message Zenoh takes in from a link: twice what the decoder accepts.
 MAX_MESSAGE_BYTES = 2 * MAX_LARGE_PAYLOAD
+#: The keys whose messages are never large (`qlacs_kernel.caps.size_cap`).
+SMALL_KEYS = ["qlacs/*/robot/*/state", "qlacs/*/robot/*/event", "qlacs/*/clock/**",
+              "qlacs/*/ack/*", "qlacs/*/control", "qlacs/*/fault/**"]
 #: Batches (of up to 64 KB) a link may queue per priority; Zenoh allows 1 to 16.
 TX_QUEUE_BATCHES = 16
 
@@ -173,6 +182,31 @@ def _close_quietly(session: zenoh.Session) -> None:
         log.debug("session close: %s", exc)
 
 
+class CapGate:
+    """The per-sender caps (`qlacs_kernel.caps`) where samples arrive: the inbox's threads
+    ask it, on the monotonic clock, before a sample is copied or decoded."""
+
+    def __init__(self, caps: Caps | None = None,
+                 now: Callable[[], float] = time.monotonic) -> None:
+        self._caps = caps or Caps()
+        self._now = now
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str, size: int) -> bool:
+        with self._lock:
+            why = self._caps.admit(key, size, self._now())
+            first = why is not None and self._caps.dropped[(why, sender_of(key))] == 1
+        if first:
+            log.warning("dropped a %d-byte message on %s: %s (further drops of this kind from "
+                        "this sender are counted, not logged)", size, key, why)
+        return why is None
+
+    def counts(self) -> dict[str, int]:
+        """Drops per reason and sender (for `rejected_messages`)."""
+        with self._lock:
+            return self._caps.counts()
+
+
 @dataclass(frozen=True, slots=True)
 class Delivery:
     """One thing that arrived: a sample (or liveliness change) on `key`."""
@@ -197,8 +231,10 @@ class Inbox:
     #: Samples a subscription may hold before Zenoh waits for its thread to take them.
     CAPACITY = 100_000
 
-    def __init__(self, session: zenoh.Session, stop: StopFlag | None = None) -> None:
+    def __init__(self, session: zenoh.Session, stop: StopFlag | None = None,
+                 gate: Callable[[str, int], bool] | None = None) -> None:
         self._session = session
+        self._gate = gate  # subscriptions' samples it refuses are dropped before a copy
         # SimpleQueue: its put is reentrant, so a signal handler may wake the loop (`wake`)
         self._queue: queue.SimpleQueue[Delivery | None] = queue.SimpleQueue()
         self._subs: list[Any] = []
@@ -242,7 +278,12 @@ class Inbox:
                                        sample.kind == zenoh.SampleKind.PUT)
 
     def subscribe(self, key: str, channel: str) -> None:
-        self._pump(self._session.declare_subscriber(key, self._channel()), self._sample(channel))
+        convert = self._sample(channel)
+        gate = self._gate
+        if gate is not None:
+            def convert(sample: zenoh.Sample, plain=convert) -> Delivery | None:
+                return plain(sample) if gate(str(sample.key_expr), len(sample.payload)) else None
+        self._pump(self._session.declare_subscriber(key, self._channel()), convert)
 
     def serve(self, key: str, channel: str,
               answer: Callable[[], bytes | None] | None = None) -> None:

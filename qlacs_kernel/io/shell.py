@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import effects as fx
-from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.bus import CapGate, Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
@@ -48,13 +48,16 @@ class Shell:
             `batch()` context manager, e.g. `coordinator.store.MissionStore`).
         logger: where `Log` actions go (the role's own logger).
         now: the clock (monotonic seconds); tests may pass their own.
+        gate: the per-sender caps on what the subscriptions take in (`bus.CapGate`; the
+            process's core counts its drops among its rejected messages).
     """
 
     def __init__(self, session: zenoh.Session, stop: StopFlag, *, store: Any = None,
-                 logger: logging.Logger = log, now: Callable[[], float] = time.monotonic) -> None:
+                 logger: logging.Logger = log, now: Callable[[], float] = time.monotonic,
+                 gate: CapGate | None = None) -> None:
         self.session = session
         self.stop = stop
-        self.inbox = Inbox(session, stop)
+        self.inbox = Inbox(session, stop, gate)
         self.store = store
         self.log = logger
         self.now = now
