@@ -8,6 +8,11 @@ files in the mission's directory there) catches anything left. Output goes to
 RUN_DIR/logs/NAME.log here. The report comes over Zenoh (the coordinator publishes it), else
 is read from the coordinator's host with `ssh cat`.
 
+With `secure` in the inventory, each host gets only its part of the security directory
+(`qlacs certs export`: the CA certificate, the fleet's public certificates, the keys of the
+processes it runs), copied over SSH into the mission's directory there (`certs-HOST`), and
+removed by the final sweep.
+
 Order and readiness, as `qlacs run`: the rendezvous (ready when it logs so), then the
 coordinator and the sensors, then the robots; progress is followed over the bus from a Zenoh
 client session of the rendezvous (no address of this machine needs to be reachable).
@@ -15,10 +20,13 @@ client session of the rendezvous (no address of this machine needs to be reachab
 
 from __future__ import annotations
 
+import io
 import logging
 import shlex
 import shutil
 import subprocess
+import tarfile
+import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -65,7 +73,10 @@ SWEEP = ('cd "$QLACS_WORKDIR" 2>/dev/null || exit 0; found=; '
          'kill -TERM "$pid"; found=1; fi; done; '
          '[ -n "$found" ] && sleep 1; '
          'for f in *.pid; do [ -f "$f" ] || continue; kill -KILL "$(cat "$f")" 2>/dev/null; '
-         'rm -f "$f"; done; true')
+         'rm -f "$f"; done; rm -rf certs-*; true')
+#: Unpacks a host's export (a tar on stdin) into the mission's directory there, private.
+UNPACK = ('umask 077; mkdir -p "$QLACS_WORKDIR" && cd "$QLACS_WORKDIR" && rm -rf "$1" && '
+          'mkdir "$1" && tar -x -f - -C "$1"')
 
 
 @dataclass
@@ -160,6 +171,24 @@ class RemoteLauncher:
             found = dict(zip((h.name for h in hosts), pool.map(one, hosts)))
         return {name: lines for name, lines in found.items() if lines}
 
+    def copy_export(self, host_name: str, export: Path, into: str) -> None:
+        """Copy one host's export (see `qlacs certs export`) to `into` in its mission's
+        directory, keeping each file's mode; ConfigError if that fails."""
+        data = io.BytesIO()
+        with tarfile.open(fileobj=data, mode="w") as tar:
+            for path in sorted(export.iterdir()):
+                tar.add(path, arcname=path.name)
+        command = (f"QLACS_WORKDIR={shlex.quote(self.remote_dir())} "
+                   + shlex.join(["sh", "-c", UNPACK, "qlacs", into]))
+        try:
+            out = subprocess.run(self.ssh(self.inv.hosts[host_name], command),
+                                 input=data.getvalue(), capture_output=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            raise ConfigError(f"copying the certificates to {host_name} took over 60 s") from None
+        if out.returncode != 0:
+            raise ConfigError(f"copying the certificates to {host_name} failed: "
+                              f"{out.stderr.decode(errors='replace').strip()[-300:]}")
+
     def fetch(self, host_name: str, path: str) -> bytes | None:
         try:
             out = subprocess.run(self.ssh(self.inv.hosts[host_name], f"cat {shlex.quote(path)}"),
@@ -179,7 +208,8 @@ def commands(inv: Inventory, spec: MissionSpec, report: str = "report.json"
     procs: dict[str, tuple[str, str, list[str]]] = {}
 
     def add(name: str, host: str, role: str, **where) -> None:
-        module, args = role_args(spec, role, Placement(**{"connect": tuple(rdvs), **where}))
+        here = replace(spec, secure=Path(host_certs(host))) if spec.secure is not None else spec
+        module, args = role_args(here, role, Placement(**{"connect": tuple(rdvs), **where}))
         procs[name] = (host, role, module, args)
 
     for i, site in enumerate(sites):
@@ -191,6 +221,33 @@ def commands(inv: Inventory, spec: MissionSpec, report: str = "report.json"
         host, entrance = inv.robots[rid]
         add(rid, host, "robot", listen=inv.listen(host), robot=rid, entrance=entrance)
     return procs
+
+
+def host_certs(host: str) -> str:
+    """Where a host's part of the security directory goes, in the mission's directory there
+    (each process runs in it)."""
+    return f"certs-{host}"
+
+
+def cert_names(procs: dict[str, tuple[str, str, str, list[str]]]) -> dict[str, list[str]]:
+    """Per host, the certificate names of the processes it runs (every rendezvous site is
+    `rendezvous`)."""
+    names: dict[str, list[str]] = {}
+    for name, (host, role, _module, _args) in procs.items():
+        cert = "rendezvous" if role == "rendezvous" else name
+        if cert not in names.setdefault(host, []):
+            names[host].append(cert)
+    return names
+
+
+def _send_certs(rl: RemoteLauncher, spec: MissionSpec, procs: dict) -> None:
+    """Each host's export of the security directory, to that host only."""
+    from deploy import certs  # the cryptography package: only a secure launch needs it
+    with tempfile.TemporaryDirectory(prefix="qlacs-export-") as tmp:
+        for host, names in cert_names(procs).items():
+            out = Path(tmp) / host
+            certs.export(spec.secure, names, out)
+            rl.copy_export(host, out, host_certs(host))
 
 
 def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
@@ -229,6 +286,9 @@ def launch(inv: Inventory, emit: Callable[[str], None], stop: StopFlag,
              f"{inv.source}; rendezvous {', '.join(rdvs)} on {', '.join(sites)}; logs in "
              f"{rl.logs}")
         procs = commands(inv, spec, remote_report)
+        if spec.secure is not None:
+            _send_certs(rl, spec, procs)
+            emit("certificates: each host got only its own processes' keys")
         for name, (host, role, module, args) in procs.items():
             if role == "rendezvous":
                 _wait_ready(rl.start(name, host, module, args), ready_timeout_s, stop)
