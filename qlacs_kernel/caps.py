@@ -2,10 +2,13 @@
 starve the others: a largest size for each kind of key, and a budget of messages and of bytes
 per second for each sender. A pure state machine: the time is passed in.
 
-The sender is the one the key names (`robot/<id>/...`, `clock/wait/<id>`); the coordinator's
-keys are the coordinator's, `clock/tick` the rendezvous', `fault/...` the operator's (access
-control has already made sure only they publish there). A message over its key's size, or
-beyond its sender's budget, is dropped before it is decoded, and counted by reason and sender.
+A budget is per sender and kind of key (a robot's states, its events): a flood of one never
+holds up the other, so a robot whose stolen credential floods its state key still gets its
+results through. The sender is the one the key names (`robot/<id>/...`, `clock/wait/<id>`);
+the coordinator's keys are the coordinator's, `clock/tick` the rendezvous', `fault/...` the
+operator's (access control has already made sure only they publish there). A message over
+its key's size, or beyond its sender's budget, is dropped before it is decoded, and counted
+by reason and sender.
 
 Budgets are token buckets that may go into debt: a message passes while its sender's bucket is
 not empty and then takes its whole size out, so one large message (a plan) always passes and
@@ -31,6 +34,15 @@ def size_cap(key: str) -> int:
     parts = key.split("/")[2:]
     large = parts[:1] if len(parts) == 1 else parts[2:] if parts[:1] == ["robot"] else []
     return MAX_LARGE_PAYLOAD if large and large[0] in LARGE_KEYS else MAX_PAYLOAD
+
+
+def kind_of(key: str) -> str:
+    """The kind of a full key, for budgets: a robot's `state`, `event` or `plan`, else the key
+    without the mission (a robot's id only for its clock waits: one kind)."""
+    parts = key.split("/")[2:]
+    if parts[:1] == ["robot"]:
+        return parts[2] if len(parts) == 3 and parts[2] in ("state", "event", "plan") else "other"
+    return "clock/wait" if parts[:2] == ["clock", "wait"] else "/".join(parts[:1])
 
 
 def sender_of(key: str) -> str:
@@ -71,7 +83,7 @@ class Caps:
     """The caps of one receiving process: `admit` lets a message in or names why not."""
 
     budget: Budget = field(default_factory=Budget)
-    _buckets: dict[str, _Bucket] = field(default_factory=dict)
+    _buckets: dict[tuple[str, str], _Bucket] = field(default_factory=dict)
     #: Messages dropped, by (reason, sender).
     dropped: dict[tuple[str, str], int] = field(default_factory=dict)
 
@@ -83,9 +95,10 @@ class Caps:
         if size > size_cap(key):
             return self._drop("oversized", sender)
         b = self.budget
-        bucket = self._buckets.get(sender)
+        which = (sender, kind_of(key))
+        bucket = self._buckets.get(which)
         if bucket is None:
-            bucket = self._buckets[sender] = _Bucket(b.messages_burst, b.bytes_burst, now)
+            bucket = self._buckets[which] = _Bucket(b.messages_burst, b.bytes_burst, now)
         dt = max(0.0, now - bucket.t)
         bucket.t = max(bucket.t, now)
         bucket.messages = min(b.messages_burst, bucket.messages + dt * b.messages_per_s)

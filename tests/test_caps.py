@@ -40,6 +40,7 @@ def test_a_flooding_sender_is_held_to_its_budget_and_the_others_are_not():
     flood = [caps.admit(f"{M}/robot/R2/state", 300, 0.0) for _ in range(50)]
     assert flood.count(None) == 10 and set(flood[10:]) == {"over message rate"}
     assert caps.admit(f"{M}/robot/R1/state", 300, 0.0) is None  # R1 has its own budget
+    assert caps.admit(f"{M}/robot/R2/event", 300, 0.0) is None  # and R2's results theirs
     assert caps.admit(f"{M}/robot/R2/state", 300, 0.005) == "over message rate"
     assert caps.admit(f"{M}/robot/R2/state", 300, 0.011) is None  # one message per 10 ms
     assert caps.counts() == {"capped over message rate from R2": 41}

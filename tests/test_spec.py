@@ -255,7 +255,7 @@ def test_a_secure_launch_gives_each_host_its_own_certificates(tmp_path):
     inv = load_inventory(inventory(tmp_path, 'secure = "/certs"',
                                    robots='R1 = "a"\nR2 = "b"\nR3 = "b"\n'))
     procs = launch_procs(inv, mission="m1")
-    for name, (host, role, _module, args) in procs.items():
+    for name, (host, _role, _module, args) in procs.items():
         assert args[args.index("--secure") + 1] == f"certs-{host}", name
     assert remote.cert_names(procs) == {"a": ["rendezvous", "coordinator", "sensors", "R1"],
                                         "b": ["R2", "R3"]}
