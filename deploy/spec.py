@@ -76,7 +76,7 @@ class MissionSpec:
     #: discrete-event clock shared over Zenoh (the same seed gives the same run).
     clock: str = defaults.CLOCK
     #: The secure profile's directory (`qlacs certs init`): every process then uses mutual
-    #: TLS, user/password and access control.
+    #: TLS and access control.
     secure: Path | None = None
     #: The most robot processes one host runs (None: every robot, on one machine).
     robots_per_host: int | None = None

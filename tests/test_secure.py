@@ -1,4 +1,4 @@
-"""The secure profile (`--secure DIR`): mutual TLS, user/password and access control, with
+"""The secure profile (`--secure DIR`): mutual TLS and access control, with
 the certificates `qlacs certs init` makes. The mission runs as real processes over Zenoh; the
 intruders are sessions opened here, each the way an intruder would try."""
 

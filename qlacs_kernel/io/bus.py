@@ -45,7 +45,7 @@ class BusSettings:
     mode: str = "peer"
     lease_ms: int = DEFAULT_LEASE_MS
     config_file: str | None = None
-    #: `--secure`: mutual TLS, user/password and access control as this process name.
+    #: `--secure`: mutual TLS and access control as this process name.
     identity: Identity | None = None
 
     def zenoh_config(self) -> zenoh.Config:

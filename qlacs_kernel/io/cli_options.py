@@ -49,7 +49,7 @@ Clock = Annotated[str, typer.Option(
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
 Secure = Annotated[Optional[Path], typer.Option(
-    "--secure", metavar="DIR", help="Secure profile: mutual TLS, user/password and access "
+    "--secure", metavar="DIR", help="Secure profile: mutual TLS and access "
     "control with the certificates in DIR (make them with `qlacs certs init DIR`). Endpoints "
     "are then tls/HOST:PORT; plain TCP is refused.", envvar="QLACS_SECURE")]
 Verbose = Annotated[int, typer.Option("--verbose", "-v", count=True,
