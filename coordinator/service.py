@@ -24,10 +24,10 @@ from coordinator.settings import (
 )
 from coordinator.store import MissionStore
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.io.bus import CapGate, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "RunStore", "build_core", "run"]
 

@@ -11,9 +11,9 @@ import time
 from dataclasses import dataclass, replace
 
 from qlacs_kernel.errors import ConfigError
-from qlacs_kernel.io.bus import BusSettings, CapGate, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
 from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore

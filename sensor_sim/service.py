@@ -9,9 +9,9 @@ import logging
 import time
 from dataclasses import dataclass
 
-from qlacs_kernel.io.bus import BusSettings, CapGate, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell
+from qlacs_kernel.io.shell import CapGate, Shell
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
 from sensor_sim.core import FAULT_TARGET, SensorsCore, reading

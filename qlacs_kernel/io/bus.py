@@ -24,7 +24,6 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import defaults
-from qlacs_kernel.caps import Caps, sender_of
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.security import ACL_LOG_TARGET, AccessWatch, Identity
 from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD, MAX_PAYLOAD
@@ -81,7 +80,7 @@ class BusSettings:
              self.lease_ms * 1000),
             # Zenoh drops a put on a key of small messages beyond twice what the decoder takes
             # before Python sees it. It does not say so (no log, no counter Python can read),
-            # so below that the shell's caps (`CapGate`) drop, and count, what is too large.
+            # so below that the shell's caps (`shell.CapGate`) drop, and count, what is too large.
             ("low_pass_filter", [{"id": "small-keys", "flows": ["ingress"], "messages": ["put"],
                                   "key_exprs": SMALL_KEYS, "size_limit": 2 * MAX_PAYLOAD}]),
         ]
@@ -180,31 +179,6 @@ def _close_quietly(session: zenoh.Session) -> None:
         session.close()
     except Exception as exc:  # closing is best effort
         log.debug("session close: %s", exc)
-
-
-class CapGate:
-    """The per-sender caps (`qlacs_kernel.caps`) where samples arrive: the inbox's threads
-    ask it, on the monotonic clock, before a sample is copied or decoded."""
-
-    def __init__(self, caps: Caps | None = None,
-                 now: Callable[[], float] = time.monotonic) -> None:
-        self._caps = caps or Caps()
-        self._now = now
-        self._lock = threading.Lock()
-
-    def __call__(self, key: str, size: int) -> bool:
-        with self._lock:
-            why = self._caps.admit(key, size, self._now())
-            first = why is not None and self._caps.dropped[(why, sender_of(key))] == 1
-        if first:
-            log.warning("dropped a %d-byte message on %s: %s (further drops of this kind from "
-                        "this sender are counted, not logged)", size, key, why)
-        return why is None
-
-    def counts(self) -> dict[str, int]:
-        """Drops per reason and sender (for `rejected_messages`)."""
-        with self._lock:
-            return self._caps.counts()
 
 
 @dataclass(frozen=True, slots=True)

@@ -26,7 +26,8 @@ from typing import Any
 import zenoh
 
 from qlacs_kernel import effects as fx
-from qlacs_kernel.io.bus import CapGate, Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.caps import Caps, sender_of
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
@@ -48,7 +49,7 @@ class Shell:
             `batch()` context manager, e.g. `coordinator.store.MissionStore`).
         logger: where `Log` actions go (the role's own logger).
         now: the clock (monotonic seconds); tests may pass their own.
-        gate: the per-sender caps on what the subscriptions take in (`bus.CapGate`; the
+        gate: the per-sender caps on what the subscriptions take in (`CapGate`; the
             process's core counts its drops among its rejected messages).
     """
 
@@ -221,6 +222,31 @@ class Shell:
             with contextlib.suppress(Exception):
                 token.undeclare()
         self._tokens.clear()
+
+
+class CapGate:
+    """The per-sender caps (`qlacs_kernel.caps`) where samples arrive: the inbox's threads
+    ask it, on the monotonic clock, before a sample is copied or decoded."""
+
+    def __init__(self, caps: Caps | None = None,
+                 now: Callable[[], float] = time.monotonic) -> None:
+        self._caps = caps or Caps()
+        self._now = now
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str, size: int) -> bool:
+        with self._lock:
+            why = self._caps.admit(key, size, self._now())
+            first = why is not None and self._caps.dropped[(why, sender_of(key))] == 1
+        if first:
+            log.warning("dropped a %d-byte message on %s: %s (further drops of this kind from "
+                        "this sender are counted, not logged)", size, key, why)
+        return why is None
+
+    def counts(self) -> dict[str, int]:
+        """Drops per reason and sender (for `rejected_messages`)."""
+        with self._lock:
+            return self._caps.counts()
 
 
 class _Sender:
