@@ -33,6 +33,7 @@ from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_sessi
 from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.io.files import available_memory, write_json
 from qlacs_kernel.io.security import AccessWatch, Identity, read_fleet
+from qlacs_kernel.io.shell import CapGate
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.simclock import SIM
@@ -205,6 +206,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
     progress = session = injector = clock = None
+    gate = CapGate()  # the caps of this process's own subscriptions (qlacs_kernel.caps)
     restarts: dict[str, int] = {"coordinator": 0, "sensors": 0}
     try:
         # The rendezvous is this process's own session, in router mode: one process fewer
@@ -222,13 +224,13 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             child = current.get(target) or launcher.children.get(target)
             return child.proc.pid if child is not None and child.proc.poll() is None else None
 
-        progress = Progress(keys, session, emit)
+        progress = Progress(keys, session, emit, gate=gate)
         injector = fault_injector.FaultInjector(
             list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say,
             publish=lambda key, payload: reliable_put(session, key, payload))
         if s.clock == SIM:
             # The clock fires the faults while it stands still (see deploy.simclock).
-            clock = ClockServer(session, keys, injector)
+            clock = ClockServer(session, keys, injector, gate=gate)
             progress.clock = clock
         else:
             progress.on_plan = lambda: injector.start(time.monotonic())
@@ -320,7 +322,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         }
         if identity is not None:
             outcome.report["launcher"]["secure"] = {"directory": str(identity.directory)}
-            _add_rejections(outcome.report, "rendezvous", AccessWatch.counts())
+        _add_rejections(outcome.report, "rendezvous", {**AccessWatch.counts(), **gate.counts()})
         write_json(report_path, outcome.report)
     if outcome.problem is None and outcome.report is None:
         outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"

@@ -203,10 +203,11 @@ class Progress(Lines):
 
     def __init__(self, keys: Keys, session, emit: Callable[[str], None],
                  on_plan: Callable[[], None] = lambda: None,
-                 on_inspected: Callable[[str], None] = lambda robot: None) -> None:
+                 on_inspected: Callable[[str], None] = lambda robot: None,
+                 gate: Callable[[str, int], bool] | None = None) -> None:
         super().__init__(keys, emit, on_plan, on_inspected)
         self.now = self.t0 = time.monotonic()
-        self.inbox = Inbox(session)
+        self.inbox = Inbox(session, gate=gate)  # gate: per-sender caps (shell.CapGate)
         self.inbox.subscribe(keys.robot_events, "event")
         self.inbox.subscribe(keys.plan, "plan")
         self.inbox.subscribe(keys.control, "control")

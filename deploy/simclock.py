@@ -30,14 +30,14 @@ class ClockServer:
     (its `fire_sim` and `next_at`); `now` is the simulated time of the last tick."""
 
     def __init__(self, session, keys: Keys, injector, on_tick: Callable[[float], None]
-                 = lambda now: None) -> None:
+                 = lambda now: None, gate: Callable[[str, int], bool] | None = None) -> None:
         self._session = session
         self._keys = keys
         self._injector = injector
         self._on_tick = on_tick
         self._enc = p.Encoder("clock")
         self._stop = StopFlag()
-        self._inbox = Inbox(session, self._stop)
+        self._inbox = Inbox(session, self._stop, gate)  # gate: per-sender caps
         self._inbox.subscribe(keys.clock_waits, "wait")
         self._inbox.subscribe(keys.plan, "plan")
         self._inbox.watch_liveliness(keys.alive_all("robot"), "alive")
