@@ -201,7 +201,7 @@ def test_an_epoch_claim_without_a_plan_behind_it_is_refused(qlacs, fleet):
             cost=0.0, inspected=[], ignored=[], q={})))
 
     r, _ = _mission(qlacs, certs, mine, lambda k, e: _results(k, e, certs, forge),
-                    timeout_s=3 * base["wall_time_s"] + 10)
+                    timeout_s=2 * base["wall_time_s"] + 5)
     assert not r["aborted"], r["aborted"]  # fails today: aborted at the timeout
     _held(r, base)
     assert r["rejected_messages"]["total"] > 0

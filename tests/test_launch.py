@@ -137,6 +137,9 @@ def test_launch_over_ssh_runs_the_mission_to_its_report_and_leaves_nothing(ssh_h
     assert ("secure" in r["launcher"]) == secure
     if secure:
         assert "tls/" in log.read_text() and r["rejected_messages"]["total"] == 0
+        # Each host had only its own processes' keys, and none is left there after the run.
+        assert "each host got only its own processes' keys" in log.read_text()
+        assert not list((tmp_path / "remote" / mission).glob("certs-*"))
     assert all(code == 0 for code in r["launcher"]["exit_codes"].values()), r["launcher"]
     text = log.read_text()
     assert "rendezvous ready on rdv" in text and "COMPLETE" in text and "Traceback" not in text
