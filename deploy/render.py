@@ -158,7 +158,13 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
     bad = report.get("rejected_messages") or {}
     denied = {k.removeprefix(DENIED): n for k, n in (bad.get("by_kind") or {}).items()
               if k.startswith(DENIED)}
-    rest = {k: n for k, n in (bad.get("by_kind") or {}).items() if not k.startswith(DENIED)}
+    capped: dict[str, dict[str, int]] = {}  # sender -> reason -> count
+    for k, n in (bad.get("by_kind") or {}).items():
+        if k.startswith(CAPPED):
+            reason, _, sender = k.removeprefix(CAPPED).rpartition(" from ")
+            capped.setdefault(sender, {})[reason] = n
+    rest = {k: n for k, n in (bad.get("by_kind") or {}).items()
+            if not k.startswith((DENIED, CAPPED))}
     if denied:
         where = ", ".join(f"{p} {sum(n for k, n in c.items() if k.startswith(DENIED))}"
                           for p, c in sorted((bad.get("by_process") or {}).items())
@@ -167,6 +173,13 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
                         + ", ".join(f"{k} {n}" for k, n in sorted(denied.items()))
                         + f"; refused by {where}): a process sent under keys it may not "
                         "use, and none of it reached the mission.", style="red"))
+    if capped:
+        out.append(Text(f"Caps dropped {sum(sum(c.values()) for c in capped.values())} "
+                        "message(s) before reading them (" + "; ".join(
+                            f"from {who}: " + ", ".join(f"{r} {n}" for r, n in sorted(c.items()))
+                            for who, c in sorted(capped.items()))
+                        + "): a sender went over its budget, which holds up only that sender.",
+                        style="yellow"))
     if rest:
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(rest.items()))
         out.append(Text(f"Rejected {sum(rest.values())} bad message(s) on the bus ({kinds}); "
@@ -175,6 +188,7 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
 
 
 DENIED = "access-denied "
+CAPPED = "capped "  # qlacs_kernel.caps: "capped <reason> from <sender>"
 
 
 def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
@@ -201,8 +215,8 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
                                      or {}).items() if k.startswith(DENIED))
         lines.append(Text(f"Secure: every link mutual TLS with access control (certificates "
                           f"in {secure['directory']}); "
-                          + (f"{refused} message(s) refused." if refused
-                             else "nothing was refused.")))
+                          + (f"access control refused {refused} message(s)." if refused
+                             else "access control refused nothing.")))
     rss = [r["rss_bytes"] for r in report["robots"] if r.get("rss_bytes")]
     if rss:
         each = _mb(min(rss)) if _mb(min(rss)) == _mb(max(rss)) else (

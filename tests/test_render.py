@@ -57,3 +57,17 @@ def test_status_once_shows_the_live_views_columns():
     assert header.split() == ["robot", "alive", "doing", "room", "step", "insp", "cost", "Q",
                               "n", "Q", "max", "Q", "last"]
     assert "Last events" not in text
+
+
+def test_the_summary_names_who_the_caps_held_back_and_keeps_access_control_apart():
+    out = simulate(SimSpec(mine=TUNNEL, robots=2, seed=1, time_scale=0.1), [], seed=1)
+    report = dict(out.report, launcher={"secure": {"directory": "certs"}}, rejected_messages={
+        "total": 12, "by_kind": {"capped over byte rate from R2": 9, "capped oversized from R2": 1,
+                                 "shape": 2},
+        "by_process": {"coordinator": {"capped over byte rate from R2": 9,
+                                       "capped oversized from R2": 1, "shape": 2}}})
+    text = _text(summary(report))
+    assert ("Caps dropped 10 message(s) before reading them (from R2: over byte rate 9, "
+            "oversized 1)") in text
+    assert "Rejected 2 bad message(s) on the bus (shape 2)" in text
+    assert "access control refused nothing." in text  # the caps are not access control

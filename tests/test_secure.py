@@ -103,7 +103,7 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
     assert bad["by_kind"]["access-denied put"] == bad["total"], bad
     text = " ".join(log.read_text().split())  # the summary wraps at the terminal's width
     assert "Access control refused" in text and "Secure: every link mutual TLS" in text
-    assert f"{bad['total']} message(s) refused." in text
+    assert f"access control refused {bad['total']} message(s)." in text
 
 
 def test_certs_init_makes_a_ca_and_certificates_and_adds_without_replacing(qlacs, tmp_path):
