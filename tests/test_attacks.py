@@ -109,9 +109,9 @@ def test_the_rendezvous_credential_cannot_abort_and_a_flood_cannot_starve_the_fl
         r2.wait_links(7)
         r2.wait_plan()
         rdv.put(keys.control, rdv.encode(p.Abort(reason="forged"), "coordinator"))
-        # R2's own state key, 820 KB messages 20 times a second (16 MB/s to every
-        # subscriber): the flood that made a mission 2.7 times as long.
-        r2.flood(keys.robot_state("R2"), junk_state("R2", 820_000), per_s=20)
+        # R2's own state key, 820 KB messages as fast as the links take them: without the
+        # caps this made the mission 2.9 times as long here (8.6 s after the plan, not 2.9).
+        r2.flood(keys.robot_state("R2"), junk_state("R2", 820_000), per_s=1000)
         return [rdv, r2]
 
     r, log = _mission(qlacs, certs, mine, attack)
