@@ -119,8 +119,8 @@ def test_the_rendezvous_credential_cannot_abort_and_a_flood_cannot_starve_the_fl
     kinds, by = _kinds(r), r["rejected_messages"]["by_process"]
     # The abort had no effect (access control: the rendezvous of a mesh publishes only faults
     # and the clock), and was refused and counted where it arrived: the rendezvous (whose
-    # progress display follows `control`) counts it. (The robots' counts did not show it in
-    # any run here, for an abort as for any put on `control`: see docs/security.md.)
+    # progress display follows `control`) counts it. (It never reached the robots over the
+    # stolen session's link, by their Zenoh trace: see docs/security.md, residual risks.)
     assert r["aborted"] is None and "forged" not in log
     assert by["rendezvous"].get("access-denied put", 0) >= 1, by
     # The flood was held to R2's budget before decoding, counted by reason and sender; the
