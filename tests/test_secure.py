@@ -91,7 +91,10 @@ def test_a_secure_mission_admits_only_its_own_processes(qlacs, tmp_path):
     assert r["rooms"]["E"]["inspected_by"] == ["R1"] and r["rooms"]["G"]["inspected_by"] == [
         "R1"]
     assert all(room["verdict"] == "safe" for room in r["rooms"].values()), r["rooms"]
-    assert str(FORGED_CH4) not in json.dumps(r["rooms"])
+    # No forged reading anywhere (a substring test of the JSON once matched a unix time, the
+    # "at" of an inspection, ending in 99.5...).
+    assert not [room for room, v in r["rooms"].items() for i in [v, *v["inspections"]]
+                if FORGED_CH4 in (i["readings"] or {}).values()]
     bad = r["rejected_messages"]
     # Each forgery was refused by every process it reached (those subscribed to its key),
     # and counted: the coordinator the two results, the rendezvous (whose progress display
