@@ -162,8 +162,13 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
     forged = refusal_lines(bad.get("by_kind") or {})
     out += [Text(line[0].upper() + line[1:] + " (none of it believed).", style="red")
             for line in forged]
+    capped: dict[str, dict[str, int]] = {}  # sender -> reason -> count
+    for k, n in (bad.get("by_kind") or {}).items():
+        if k.startswith(CAPPED):
+            reason, _, sender = k.removeprefix(CAPPED).rpartition(" from ")
+            capped.setdefault(sender, {})[reason] = n
     rest = {k: n for k, n in (bad.get("by_kind") or {}).items()
-            if not k.startswith(DENIED) and parse_refusal(k) is None}
+            if not k.startswith((DENIED, CAPPED)) and parse_refusal(k) is None}
     if denied:
         where = ", ".join(f"{p} {sum(n for k, n in c.items() if k.startswith(DENIED))}"
                           for p, c in sorted((bad.get("by_process") or {}).items())
@@ -172,6 +177,13 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
                         + ", ".join(f"{k} {n}" for k, n in sorted(denied.items()))
                         + f"; refused by {where}): a process sent under keys it may not "
                         "use, and none of it reached the mission.", style="red"))
+    if capped:
+        out.append(Text(f"Caps dropped {sum(sum(c.values()) for c in capped.values())} "
+                        "message(s) before reading them (" + "; ".join(
+                            f"from {who}: " + ", ".join(f"{r} {n}" for r, n in sorted(c.items()))
+                            for who, c in sorted(capped.items()))
+                        + "): a sender went over its budget, which holds up only that sender.",
+                        style="yellow"))
     if rest:
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(rest.items()))
         out.append(Text(f"Rejected {sum(rest.values())} bad message(s) on the bus ({kinds}); "
@@ -180,6 +192,7 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
 
 
 DENIED = "access-denied "
+CAPPED = "capped "  # qlacs_kernel.caps: "capped <reason> from <sender>"
 
 
 def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
@@ -208,8 +221,9 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
         lines.append(Text(f"Secure: every link mutual TLS with access control, every message "
                           f"signed by its sender (certificates "
                           f"in {secure['directory']}); "
-                          + (f"{refused} message(s) refused." if refused
-                             else "nothing was refused.")))
+                          + (f"access control and signature checks refused {refused} "
+                             "message(s)." if refused
+                             else "access control and signature checks refused nothing.")))
     rss = [r["rss_bytes"] for r in report["robots"] if r.get("rss_bytes")]
     if rss:
         each = _mb(min(rss)) if _mb(min(rss)) == _mb(max(rss)) else (

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
 from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
@@ -47,11 +47,12 @@ def run(settings: AgentSettings) -> int:
     session = open_session(settings.bus)
     code = EXIT_FAILED
     try:
+        gate = CapGate()
         core = RobotCore(c, wall0=time.time() - time.monotonic(),
                          pid=os.getpid(), host=socket.gethostname(), rss=peak_rss_bytes,
-                         refused=AccessWatch.counts,
+                         refused=lambda: {**AccessWatch.counts(), **gate.counts()},
                          auth=process_auth(c.mission, settings.bus.identity, boot_nonce()))
-        code = Shell(session, stop, logger=log).run(core)
+        code = Shell(session, stop, logger=log, gate=gate).run(core)
     finally:
         close_or_exit(session, code)
     return code
