@@ -107,6 +107,7 @@ class CoordinatorCore(Plans):
         self._ignored: set[tuple[str, str]] = set()
         self._lost: set[str] = set()
         self._epochs: dict[str, int] = {}
+        self._claims_init()
         #: Once the mission is over: its exit code, the report, and until when to linger.
         self.code: int | None = None
         self.report: dict | None = None
@@ -299,6 +300,8 @@ class CoordinatorCore(Plans):
         self.recovering_until = None
         for rid in self.m.plan.robots if self.m.plan else ():
             v = self.m.robots.get(rid)
+            if v is not None and v.status != "shutdown" and rid not in self.robot_tokens:
+                self.saw_die(rid)  # dead in the store, or gone while we were down
             if v is not None and v.status == "active" and rid not in self.robot_tokens:
                 if self.m.on_lost(rid):
                     self._log(fx.warning, f"robot {rid} did not come back after the restart: "

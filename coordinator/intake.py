@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
+from coordinator.claims import Claims
 from coordinator.mission import Mission
 from coordinator.replay import ROBOT_FIELDS
 from coordinator.settings import CoordinatorSettings
@@ -24,7 +25,7 @@ EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.Repl
           p.ResultRelay)
 
 
-class RobotIntake:
+class RobotIntake(Claims):
     s: CoordinatorSettings
     keys: Keys
     enc: p.Encoder
@@ -66,6 +67,7 @@ class RobotIntake:
             self.robot_tokens.add(rid)
             return  # a robot counts as joined once its state arrives
         self.robot_tokens.discard(rid)
+        self.saw_die(rid)
         if self.m.on_lost(rid):
             v = self.m.robots[rid]
             self._log(fx.warning, f"robot {rid} lost (pid {v.pid}) in {v.room} after "
@@ -77,6 +79,8 @@ class RobotIntake:
     # -- messages ---------------------------------------------------------------------------
 
     def _robot_message(self, rid: str, state: bool, payload: bytes) -> None:
+        if self.doubtful.items:
+            self.doubts()
         msg = p.decode(payload, expect=(p.RobotState,) if state else EVENTS, sender=rid).msg
         t = getattr(msg, "t", None)
         if self.sim_now is not None and t is not None and t > self.sim_now:
@@ -89,21 +93,27 @@ class RobotIntake:
         elif isinstance(msg, p.RoomInspected):
             self._result(msg)
         elif isinstance(msg, p.ResultRelay):
+            if not self.deaths_seen(rid, "relay", [msg.of], payload):
+                return  # not for a robot seen dead (yet): held, then refused
             for one in msg.results:  # each is checked as if its own robot had sent it
                 self._result(p.decode(one, expect=p.RoomInspected, sender=msg.of).msg,
                              relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
-            if self._check_room(msg.room):
+            if self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
+                                                           "ignore"):
                 m.on_ignored(msg)
                 if (rid, msg.room) not in self._ignored:
                     self._ignored.add((rid, msg.room))
                     self._event("ignored", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                             "step": msg.step, "epoch": msg.epoch}, msg.t)
         elif isinstance(msg, p.RoomClaimed):
-            if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []):
+            if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []) and (
+                    self.planned(rid, msg.room, msg.step, msg.epoch, "claim")):
                 m.on_claim(msg)
                 self._event("claim", {"robot": rid, "room": msg.room}, msg.t)
         elif isinstance(msg, p.ReplanCommit):
+            if not self.deaths_seen(rid, "commit", msg.dead, payload):
+                return  # deaths not seen (yet): held, then refused
             m.on_commit(msg)
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
@@ -117,7 +127,7 @@ class RobotIntake:
                       f"entrance {msg.entrance or 'any'})")
             self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
                                    "entrance": msg.entrance})
-        self._epochs[rid] = max(self._epochs.get(rid, 0), msg.epoch)
+        self.epoch_claim(rid, msg.epoch)
         if msg.epoch > self._latest_epoch():
             # Also from a robot counted dead: one cut off may have re-planned on its side, and
             # the mission waits for the plan it followed (`_plan_behind`); not fetching it
@@ -144,7 +154,10 @@ class RobotIntake:
 
     def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
         rid = msg.robot
-        if self._check_room(msg.room) and self.m.on_inspected(msg):
+        if not (self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
+                                                            "result")):
+            return  # for a plan epoch to come: neither stored nor acked, sent again
+        if self.m.on_inspected(msg):
             self.changed_after_report |= self.code is not None
             via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
                 relayed_by) else ""

@@ -28,8 +28,9 @@ class Fetch:
     and per epoch who sent it first and its routes (survivors must agree)."""
 
     tag: str
-    plans: dict[int, tuple[p.Plan, bytes]] = field(default_factory=dict)
-    seen: dict[int, tuple[str, dict]] = field(default_factory=dict)
+    plans: dict[int, list[tuple[p.Plan, bytes, str]]] = field(default_factory=dict)
+    served: dict[str, int] = field(default_factory=dict)  # robot -> newest epoch it served
+    claimed: dict[str, int] = field(default_factory=dict)  # robot -> epoch claimed when sent
 
 
 class Plans(RobotIntake):
@@ -107,7 +108,7 @@ class Plans(RobotIntake):
         self._last_fetch = self.now
         self._fetch_wanted = False
         self._fetches += 1
-        self._fetch = Fetch(f"plans-{self._fetches}")
+        self._fetch = Fetch(f"plans-{self._fetches}", claimed=dict(self._epochs))
         self._out.append(fx.Query(self._fetch.tag, self.keys.robot_plans, FETCH_TIMEOUT_S))
 
     def _fetched(self, e: fx.Reply | fx.QueryDone) -> None:
@@ -115,14 +116,17 @@ class Plans(RobotIntake):
         assert f is not None
         if isinstance(e, fx.QueryDone):
             self._fetch = None
-            if not f.plans:
+            if not f.served:
                 self._fetch_wanted = True  # no robot answered: ask again
             # Every epoch newer than ours, in order: a robot still on epoch 2 while others
             # follow 3 must not make the mission's record (report, progress, status) jump
-            # from 1 to 3.
+            # from 1 to 3. Each is checked on the epoch before it (`Claims.plan_checked`).
             for epoch in sorted(f.plans):
-                self._new_plan(*f.plans[epoch])
+                self._take_plans(f, epoch)
+            self.claims_backed(f.served, f.claimed)
             return
+        chunks = self.keys.chunks(e.key)
+        who = chunks[1] if len(chunks) == 3 and chunks[0] == "robot" else "?"
         if e.payload is None:
             return
         try:
@@ -130,14 +134,32 @@ class Plans(RobotIntake):
         except ProtocolError as err:
             self._reject(err, self.keys.robot_plans)
             return
-        # Survivors compute each re-plan separately; they must agree. A disagreement is a bug
-        # (or a partition): logged and counted in the report.
-        first = f.seen.setdefault(plan.epoch, (plan.by, plan.routes))
-        if first[1] != plan.routes and plan.epoch > 1:
-            self.m.disagreements += 1
-            self._log(fx.error, f"survivors disagree on plan epoch {plan.epoch}: {first[0]} "
-                      f"and {plan.by} computed different routes")
-        f.plans.setdefault(plan.epoch, (plan, e.payload))
+        f.served[who] = max(f.served.get(who, -1), plan.epoch)
+        if plan.epoch > self._latest_epoch():
+            f.plans.setdefault(plan.epoch, []).append((plan, e.payload, who))
+
+    def _take_plans(self, f: Fetch, epoch: int) -> None:
+        """The plans of one epoch robots served: the first that is what its commits give is
+        recorded. Survivors compute each re-plan separately; they must agree. A disagreement
+        is a bug (or a partition): logged and counted in the report."""
+        good: list[tuple[p.Plan, bytes]] = []
+        for plan, payload, who in f.plans[epoch]:
+            try:
+                checked = self.plan_checked(plan)
+            except ProtocolError as err:
+                f.served[who] = -1 if f.served.get(who) == epoch else f.served[who]
+                self._reject(err, self.keys.robot_plan(who))
+                continue
+            if checked is None:
+                self._fetch_wanted = True  # its base epoch first
+            elif not any(x.routes == plan.routes for x, _ in good):
+                if good:
+                    self.m.disagreements += 1
+                    self._log(fx.error, f"survivors disagree on plan epoch {epoch}: "
+                              f"{good[0][0].by} and {plan.by} computed different routes")
+                good.append((plan, payload))
+        if good:
+            self._new_plan(*good[0])
 
     def _new_plan(self, plan: p.Plan, payload: bytes) -> None:
         """Record a survivors' plan and publish it for everyone who follows the mission."""

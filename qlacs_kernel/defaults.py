@@ -30,6 +30,9 @@ LEASE_MAX_MS = 600_000
 ROBOTS_PER_LEASE = 8
 #: wall: robots travel in real time; sim: on the mission's simulated clock.
 CLOCK = "wall"
+#: Seconds a message that reports a death the receiver has not seen yet is held (its own
+#: liveliness view may notice a death later than the sender's) before it is refused as false.
+CLAIM_HOLD_S = 5.0
 #: After a restart, how long the coordinator gives robots to show they are alive.
 RECOVER_GRACE_S = 3.0
 #: Peak resident memory of one robot process, and of the rest of a mission on one machine

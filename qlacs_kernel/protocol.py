@@ -187,6 +187,13 @@ class Plan(Message):
     exits: list[str] = field(default_factory=list)
     #: When, on the simulated clock (seconds since the plan); None on the wall clock.
     t: float | None = None
+    #: A survivors' re-plan: the round's commits as their senders published them, so that
+    #: every receiver recomputes the plan rather than believe its server
+    #: (`qlacs_kernel.round_plan.check_plan`).
+    commits: list[bytes] = field(default_factory=list)
+    #: The survivors' re-plan this one was made on, as it was served (empty on the
+    #: coordinator's plan): a receiver that missed it checks it first.
+    base: bytes = b""
 
 
 @message("ack")

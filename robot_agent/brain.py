@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
+from qlacs_kernel.round_plan import round_routes
 from qlacs_kernel.trust import Result, Trust
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 
@@ -347,53 +348,24 @@ class Brain:
                 for r in self.participants()}
 
     def compute_round(self, mine: Mine, seed: int) -> tuple[dict[str, Walk], float, float, float]:
-        """The new routes (history kept, so step numbers stay valid): (routes, makespan,
-        lower bound, planning seconds). Deterministic in the round's commits."""
+        """The new routes (`qlacs_kernel.round_plan.round_routes`): (routes, makespan, lower
+        bound, planning seconds). Deterministic in the round's commits."""
         commits = self.round_commits()
-        inspected: set[str] = set()
-        suspect: set[str] = set()
-        recheck: set[str] = set()
-        rechecked: set[str] = set()
-        for c in commits.values():
-            inspected.update(c.inspected)
-            suspect.update(r for r, kinds in c.suspect.items() if kinds)
-            recheck.update(c.recheck)
-            rechecked.update(c.rechecked)
-        # With sensors in doubt and a healthy robot alive, the healthy robots take every room
-        # left and every room awaiting re-inspection; the suspect ones walk out.
-        healthy = [r for r in commits if r not in suspect]
-        doubt = bool(healthy) and bool(suspect & set(commits) or recheck - rechecked)
-        remaining = [r for r in self.rooms
-                     if r not in inspected or (doubt and r in recheck - rechecked)]
-        planners = {r: c for r, c in commits.items() if not doubt or r in healthy}
-        starts = {r: (c.room, c.cost) for r, c in planners.items()}
-        # Warm start: each survivor's route ahead of its commit point, as every survivor knows
-        # it from the current plan (so all start from the same solution).
-        current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in planners.items()}
-        if self.replanner is None:
-            from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
+        out = round_routes(self.routes, self.rooms, commits, mine, seed + self.epoch + 1,
+                           self.replanner)
+        self.heard_round(commits)
+        return out
 
-            self.replanner = replan
-        result = self.replanner(mine, starts, remaining, seed + self.epoch + 1, current=current)
-        walks = dict(result.walks)
-        if len(planners) < len(commits):
-            from qlacs_kernel.replan import expand
-
-            for r, c in commits.items():
-                if r not in planners:
-                    walks[r] = (expand(mine, [c.room, mine.outside], c.cost)
-                                if c.room != mine.outside else [(c.room, c.cost)])
-        routes = {r: self.routes[r][:c.step] + walks[r] for r, c in commits.items()}
-        # What the commits tell us holds from now on: the route up to each commit point is
-        # decided, and every room a commit lists is inspected (so nobody inspects it again).
+    def heard_round(self, commits: dict[str, p.ReplanCommit]) -> None:
+        """What a round's commits tell us holds from now on: the route up to each commit
+        point is decided, and every room a commit lists is inspected (nobody inspects it
+        again)."""
         for r, c in commits.items():
             self.heard_progress(r, c.step)
             for room in c.inspected:
                 self.lost.discard(room)  # its committer holds the result, or the store has it
                 self.inspected_by.setdefault(room, r)
                 self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
-        makespan = max(w[-1][1] for w in walks.values())
-        return routes, makespan, result.lower_bound, result.planning_time_s
 
     def cancel_round(self) -> None:
         self.round = None

@@ -35,6 +35,7 @@ from robot_agent.qlearning import IGNORE, INSPECT
 from robot_agent.reading import Reading
 from robot_agent.recovery import Recovery
 from robot_agent.state import DECIDE, DONE, FINAL, JOIN, MOVE, READ, TRAVEL, RobotSettings, Run
+from robot_agent.vetting import Vetting
 
 EXIT_OK, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_ABORTED = 0, 1, 3, 4
 FINAL_RESEND_S = 0.5  # how often the final account is sent again until it is acknowledged
@@ -44,7 +45,7 @@ JOIN_CALM_S = 1.0  # this often
 PLAN_QUERY_S = 0.5  # how long a plan query waits for its replies
 
 
-class RobotCore(Hearing, Reading, Recovery, Duties):
+class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
@@ -88,6 +89,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         self._last_told = -1e18
         Reading.__init__(self)
         Recovery.__init__(self)
+        Vetting.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------
 
@@ -157,6 +159,8 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         self._tags += 1
         tag = f"{what}:{self._tags}"
         self._queries[tag] = what
+        if what == "plan":
+            self.fetch_started(tag)
         self.out.actions.append(fx.Query(tag, key, timeout_s, params, liveliness))
         return tag
 

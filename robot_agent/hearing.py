@@ -13,6 +13,8 @@ class Hearing:
     """The intake of `RobotCore` (a mixin: it shares the core's state)."""
 
     def _take(self, ev: fx.Event, now: float) -> None:
+        if self.doubtful.items:
+            self.doubts(now)
         if isinstance(ev, fx.Received):
             self._received(ev.key, ev.payload, now)
         elif isinstance(ev, fx.Liveliness):
@@ -20,14 +22,27 @@ class Hearing:
         elif isinstance(ev, fx.Reply):
             what = self._queries.get(ev.tag)
             if what == "plan" and ev.payload is not None:
+                plan = None
                 try:
-                    self.adopt(p.decode(ev.payload, expect=p.Plan).msg, ev.payload, now)
+                    plan = p.decode(ev.payload, expect=p.Plan).msg
+                    # The coordinator's plan key is the coordinator's; a robot's plan is
+                    # followed once it is what its commits give (`vetting`).
+                    if ev.key in (self.keys.plan, self.keys.robot_plan(self.s.robot)) or (
+                            self.check_served(plan, now)):
+                        self.adopt(plan, ev.payload, now)
+                    self.served(ev.tag, ev.key, plan.epoch)
                 except ProtocolError as err:
+                    # A plan that leaves us out is one we cannot judge (the coordinator's
+                    # will tell us), not a claim without a plan behind it.
+                    named = plan is not None and self.s.robot in plan.dead
+                    self.served(ev.tag, ev.key, plan.epoch if named else -1)
                     self.reject(err, ev.key)
             elif what in ("sensor", "reach", "alive"):
                 self.on_reply(what, ev, now)
         elif isinstance(ev, fx.QueryDone):
             what = self._queries.pop(ev.tag, None)
+            if what == "plan":
+                self.fetch_done(ev.tag)
             if what in ("sensor", "reach", "alive"):
                 self.on_done(what, ev.tag, now)
         elif isinstance(ev, fx.Resumed):
@@ -49,6 +64,7 @@ class Hearing:
         elif role == "robot" and not alive:
             self.gone.add(rid)
             self.heard_gone(rid, now)
+            self.doubts(now)  # what was held for this death is believed now
 
     def _received(self, key: str, payload: bytes, now: float) -> None:
         chunks = self.keys.chunks(key)
@@ -66,9 +82,15 @@ class Hearing:
             env = p.decode(payload, sender=sender,
                            expect=(p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
                                    p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
-            if isinstance(env.msg, p.RoomInspected):
-                self.held.setdefault(sender, {})[env.msg.room] = bytes(payload)
-            self._learn(env.msg, now)
+            msg, refusal = self.vet(key, sender, env.msg, payload, now)
+            if msg is None:
+                return
+            if isinstance(msg, p.RoomInspected):
+                self.held.setdefault(sender, {})[msg.room] = bytes(payload)
+            self._learn(msg, now)
+            self.learned(sender, msg, payload)
+            if refusal is not None:
+                raise refusal
         elif head == "plan":
             self.adopt(p.decode(payload, expect=p.Plan).msg, payload, now)
         elif head == "fault":
@@ -102,7 +124,7 @@ class Hearing:
             b.heard_trust(msg)
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:
-                self.ahead_of[msg.robot] = max(msg.epoch, self.ahead_of.get(msg.robot, 0))
+                self.claimed_epoch(msg.robot, msg.epoch, now)
             for room, acts in msg.q.items():
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)

@@ -85,6 +85,7 @@ class Recovery:
                 self.error(f"the plan's map of the mine is unusable ({why}): re-planning "
                            "disabled")
         self.plan, self.plan_payload = plan, payload
+        self.learn_walks(routes)
         self.out.actions.append(fx.Serve(self.keys.robot_plan(self.s.robot), payload))
         b.outside = plan.outside
         b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
@@ -100,6 +101,8 @@ class Recovery:
             self.info(f"plan epoch {plan.epoch} (by {plan.by}): "
                       + (f"route {plans.show_route(ahead)} (cost {mine[-1][1]:g})" if ahead
                          else "nothing more for us: staying outside in reserve"))
+        if self.deferred:
+            self.replay_deferred(now)
 
     def recall(self) -> None:
         if not self.run.recalled:
@@ -321,7 +324,8 @@ class Recovery:
             self.info(f"{why}: will stand at {commit.room} (step {commit.step}, cost "
                       f"{commit.cost:g}) until the survivors agree on a new plan")
         self._last_commit = now
-        self.out.send(self.keys.robot_event(self.s.robot), commit, now)
+        self.commit_bytes[self.s.robot] = self.out.send(self.keys.robot_event(self.s.robot),
+                                                        commit, now)
 
     def _replan(self, now: float) -> None:
         """Every survivor's commit is in: compute the plan they all compute, and follow it."""
@@ -343,7 +347,9 @@ class Recovery:
                       makespan=makespan, lower_bound=bound, planning_time_s=secs,
                       dead=sorted(b.round.dead | b.plan_dead, key=natural_key), by=self.s.robot,
                       made_at=self.wall(now), edges=self.plan.edges, exits=self.plan.exits,
-                      t=self.t())
+                      t=self.t(), commits=[self.commit_bytes[r] for r in sorted(
+                          routes, key=natural_key)],
+                      base=b"" if self.plan.by == "coordinator" else self.plan_payload or b"")
         self.adopt(plan, self.out.encode(plan, now), now)
 
     def recovery_wakes(self) -> list[float]:

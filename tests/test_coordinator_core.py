@@ -21,6 +21,7 @@ from qlacs_kernel.io.bus import BusSettings
 from qlacs_kernel.io.shell import Shell
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.round_plan import round_plan
 
 MINE = load_mine("2ee")
 K = Keys("m1")
@@ -73,7 +74,10 @@ class Driver:
         return self.feed(fx.Liveliness(K.alive(role, rid), up), at)
 
     def inspected(self, rid: str, room: str, epoch: int = 1) -> list:
-        return self.send(rid, p.RoomInspected(robot=rid, room=room, epoch=epoch, step=0,
+        # At the visit its plan gives it: a result for another step is refused (issue 17).
+        walk = [x[0] for x in self.core.m.plans[-1].routes[rid]] if self.core.m.plans else []
+        step = walk.index(room) if room in walk else 0
+        return self.send(rid, p.RoomInspected(robot=rid, room=room, epoch=epoch, step=step,
                                               cost=1.0, verdict="safe", reasons=[],
                                               readings={"ch4": 0.1}, q=50.0))
 
@@ -208,16 +212,29 @@ def test_a_vanished_token_marks_the_robot_dead_and_logs_it_lost(tmp_path):
     assert not persists(d.alive("R2", up=False), "add_event")  # once
 
 
+def commit(rid: str, base: p.Plan, dead: list[str], step: int = 0, inspected=()) -> bytes:
+    """`rid`'s re-plan commit on `base`, standing at `step` of its route, as it sends it."""
+    room, cost = base.routes[rid][step]
+    return p.Encoder(rid).encode(p.ReplanCommit(
+        robot=rid, base_epoch=base.epoch, dead=dead, step=step, room=room, cost=cost,
+        inspected=list(inspected), detected={r: WALL0 + 1 for r in dead}), WALL0)
+
+
+def replan_of(d: Driver, by: str, dead: list[str], base: p.Plan | None = None) -> p.Plan:
+    """The plan survivors compute on `base` (the core's newest) after `dead` died."""
+    base = base or d.core.m.plans[-1]
+    live = [r for r in base.routes if r not in dead]
+    return round_plan(base, [commit(r, base, [x for x in dead if x in base.routes])
+                             for r in live], MINE, by=by, made_at=WALL0 + base.epoch + 2)
+
+
 def test_a_replan_is_fetched_from_the_robots_and_republished(tmp_path):
     d = planned(tmp_path)
     d.alive("R2", up=False)
     acts = d.state("R1", "F", epoch=2, status="moving")
     (query,) = of(fx.Query, acts)
     assert query.key == K.robot_plans
-    replan = p.Plan(epoch=2, planner="minmax", seed=1, mine="2ee", outside="H",
-                    rooms=list(MINE.rooms), routes={"R1": [["F", 0.0], ["H", 1.0]]},
-                    makespan=1.0, lower_bound=1.0, planning_time_s=0.01, dead=["R2"],
-                    by="R1", made_at=WALL0 + 3)
+    replan = replan_of(d, "R1", ["R2"])
     payload = p.Encoder("R1").encode(replan, WALL0 + 3)
     assert not puts(d.feed(fx.Reply(query.tag, K.robot_plan("R1"), payload)), K.plan)
     assert not of(fx.Exit, d.actions)
@@ -225,6 +242,7 @@ def test_a_replan_is_fetched_from_the_robots_and_republished(tmp_path):
     (published,) = of(fx.Put, [a for a in acts if getattr(a, "key", "") == K.plan])
     env = p.decode(published.payload, expect=p.Plan)
     assert env.sender == "coordinator" and env.msg.epoch == 2 and env.msg.by == "R1"
+    assert env.msg.commits == replan.commits  # every receiver can check it again
     assert fx.Serve(K.plan, published.payload) in acts
     assert persists(acts, "save_plan")[0][:2] == (2, payload)
     assert d.core.m.plans[-1].epoch == 2
@@ -236,12 +254,10 @@ def test_every_newer_epoch_a_fetch_brings_is_recorded_in_order(tmp_path):
     d = planned(tmp_path)
     d.alive("R2", up=False)
     (query,) = of(fx.Query, d.state("R1", "F", epoch=3, status="moving"))
-    for epoch, by in ((3, "R1"), (2, "R1")):
-        plan = p.Plan(epoch=epoch, planner="minmax", seed=1, mine="2ee", outside="H",
-                      rooms=list(MINE.rooms), routes={"R1": [["F", 0.0], ["H", 1.0]]},
-                      makespan=1.0, lower_bound=1.0, planning_time_s=0.01, dead=["R2"],
-                      by=by, made_at=WALL0 + epoch)
-        d.feed(fx.Reply(query.tag, K.robot_plan("R1"), p.Encoder(by).encode(plan, WALL0)))
+    two = replan_of(d, "R1", ["R2"])
+    three = replan_of(d, "R1", [], base=two)
+    for plan in (three, two):
+        d.feed(fx.Reply(query.tag, K.robot_plan("R1"), p.Encoder("R1").encode(plan, WALL0)))
     acts = d.feed(fx.QueryDone(query.tag))
     assert [args[0] for args in persists(acts, "save_plan")] == [2, 3]
     assert [m.epoch for m in puts(acts, K.plan)] == [2, 3]

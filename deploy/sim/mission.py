@@ -131,6 +131,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
 def _coordinator(settings: CoordinatorSettings, store: SimStore):
     core = build_core(settings, store, wall0=WALL0, pid=1)
     core.plan_with = memo.plan
+    core.replan_with = memo.replan_memo
     return core
 
 

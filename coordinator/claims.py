@@ -1,0 +1,145 @@
+"""What the coordinator believes of what a robot says (issue 17, `qlacs_kernel.claims`): the
+checks between decoding a robot's message and storing it, so that a robot whose identity was
+stolen cannot put a verdict in the report for a room it was not given, speak for a robot that
+lives, declare one dead, or hold the mission open.
+
+- A result, an ignore or a claim counts only for a room a plan gives the robot at the step it
+  names; one for an epoch the coordinator does not hold yet is neither stored nor acked (the
+  robot sends it again until it is), and the robots' plans are fetched.
+- A relay only for a robot the coordinator itself saw die (its token vanished, or did not come
+  back after a restart); a re-plan commit's deaths likewise. One for a death not seen yet is
+  held a while (`Held`: the coordinator may notice a death a little after the robots), then
+  refused.
+- A plan a robot serves is recorded only if it is what its commits give (`round_plan`), and a
+  newer epoch a robot claims holds the mission open only while a plan of that epoch is served.
+
+Every refusal is a `ProtocolError` counted by the core's one tally (`RobotIntake._reject`).
+
+`Claims` is the part of `coordinator.core.CoordinatorCore` that checks claims (a mixin: it
+shares the core's state).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from coordinator.mission import Mission
+from qlacs_kernel import claims
+from qlacs_kernel import protocol as p
+from qlacs_kernel.defaults import CLAIM_HOLD_S
+from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.round_plan import check_plan, commits_of
+
+
+class Claims:
+    m: Mission
+    robot_tokens: set[str]
+    _fetch_wanted: bool
+    #: `qlacs_kernel.replan.replan` (None), or the simulator's memoised copy of it.
+    replan_with: Callable | None = None
+
+    def _claims_init(self) -> None:
+        self.seen_dead: set[str] = set()  # robots whose token the coordinator saw vanish
+        self.doubtful = claims.Held(CLAIM_HOLD_S)
+        self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
+        self._plan_doubts: dict[tuple[str, int], float] = {}  # (by, epoch) -> first seen
+
+    def believed_dead(self) -> set[str]:
+        return self.seen_dead - self.robot_tokens
+
+    def saw_die(self, rid: str) -> None:
+        self.seen_dead.add(rid)
+        for _, rid2, payload in self.doubtful.ready(self.believed_dead()):
+            self._retake(rid2, payload)
+
+    def _retake(self, rid: str, payload: bytes) -> None:
+        try:
+            self._robot_message(rid, False, payload)
+        except ProtocolError as err:
+            self._reject(err, self.keys.robot_event(rid))
+
+    def doubts(self) -> None:
+        """Refuse what was held for deaths that were not seen in time."""
+        for rid, unseen, (kind, _, _) in self.doubtful.expired(self.now):
+            kind = claims.RELAY_OF_LIVE if kind == "relay" else claims.FALSE_DEATH
+            self._reject(ProtocolError(kind, f"{rid} reported "
+                                       f"{','.join(sorted(unseen))} dead, which the "
+                                       "coordinator did not see"), self.keys.robot_event(rid))
+
+    # -- one robot's word ---------------------------------------------------------------------
+
+    def walks_of(self, rid: str) -> list[list]:
+        return [plan.routes[rid] for plan in self.m.plans if rid in plan.routes]
+
+    def planned(self, rid: str, room: str, step: int, epoch: int, what: str) -> bool:
+        """True if a plan gives `rid` `room` at `step`; False to wait (an epoch to come);
+        refused otherwise."""
+        walks = self.walks_of(rid)
+        if claims.on_walk(walks, room, step):
+            return True
+        latest = self.m.plans[-1].epoch if self.m.plans else 0
+        if epoch > latest:
+            self._fetch_wanted = True
+            return False
+        claims.check_visit(rid, room, step, walks, what)
+        return False
+
+    def deaths_seen(self, rid: str, kind: str, named: list[str], payload: bytes) -> bool:
+        """True if every death `rid` reports was seen here; else held for a while."""
+        if set(named) <= self.believed_dead():
+            return True
+        self.doubtful.hold(rid, kind, named, (kind, rid, payload), self.now)
+        return False
+
+    # -- plans robots serve, epochs they claim -----------------------------------------------
+
+    def plan_checked(self, plan: p.Plan) -> bool | None:
+        """True if a robot's plan is the round's plan; None if it cannot be checked (made on
+        an epoch not held here); refused if it is not what its commits give."""
+        unseen = set(plan.dead) - self.believed_dead()
+        first = self._plan_doubts.setdefault((plan.by, plan.epoch), self.now)
+        if unseen and self.now - first <= CLAIM_HOLD_S:
+            # Deaths not seen here yet (the coordinator may notice a death after the robots,
+            # and after a restart believes the store's dead once the grace is over): not
+            # decided yet; refused if they are still not seen after the hold.
+            self._fetch_wanted = True
+            return None
+        commits = commits_of(plan)
+        bases = {c.base_epoch for c in commits.values()}
+        base = next((x for x in self.m.plans if bases == {x.epoch}), None)
+        if not commits:
+            claims.refuse("forged-plan", f"plan epoch {plan.epoch} by {plan.by} carries no "
+                          "commits")
+        if base is None and plan.base:
+            # Made on a re-plan we missed (its robots died before we fetched it): it comes
+            # along, and is checked, and recorded, first.
+            inner = p.decode(plan.base, expect=p.Plan).msg
+            if inner.epoch <= self._latest_epoch() or not self.plan_checked(inner):
+                return None
+            self._new_plan(inner, plan.base)
+            base = next((x for x in self.m.plans if bases == {x.epoch}), None)
+        if base is None:
+            return None
+        routes = {r: [(str(x[0]), float(x[1])) for x in w] for r, w in base.routes.items()}
+        check_plan(plan, base, routes, self.s.mine, self.believed_dead(), None,
+                   self.replan_with)
+        return True
+
+    def claims_backed(self, served: dict[str, int], claimed: dict[str, int]) -> None:
+        """After a fetch: a robot that answered with no valid plan of the epoch its state
+        claimed when the fetch was sent (`claimed`) no longer holds the mission open for it."""
+        latest = self.m.plans[-1].epoch if self.m.plans else 0
+        for rid, epoch in served.items():
+            claim = claimed.get(rid, 0)
+            if claim > latest and epoch < claim:
+                self._epochs[rid] = max(epoch, latest)
+                self.unbacked.add(rid)
+                self._reject(ProtocolError(claims.UNBACKED_EPOCH, f"{rid} claims plan epoch "
+                                           f"{claim} and serves {max(epoch, 0)} or none"),
+                             self.keys.robot_plan(rid))
+
+    def epoch_claim(self, rid: str, epoch: int) -> None:
+        """A robot's state names the plan epoch it follows (one that claimed an epoch it did
+        not serve holds the mission open no more: the fetch its claims ask for decides)."""
+        if rid not in self.unbacked:
+            self._epochs[rid] = max(self._epochs.get(rid, 0), epoch)

@@ -1,0 +1,186 @@
+"""What a robot believes of what another robot says (issue 17, `qlacs_kernel.claims`): the
+checks between decoding a message and learning from it, so that a robot whose identity was
+stolen cannot make the others skip, recall or stall.
+
+- A result, an ignore or a claim counts only for a room a plan gives its sender at the step
+  it names; one for a plan epoch we do not hold yet waits until we adopt it (the `deferred`).
+  A state's rooms, Q-values and trust notes count only for rooms on its sender's walks (a
+  forged Q-value would make eq 11 skip a room of our own route).
+- A re-plan commit naming this robot dead is refused (we are alive: we read it); one naming
+  a robot we have not seen die is held a while (`Held`: our liveliness view may be a little
+  late), then refused. Its stand must be on its sender's walk.
+- A plan served by a robot is followed only if it is what its carried commits give
+  (`qlacs_kernel.round_plan.check_plan`); the coordinator's plan key is the coordinator's.
+- A newer epoch a robot claims in its state stops holding our rounds once a fetch finds it
+  serves no such plan.
+
+Every refusal is a `ProtocolError` counted by the core's one tally (`RobotCore.reject`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from qlacs_kernel import claims
+from qlacs_kernel import protocol as p
+from qlacs_kernel.defaults import CLAIM_HOLD_S
+from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.round_plan import FORGED_PLAN, check_plan, commits_of
+from robot_agent.recovery import FETCH_EVERY_S
+
+DEFERRED_MAX = 256  # messages of a plan epoch not held yet, kept until it comes
+
+
+class Vetting:
+    """The checks of `RobotCore` (a mixin: it shares the core's state)."""
+
+    def __init__(self) -> None:
+        self.walks: dict[str, list[list]] = {}  # robot -> its route in every epoch adopted
+        self.commit_bytes: dict[str, bytes] = {}  # robot -> its latest commit, as it sent it
+        self.deferred: list[tuple[str, bytes]] = []  # (key, payload) of epochs to come
+        self.doubtful = claims.Held(CLAIM_HOLD_S)
+        self._served: dict[str, dict[str, int]] = {}  # plan fetch tag -> robot -> epoch
+        self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
+        self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
+
+    def seen_dead(self) -> set[str]:
+        """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
+        robots the plan it follows (checked) leaves out."""
+        return self.gone | self.brain.plan_dead
+
+    def learn_walks(self, routes: dict) -> None:
+        for r, w in routes.items():
+            known = self.walks.setdefault(r, [])
+            if not known or known[-1] != w:
+                known.append(w)
+
+    # -- messages of other robots -----------------------------------------------------------
+
+    def vet(self, key: str, sender: str, msg: p.Message, payload: bytes, now: float
+            ) -> tuple[p.Message | None, ProtocolError | None]:
+        """(what to learn of `msg`, None to learn nothing yet; the refusal to count after)."""
+        b, walks = self.brain, self.walks.get(sender, [])
+        if isinstance(msg, (p.RoomInspected, p.RoomIgnored, p.RoomClaimed)):
+            if claims.on_walk(walks, msg.room, msg.step):
+                return msg, None
+            if msg.epoch > b.epoch:  # its plan may give it the room: see once we have it
+                if len(self.deferred) < DEFERRED_MAX:
+                    self.deferred.append((key, payload))
+                return None, None
+            claims.check_visit(sender, msg.room, msg.step, walks, type(msg).__name__)
+        if isinstance(msg, p.RobotState):
+            return self._state(sender, msg, walks)
+        if isinstance(msg, p.ReplanCommit):
+            if self.s.robot in msg.dead:
+                claims.refuse(claims.FALSE_DEATH, f"re-plan commit from {sender} names "
+                              f"{self.s.robot}, the receiver, dead")
+            if msg.base_epoch == b.epoch and b.epoch > 0:
+                claims.check_visit(sender, msg.room, msg.step, walks, "re-plan commit")
+            unseen = set(msg.dead) - self.seen_dead()
+            if unseen:
+                self.doubtful.hold(sender, "commit", msg.dead, (key, payload), now)
+                return None, None
+        return msg, None
+
+    def _state(self, sender: str, msg: p.RobotState, walks: list
+               ) -> tuple[p.Message, ProtocolError | None]:
+        """A state's rooms, Q-values and trust notes, kept to rooms on its sender's walks."""
+        on = claims.rooms_on(walks)
+        off = ({r for r in msg.inspected if r not in on} | {r for r in msg.q if r not in on}
+               | {r for r in msg.untrusted if r not in on}
+               | {r for r in msg.rechecked if r not in on})
+        if not off:
+            return msg, None
+        kept = replace(msg, inspected=[r for r in msg.inspected if r in on],
+                       q={r: v for r, v in msg.q.items() if r in on},
+                       untrusted={r: v for r, v in msg.untrusted.items() if r in on},
+                       rechecked={r: v for r, v in msg.rechecked.items() if r in on})
+        if msg.epoch > self.brain.epoch:
+            return kept, None  # a plan we do not hold yet may give it those rooms
+        return kept, ProtocolError(claims.NOT_PLANNED, f"state of {sender} speaks for rooms "
+                                   f"{','.join(sorted(off))}, which no plan gives it")
+
+    def learned(self, sender: str, msg: p.Message, payload: bytes) -> None:
+        """After `msg` was learnt: keep a commit's bytes for the plan that will carry it."""
+        if isinstance(msg, p.ReplanCommit) and self.brain.commits.get(sender) is msg:
+            self.commit_bytes[sender] = payload
+
+    def doubts(self, now: float) -> None:
+        """Take in what was held for deaths now seen; refuse what was held too long."""
+        for key, payload in self.doubtful.ready(self.seen_dead()):
+            self.retake(key, payload, now)
+        for sender, unseen, (key, _) in self.doubtful.expired(now):
+            self.reject(ProtocolError(claims.FALSE_DEATH, f"re-plan commit from {sender} "
+                                      f"names {','.join(sorted(unseen))} dead, whose "
+                                      "liveliness this robot did not see end"), key)
+
+    def retake(self, key: str, payload: bytes, now: float) -> None:
+        try:
+            self._received(key, payload, now)
+        except ProtocolError as err:
+            self.reject(err, key)
+
+    def replay_deferred(self, now: float) -> None:
+        """A newer plan is in: what came for it before it goes through the checks again."""
+        waiting, self.deferred = self.deferred, []
+        for key, payload in waiting:
+            self.retake(key, payload, now)
+
+    # -- plans robots serve, epochs they claim ---------------------------------------------
+
+    def check_served(self, plan: p.Plan, now: float) -> bool:
+        """A plan another robot serves: True to follow it, False if it cannot be checked here
+        (made on an epoch we do not hold); refused if it is not what its commits give. A
+        plan made on one we missed carries that one: it is checked (and followed) first."""
+        base = self.plan
+        if base is None or self.mine is None or plan.epoch <= self.brain.epoch:
+            return False
+        commits = commits_of(plan)
+        if not commits:
+            raise ProtocolError(FORGED_PLAN, f"plan epoch {plan.epoch} by {plan.by} carries "
+                                "no commits")
+        if any(c.base_epoch != base.epoch for c in commits.values()):
+            if not plan.base:
+                return False
+            inner = p.decode(plan.base, expect=p.Plan).msg
+            if not self.check_served(inner, now):
+                return False
+            self.adopt(inner, plan.base, now)
+            return self.check_served(plan, now)
+        check_plan(plan, base, self.brain.routes, self.mine, self.seen_dead(), self.s.robot,
+                   self.brain.replanner)
+        return True
+
+    def claimed_epoch(self, robot: str, epoch: int, now: float) -> None:
+        """A robot's state says it follows `epoch`, newer than ours: it is ahead of us (we
+        fetch rather than re-plan on an old plan), unless it claimed one it did not serve
+        before: then we fetch, and it is ahead once it serves one."""
+        if robot not in self.unbacked:
+            self.ahead_of[robot] = max(epoch, self.ahead_of.get(robot, 0))
+        elif now - self.last_fetch >= FETCH_EVERY_S:
+            self.fetch_plans(now)
+
+    def served(self, tag: str, key: str, epoch: int) -> None:
+        """A robot's plan queryable answered a fetch with a plan of `epoch` (-1: refused)."""
+        chunks = self.keys.chunks(key)
+        if len(chunks) == 3 and chunks[0] == "robot":
+            got = self._served.setdefault(tag, {})
+            got[chunks[1]] = max(got.get(chunks[1], -1), epoch)
+            if chunks[1] in self.unbacked and epoch > self.brain.epoch:
+                self.ahead_of[chunks[1]] = max(epoch, self.ahead_of.get(chunks[1], 0))
+
+    def fetch_started(self, tag: str) -> None:
+        self._claimed[tag] = dict(self.ahead_of)
+
+    def fetch_done(self, tag: str) -> None:
+        """A fetch is over: a robot that answered it with no valid plan of the epoch its state
+        claimed when the fetch was sent makes no claim we wait for."""
+        claimed = self._claimed.pop(tag, {})
+        for r, epoch in self._served.pop(tag, {}).items():
+            claim = claimed.get(r, 0)
+            if claim > self.brain.epoch and epoch < claim:
+                self.ahead_of.pop(r, None)
+                self.unbacked.add(r)  # from now on its claims count once it serves them
+                self.reject(ProtocolError(claims.UNBACKED_EPOCH, f"{r} claims plan epoch "
+                                          f"{claim} and serves {max(epoch, 0)} or none"),
+                            self.keys.robot_plan(r))
