@@ -81,6 +81,13 @@ class Claims:
         if epoch > latest:
             self._fetch_wanted = True
             return False
+        view = self.m.robots.get(rid)
+        if what == "result" and view is not None and view.status == "dead":
+            # Counted dead (cut off, frozen), it followed a plan its side made that is not
+            # ours: refused, and settled, so that it need not wait for a store that will
+            # never take it (its ack lists it; the mission does not wait for it).
+            self.m.refused.setdefault(rid, set()).add(room)
+            self._acks.add(rid)
         claims.check_visit(rid, room, step, walks, what)
         return False
 

@@ -15,10 +15,11 @@ from coordinator.claims import Claims
 from coordinator.mission import Mission
 from coordinator.replay import ROBOT_FIELDS
 from coordinator.settings import CoordinatorSettings
+from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
-from qlacs_kernel.keys import Keys
+from qlacs_kernel.keys import Keys, natural_key
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
@@ -91,8 +92,13 @@ class RobotIntake(Claims):
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
+            if rid in self.believed_dead():
+                claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "
+                              f"after {rid} was seen to die (its results come relayed)")
             self._result(msg)
         elif isinstance(msg, p.ResultRelay):
+            if msg.of == rid:
+                claims.check_relay(rid, msg.of, set())
             if not self.deaths_seen(rid, "relay", [msg.of], payload):
                 return  # not for a robot seen dead (yet): held, then refused
             for one in msg.results:  # each is checked as if its own robot had sent it
@@ -189,11 +195,12 @@ class RobotIntake(Claims):
         for rid in sorted(self._acks):
             view = self.m.robots.get(rid)
             stored = self.m.stored_rooms(rid)
+            refused = sorted(self.m.refused.get(rid, ()), key=natural_key)
             # Not final before we hold the plan it followed: once it leaves, its plan is gone.
-            final = bool(view and view.final and set(view.final.inspected) <= set(stored)
+            final = bool(view and view.final and set(view.final.inspected) <= {*stored, *refused}
                          and self._epochs.get(rid, 0) <= self._latest_epoch())
             self._out.append(fx.Put(self.keys.ack(rid), self._encode(
-                p.Ack(robot=rid, rooms=stored, final=final))))
+                p.Ack(robot=rid, rooms=stored, final=final, refused=refused))))
         self._acks = set()
 
     def _latest_epoch(self) -> int:

@@ -82,6 +82,7 @@ class Mission:
         self.plans: list[p.Plan] = []  # every epoch, in order
         self.failures: dict[str, dict[str, Any]] = {}  # robot -> detection, re-plan, kill time
         self.claims: dict[str, list[str]] = {}  # robot -> rooms it claimed
+        self.refused: dict[str, set[str]] = {}  # dead robot -> results refused (`claims`)
         #: On the simulated clock: when each dead robot's death was taken in (simulated s).
         self.death_t: dict[str, float] = {}
         self.disagreements = 0  # re-plans survivors computed differently (must stay 0)
@@ -269,7 +270,8 @@ class Mission:
             return False
         if v.final is None:
             return v.status == DEAD and not alive and self.returning.get(rid, 0.0) <= self.wall
-        return set(v.final.inspected) <= self._stored.get(rid, set())
+        return set(v.final.inspected) <= self._stored.get(rid, set()) | self.refused.get(
+            rid, set())
 
     def missed(self) -> list[str]:
         return [room for room in self.mine.rooms if not self.results.get(room)]

@@ -7,7 +7,9 @@ says is believed only where the receiver can check it:
   gives that robot, at the step the message names (`on_walk`): a robot cannot speak for
   rooms of another's route;
 - a relay of another robot's results only for a robot the receiver itself has seen die (its
-  own liveliness view): a relay cannot speak for the living;
+  own liveliness view), never of the relayer itself: a relay cannot speak for the living;
+  once a robot is seen dead, its results come only relayed by those who heard them (what
+  comes on its own key then is its stolen identity's);
 - a death (in a re-plan commit, or in a plan a robot serves) only when the receiver's own
   liveliness view confirms it; a commit naming the receiver itself dead is refused (it is
   alive: it is the one reading it);
@@ -31,7 +33,8 @@ NOT_PLANNED = "not-planned"  # a room that robot's plan does not give it at that
 RELAY_OF_LIVE = "relay-of-live"  # a relay for a robot the receiver has not seen die
 FALSE_DEATH = "false-death"  # a death the receiver's liveliness view does not confirm
 UNBACKED_EPOCH = "unbacked-epoch"  # a plan epoch claimed with no such plan behind it
-KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH)
+FROM_DEAD = "from-dead"  # a robot's own result after the receiver saw it die
+KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH, FROM_DEAD)
 
 Walk = Sequence[Sequence]  # [(room, cost), ...] or [[room, cost], ...]
 
@@ -75,6 +78,8 @@ def check_deaths(robot: str, named: Iterable[str], seen_dead: set[str], me: str 
 
 def check_relay(robot: str, of: str, seen_dead: set[str]) -> None:
     """A relay by `robot` of `of`'s results: only for a robot the receiver saw die."""
+    if of == robot:
+        refuse(RELAY_OF_LIVE, f"relay by {robot} of its own results")
     if of not in seen_dead:
         refuse(RELAY_OF_LIVE, f"relay by {robot} of {of}'s results, but {of} was not seen "
                "to die")

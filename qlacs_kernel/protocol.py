@@ -203,6 +203,10 @@ class Ack(Message):
     robot: str
     rooms: list[str]
     final: bool
+    #: Results of a robot counted dead that the coordinator refused for good (its side of a
+    #: cut followed a plan that is not the mission's, `coordinator.claims`): not stored, and
+    #: not to be sent again.
+    refused: list[str] = field(default_factory=list)
 
 
 @message("sensor.reading")

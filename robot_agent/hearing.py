@@ -26,9 +26,9 @@ class Hearing:
                 try:
                     plan = p.decode(ev.payload, expect=p.Plan).msg
                     # The coordinator's plan key is the coordinator's; a robot's plan is
-                    # followed once it is what its commits give (`vetting`).
-                    if ev.key in (self.keys.plan, self.keys.robot_plan(self.s.robot)) or (
-                            self.check_served(plan, now)):
+                    # followed once it is what its commits give (`vetting`), ours too: what
+                    # answers on our key besides us is our stolen identity.
+                    if ev.key == self.keys.plan or self.check_served(plan, now):
                         self.adopt(plan, ev.payload, now)
                     self.served(ev.tag, ev.key, plan.epoch)
                 except ProtocolError as err:
@@ -102,10 +102,10 @@ class Hearing:
             self.brain.heard_stored(msg.rooms)
             if msg.robot != self.s.robot:
                 held = self.held.get(msg.robot, {})
-                for room in msg.rooms:
+                for room in msg.rooms + msg.refused:
                     held.pop(room, None)
                 return
-            for room in msg.rooms:
+            for room in msg.rooms + msg.refused:  # stored, or refused for good
                 self.run.unacked.pop(room, None)
             if msg.final:
                 self.run.final_acked = True

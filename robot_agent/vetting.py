@@ -3,7 +3,9 @@ checks between decoding a message and learning from it, so that a robot whose id
 stolen cannot make the others skip, recall or stall.
 
 - A result, an ignore or a claim counts only for a room a plan gives its sender at the step
-  it names; one for a plan epoch we do not hold yet waits until we adopt it (the `deferred`).
+  it names, and a result on the key of a robot we saw die not at all (what comes there is its
+  stolen identity's); one for a plan epoch we do not hold yet waits until we adopt it (the
+  `deferred`).
   A state's rooms, Q-values and trust notes count only for rooms on its sender's walks (a
   forged Q-value would make eq 11 skip a room of our own route).
 - A re-plan commit naming this robot dead is refused (we are alive: we read it); one naming
@@ -42,6 +44,8 @@ class Vetting:
         self._served: dict[str, dict[str, int]] = {}  # plan fetch tag -> robot -> epoch
         self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
+        #: robot -> visits it decided as its results, ignores and commits (not states) say
+        self.decided: dict[str, int] = {}
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -60,8 +64,13 @@ class Vetting:
             ) -> tuple[p.Message | None, ProtocolError | None]:
         """(what to learn of `msg`, None to learn nothing yet; the refusal to count after)."""
         b, walks = self.brain, self.walks.get(sender, [])
+        if isinstance(msg, p.RoomInspected) and sender in self.gone and sender in b.dead:
+            claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {sender}'s own key after "
+                          f"{sender} was seen to die")
         if isinstance(msg, (p.RoomInspected, p.RoomIgnored, p.RoomClaimed)):
             if claims.on_walk(walks, msg.room, msg.step):
+                if not isinstance(msg, p.RoomClaimed):
+                    self.decided[sender] = max(self.decided.get(sender, 0), msg.step + 1)
                 return msg, None
             if msg.epoch > b.epoch:  # its plan may give it the room: see once we have it
                 if len(self.deferred) < DEFERRED_MAX:
@@ -77,26 +86,38 @@ class Vetting:
             if msg.base_epoch == b.epoch and b.epoch > 0:
                 claims.check_visit(sender, msg.room, msg.step, walks, "re-plan commit")
             unseen = set(msg.dead) - self.seen_dead()
+            if not unseen and msg.base_epoch == b.epoch:
+                self.decided[sender] = max(self.decided.get(sender, 0), msg.step)
             if unseen:
                 self.doubtful.hold(sender, "commit", msg.dead, (key, payload), now)
                 return None, None
         return msg, None
 
     def _state(self, sender: str, msg: p.RobotState, walks: list
-               ) -> tuple[p.Message, ProtocolError | None]:
-        """A state's rooms, Q-values and trust notes, kept to rooms on its sender's walks."""
+               ) -> tuple[p.Message | None, ProtocolError | None]:
+        """A state's rooms, Q-values and trust notes, kept to the visits its sender has decided
+        as far as its results, ignores and commits told us (a state saying more is ahead of
+        its events, or a lie), its progress to its route (a pass is told by states alone);
+        rooms on none of its walks are refused. Nothing of a
+        robot we count dead (a dead robot is never revived under its id)."""
+        b = self.brain
+        if sender in b.dead:
+            return None, None
+        decided = self.decided.get(sender, 0)
         on = claims.rooms_on(walks)
-        off = ({r for r in msg.inspected if r not in on} | {r for r in msg.q if r not in on}
-               | {r for r in msg.untrusted if r not in on}
-               | {r for r in msg.rechecked if r not in on})
-        if not off:
+        done = {w[i][0] for w in walks for i in range(min(decided, len(w)))}
+        names = set(msg.inspected) | set(msg.q) | set(msg.untrusted) | set(msg.rechecked)
+        longest = max((len(w) for w in walks), default=0)
+        if names <= done and msg.step <= longest:
             return msg, None
-        kept = replace(msg, inspected=[r for r in msg.inspected if r in on],
-                       q={r: v for r, v in msg.q.items() if r in on},
-                       untrusted={r: v for r, v in msg.untrusted.items() if r in on},
-                       rechecked={r: v for r, v in msg.rechecked.items() if r in on})
-        if msg.epoch > self.brain.epoch:
-            return kept, None  # a plan we do not hold yet may give it those rooms
+        kept = replace(msg, inspected=[r for r in msg.inspected if r in done],
+                       q={r: v for r, v in msg.q.items() if r in done},
+                       untrusted={r: v for r, v in msg.untrusted.items() if r in done},
+                       rechecked={r: v for r, v in msg.rechecked.items() if r in done},
+                       step=min(msg.step, longest))
+        off = names - on
+        if not off or msg.epoch > b.epoch:
+            return kept, None  # ahead of its events, or of a plan we do not hold yet
         return kept, ProtocolError(claims.NOT_PLANNED, f"state of {sender} speaks for rooms "
                                    f"{','.join(sorted(off))}, which no plan gives it")
 

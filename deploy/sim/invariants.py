@@ -14,7 +14,11 @@
   epoch (a cut lets each side re-plan without the other; the side that lost is recalled);
 - it ends: the coordinator exited, not aborted, with the code of its report's entry decision;
   every process stopped, within the bound in simulated time, and no process spun at one
-  instant.
+  instant;
+- never a forged verdict (issue 17): every inspection the report holds is one its robot's own
+  process sent, with those readings (a stolen identity's forgeries never reach it);
+- never a healthy robot dead: a robot the report counts dead was killed, frozen or cut off by
+  the schedule, never declared dead by a forgery.
 """
 
 from __future__ import annotations
@@ -72,7 +76,7 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
         if classify(truth[room]).verdict != SAFE:
             v.append(Violation("never a false safe", f"{room} reported safe, its truth is "
                                f"{classify(truth[room]).verdict}"))
-    v += _trust(r, out)
+    v += _trust(r, out) + _forged(r, out)
     reported = {(rid, room) for room, info in r["rooms"].items() for rid in info["inspected_by"]}
     lost = sorted(out.acked - reported)
     if lost:
@@ -116,6 +120,25 @@ def _trust(r: dict, out: Outcome) -> list[Violation]:
             v.append(Violation("re-inspection", f"{room}: {first['robot']}'s result was not "
                                f"trusted and {','.join(healthy)} (healthy) never re-inspected "
                                "it"))
+    return v
+
+
+def _forged(r: dict, out: Outcome) -> list[Violation]:
+    """Never a forged verdict, never a healthy robot dead."""
+    v = []
+    for room, info in r["rooms"].items():
+        for i in info.get("inspections", []):
+            if out.honest.get((i["robot"], room)) != i["readings"]:
+                v.append(Violation("never a forged verdict", f"{room}: {i['robot']}'s "
+                                   f"inspection ({i['verdict']}, {i['readings']}) is not one "
+                                   f"{i['robot']} sent"))
+    hit = {x for f in out.faults if f.action in ("kill", "pause", "cut")
+           for x in f.target.split("+")}
+    for x in r["robots"]:
+        if x["status"] == "dead" and x["id"] not in hit:
+            v.append(Violation("never a healthy robot dead", f"{x['id']} is dead"
+                               f"{' (recalled)' if x.get('recalled') else ''}, and no fault "
+                               "hit it"))
     return v
 
 

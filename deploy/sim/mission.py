@@ -13,6 +13,7 @@ from coordinator.service import build_core
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import MissionStore
 from deploy.sim import memo
+from deploy.sim.byzantine import Attacker
 from deploy.sim.network import Profile
 from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
@@ -81,6 +82,7 @@ class Outcome:
     acked: set[tuple[str, str]]  # (robot, room) results the coordinator acknowledged
     adopted: dict[int, dict[str, dict]]  # epoch -> robot -> the routes it followed
     inspections: dict[str, list[str]]  # robot -> rooms it reported inspected, in order
+    honest: dict[tuple[str, str], dict]  # (robot, room) -> readings the robot itself sent
     problems: list[str]
     plan_t: float | None
     logs: list[tuple[float, str, int, str]]
@@ -125,6 +127,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     return Outcome(seed=seed, faults=list(faults), report=report, codes=codes,
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
+                   honest=watch.honest,
                    problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
 
 
@@ -160,6 +163,7 @@ class _Watch:
         self.acked: set[tuple[str, str]] = set()
         self.adopted: dict[int, dict[str, dict]] = {}
         self.inspections: dict[str, list[str]] = {}
+        self.honest: dict[tuple[str, str], dict] = {}
         self.enc = p.Encoder("operator")
 
     def saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
@@ -181,6 +185,8 @@ class _Watch:
                 self.acked.update((msg.robot, room) for room in msg.rooms)
         elif key == k.robot_event(node):
             msg = decode(payload)
+            if isinstance(msg, p.RoomInspected):
+                self.honest[(node, msg.room)] = dict(msg.readings)  # the robot's own process
             if isinstance(msg, p.RoomInspected) and msg.room not in self.inspections.get(
                     node, []):
                 rooms = self.inspections.setdefault(node, [])
@@ -214,6 +220,12 @@ class _Watch:
             w.at(w.now + (f.duration or 0.0), self._notice, "resume", f.target)
         elif f.action == "cut":
             w.cut(frozenset(f.target.split("+")), f.duration or 0.0)
+        elif f.action == "byzantine":
+            name = f"{f.target}~stolen"  # a second process with the robot's identity
+            if name not in w.nodes:
+                node = w.add(name, "attacker", lambda: Attacker(MISSION, f.target, w.seed))
+                node.identity = f.target
+                w.start(name)
         elif f.action == "loss":
             w.links.extra_loss = float(f.params.get("p", 1.0))
             if f.duration:

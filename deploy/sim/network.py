@@ -135,3 +135,13 @@ def _inter(a: list[str], b: list[str]) -> bool:
     if b[0] == "**":
         return _inter(a, b[1:]) or _inter(a[1:], b)
     return (a[0] == b[0] or a[0] == "*" or b[0] == "*") and _inter(a[1:], b[1:])
+
+
+def allowed(identity: str, role: str, key: str, prefix: str) -> bool:
+    """Whether `identity` may put on `key`, as the secure profile's access rules say (a robot:
+    only under ``robot/<its id>/`` and ``clock/wait/<its id>``; the other roles: their own
+    keys, not modelled here). What it may not is dropped and counted, as Zenoh's ACL does."""
+    if role not in ("robot", "attacker"):
+        return True
+    rest = key[len(prefix) + 1:] if key.startswith(prefix + "/") else ""
+    return rest.startswith(f"robot/{identity}/") or rest == f"clock/wait/{identity}"

@@ -3,14 +3,17 @@ sensor: `qlacs_kernel.fault_specs`) plus two only a simulated network can apply:
 
 - ``cut:R1+R2[:at=S,for=S]``: those processes lose every link to the others (a partition),
   healed after ``for`` seconds (0: never);
-- ``loss:net:p=P[,at=S,for=S]``: every message is lost with probability P meanwhile.
+- ``loss:net:p=P[,at=S,for=S]``: every message is lost with probability P meanwhile;
+- ``byzantine:R2[:at=S]``: from then on an attacker holding R2's identity (while the real R2
+  goes on) puts forgeries drawn from the run's seed (`deploy.sim.byzantine`).
 
 A random schedule is drawn from the run's seed alone (its own generator, apart from the
 network's): up to three faults, at most one robot fewer than the fleet killed or frozen, every
-cut healed. Half the sensor faults are a robot's own sensor (``robot-sensor:R2:tg:MODE``), the
-silent ``low`` among their modes, with a factor from far off (caught by the bump test) to
-nearly 1 (passing it: the margins must cover it). Each fault keeps the text it parses back
-from, so a schedule (a shrunk one too) is replayed exactly with ``--fault TEXT`` options.
+cut healed, now and then a stolen identity. Half the sensor faults are a robot's own sensor
+(``robot-sensor:R2:tg:MODE``), the silent ``low`` among their modes, with a factor from far
+off (caught by the bump test) to nearly 1 (passing it: the margins must cover it). Each fault
+keeps the text it parses back from, so a schedule (a shrunk one too) is replayed exactly with
+``--fault TEXT`` options.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import PROCESSES, ROBOT_SENSOR, SETTINGS, FaultSpec, parse_fault
 from qlacs_kernel.keys import SENSOR_KINDS
 
-SIM_ACTIONS = ("cut", "loss")
+SIM_ACTIONS = ("cut", "loss", "byzantine")
 #: Modes a random sensor fault may take (each is caught by the robot's checks or is harmless).
 RANDOM_SENSOR_MODES = ("stuck", "dropout", "nan", "range", "spike", "flap", "slow")
 #: Modes a random fault of a robot's own sensor may take.
@@ -47,13 +50,16 @@ def parse(text: str) -> FaultSpec:
             settings[key.strip()] = float(raw)
         except ValueError:
             raise ConfigError(f"fault {label!r}: {key} needs a number, got {raw!r}") from None
-    allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}}[action]
+    allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}, "byzantine": {"at"}}[action]
     extra = set(settings) - allowed
     if extra:
         raise ConfigError(f"fault {label!r}: {action} takes {', '.join(sorted(allowed))}, not "
                           f"{', '.join(sorted(extra))}")
     if action == "cut" and not target:
         raise ConfigError(f"fault {label!r}: name the processes to cut off, e.g. cut:R1+R2")
+    if action == "byzantine" and not target:
+        raise ConfigError(f"fault {label!r}: name the robot whose identity is stolen, e.g. "
+                          "byzantine:R2:at=1")
     if action == "loss" and not 0 <= settings.get("p", 1.0) <= 1:
         raise ConfigError(f"fault {label!r}: p must be between 0 and 1")
     return FaultSpec(action=action, target=target, at=settings.get("at"),
@@ -75,6 +81,9 @@ def check(faults: list[FaultSpec], robots: list[str], rooms: list[str]) -> None:
         if f.action == "loss":
             continue
         allowed = [*robots, *PROCESSES] if f.action in ("kill", "cut") else robots
+        if f.action == "byzantine" and len(robots) < 2:
+            raise ConfigError(f"fault {f.label!r}: a stolen identity needs another robot to "
+                              "attack (use --robots 2 or more)")
         for target in f.target.split("+") if f.action == "cut" else [f.target]:
             if target not in allowed:
                 raise ConfigError(f"fault {f.label!r}: {target!r} is not a process of this "
@@ -108,7 +117,7 @@ def random_schedule(seed: int, robots: list[str], rooms: list[str],
     for _ in range(rng.randint(0, 3)):
         at = round(rng.uniform(0.0, horizon_s), 3)
         kind = rng.choices(("kill", "pause", "cut", "coordinator", "sensors", "sensor", "drop",
-                            "loss"), weights=(30, 20, 15, 8, 5, 12, 5, 5))[0]
+                            "loss", "byzantine"), weights=(30, 20, 15, 8, 5, 12, 5, 5, 6))[0]
         victims = [r for r in robots if r != spared and r not in hit]
         if kind in ("kill", "pause", "cut", "drop") and not victims:
             continue
@@ -135,6 +144,10 @@ def random_schedule(seed: int, robots: list[str], rooms: list[str],
         elif kind == "sensor":
             room = rng.choice(rooms)
             text = f"sensor:{room}:{rng.choice(SENSOR_KINDS)}:{rng.choice(RANDOM_SENSOR_MODES)}"
+        elif kind == "byzantine":
+            if len(robots) < 2 or any(f.action == "byzantine" for f in out):
+                continue
+            text = f"byzantine:{rng.choice(robots)}:at={at}"
         elif kind == "drop":
             robot = rng.choice(victims)
             text = f"drop:{robot}:at={at},for={round(rng.uniform(0.2, 3.0), 3)}"
@@ -147,5 +160,7 @@ def random_schedule(seed: int, robots: list[str], rooms: list[str],
 
 def disturbs_sends(schedule: list[FaultSpec]) -> bool:
     """Whether a fault may catch a robot in the middle of sending a result (then a second
-    inspection of that room is allowed): a freeze, a cut, lost or dropped messages."""
-    return any(f.action in ("pause", "cut", "loss", "drop", "delay") for f in schedule)
+    inspection of that room is allowed): a freeze, a cut, lost or dropped messages; or a
+    stolen identity, whose forged progress may make the others stop waiting for its visits."""
+    return any(f.action in ("pause", "cut", "loss", "drop", "delay", "byzantine")
+               for f in schedule)

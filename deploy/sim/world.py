@@ -24,7 +24,7 @@ from typing import Any
 import msgpack
 
 from deploy.sim.lifecycle import Lifecycle
-from deploy.sim.network import Links, Profile, intersects
+from deploy.sim.network import Links, Profile, allowed, intersects
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import Keys
@@ -57,6 +57,7 @@ class Node:
     busy: tuple[float, int] = (-1.0, 0)
     matches: dict[str, bool] = field(default_factory=dict)  # key -> subscribed (a cache)
     queries: list[_QueryRun] = field(default_factory=list)  # its queries under way
+    identity: str = ""  # the certificate it holds (its name, unless stolen: `byzantine`)
 
 
 @dataclass
@@ -95,6 +96,7 @@ class World(Lifecycle):
         self.on_exit: Callable[[Node], None] = lambda node: None
         self.running = 0  # processes up or frozen, and restarts due
         self.stopping = False  # the mission is over: nothing is restarted any more
+        self.refused: dict[str, int] = {}  # identity -> puts the access rules dropped
     # -- building and running ---------------------------------------------------------------
 
     def add(self, name: str, role: str, make: Callable[[], Any]) -> Node:
@@ -257,6 +259,11 @@ class World(Lifecycle):
         self.deliver(name, fx.Wake())  # a frozen node takes it in when it thaws
 
     def _put(self, node: Node, key: str, payload: bytes) -> None:
+        who = node.identity or node.name
+        if not allowed(who, node.role, key, self.keys.prefix):
+            self.record(f"{node.name} refused {key}")
+            self.refused[who] = self.refused.get(who, 0) + 1
+            return
         self.record(f"{node.name} put {key}", _canon(payload))
         for obs in self.observers:
             obs("put", node.name, key, payload, self.now)
