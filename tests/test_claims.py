@@ -1,0 +1,193 @@
+"""A stolen robot identity cannot forge safety (issue 17): each attack found, fed by hand to
+the coordinator's and a robot's cores, is refused and counted with its reason; and in the
+simulator a Byzantine robot over many seeds breaks no invariant, while a check switched off
+is found at once."""
+
+from __future__ import annotations
+
+import pytest
+from test_coordinator_core import MINE, WALL0, K, planned, replan_of
+from test_robot_core import Robot, plan_message
+
+from deploy.sim import invariants
+from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.schedule import parse
+from qlacs_kernel import claims
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+from qlacs_kernel.defaults import CLAIM_HOLD_S
+
+
+def result(rid: str, room: str, step: int, verdict: str = "safe", ch4: float = 0.12
+           ) -> p.RoomInspected:
+    return p.RoomInspected(robot=rid, room=room, epoch=1, step=step, cost=float(step),
+                           verdict=verdict, reasons=[], readings={"ch4": ch4}, q=50.0)
+
+
+def stored(d, room: str) -> list[str]:
+    return [rec.robot for rec in d.core.m.results.get(room, [])]
+
+
+# -- the coordinator ------------------------------------------------------------------------
+
+
+def test_a_relay_for_a_robot_alive_is_refused_and_its_real_result_stored(tmp_path):
+    """R2 relays an "E safe" signed by R1 while R1 lives: not stored; R1's own `unsafe` is
+    stored, not dropped as a re-send; the relay is counted once the hold is over."""
+    d = planned(tmp_path)
+    step = [x[0] for x in d.core.m.plans[-1].routes["R1"]].index("E")
+    forged = p.Encoder("R1").encode(result("R1", "E", step), WALL0)
+    d.send("R2", p.ResultRelay(robot="R2", of="R1", results=[forged]))
+    assert stored(d, "E") == []
+    d.send("R1", result("R1", "E", step, "unsafe", 2.0))
+    assert stored(d, "E") == ["R1"]
+    d.now = CLAIM_HOLD_S + 1
+    d.state("R1", "F", epoch=1, status="moving")
+    assert d.core.rejected.get(claims.RELAY_OF_LIVE) == 1
+
+
+def test_a_relay_of_a_robot_seen_dead_is_stored(tmp_path):
+    d = planned(tmp_path)
+    step = [x[0] for x in d.core.m.plans[-1].routes["R1"]].index("E")
+    real = p.Encoder("R1").encode(result("R1", "E", step), WALL0)
+    d.alive("R1", up=False)
+    d.send("R2", p.ResultRelay(robot="R2", of="R1", results=[real]))
+    assert stored(d, "E") == ["R1"]
+    d.send("R1", result("R1", "G", 1))  # on R1's own key, after its death: its thief's
+    assert stored(d, "G") == [] and d.core.rejected.get(claims.FROM_DEAD) == 1
+
+
+def test_a_result_for_a_room_of_another_robots_route_is_refused(tmp_path):
+    """R2 says E (R1's room) is safe: refused, counted, not in the report."""
+    d = planned(tmp_path)
+    for step in range(6):
+        d.send("R2", result("R2", "E", step))
+    assert stored(d, "E") == [] and d.core.rejected.get(claims.NOT_PLANNED) == 6
+    assert d.core.m.report({})["rooms"]["E"]["verdict"] is None
+
+
+def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
+    d = planned(tmp_path)
+    d.send("R2", p.ReplanCommit(robot="R2", base_epoch=1, dead=["R1"], step=0, room="C",
+                                cost=0.0, inspected=[], detected={"R1": WALL0}))
+    d.now = CLAIM_HOLD_S + 1
+    d.state("R2", "C", epoch=1, status="moving")
+    assert d.core.rejected.get(claims.FALSE_DEATH) == 1
+    assert d.core.m.failure_entries() == []  # no failure of R1 in the report
+
+
+def test_a_forged_plan_served_by_a_robot_is_neither_stored_nor_republished(tmp_path):
+    d = planned(tmp_path)
+    d.alive("R1", up=False)
+    (query,) = [a for a in d.state("R2", "C", epoch=2, status="moving")
+                if isinstance(a, fx.Query)]
+    real = replan_of(d, "R2", ["R1"])
+    lies = [p.Plan(**{**{f: getattr(real, f) for f in real.__dataclass_fields__},
+                      "routes": {"R2": [["C", 0.0], ["H", 1.0]]}}),  # not what commits give
+            p.Plan(**{**{f: getattr(real, f) for f in real.__dataclass_fields__},
+                      "commits": []})]  # no commits
+    for plan in lies:
+        d.feed(fx.Reply(query.tag, K.robot_plan("R2"), p.Encoder("R2").encode(plan, WALL0)))
+    acts = d.feed(fx.QueryDone(query.tag))
+    assert not [a for a in acts if isinstance(a, fx.Put) and a.key == K.plan]
+    assert [x.epoch for x in d.core.m.plans] == [1]
+    assert d.core.rejected.get("forged-plan") == 2
+
+
+def test_an_epoch_claim_without_a_plan_behind_it_holds_nothing(tmp_path):
+    """R2 claims epoch 99 and serves epoch 1: the claim is refused, and once every robot is
+    out the mission ends (it was held open until the timeout)."""
+    d = planned(tmp_path)
+    (query,) = [a for a in d.state("R2", "C", epoch=99, status="moving")
+                if isinstance(a, fx.Query)]
+    d.feed(fx.Reply(query.tag, K.robot_plan("R2"), d.core.plan_payload))
+    d.feed(fx.QueryDone(query.tag))
+    assert d.core.rejected.get(claims.UNBACKED_EPOCH) == 1
+    assert not d.core._plan_behind()
+    d.state("R2", "C", epoch=99, status="moving")  # again: it no longer counts
+    assert not d.core._plan_behind()
+
+
+# -- a robot --------------------------------------------------------------------------------
+
+
+def _robot(rid: str) -> Robot:
+    r = Robot(rid)
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2", "R3"])))
+    for other in ("R1", "R2", "R3"):
+        r.feed(fx.Liveliness(K.alive("robot", other), True))
+    return r
+
+
+def _from(rid: str, msg: p.Message) -> fx.Received:
+    key = K.robot_state(rid) if isinstance(msg, p.RobotState) else K.robot_event(rid)
+    return fx.Received(key, p.Encoder(rid).encode(msg, 0.0))
+
+
+def test_a_commit_naming_the_receiver_dead_does_not_recall_it():
+    r = _robot("R1")
+    walk = r.core.brain.routes["R2"]
+    r.feed(_from("R2", p.ReplanCommit(robot="R2", base_epoch=1, dead=["R1", "R3"], step=0,
+                                      room=walk[0][0], cost=0.0, inspected=[],
+                                      detected={})))
+    assert not r.core.brain.declared_dead() and not r.core.run.recalled
+    assert r.core.rejected.counts.get(claims.FALSE_DEATH) == 1
+
+
+def test_a_commit_naming_a_live_robot_dead_opens_no_round():
+    r = _robot("R3")
+    walk = r.core.brain.routes["R2"]
+    r.feed(_from("R2", p.ReplanCommit(robot="R2", base_epoch=1, dead=["R1"], step=0,
+                                      room=walk[0][0], cost=0.0, inspected=[],
+                                      detected={})))
+    assert "R1" not in r.core.brain.dead and r.core.brain.round is None
+    r.feed(fx.Wake(), at=CLAIM_HOLD_S + 1)
+    assert r.core.rejected.counts.get(claims.FALSE_DEATH) == 1
+    assert r.core.brain.round is None and not r.core.brain.commits
+
+
+def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
+    """R2's word for a room of R3's route (a result, an ignore with a large Q, a state that
+    lists it inspected): R3 still counts the room as nobody's."""
+    r = _robot("R3")
+    room, _ = r.core.brain.route[1]
+    r.feed(_from("R2", result("R2", room, 1)))
+    r.feed(_from("R2", p.RoomIgnored(robot="R2", room=room, epoch=1, step=1, cost=1.0,
+                                     q=1e6)))
+    r.feed(_from("R2", p.RobotState(robot="R2", pid=1, entrance=None, status="moving",
+                                    epoch=1, room=None, step=0, cost=0.0, inspected=[room],
+                                    ignored=[], q={room: {"inspect": 1e6}})))
+    b = r.core.brain
+    assert room not in b.inspected_by and b.shared_q.get(room, 0.0) == 0.0
+    assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 3
+
+
+# -- the simulator --------------------------------------------------------------------------
+
+
+def _campaign(runs: int, seed: int = 7) -> list[str]:
+    """The violations of `runs` missions with a stolen R2 (seeds seed, seed + 1, ...)."""
+    spec, faults = SimSpec(mine=MINE, robots=3), [parse("byzantine:R2:at=0")]
+    return [f"{s}: {v}" for s in range(seed, seed + runs)
+            for v in invariants.check(simulate(spec, faults, seed=s), MINE, spec.seed)]
+
+
+def test_a_byzantine_robot_breaks_no_invariant_over_many_seeds():
+    assert _campaign(60) == []
+
+
+@pytest.mark.parametrize("off", ["coordinator", "robots"])
+def test_a_check_switched_off_is_found_by_the_simulator(monkeypatch, off):
+    """The planted bug: one check disabled, the coordinator's plan rule for results (a forged
+    verdict reaches the report) or the robots' intake checks (a robot skips, or is recalled)."""
+    from coordinator import claims as cc
+    from robot_agent import vetting
+
+    if off == "coordinator":
+        monkeypatch.setattr(cc.Claims, "planned", lambda self, *a: True)
+        want = "never a forged verdict"
+    else:
+        monkeypatch.setattr(vetting.Vetting, "vet", lambda self, k, s, msg, *a: (msg, None))
+        want = ""
+    found = _campaign(20)
+    assert any(want in v for v in found), found
