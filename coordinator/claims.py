@@ -45,11 +45,12 @@ class Claims:
         self._plan_doubts: dict[tuple[str, int], float] = {}  # (by, epoch) -> first seen
 
     def believed_dead(self) -> set[str]:
+        """Robots dead now in the coordinator's own view (seen to die, token not back)."""
         return self.seen_dead - self.robot_tokens
 
     def saw_die(self, rid: str) -> None:
         self.seen_dead.add(rid)
-        for _, rid2, payload in self.doubtful.ready(self.believed_dead()):
+        for _, rid2, payload in self.doubtful.ready(self.seen_dead):
             self._retake(rid2, payload)
 
     def _retake(self, rid: str, payload: bytes) -> None:
@@ -61,7 +62,7 @@ class Claims:
     def doubts(self) -> None:
         """Refuse what was held for deaths that were not seen in time."""
         for rid, unseen, (kind, _, _) in self.doubtful.expired(self.now):
-            kind = claims.RELAY_OF_LIVE if kind == "relay" else claims.FALSE_DEATH
+            kind = claims.RELAY_OF_LIVE if kind.startswith("relay") else claims.FALSE_DEATH
             self._reject(ProtocolError(kind, f"{rid} reported "
                                        f"{','.join(sorted(unseen))} dead, which the "
                                        "coordinator did not see"), self.keys.robot_event(rid))
@@ -92,8 +93,9 @@ class Claims:
         return False
 
     def deaths_seen(self, rid: str, kind: str, named: list[str], payload: bytes) -> bool:
-        """True if every death `rid` reports was seen here; else held for a while."""
-        if set(named) <= self.believed_dead():
+        """True if every death `rid` reports was seen here (ever: a robot once dead stays
+        dead for the mission, even if it comes back); else held for a while."""
+        if set(named) <= self.seen_dead:
             return True
         self.doubtful.hold(rid, kind, named, (kind, rid, payload), self.now)
         return False
@@ -103,7 +105,7 @@ class Claims:
     def plan_checked(self, plan: p.Plan) -> bool | None:
         """True if a robot's plan is the round's plan; None if it cannot be checked (made on
         an epoch not held here); refused if it is not what its commits give."""
-        unseen = set(plan.dead) - self.believed_dead()
+        unseen = set(plan.dead) - self.seen_dead
         first = self._plan_doubts.setdefault((plan.by, plan.epoch), self.now)
         if unseen and self.now - first <= CLAIM_HOLD_S:
             # Deaths not seen here yet (the coordinator may notice a death after the robots,
@@ -128,7 +130,7 @@ class Claims:
         if base is None:
             return None
         routes = {r: [(str(x[0]), float(x[1])) for x in w] for r, w in base.routes.items()}
-        check_plan(plan, base, routes, self.s.mine, self.believed_dead(), None,
+        check_plan(plan, base, routes, self.s.mine, self.seen_dead, None,
                    self.replan_with)
         return True
 

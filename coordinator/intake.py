@@ -99,7 +99,7 @@ class RobotIntake(Claims):
         elif isinstance(msg, p.ResultRelay):
             if msg.of == rid:
                 claims.check_relay(rid, msg.of, set())
-            if not self.deaths_seen(rid, "relay", [msg.of], payload):
+            if not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of], payload):
                 return  # not for a robot seen dead (yet): held, then refused
             for one in msg.results:  # each is checked as if its own robot had sent it
                 self._result(p.decode(one, expect=p.RoomInspected, sender=msg.of).msg,

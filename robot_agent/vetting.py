@@ -6,8 +6,8 @@ stolen cannot make the others skip, recall or stall.
   it names, and a result on the key of a robot we saw die not at all (what comes there is its
   stolen identity's); one for a plan epoch we do not hold yet waits until we adopt it (the
   `deferred`).
-  A state's rooms, Q-values and trust notes count only for rooms on its sender's walks (a
-  forged Q-value would make eq 11 skip a room of our own route).
+  A state's rooms, Q-values and trust notes count only for visits of its sender's walks it
+  has decided (a forged Q-value would make eq 11 skip a room of our own route).
 - A re-plan commit naming this robot dead is refused (we are alive: we read it); one naming
   a robot we have not seen die is held a while (`Held`: our liveliness view may be a little
   late), then refused. Its stand must be on its sender's walk.
@@ -44,8 +44,6 @@ class Vetting:
         self._served: dict[str, dict[str, int]] = {}  # plan fetch tag -> robot -> epoch
         self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
-        #: robot -> visits it decided as its results, ignores and commits (not states) say
-        self.decided: dict[str, int] = {}
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -69,8 +67,6 @@ class Vetting:
                           f"{sender} was seen to die")
         if isinstance(msg, (p.RoomInspected, p.RoomIgnored, p.RoomClaimed)):
             if claims.on_walk(walks, msg.room, msg.step):
-                if not isinstance(msg, p.RoomClaimed):
-                    self.decided[sender] = max(self.decided.get(sender, 0), msg.step + 1)
                 return msg, None
             if msg.epoch > b.epoch:  # its plan may give it the room: see once we have it
                 if len(self.deferred) < DEFERRED_MAX:
@@ -86,8 +82,6 @@ class Vetting:
             if msg.base_epoch == b.epoch and b.epoch > 0:
                 claims.check_visit(sender, msg.room, msg.step, walks, "re-plan commit")
             unseen = set(msg.dead) - self.seen_dead()
-            if not unseen and msg.base_epoch == b.epoch:
-                self.decided[sender] = max(self.decided.get(sender, 0), msg.step)
             if unseen:
                 self.doubtful.hold(sender, "commit", msg.dead, (key, payload), now)
                 return None, None
@@ -95,19 +89,17 @@ class Vetting:
 
     def _state(self, sender: str, msg: p.RobotState, walks: list
                ) -> tuple[p.Message | None, ProtocolError | None]:
-        """A state's rooms, Q-values and trust notes, kept to the visits its sender has decided
-        as far as its results, ignores and commits told us (a state saying more is ahead of
-        its events, or a lie), its progress to its route (a pass is told by states alone);
-        rooms on none of its walks are refused. Nothing of a
+        """A state's rooms, Q-values and trust notes, kept to the visits of its sender's walks
+        it says it decided (its progress, at most its route: a robot's word about its own
+        progress cannot be checked); rooms on none of its walks are refused. Nothing of a
         robot we count dead (a dead robot is never revived under its id)."""
         b = self.brain
         if sender in b.dead:
             return None, None
-        decided = self.decided.get(sender, 0)
         on = claims.rooms_on(walks)
-        done = {w[i][0] for w in walks for i in range(min(decided, len(w)))}
-        names = set(msg.inspected) | set(msg.q) | set(msg.untrusted) | set(msg.rechecked)
         longest = max((len(w) for w in walks), default=0)
+        done = {w[i][0] for w in walks for i in range(min(msg.step, len(w)))}
+        names = set(msg.inspected) | set(msg.q) | set(msg.untrusted) | set(msg.rechecked)
         if names <= done and msg.step <= longest:
             return msg, None
         kept = replace(msg, inspected=[r for r in msg.inspected if r in done],

@@ -370,7 +370,7 @@ def test_the_files_of_the_run_are_written_once_the_finish_is_committed(tmp_path)
     assert '"kind":"finished"' in lines[-1]
 
 
-_CORE = ("core.py", "intake.py", "plans.py", "mission.py", "report.py", "settings.py")
+_CORE = ("core.py", "intake.py", "plans.py", "mission.py", "report.py", "settings.py", "claims.py")
 _IO = {"time", "os", "threading", "signal", "resource", "socket", "subprocess", "zenoh",
        "sqlite3", "qlacs_kernel.io.bus", "qlacs_kernel.io.shell", "coordinator.service"}
 

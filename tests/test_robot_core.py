@@ -170,7 +170,7 @@ def test_the_core_does_no_io():
     banned = {"zenoh", "time", "threading", "signal", "subprocess", "os", "socket", "resource",
               "qlacs_kernel.io.bus", "qlacs_kernel.io.shell", "pathlib"}
     core_modules = ["core", "state", "hearing", "reading", "recovery", "duties", "outbox",
-                    "plans", "brain", "sensing", "qlearning"]
+                    "plans", "brain", "sensing", "qlearning", "vetting"]
     for name in core_modules:
         tree = ast.parse((REPO / "robot_agent" / f"{name}.py").read_text())
         for node in ast.walk(tree):
