@@ -79,8 +79,8 @@ class Claims:
         if claims.on_walk(walks, room, step):
             return True
         latest = self.m.plans[-1].epoch if self.m.plans else 0
-        if epoch > latest:
-            self._fetch_wanted = True
+        if epoch > latest and rid not in self.unbacked:
+            self._fetch_wanted = True  # (a robot whose epoch claim was refuted waits no more)
             return False
         view = self.m.robots.get(rid)
         if what == "result" and view is not None and view.status == "dead":
