@@ -140,6 +140,8 @@ class CoordinatorCore(Plans):
         self._out += [fx.Offer(k.plan, fixed=True), fx.Offer(k.snapshot)]
         if self.recovered:
             m.phase = "running"
+            # Its store is its own past view: the robots dead there were seen to die.
+            self.seen_dead |= {rid for rid, v in m.robots.items() if v.status == "dead"}
             self.recovering_until = now + s.recover_grace_s
             self._fetch_wanted = True
             self._log(fx.warning, f"coordinator restarted: recovered mission {s.mission} from "

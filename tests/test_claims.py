@@ -191,3 +191,16 @@ def test_a_check_switched_off_is_found_by_the_simulator(monkeypatch, off):
         want = ""
     found = _campaign(20)
     assert any(want in v for v in found), found
+
+
+def test_the_byzantine_fault_parses_like_the_others_and_says_what_is_wrong():
+    from deploy.sim.schedule import check
+    from qlacs_kernel.errors import ConfigError
+
+    f = parse("byzantine:R2:at=1.5")
+    assert (f.action, f.target, f.at, f.label) == ("byzantine", "R2", 1.5, "byzantine:R2:at=1.5")
+    for bad, why in (("byzantine:", "name the robot"), ("byzantine:R2:for=1", "takes at")):
+        with pytest.raises(ConfigError, match=why):
+            parse(bad)
+    with pytest.raises(ConfigError, match="'R9' is not a process"):
+        check([parse("byzantine:R9")], ["R1", "R2"], list(MINE.rooms))

@@ -222,7 +222,7 @@ class _Watch:
             w.cut(frozenset(f.target.split("+")), f.duration or 0.0)
         elif f.action == "byzantine":
             name = f"{f.target}~stolen"  # a second process with the robot's identity
-            if name not in w.nodes:
+            if name not in w.nodes and not w.stopping:  # (not once the mission is over)
                 node = w.add(name, "attacker", lambda: Attacker(MISSION, f.target, w.seed))
                 node.identity = f.target
                 w.start(name)

@@ -385,8 +385,9 @@ def _canon_unpacked(payload: bytes) -> bytes:
     body = env.get("b")
     if env.get("t") in UNLOGGED:
         body = None
-    elif isinstance(body, dict) and VOLATILE & body.keys():
-        body = {k: v for k, v in body.items() if k not in VOLATILE}
+    elif isinstance(body, dict) and VOLATILE & body.keys():  # (a plan's base plan, too)
+        body = {k: _canon_unpacked(v) if k == "base" and v else v for k, v in body.items()
+                if k not in VOLATILE}
     return msgpack.packb([env.get("t"), env.get("from"), env.get("seq"), env.get("ts"), body])
 
 
