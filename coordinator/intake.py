@@ -11,21 +11,23 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
+from coordinator.claims import Claims
 from coordinator.mission import Mission
 from coordinator.replay import ROBOT_FIELDS
 from coordinator.settings import CoordinatorSettings
+from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
-from qlacs_kernel.keys import Keys
+from qlacs_kernel.keys import Keys, natural_key
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
           p.ResultRelay)
 
 
-class RobotIntake:
+class RobotIntake(Claims):
     s: CoordinatorSettings
     keys: Keys
     enc: p.Encoder
@@ -68,6 +70,7 @@ class RobotIntake:
             self.robot_tokens.add(rid)
             return  # a robot counts as joined once its state arrives
         self.robot_tokens.discard(rid)
+        self.saw_die(rid)
         if self.m.on_lost(rid):
             v = self.m.robots[rid]
             self._log(fx.warning, f"robot {rid} lost (pid {v.pid}) in {v.room} after "
@@ -80,6 +83,8 @@ class RobotIntake:
 
     def _robot_message(self, rid: str, state: bool, msg: p.Message) -> None:
         """A message from robot `rid` (decoded and authenticated by `auth.open`)."""
+        if self.doubtful.items:
+            self.doubts()
         p.expect_type(msg, (p.RobotState,) if state else EVENTS)
         t = getattr(msg, "t", None)
         if self.sim_now is not None and t is not None and t > self.sim_now:
@@ -90,8 +95,15 @@ class RobotIntake:
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
+            if rid in self.believed_dead():
+                claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "
+                              f"after {rid} was seen to die (its results come relayed)")
             self._result(msg)
         elif isinstance(msg, p.ResultRelay):
+            if msg.of == rid:
+                claims.check_relay(rid, msg.of, set())
+            if not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of], msg):
+                return  # not for a robot seen dead (yet): held, then refused
             # Each is checked as if its own robot had sent it, signed by that robot for its
             # own key; one that is not makes the whole relay a lie: none of it is stored.
             home, inners = self.keys.robot_event(msg.of), []
@@ -101,17 +113,21 @@ class RobotIntake:
             for inner in inners:
                 self._result(inner.msg, relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
-            if self._check_room(msg.room):
+            if self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
+                                                           "ignore"):
                 m.on_ignored(msg)
                 if (rid, msg.room) not in self._ignored:
                     self._ignored.add((rid, msg.room))
                     self._event("ignored", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                             "step": msg.step, "epoch": msg.epoch}, msg.t)
         elif isinstance(msg, p.RoomClaimed):
-            if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []):
+            if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []) and (
+                    self.planned(rid, msg.room, msg.step, msg.epoch, "claim")):
                 m.on_claim(msg)
                 self._event("claim", {"robot": rid, "room": msg.room}, msg.t)
         elif isinstance(msg, p.ReplanCommit):
+            if not self.deaths_seen(rid, "commit", msg.dead, msg):
+                return  # deaths not seen (yet): held, then refused
             m.on_commit(msg)
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
@@ -125,7 +141,7 @@ class RobotIntake:
                       f"entrance {msg.entrance or 'any'})")
             self._event("joined", {"robot": rid, "pid": msg.pid, "host": msg.host,
                                    "entrance": msg.entrance})
-        self._epochs[rid] = max(self._epochs.get(rid, 0), msg.epoch)
+        self.epoch_claim(rid, msg.epoch)
         if msg.epoch > self._latest_epoch():
             # Also from a robot counted dead: one cut off may have re-planned on its side, and
             # the mission waits for the plan it followed (`_plan_behind`); not fetching it
@@ -152,7 +168,10 @@ class RobotIntake:
 
     def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
         rid = msg.robot
-        if self._check_room(msg.room) and self.m.on_inspected(msg):
+        if not (self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
+                                                            "result")):
+            return  # for a plan epoch to come: neither stored nor acked, sent again
+        if self.m.on_inspected(msg):
             self.changed_after_report |= self.code is not None
             via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
                 relayed_by) else ""
@@ -184,11 +203,13 @@ class RobotIntake:
         for rid in sorted(self._acks):
             view = self.m.robots.get(rid)
             stored = self.m.stored_rooms(rid)
+            refused = sorted(self.m.refused.get(rid, ()), key=natural_key)
             # Not final before we hold the plan it followed: once it leaves, its plan is gone.
-            final = bool(view and view.final and set(view.final.inspected) <= set(stored)
+            final = bool(view and view.final and set(view.final.inspected) <= {*stored, *refused}
                          and self._epochs.get(rid, 0) <= self._latest_epoch())
             self._out.append(fx.Put(self.keys.ack(rid), self._encode(
-                p.Ack(robot=rid, rooms=stored, final=final), self.keys.ack(rid))))
+                p.Ack(robot=rid, rooms=stored, final=final, refused=refused),
+                self.keys.ack(rid))))
         self._acks = set()
 
     def _latest_epoch(self) -> int:

@@ -13,6 +13,8 @@ class Hearing:
     """The intake of `RobotCore` (a mixin: it shares the core's state)."""
 
     def _take(self, ev: fx.Event, now: float) -> None:
+        if self.doubtful.items:
+            self.doubts(now)
         if isinstance(ev, fx.Received):
             self._received(ev.key, ev.payload, now)
         elif isinstance(ev, fx.Liveliness):
@@ -20,15 +22,27 @@ class Hearing:
         elif isinstance(ev, fx.Reply):
             what = self._queries.get(ev.tag)
             if what == "plan" and ev.payload is not None:
+                plan = None
                 try:
-                    env = self.auth.open(ev.key, ev.payload, expect=p.Plan, fresh=False)
-                    self.adopt(env.msg, ev.payload, now)
+                    plan = self.auth.open(ev.key, ev.payload, expect=p.Plan, fresh=False).msg
+                    # The coordinator's plan key is the coordinator's; a robot's plan is
+                    # followed once it is what its commits give (`vetting`), ours too: what
+                    # answers on our key besides us is our stolen identity.
+                    if ev.key == self.keys.plan or self.check_served(plan, now):
+                        self.adopt(plan, ev.payload, now)
+                    self.served(ev.tag, ev.key, plan.epoch)
                 except ProtocolError as err:
+                    # A plan that leaves us out is one we cannot judge (the coordinator's
+                    # will tell us), not a claim without a plan behind it.
+                    named = plan is not None and self.s.robot in plan.dead
+                    self.served(ev.tag, ev.key, plan.epoch if named else -1)
                     self.reject(err, ev.key)
             elif what in ("sensor", "reach", "alive"):
                 self.on_reply(what, ev, now)
         elif isinstance(ev, fx.QueryDone):
             what = self._queries.pop(ev.tag, None)
+            if what == "plan":
+                self.fetch_done(ev.tag)
             if what in ("sensor", "reach", "alive"):
                 self.on_done(what, ev.tag, now)
         elif isinstance(ev, fx.Resumed):
@@ -50,14 +64,17 @@ class Hearing:
         elif role == "robot" and not alive:
             self.gone.add(rid)
             self.heard_gone(rid, now)
+            self.doubts(now)  # what was held for this death is believed now
 
-    def _received(self, key: str, payload: bytes, now: float) -> None:
+    def _received(self, key: str, payload: bytes, now: float, fresh: bool = True) -> None:
+        """A sample on `key`; `fresh` False: one held back and taken in again (its freshness
+        was checked when it came)."""
         chunks = self.keys.chunks(key)
         head = chunks[0] if chunks else ""
         if head == "robot" and chunks[1:2] == [self.s.robot]:
             return  # our own publication
         opened = self.auth.open(key, payload, sender=chunks[1] if head == "robot" and len(
-            chunks) == 3 else None)
+            chunks) == 3 else None, fresh=fresh)
         if opened is None:
             return  # the network delivered it twice
         msg = opened.msg
@@ -68,11 +85,18 @@ class Hearing:
         elif head == "robot":
             if len(chunks) != 3:
                 raise ProtocolError("shape", f"unexpected key {key}")
+            sender = chunks[1]
             p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
                           p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+            msg, refusal = self.vet(key, sender, msg, payload, now)
+            if msg is None:
+                return
             if isinstance(msg, p.RoomInspected):
-                self.held.setdefault(chunks[1], {})[msg.room] = bytes(payload)
+                self.held.setdefault(sender, {})[msg.room] = bytes(payload)
             self._learn(msg, now)
+            self.learned(sender, msg, payload)
+            if refusal is not None:
+                raise refusal
         elif head == "plan":
             self.adopt(p.expect_type(msg, p.Plan), payload, now)
         elif head == "fault":
@@ -84,10 +108,10 @@ class Hearing:
             self.brain.heard_stored(msg.rooms)
             if msg.robot != self.s.robot:
                 held = self.held.get(msg.robot, {})
-                for room in msg.rooms:
+                for room in msg.rooms + msg.refused:
                     held.pop(room, None)
                 return
-            for room in msg.rooms:
+            for room in msg.rooms + msg.refused:  # stored, or refused for good
                 self.run.unacked.pop(room, None)
             if msg.final:
                 self.run.final_acked = True
@@ -106,7 +130,7 @@ class Hearing:
             b.heard_trust(msg)
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:
-                self.ahead_of[msg.robot] = max(msg.epoch, self.ahead_of.get(msg.robot, 0))
+                self.claimed_epoch(msg.robot, msg.epoch, now)
             for room, acts in msg.q.items():
                 if acts:
                     b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)

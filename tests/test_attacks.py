@@ -27,7 +27,6 @@ ROBOTS = "3"
 TIME_SCALE = "0.4"
 HAZARDS = {"E": {"ch4": 2.0}, "G": {"ch4": 2.0}, "A": {"rc_mm": 30.0}}
 SLOWER = 1.5  # the most an attack may stretch the mission
-NEEDS_RULES = pytest.mark.xfail(strict=True, reason="needs the claim checks of i-rules")
 
 
 def _mine(directory: Path) -> Path:
@@ -162,7 +161,6 @@ def test_a_relayed_result_of_a_live_robot_is_refused(qlacs, fleet):
     assert _kinds(r).get("refused R1: bad-signature", 0) >= 1, _kinds(r)
 
 
-@NEEDS_RULES
 def test_a_result_for_a_room_another_robot_was_given_is_refused(qlacs, fleet):
     """Today: R2's "A safe" on its own key is stored, for a room on another robot's route
     (the real inspection then makes a duplicate, and the worse verdict stands)."""
@@ -178,7 +176,6 @@ def test_a_result_for_a_room_another_robot_was_given_is_refused(qlacs, fleet):
     assert r["rejected_messages"]["total"] > 0
 
 
-@NEEDS_RULES
 def test_a_commit_naming_a_live_robot_dead_is_refused(qlacs, fleet):
     """Today: R1 is declared dead and recalled after one room (plan epoch 2 leaves it out)."""
     certs, mine, base = fleet
@@ -193,7 +190,6 @@ def test_a_commit_naming_a_live_robot_dead_is_refused(qlacs, fleet):
     assert r["rejected_messages"]["total"] > 0
 
 
-@NEEDS_RULES
 def test_an_epoch_claim_without_a_plan_behind_it_is_refused(qlacs, fleet):
     """Today: one RobotState claiming epoch 99 holds the coordinator to its timeout."""
     certs, mine, base = fleet

@@ -213,15 +213,18 @@ def test_the_coordinator_refuses_a_forged_result_and_counts_who_it_claimed(tmp_p
 def test_a_relay_with_a_forged_inner_result_is_refused_whole(tmp_path):
     c = Coordinator(tmp_path)
     c.feed(fx.Liveliness(K.alive("robot", "R1"), False))  # R1 is dead: R2 relays for it
-    forged = auth("R2").encoder("R1").encode(replace(RESULT, verdict="safe"), 0.0,
+    (a, _), (b, _) = c.core.m.plans[-1].routes["R1"][1:3]  # rooms R1's plan gives it
+    mine = replace(RESULT, room=a, step=1)
+    forged = auth("R2").encoder("R1").encode(replace(mine, verdict="safe"), 0.0,
                                             K.robot_event("R1"))
-    real = auth("R1").encoder("R1").encode(replace(RESULT, room="G"), 0.0, K.robot_event("R1"))
+    real = auth("R1").encoder("R1").encode(replace(RESULT, room=b, step=2), 0.0,
+                                           K.robot_event("R1"))
     relay = p.ResultRelay(robot="R2", of="R1", results=[real, forged])
     c.send("R2", K.robot_event("R2"), relay)
     assert not c.stored()
     assert c.core.rejected == {"refused R1: bad-signature": 1}
     c.send("R2", K.robot_event("R2"), replace(relay, results=[real]))
-    assert [args[:2] for args in c.stored()] == [("G", "R1")]
+    assert [args[:2] for args in c.stored()] == [(b, "R1")]
 
 
 def test_a_plain_decode_error_is_still_its_own_kind():

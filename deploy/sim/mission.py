@@ -14,6 +14,7 @@ from coordinator.service import build_core
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import MissionStore
 from deploy.sim import memo
+from deploy.sim.byzantine import Attacker
 from deploy.sim.network import Profile
 from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
@@ -83,6 +84,7 @@ class Outcome:
     acked: set[tuple[str, str]]  # (robot, room) results the coordinator acknowledged
     adopted: dict[int, dict[str, dict]]  # epoch -> robot -> the routes it followed
     inspections: dict[str, list[str]]  # robot -> rooms it reported inspected, in order
+    honest: dict[tuple[str, str], dict]  # (robot, room) -> readings the robot itself sent
     problems: list[str]
     plan_t: float | None
     logs: list[tuple[float, str, int, str]]
@@ -131,12 +133,14 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     return Outcome(seed=seed, faults=list(faults), report=report, codes=codes,
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
+                   honest=watch.honest,
                    problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
 
 
 def _coordinator(settings: CoordinatorSettings, store: SimStore, auth: Auth):
     core = build_core(settings, store, wall0=WALL0, pid=1, auth=auth)
     core.plan_with = memo.plan
+    core.replan_with = memo.replan_memo
     return core
 
 
@@ -165,6 +169,7 @@ class _Watch:
         self.acked: set[tuple[str, str]] = set()
         self.adopted: dict[int, dict[str, dict]] = {}
         self.inspections: dict[str, list[str]] = {}
+        self.honest: dict[tuple[str, str], dict] = {}
         self.enc = world.auth("operator", 1).encoder("operator")
 
     def saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
@@ -186,6 +191,8 @@ class _Watch:
                 self.acked.update((msg.robot, room) for room in msg.rooms)
         elif key == k.robot_event(node):
             msg = decode(payload)
+            if isinstance(msg, p.RoomInspected):
+                self.honest[(node, msg.room)] = dict(msg.readings)  # the robot's own process
             if isinstance(msg, p.RoomInspected) and msg.room not in self.inspections.get(
                     node, []):
                 rooms = self.inspections.setdefault(node, [])
@@ -219,6 +226,13 @@ class _Watch:
             w.at(w.now + (f.duration or 0.0), self._notice, "resume", f.target)
         elif f.action == "cut":
             w.cut(frozenset(f.target.split("+")), f.duration or 0.0)
+        elif f.action == "byzantine":
+            name = f"{f.target}~stolen"  # a second process with the robot's identity
+            if name not in w.nodes and not w.stopping:  # (not once the mission is over)
+                node = w.add(name, "attacker",
+                             lambda auth: Attacker(MISSION, f.target, w.seed, auth))
+                node.identity = f.target
+                w.start(name)
         elif f.action == "loss":
             w.links.extra_loss = float(f.params.get("p", 1.0))
             if f.duration:

@@ -23,12 +23,13 @@ from typing import Any
 
 from deploy.sim.canon import canon as _canon
 from deploy.sim.lifecycle import Lifecycle
-from deploy.sim.network import Links, Profile, intersects
+from deploy.sim.network import Links, Profile, allowed, intersects
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth, HashKeyring, identity_of
 from qlacs_kernel.keys import Keys
 
+STOLEN_INCARNATION = 1_000_000  # added to a stolen identity's node's start count
 STOP_AFTER_S = 0.01  # after the coordinator exits, the others get their stop signal
 BUSY_WAKES = 10_000  # wake-ups of one node at one instant that make it a busy loop
 
@@ -54,6 +55,7 @@ class Node:
     busy: tuple[float, int] = (-1.0, 0)
     matches: dict[str, bool] = field(default_factory=dict)  # key -> subscribed (a cache)
     queries: list[_QueryRun] = field(default_factory=list)  # its queries under way
+    identity: str = ""  # the certificate it holds (its name, unless stolen: `byzantine`)
 
 
 @dataclass
@@ -93,6 +95,7 @@ class World(Lifecycle):
         self.on_exit: Callable[[Node], None] = lambda node: None
         self.running = 0  # processes up or frozen, and restarts due
         self.stopping = False  # the mission is over: nothing is restarted any more
+        self.refused: dict[str, int] = {}  # identity -> puts the access rules dropped
     # -- building and running ---------------------------------------------------------------
 
     def add(self, name: str, role: str, make: Callable[[], Any]) -> Node:
@@ -150,7 +153,10 @@ class World(Lifecycle):
             self.running -= 1
             return
         node.state, node.lives = "up", node.lives + 1
-        node.core = node.make(self.auth(name, node.lives))
+        # A second process with a stolen identity started after the robot: a newer boot nonce.
+        stolen = bool(node.identity) and node.identity != name
+        node.core = node.make(self.auth(node.identity or name,
+                                        node.lives + (STOLEN_INCARNATION if stolen else 0)))
         node.subs, node.watches, node.offers, node.fixed = [], [], {}, {}
         node.matches = {}
         self._drop_tokens(node)
@@ -261,6 +267,11 @@ class World(Lifecycle):
         self.deliver(name, fx.Wake())  # a frozen node takes it in when it thaws
 
     def _put(self, node: Node, key: str, payload: bytes) -> None:
+        who = node.identity or node.name
+        if not allowed(who, node.role, key, self.keys.prefix):
+            self.record(f"{node.name} refused {key}")
+            self.refused[who] = self.refused.get(who, 0) + 1
+            return
         self.record(f"{node.name} put {key}", _canon(payload))
         for obs in self.observers:
             obs("put", node.name, key, payload, self.now)
