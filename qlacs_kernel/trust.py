@@ -54,6 +54,9 @@ class Trust:
         self.suspect: dict[str, dict[str, Suspicion]] = {}
         self._pending: set[str] = set()  # known from others (re-plan commits) only
         self._rechecked: set[str] = set()
+        #: `pending` and `rechecked` as last computed; every change above drops them. A robot
+        #: asks after every event it handles, and the answer changes only with a result.
+        self._memo: tuple[tuple[str, ...], frozenset[str], frozenset[str]] | None = None
 
     # -- learning ----------------------------------------------------------------------------
 
@@ -61,9 +64,10 @@ class Trust:
         """Take one result in (a repeat of a robot's result for a room is ignored)."""
         recs = self.results.setdefault(room, [])
         same = next((i for i, x in enumerate(recs) if x.robot == r.robot), None)
+        if same is not None and (recs[same].readings or not r.readings):
+            return False
+        self._memo = None
         if same is not None:
-            if recs[same].readings or not r.readings:
-                return False
             recs[same] = r  # the result itself, after what the robot's state said of it
         else:
             recs.append(r)
@@ -83,8 +87,11 @@ class Trust:
             for kind, step in kinds.items():
                 if kind in SENSOR_KINDS:
                     self._suspect(robot, kind, Suspicion(int(step), "", f"reported by {by}"))
+        n = len(self._pending) + len(self._rechecked)
         self._pending.update(pending)
         self._rechecked.update(rechecked)
+        if len(self._pending) + len(self._rechecked) != n:
+            self._memo = None  # (`_suspect` drops it for a new suspicion)
 
     def heard_state(self, robot: str, untrusted: Mapping[str, Mapping[str, int]],
                     rechecked: Mapping[str, int]) -> None:
@@ -114,6 +121,7 @@ class Trust:
         kinds = self.suspect.setdefault(robot, {})
         if kind not in kinds or s.step < kinds[kind].step:
             kinds[kind] = s
+            self._memo = None
 
     def _compare(self, room: str, first: Result, later: Result) -> None:
         """A re-inspection that disagrees with the first beyond tolerance makes the first
@@ -148,15 +156,33 @@ class Trust:
                                                 and any(x.robot != recs[0].robot for x in recs))
 
     def rechecked(self) -> set[str]:
-        return self._rechecked | {room for room in self.results if self.reinspected(room)}
+        return set(self._answers()[2])
 
     def pending(self) -> list[str]:
         """Rooms awaiting re-inspection by another robot: every result in is not trusted."""
-        if not self.suspect and not self._pending:
-            return []  # a result not trusted always makes its robot suspect: none (fast path)
-        own = {room for room, recs in self.results.items()
-               if all(self.untrusted(x) for x in recs)}
-        return sorted((own | self._pending) - self.rechecked(), key=natural_key)
+        return list(self._answers()[0])
+
+    def awaits(self, room: str) -> bool:
+        """Whether `room` is `pending`."""
+        return room in self._answers()[1]
+
+    def pending_set(self) -> frozenset[str]:
+        """`pending` as a set."""
+        return self._answers()[1]
+
+    def _answers(self) -> tuple[tuple[str, ...], frozenset[str], frozenset[str]]:
+        """(pending in order, pending, rechecked), computed once per change."""
+        if self._memo is None:
+            rechecked = self._rechecked | {room for room in self.results
+                                           if self.reinspected(room)}
+            if not self.suspect and not self._pending:
+                pending: list[str] = []  # a result not trusted always makes its robot suspect
+            else:
+                own = {room for room, recs in self.results.items()
+                       if all(self.untrusted(x) for x in recs)}
+                pending = sorted((own | self._pending) - rechecked, key=natural_key)
+            self._memo = (tuple(pending), frozenset(pending), frozenset(rechecked))
+        return self._memo
 
     def counting(self, room: str) -> list[Result]:
         """The results that decide the room: the re-inspection's once there is one, else all

@@ -210,19 +210,24 @@ class Brain:
     def all_inspected(self) -> bool:
         """Every room inspected, and none awaits re-inspection while a healthy robot lives."""
         return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms) and not (
-            self.trust.pending() and self.healthy())
+            self.trust.pending_set() and self._healthy_set())
 
     def healthy(self) -> list[str]:
         """Participants none of whose sensors is suspect: the robots that can clear rooms."""
-        return [r for r in self.participants() if not self.trust.is_suspect(r)]
+        return sorted(self._healthy_set(), key=natural_key)
+
+    def _healthy_set(self) -> set[str]:  # `healthy` unordered: asked after every event
+        dead, done, trust = self.dead, self.done, self.trust
+        return {r for r in self.routes if r not in dead and r not in done
+                and not trust.is_suspect(r)}
 
     def _orphans(self) -> list[str]:
         """Rooms to inspect (or re-inspect) that no healthy robot is planned to visit yet,
         while sensors are in doubt (without doubt, deaths alone open rounds, as ever)."""
-        pending = set(self.trust.pending())
+        pending = self.trust.pending_set()
         if not (pending or self.trust.suspect) or self.epoch == 0:
             return []
-        healthy = set(self.healthy())
+        healthy = self._healthy_set()
         # A healthy robot never passes a room: one that decided its visit inspected it or saw
         # it inspected (its result may not have reached us yet: found by the simulator, a
         # round opened for a room whose result was lost on the way, and nobody joined). A room
@@ -236,9 +241,8 @@ class Brain:
     def asked_to_round(self) -> bool:
         """Another participant committed to a round on our plan: join it (a round for sensors
         in doubt is opened on what one robot knows, and every participant must commit)."""
-        parts = set(self.participants())
-        return any(c.base_epoch == self.epoch and r in parts and r != self.robot
-                   for r, c in self.commits.items())
+        return any(c.base_epoch == self.epoch and r != self.robot and r in self.routes
+                   and r not in self.dead and r not in self.done for r, c in self.commits.items())
 
     def blockers(self, step: int) -> list[Visit]:
         """Undecided visits by live robots that must be decided before ours at `step`."""
@@ -259,7 +263,7 @@ class Brain:
             return SHUTDOWN
         if self.round is not None:
             return None
-        pending = room in self.trust.pending()
+        pending = self.trust.awaits(room)
         undone = pending or room in self.lost or room not in self.inspected_by
         if self.trust.is_suspect(self.robot) and undone and self.healthy():
             return PASS  # a healthy robot clears it (planned for one by a re-plan round)
@@ -301,7 +305,7 @@ class Brain:
         rooms no healthy robot is planned to visit, and a healthy robot to give them to."""
         if any(r in self.routes for r in self.dead - self.plan_dead):
             return not self.all_inspected() and self.epoch > 0
-        return bool(self._orphans()) and bool(self.healthy())  # _orphans is cheap without doubt
+        return bool(self._orphans()) and bool(self._healthy_set())  # cheap without doubt
 
     def commit_point(self, step: int) -> tuple[int, str, float]:
         """Where we will stand when we switch: the visit `step` (the room we are in, undecided,
@@ -372,13 +376,11 @@ class Brain:
         current = {r: [room for room, _ in self.routes[r][c.step:]] for r, c in planners.items()}
         if self.replanner is None:
             from qlacs_kernel.replan import replan  # the planner (and numpy) only when needed
-
             self.replanner = replan
         result = self.replanner(mine, starts, remaining, seed + self.epoch + 1, current=current)
         walks = dict(result.walks)
         if len(planners) < len(commits):
             from qlacs_kernel.replan import expand
-
             for r, c in commits.items():
                 if r not in planners:
                     walks[r] = (expand(mine, [c.room, mine.outside], c.cost)

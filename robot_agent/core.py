@@ -52,6 +52,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
                  refused: Callable[[], dict[str, int]] | None = None) -> None:
         self.s = s
         self.keys = Keys(s.mission)
+        self._echoes = frozenset((self.keys.robot_state(s.robot), self.keys.robot_event(s.robot)))
         self.wall0 = wall0
         self.pid, self.host, self._rss = pid, host, rss
         self.out = Outbox(s.robot, wall0)
@@ -110,6 +111,10 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         if self.code is not None:
             return []
         self.now = max(self.now, now)
+        if type(event) is fx.Received and event.key in self._echoes:
+            # Our own publication, back from the bus: it tells us nothing, so there is nothing
+            # to do (every duty that falls due has its wake-up: `_next_wake`).
+            return []
         try:
             self._take(event, now)
         except ProtocolError as err:
@@ -335,7 +340,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
                               readings=reading.values, q=q, t=self.t(),
                               untrusted=list(reading.untrusted),
-                              recheck=room in b.trust.pending())
+                              recheck=b.trust.awaits(room))
         b.heard_inspection(msg)
         r.unacked[room] = self.out.send(self.keys.robot_event(self.s.robot), msg, now)
         self._last_resend = now

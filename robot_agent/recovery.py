@@ -225,7 +225,17 @@ class Recovery:
     # -- re-plan rounds ---------------------------------------------------------------------
 
     def rounds(self, now: float) -> None:
-        """Open, refresh or close a re-plan round (see `brain`)."""
+        """Open, refresh or close a re-plan round (see `brain`), as far as it goes now: a
+        round just opened (or re-opened on more deaths) is looked at again at once, since it
+        may be ready already (alone, or with every other commit in). Before, that second look
+        waited for the next event, often only the echo of our own commit."""
+        for _ in range(3):
+            before = self.brain.round
+            self._round_step(now)
+            if self.brain.round is None or self.brain.round is before:
+                return
+
+    def _round_step(self, now: float) -> None:
         b = self.brain
         if b.declared_dead():
             self.recall()
