@@ -132,6 +132,8 @@ def test_a_robot_waits_for_a_robot_with_an_earlier_visit_of_its_room():
 
 def test_after_a_freeze_it_decides_nothing_and_doubts_deaths():
     r = Robot("R2", time_scale=1.0)
+    # The sensors are up: alone without them, it would find itself cut off instead.
+    r.feed(fx.Liveliness(K.alive("sensors", "sensors"), True))
     r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
     for q in r.queries():
         r.answer(q)
