@@ -17,14 +17,14 @@ class Duties:
 
     def housekeeping(self, now: float) -> None:
         r = self.run
-        if now - self._last_state >= self.s.state_period_s:
+        if now >= self._last_state + self.s.state_period_s:
             self.publish_state(now)
-        if r.unacked and now - self._last_resend >= RESEND_S:
+        if r.unacked and now >= self._last_resend + RESEND_S:
             # Results the store has not confirmed yet go out again until it does.
             self._last_resend = now
             for payload in list(r.unacked.values()):
                 self.out.put(self.keys.robot_event(self.s.robot), payload, now)
-        if now - self._last_relay >= RESEND_S:
+        if now >= self._last_relay + RESEND_S:
             self._relay(now)
         self.out.flush_due(now)
         if self.suspect_until:
@@ -76,7 +76,7 @@ class Duties:
         told = (self._seen, busy, None if busy else until, self.run.step,
                 tuple(sorted(self._heard.items())), tuple(sorted(self.gone)),
                 len(self.run.inspected))
-        if told == self._told and now - self._last_told < CLOCK_RESEND_S:
+        if told == self._told and now < self._last_told + CLOCK_RESEND_S:
             return
         self._told, self._last_told = told, now
         self.out.actions.append(fx.Put(self.keys.clock_wait(self.s.robot), self.out.encode(

@@ -165,7 +165,7 @@ class Recovery:
     def suspicion(self, now: float) -> None:
         """While in doubt: fetch plans; at the end, keep only the deaths liveliness confirms.
         Cut off: in doubt until someone answers again."""
-        if now - self.last_fetch >= SUSPECT_FETCH_S:
+        if now >= self.last_fetch + SUSPECT_FETCH_S:
             self.fetch_plans(now)
         if now < self.suspect_until or self._probe is not None or self._check is not None:
             return
@@ -250,7 +250,7 @@ class Recovery:
             # A robot we count alive follows a newer plan: fetch it rather than open, or
             # close, a round on our old one (found by the simulator: with messages lost, a
             # robot missed the leader's plan and computed another epoch 2 from fewer robots).
-            if now - self.last_fetch >= FETCH_EVERY_S:
+            if now >= self.last_fetch + FETCH_EVERY_S:
                 self.fetch_plans(now)
             return
         if b.round is None:
@@ -278,10 +278,10 @@ class Recovery:
                 self._replan(now)
             else:
                 self._ask_leader(b.round_leader(), now)
-                if now - self._last_commit >= COMMIT_RESEND_S:
+                if now >= self._last_commit + COMMIT_RESEND_S:
                     self._commit(b.round.commit, now)  # the leader may have missed ours
         else:
-            if now - self._last_commit >= COMMIT_RESEND_S:
+            if now >= self._last_commit + COMMIT_RESEND_S:
                 self._commit(b.round.commit, now)
             self._round_overdue(now)
 
@@ -293,7 +293,7 @@ class Recovery:
         rd = self.brain.round
         if self._round_seen is None or self._round_seen[0] is not rd:
             self._round_seen = (rd, now)
-        elif (now - self._round_seen[1] >= ROUND_PROBE_LEASES * self.s.lease_ms / 1000.0
+        elif (now >= self._round_seen[1] + ROUND_PROBE_LEASES * self.s.lease_ms / 1000.0
               and self._probe is None):
             self._round_seen = (rd, now)  # at most one probe per period
             self.probe("round", now)
@@ -305,7 +305,7 @@ class Recovery:
         if w is None or w[0] is not self.brain.round:
             self._leader_wait = (self.brain.round, now, -1e18)
             return False
-        if now - w[1] < LEADER_WAIT_S:
+        if now < w[1] + LEADER_WAIT_S:
             return False
         self.warn(f"no plan from round leader {self.brain.round_leader()} within "
                   f"{LEADER_WAIT_S:.0f} s: computing it here")
@@ -316,7 +316,7 @@ class Recovery:
         too, and `adopt` takes whichever comes first)."""
         assert self._leader_wait is not None
         rd, since, asked = self._leader_wait
-        if now - asked < LEADER_FETCH_S:
+        if now < asked + LEADER_FETCH_S:
             return
         self._leader_wait = (rd, since, now)
         self.ask("plan", self.keys.robot_plan(leader), 0.5)
