@@ -72,8 +72,10 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
         #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
         self.held: dict[str, dict[str, bytes]] = {}
         self.ahead_of: dict[str, int] = {}  # robot -> the newer plan epoch it said it follows
+        self._states: dict[str, p.RobotState] = {}  # robot -> the last state it announced
         self.coordinator_up = self.sensors_up = False  # their liveliness tokens are there
         self._interrupted = False
+        self.quiet = False  # the event changed nothing a decision reads (`Hearing`): no step
         self._last_state = self._last_resend = self._last_relay = -1e18
         self._join_until = self._join_next = 0.0
         self._join_started = 0.0
@@ -112,15 +114,14 @@ class RobotCore(Hearing, Reading, Recovery, Duties):
             return []
         self.now = max(self.now, now)
         if type(event) is fx.Received and event.key in self._echoes:
-            # Our own publication, back from the bus: it tells us nothing, so there is nothing
-            # to do (every duty that falls due has its wake-up: `_next_wake`).
-            return []
+            return []  # our own put back from the bus: nothing to learn, so nothing to do
+        self.quiet = False
         try:
             self._take(event, now)
         except ProtocolError as err:
-            key = getattr(event, "key", "")
-            self.reject(err, key)
-        self._step(now)
+            self.reject(err, getattr(event, "key", ""))
+        if not self.quiet or self.out.actions:
+            self._step(now)
         return self.out.take()
 
     @property

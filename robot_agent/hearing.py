@@ -7,6 +7,7 @@ from __future__ import annotations
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
+from robot_agent.state import FINAL
 
 
 class Hearing:
@@ -68,6 +69,11 @@ class Hearing:
                                    p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
             if isinstance(env.msg, p.RoomInspected):
                 self.held.setdefault(sender, {})[env.msg.room] = bytes(payload)
+            elif isinstance(env.msg, p.RobotState):
+                # A state the robot announced before, word for word (it re-announces every
+                # state period): learning it again changes nothing, so no step follows.
+                self.quiet = self._states.get(sender) == env.msg
+                self._states[sender] = env.msg
             self._learn(env.msg, now)
         elif head == "plan":
             self.adopt(p.decode(payload, expect=p.Plan).msg, payload, now)
@@ -82,6 +88,8 @@ class Hearing:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms:
                     held.pop(room, None)
+                # What we hold for others matters to no decision before our own end.
+                self.quiet = self.phase != FINAL
                 return
             for room in msg.rooms:
                 self.run.unacked.pop(room, None)
