@@ -56,7 +56,8 @@ class Trust:
         self._rechecked: set[str] = set()
         #: `pending` and `rechecked` as last computed; every change above drops them. A robot
         #: asks after every event it handles, and the answer changes only with a result.
-        self._memo: tuple[tuple[str, ...], frozenset[str], frozenset[str]] | None = None
+        self._memo: tuple[tuple[str, ...], frozenset[str]] | None = None
+        self._memo_rechecked: frozenset[str] | None = None
 
     # -- learning ----------------------------------------------------------------------------
 
@@ -66,7 +67,7 @@ class Trust:
         same = next((i for i, x in enumerate(recs) if x.robot == r.robot), None)
         if same is not None and (recs[same].readings or not r.readings):
             return False
-        self._memo = None
+        self._memo = self._memo_rechecked = None
         if same is not None:
             recs[same] = r  # the result itself, after what the robot's state said of it
         else:
@@ -91,7 +92,7 @@ class Trust:
         self._pending.update(pending)
         self._rechecked.update(rechecked)
         if len(self._pending) + len(self._rechecked) != n:
-            self._memo = None  # (`_suspect` drops it for a new suspicion)
+            self._memo = self._memo_rechecked = None  # (`_suspect` drops it for a new suspicion)
 
     def heard_state(self, robot: str, untrusted: Mapping[str, Mapping[str, int]],
                     rechecked: Mapping[str, int]) -> None:
@@ -121,7 +122,7 @@ class Trust:
         kinds = self.suspect.setdefault(robot, {})
         if kind not in kinds or s.step < kinds[kind].step:
             kinds[kind] = s
-            self._memo = None
+            self._memo = self._memo_rechecked = None
 
     def _compare(self, room: str, first: Result, later: Result) -> None:
         """A re-inspection that disagrees with the first beyond tolerance makes the first
@@ -156,7 +157,10 @@ class Trust:
                                                 and any(x.robot != recs[0].robot for x in recs))
 
     def rechecked(self) -> set[str]:
-        return set(self._answers()[2])
+        if self._memo_rechecked is None:
+            self._memo_rechecked = frozenset(self._rechecked | {
+                room for room in self.results if self.reinspected(room)})
+        return set(self._memo_rechecked)
 
     def pending(self) -> list[str]:
         """Rooms awaiting re-inspection by another robot: every result in is not trusted."""
@@ -170,18 +174,16 @@ class Trust:
         """`pending` as a set."""
         return self._answers()[1]
 
-    def _answers(self) -> tuple[tuple[str, ...], frozenset[str], frozenset[str]]:
-        """(pending in order, pending, rechecked), computed once per change."""
+    def _answers(self) -> tuple[tuple[str, ...], frozenset[str]]:
+        """(pending in order, pending), computed once per change."""
         if self._memo is None:
-            rechecked = self._rechecked | {room for room in self.results
-                                           if self.reinspected(room)}
             if not self.suspect and not self._pending:
                 pending: list[str] = []  # a result not trusted always makes its robot suspect
             else:
                 own = {room for room, recs in self.results.items()
                        if all(self.untrusted(x) for x in recs)}
-                pending = sorted((own | self._pending) - rechecked, key=natural_key)
-            self._memo = (tuple(pending), frozenset(pending), frozenset(rechecked))
+                pending = sorted((own | self._pending) - self.rechecked(), key=natural_key)
+            self._memo = (tuple(pending), frozenset(pending))
         return self._memo
 
     def counting(self, room: str) -> list[Result]:
