@@ -180,15 +180,24 @@ def test_same_seed_on_the_sim_clock_gives_the_same_report(qlacs, tmp_path):
     a fault, so that the timeline figure is drawn too)."""
     out = f"exp-{uuid.uuid4().hex[:10]}"  # the same --out (so the same command) in two places
     qlacs.missions.append(f"{out}/runs")
-    texts = []
-    for where in ("a", "b"):
+    procs = []
+    for where in ("a", "b"):  # both at once: on the simulated clock, load changes nothing
         (tmp_path / where).mkdir()
-        proc = subprocess.run(qlacs.cmd(
+        procs.append(subprocess.Popen(qlacs.cmd(
             "experiment", "--planner", "minmax", "--robots", "3", "--runs", "1", "--clock",
             "sim", "--time-scale", "1", "--fault", "kill:R2:after=1", "--out", out, "--quiet"),
-            cwd=tmp_path / where, capture_output=True, text=True, timeout=120,
-            stdin=subprocess.DEVNULL)
-        assert proc.returncode == 0, proc.stderr
+            cwd=tmp_path / where, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdin=subprocess.DEVNULL))
+    try:
+        errs = [proc.communicate(timeout=120)[1] for proc in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    texts = []
+    for where, proc, err in zip(("a", "b"), procs, errs):
+        assert proc.returncode == 0, err
         texts.append((tmp_path / where / out / "report.md").read_text())
     assert texts[0].partition(exp_report.MEASURED)[0] == texts[1].partition(exp_report.MEASURED)[0]
     parsed = parse_report(texts[0])
