@@ -183,15 +183,6 @@ def test_a_fleet_that_does_not_fit_is_refused_at_once(qlacs, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_help_says_where_the_logs_are(qlacs):
-    for command in ("run", "launch"):
-        out = qlacs.call(command, "--help")
-        assert out.returncode == 0 and "RUN_DIR/logs/" in out.stdout, out.stdout
-        assert "-vv" in out.stdout
-    out = qlacs.call("sensors", "--help")
-    assert "publishes its report" in " ".join(out.stdout.split())
-
-
 def test_a_killed_launcher_takes_its_processes_with_it(qlacs):
     """SIGKILL leaves the launcher no chance to clean up: its processes must stop anyway."""
     # --time-scale 5: the mission would last 35 s, far beyond the wait below

@@ -249,3 +249,18 @@ def test_minus_vv_makes_every_process_log_at_debug():
         for role in ("rendezvous", "coordinator", "sensors", "robot"):
             _, args = role_args(spec, role, here)
             assert [a for a in args if a.startswith("-v")] == extra, (role, args)
+
+
+def test_help_says_where_the_logs_are():
+    """In this process (help starts nothing; it was a process test of 3 commands, 25 s)."""
+    from typer.testing import CliRunner
+
+    from deploy.cli import app
+
+    runner = CliRunner()
+    for command in ("run", "launch"):
+        out = runner.invoke(app, [command, "--help"])
+        assert out.exit_code == 0 and "RUN_DIR/logs/" in out.stdout, out.stdout
+        assert "-vv" in out.stdout
+    out = runner.invoke(app, ["sensors", "--help"])
+    assert "publishes its report" in " ".join(out.stdout.split())
