@@ -67,20 +67,44 @@ def test_a_random_schedule_depends_on_its_seed_alone():
             assert parse(f.label) == f  # each fault replays from its text
 
 
+def _part(runs: int, part: int) -> tuple[int, int]:
+    """(first run, runs) of one of PARTS slices of a campaign of `runs`: run i keeps its seed
+    whichever slice it is in, and the slices spread over the test workers evenly (one long
+    campaign test, late, was the suite's tail)."""
+    size = -(-runs // PARTS)
+    return part * size, max(0, min(size, runs - part * size))
+
+
+PARTS = 4
+
+
+@pytest.mark.parametrize("part", range(PARTS))
 @pytest.mark.parametrize("robots", [3, 4])
-def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots):
-    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=robots), runs=CAMPAIGN_RUNS * 2 // 5,
-                      seed=1000 * robots, horizon_s=3.0, workers=WORKERS)
+def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots, part):
+    first, runs = _part(CAMPAIGN_RUNS * 2 // 5, part)
+    c = camp.Campaign(spec=SimSpec(mine=MINE, robots=robots), runs=runs,
+                      seed=1000 * robots + first, horizon_s=3.0, workers=WORKERS)
     bad = [r for r in camp.run(c) if r.violations]
     assert not bad, [(r.seed, r.violations, r.shrunk, camp.replay_command(c, r)) for r in bad]
 
 
-def test_seeded_schedules_on_a_generated_mine_break_no_invariant():
+@pytest.mark.parametrize("part", range(PARTS))
+def test_seeded_schedules_on_a_generated_mine_break_no_invariant(part):
     mine = generate_mine("grid", 30, 2, 7)
-    c = camp.Campaign(spec=SimSpec(mine=mine, robots=4), runs=CAMPAIGN_RUNS // 5, seed=1,
+    first, runs = _part(CAMPAIGN_RUNS // 5, part)
+    c = camp.Campaign(spec=SimSpec(mine=mine, robots=4), runs=runs, seed=1 + first,
                       horizon_s=5.0, workers=WORKERS)
     bad = [r for r in camp.run(c) if r.violations]
     assert not bad, [(r.seed, r.violations, r.shrunk) for r in bad]
+
+
+def test_the_slices_cover_every_run_once():
+    for runs in (1, 7, CAMPAIGN_RUNS // 5, CAMPAIGN_RUNS * 2 // 5):
+        covered: list[int] = []
+        for part in range(PARTS):
+            first, n = _part(runs, part)
+            covered += range(first, first + n)
+        assert covered == list(range(runs))
 
 
 def test_a_planted_bug_is_found_within_200_seeds_and_replays(monkeypatch):
