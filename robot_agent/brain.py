@@ -163,8 +163,7 @@ class Brain:
                     self.lost.add(room)
 
     def heard_alive(self, robot: str) -> None:
-        """A robot we counted dead is there after all (what we saw was our own link cut),
-        unless a plan already left it out."""
+        """A robot counted dead is there after all (our link was cut), unless a plan left it out."""
         if robot in self.dead and robot not in self.plan_dead:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
@@ -217,9 +216,8 @@ class Brain:
         return sorted(self._healthy_set(), key=natural_key)
 
     def _healthy_set(self) -> set[str]:  # `healthy` unordered: asked after every event
-        dead, done, trust = self.dead, self.done, self.trust
-        return {r for r in self.routes if r not in dead and r not in done
-                and not trust.is_suspect(r)}
+        return {r for r in self.routes if r not in self.dead and r not in self.done
+                and not self.trust.is_suspect(r)}
 
     def _orphans(self) -> list[str]:
         """Rooms to inspect (or re-inspect) that no healthy robot is planned to visit yet,
@@ -265,7 +263,7 @@ class Brain:
             return None
         pending = self.trust.awaits(room)
         undone = pending or room in self.lost or room not in self.inspected_by
-        if self.trust.is_suspect(self.robot) and undone and self.healthy():
+        if self.trust.is_suspect(self.robot) and undone and self._healthy_set():
             return PASS  # a healthy robot clears it (planned for one by a re-plan round)
         recheck = pending and not self.trust.is_suspect(self.robot)
         shared = 0.0 if room in self.lost or recheck else self.shared_q.get(room, 0.0)
