@@ -28,6 +28,8 @@ from qlacs_kernel.io.cli_options import (
     fail,
     setup_logging,
 )
+from qlacs_kernel.io.security import Identity
+from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import Keys, check_id
 
 
@@ -60,7 +62,9 @@ def status_cmd(
     console = consoles.console()
     try:
         if once:
-            snap = status.fetch_snapshot(session, keys, timeout=3.0)
+            identity = Identity(secure.resolve(), "operator") if secure else None
+            snap = status.fetch_snapshot(session, keys, timeout=3.0, auth=process_auth(
+                keys.mission, identity, boot_nonce()))
             if snap is None:
                 raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                        f"{', '.join(connect)}: {_running_hint(secure)}"), 1)
@@ -71,7 +75,9 @@ def status_cmd(
             else:
                 console.print(status.view(snap))
             return
-        code = status.live(session, keys, console, stop or StopFlag().install())
+        identity = Identity(secure.resolve(), "operator") if secure else None
+        code = status.live(session, keys, console, stop or StopFlag().install(),
+                           auth=process_auth(keys.mission, identity, boot_nonce()))
         if code:
             raise fail(ConfigError(f"no coordinator of mission {mission} answered at "
                                    f"{', '.join(connect)}: {_running_hint(secure)}"), 1)
@@ -112,9 +118,11 @@ def fault_cmd(
     except QlacsError as err:
         raise fail(err) from None
     try:
+        identity = Identity(secure.resolve(), "operator") if secure else None
         code = injector.inject_live(spec, session, keys, ", ".join(connect),
                                     lambda line: console.print(line, markup=False),
-                                    StopFlag().install())
+                                    StopFlag().install(),
+                                    process_auth(keys.mission, identity, boot_nonce()))
     except QlacsError as err:
         raise fail(err) from None
     finally:

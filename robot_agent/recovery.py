@@ -71,6 +71,12 @@ class Recovery:
     def wall(self, now: float) -> float:
         return self.wall0 + now
 
+    @property
+    def ahead(self) -> bool:
+        """Whether a robot we count alive follows a newer plan than ours."""
+        b = self.brain
+        return any(e > b.epoch and r not in b.dead for r, e in self.ahead_of.items())
+
     # -- plans ------------------------------------------------------------------------------
 
     def adopt(self, plan: p.Plan, payload: bytes, now: float) -> None:
@@ -354,7 +360,7 @@ class Recovery:
                       dead=sorted(b.round.dead | b.plan_dead, key=natural_key), by=self.s.robot,
                       made_at=self.wall(now), edges=self.plan.edges, exits=self.plan.exits,
                       t=self.t())
-        self.adopt(plan, self.out.encode(plan, now), now)
+        self.adopt(plan, self.out.encode(plan, now, self.keys.plan), now)
 
     def recovery_wakes(self) -> list[float]:
         """When failure handling wants to look in next."""
