@@ -27,7 +27,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
 from qlacs_kernel.io.signing import boot_nonce, process_auth
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "RunStore", "build_core", "run"]
@@ -69,11 +69,13 @@ def run(settings: CoordinatorSettings) -> int:
     code = EXIT_ABORTED
     try:
         with RunStore.open(store_path(settings), settings.mission) as store:
+            gate = CapGate()
             core = build_core(settings, store, wall0=time.time() - time.monotonic(),
-                              pid=os.getpid(), rss=peak_rss_bytes, refused=AccessWatch.counts,
+                              pid=os.getpid(), rss=peak_rss_bytes,
+                              refused=lambda: {**AccessWatch.counts(), **gate.counts()},
                               auth=process_auth(settings.mission, settings.bus.identity,
                                                 boot_nonce()))
-            code = Shell(session, stop, store=store, logger=log).run(core)
+            code = Shell(session, stop, store=store, logger=log, gate=gate).run(core)
     finally:
         close_or_exit(session, code)
     return code

@@ -11,10 +11,14 @@ keyed BLAKE2b hash per identity (`KeyedHash`). A plain mission signs nothing (it
 its messages carry no signature and `Auth` checks only freshness.
 
 Freshness: each sender stamps an incarnation (a boot nonce the shell gives: larger for a later
-start) and a sequence number. A receiver keeps, per sender, the newest incarnation heard and a
-sliding window of sequence numbers (as IPsec's anti-replay): a number already seen is a
-duplicate (the network may deliver one twice: dropped, counted as a duplicate, not an attack);
-one older than the window, or an older incarnation, is refused as replayed. Query replies are
+start) and a sequence number. A receiver keeps, per sender and incarnation, a sliding window
+of sequence numbers (as IPsec's anti-replay): a number already seen is a duplicate (the network
+may deliver one twice: dropped, counted as a duplicate, not an attack); one older than the
+window is refused as replayed. It remembers the `INCARNATIONS_KEPT` incarnations it heard most
+recently; one not newer than an incarnation it forgot is refused (`old-incarnation`). So a
+restarted process is heard at once, a late message of its previous life is still taken, and
+one message from a stolen key under a new incarnation does not silence the key's owner (as
+"newest incarnation wins" did). Query replies are
 answers served again and again by design: their signature is checked, their freshness not.
 """
 
@@ -25,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from qlacs_kernel import codec
-from qlacs_kernel.defaults import REPLAY_WINDOW
+from qlacs_kernel.defaults import INCARNATIONS_KEPT, REPLAY_WINDOW
 from qlacs_kernel.errors import ProtocolError
 
 #: The envelope senders that are not a certificate name, and the identity that signs for them.
@@ -141,9 +145,17 @@ class HashKeyring:
 
 @dataclass(slots=True)
 class _Window:
-    incarnation: int
     top: int  # the greatest sequence number heard
     seen: int  # bit i: top - i was heard
+
+
+@dataclass(slots=True)
+class _Incarnations:
+    """A sender's incarnations a receiver remembers, least recently heard first, and the
+    newest it forgot: one not newer than that may be a replay it can no longer tell."""
+
+    windows: dict[int, _Window] = field(default_factory=dict)
+    floor: int = -1
 
 
 @dataclass
@@ -157,7 +169,7 @@ class Auth:
     incarnation: int = 0
     window: int = REPLAY_WINDOW
     duplicates: int = 0  # messages the network delivered twice, dropped
-    _windows: dict[str, _Window] = field(default_factory=dict)
+    _windows: dict[str, _Incarnations] = field(default_factory=dict)
 
     def fork(self) -> Auth:
         """The same keys, with replay windows of its own (for another receiver in this
@@ -197,14 +209,21 @@ class Auth:
                             f"{env.msg.TAG} on {key} not signed by {who}'s key")
 
     def _fresh(self, env: codec.Envelope) -> bool:
-        w = self._windows.get(env.sender)
         seq, inc = env.seq, env.incarnation
-        if w is None or inc > w.incarnation:
-            self._windows[env.sender] = _Window(inc, seq, 1)
-            return True
-        if inc < w.incarnation:
-            raise AuthError("old-incarnation", env.sender, f"incarnation {inc} after "
-                            f"{w.incarnation} was heard")
+        kept = self._windows.get(env.sender)
+        if kept is None:
+            kept = self._windows[env.sender] = _Incarnations()
+        w = kept.windows.pop(inc, None)
+        if w is None:
+            if inc <= kept.floor:
+                raise AuthError("old-incarnation", env.sender, f"incarnation {inc}, not newer "
+                                f"than {kept.floor}, which was forgotten")
+            w = _Window(seq, 0)
+            if len(kept.windows) >= INCARNATIONS_KEPT:
+                gone = next(iter(kept.windows))  # the least recently heard
+                kept.floor = max(kept.floor, gone)
+                del kept.windows[gone]
+        kept.windows[inc] = w  # the most recently heard
         if seq > w.top:
             w.seen = ((w.seen << (seq - w.top)) | 1) & ((1 << self.window) - 1)
             w.top = seq

@@ -83,16 +83,29 @@ def test_the_window_takes_reordered_numbers_and_refuses_old_ones():
     assert rx.open(K.robot_event("R1"), sent[200]) is not None  # 899 behind: still in
 
 
-def test_a_restarted_process_is_heard_and_its_old_incarnation_refused_after():
-    old = auth("coordinator", incarnation=1).encoder("coordinator")
-    new = auth("coordinator", incarnation=2).encoder("coordinator")
+def test_a_restarted_process_is_heard_and_a_forgotten_incarnation_refused():
     rx = auth("R1")
     ack = p.Ack(robot="R1", rooms=[], final=False)
-    for _ in range(5):
-        before = old.encode(ack, 0.0, K.ack("R1"))
-    assert rx.open(K.ack("R1"), old.encode(ack, 0.0, K.ack("R1"))) is not None
-    assert rx.open(K.ack("R1"), new.encode(ack, 0.0, K.ack("R1"))) is not None  # seq 1
-    assert refused(rx, K.ack("R1"), before).reason == "old-incarnation"
+    lives = [auth("coordinator", incarnation=i).encoder("coordinator") for i in range(1, 7)]
+    first = lives[0].encode(ack, 0.0, K.ack("R1"))
+    late = lives[0].encode(ack, 0.0, K.ack("R1"))  # still on its way when the process restarts
+    assert rx.open(K.ack("R1"), first) is not None
+    assert rx.open(K.ack("R1"), lives[1].encode(ack, 0.0, K.ack("R1"))) is not None
+    assert rx.open(K.ack("R1"), late) is not None  # a late message of its previous life
+    assert rx.open(K.ack("R1"), first) is None  # a replay of it: the window's duplicate
+    for life in lives[2:]:  # four more restarts: the first life is forgotten
+        assert rx.open(K.ack("R1"), life.encode(ack, 0.0, K.ack("R1"))) is not None
+    assert refused(rx, K.ack("R1"), late).reason == "old-incarnation"
+
+
+def test_a_stolen_key_under_a_new_incarnation_does_not_silence_its_owner():
+    owner = auth("R2", incarnation=10).encoder("R2")
+    thief = auth("R2", incarnation=99).encoder("R2")  # the same key, started later
+    rx = auth("coordinator")
+    state = K.robot_state("R2")
+    assert rx.open(state, owner.encode(RESULT, 0.0, state)) is not None
+    assert rx.open(state, thief.encode(RESULT, 0.0, state)) is not None
+    assert rx.open(state, owner.encode(RESULT, 0.0, state)) is not None  # still heard
 
 
 def test_unsigned_messages_are_refused_in_a_signed_mission_and_taken_in_a_plain_one():

@@ -251,6 +251,16 @@ def test_minus_vv_makes_every_process_log_at_debug():
             assert [a for a in args if a.startswith("-v")] == extra, (role, args)
 
 
+def test_a_secure_launch_gives_each_host_its_own_certificates(tmp_path):
+    inv = load_inventory(inventory(tmp_path, 'secure = "/certs"',
+                                   robots='R1 = "a"\nR2 = "b"\nR3 = "b"\n'))
+    procs = launch_procs(inv, mission="m1")
+    for name, (host, _role, _module, args) in procs.items():
+        assert args[args.index("--secure") + 1] == f"certs-{host}", name
+    assert remote.cert_names(procs) == {"a": ["rendezvous", "coordinator", "sensors", "R1"],
+                                        "b": ["R2", "R3"]}
+
+
 def test_help_says_where_the_logs_are():
     """In this process (help starts nothing; it was a process test of 3 commands, 25 s)."""
     from typer.testing import CliRunner
