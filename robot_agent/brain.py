@@ -164,8 +164,7 @@ class Brain:
                     self.lost.add(room)
 
     def heard_alive(self, robot: str) -> None:
-        """A robot we counted dead is there after all (what we saw was our own link cut),
-        unless a plan already left it out."""
+        """A robot counted dead is there after all (our link was cut), unless a plan left it out."""
         if robot in self.dead and robot not in self.plan_dead:
             self.dead.discard(robot)
             self.detected.pop(robot, None)
@@ -211,19 +210,23 @@ class Brain:
     def all_inspected(self) -> bool:
         """Every room inspected, and none awaits re-inspection while a healthy robot lives."""
         return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms) and not (
-            self.trust.pending() and self.healthy())
+            self.trust.pending_set() and self._healthy_set())
 
     def healthy(self) -> list[str]:
         """Participants none of whose sensors is suspect: the robots that can clear rooms."""
-        return [r for r in self.participants() if not self.trust.is_suspect(r)]
+        return sorted(self._healthy_set(), key=natural_key)
+
+    def _healthy_set(self) -> set[str]:  # `healthy` unordered: asked after every event
+        return {r for r in self.routes if r not in self.dead and r not in self.done
+                and not self.trust.is_suspect(r)}
 
     def _orphans(self) -> list[str]:
         """Rooms to inspect (or re-inspect) that no healthy robot is planned to visit yet,
         while sensors are in doubt (without doubt, deaths alone open rounds, as ever)."""
-        pending = set(self.trust.pending())
+        pending = self.trust.pending_set()
         if not (pending or self.trust.suspect) or self.epoch == 0:
             return []
-        healthy = set(self.healthy())
+        healthy = self._healthy_set()
         # A healthy robot never passes a room: one that decided its visit inspected it or saw
         # it inspected (its result may not have reached us yet: found by the simulator, a
         # round opened for a room whose result was lost on the way, and nobody joined). A room
@@ -237,9 +240,8 @@ class Brain:
     def asked_to_round(self) -> bool:
         """Another participant committed to a round on our plan: join it (a round for sensors
         in doubt is opened on what one robot knows, and every participant must commit)."""
-        parts = set(self.participants())
-        return any(c.base_epoch == self.epoch and r in parts and r != self.robot
-                   for r, c in self.commits.items())
+        return any(c.base_epoch == self.epoch and r != self.robot and r in self.routes
+                   and r not in self.dead and r not in self.done for r, c in self.commits.items())
 
     def blockers(self, step: int) -> list[Visit]:
         """Undecided visits by live robots that must be decided before ours at `step`."""
@@ -260,9 +262,9 @@ class Brain:
             return SHUTDOWN
         if self.round is not None:
             return None
-        pending = room in self.trust.pending()
+        pending = self.trust.awaits(room)
         undone = pending or room in self.lost or room not in self.inspected_by
-        if self.trust.is_suspect(self.robot) and undone and self.healthy():
+        if self.trust.is_suspect(self.robot) and undone and self._healthy_set():
             return PASS  # a healthy robot clears it (planned for one by a re-plan round)
         recheck = pending and not self.trust.is_suspect(self.robot)
         shared = 0.0 if room in self.lost or recheck else self.shared_q.get(room, 0.0)
@@ -302,7 +304,7 @@ class Brain:
         rooms no healthy robot is planned to visit, and a healthy robot to give them to."""
         if any(r in self.routes for r in self.dead - self.plan_dead):
             return not self.all_inspected() and self.epoch > 0
-        return bool(self._orphans()) and bool(self.healthy())  # _orphans is cheap without doubt
+        return bool(self._orphans()) and bool(self._healthy_set())  # cheap without doubt
 
     def commit_point(self, step: int) -> tuple[int, str, float]:
         """Where we will stand when we switch: the visit `step` (the room we are in, undecided,

@@ -43,7 +43,6 @@ FINAL_RESEND_S = 0.5  # how often the final account is sent again until it is ac
 JOIN_ANNOUNCE_S = 0.25  # how often a robot announces itself while it waits for a plan,
 JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
-PLAN_QUERY_S = 0.5  # how long a plan query waits for its replies
 
 
 class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
@@ -55,6 +54,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
                  auth: Auth | None = None) -> None:
         self.s = s
         self.keys = Keys(s.mission)
+        self._echoes = frozenset((self.keys.robot_state(s.robot), self.keys.robot_event(s.robot)))
         self.wall0 = wall0
         self.pid, self.host, self._rss = pid, host, rss
         #: Signs what we send and checks what we receive (`qlacs_kernel.auth`).
@@ -76,8 +76,10 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
         #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
         self.held: dict[str, dict[str, bytes]] = {}
         self.ahead_of: dict[str, int] = {}  # robot -> the newer plan epoch it said it follows
+        self._states: dict[str, p.RobotState] = {}  # robot -> the last state it announced
         self.coordinator_up = self.sensors_up = False  # their liveliness tokens are there
         self._interrupted = False
+        self.quiet = False  # the event changed nothing a decision reads (`Hearing`): no step
         self._last_state = self._last_resend = self._last_relay = -1e18
         self._join_until = self._join_next = 0.0
         self._join_started = 0.0
@@ -116,19 +118,16 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
         if self.code is not None:
             return []
         self.now = max(self.now, now)
+        if type(event) is fx.Received and event.key in self._echoes:
+            return []  # our own put back from the bus: nothing to learn, so nothing to do
+        self.quiet = False
         try:
             self._take(event, now)
         except ProtocolError as err:
-            key = getattr(event, "key", "")
-            self.reject(err, key)
-        self._step(now)
+            self.reject(err, getattr(event, "key", ""))
+        if not self.quiet or self.out.actions:
+            self._step(now)
         return self.out.take()
-
-    @property
-    def ahead(self) -> bool:
-        """Whether a robot we count alive follows a newer plan than ours."""
-        b = self.brain
-        return any(e > b.epoch and r not in b.dead for r, e in self.ahead_of.items())
 
     def reject(self, err: ProtocolError, key: str) -> None:
         line = self.rejected.add(err, key)
@@ -167,13 +166,6 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
             self.fetch_started(tag)
         self.out.actions.append(fx.Query(tag, key, timeout_s, params, liveliness))
         return tag
-
-    def fetch_plans(self, now: float, coordinator_only: bool = False) -> None:
-        """Ask the coordinator and every robot for the plan they follow; adopt the newest."""
-        self.last_fetch = now
-        self.ask("plan", self.keys.plan, PLAN_QUERY_S)
-        if not coordinator_only:
-            self.ask("plan", self.keys.robot_plans, PLAN_QUERY_S)
 
     # -- the mission ------------------------------------------------------------------------
 
@@ -343,7 +335,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
                               readings=reading.values, q=q, t=self.t(),
                               untrusted=list(reading.untrusted),
-                              recheck=room in b.trust.pending())
+                              recheck=b.trust.awaits(room))
         b.heard_inspection(msg)
         self.out.send(self.keys.robot_event(self.s.robot), msg, now)
         r.unacked[room] = msg

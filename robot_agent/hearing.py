@@ -7,6 +7,7 @@ from __future__ import annotations
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
+from robot_agent.state import FINAL
 
 
 class Hearing:
@@ -76,7 +77,8 @@ class Hearing:
         opened = self.auth.open(key, payload, sender=chunks[1] if head == "robot" and len(
             chunks) == 3 else None, fresh=fresh)
         if opened is None:
-            return  # the network delivered it twice
+            self.quiet = True  # the network delivered it twice: nothing new, no step
+            return
         msg = opened.msg
         if head == "clock" and chunks[1:] == ["tick"]:
             tick = p.expect_type(msg, p.ClockTick)
@@ -93,6 +95,11 @@ class Hearing:
                 return
             if isinstance(msg, p.RoomInspected):
                 self.held.setdefault(sender, {})[msg.room] = bytes(payload)
+            elif isinstance(msg, p.RobotState):
+                # A state the robot announced before, word for word (it re-announces every
+                # state period): learning it again changes nothing, so no step follows.
+                self.quiet = self._states.get(sender) == msg
+                self._states[sender] = msg
             self._learn(msg, now)
             self.learned(sender, msg, payload)
             if refusal is not None:
@@ -110,6 +117,8 @@ class Hearing:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms + msg.refused:
                     held.pop(room, None)
+                # What we hold for others matters to no decision before our own end.
+                self.quiet = self.phase != FINAL
                 return
             for room in msg.rooms + msg.refused:  # stored, or refused for good
                 self.run.unacked.pop(room, None)

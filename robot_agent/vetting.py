@@ -31,6 +31,7 @@ from qlacs_kernel.round_plan import FORGED_PLAN, check_plan, commits_of
 from robot_agent.recovery import FETCH_EVERY_S
 
 DEFERRED_MAX = 256  # messages of a plan epoch not held yet, kept until it comes
+PLAN_QUERY_S = 0.5  # how long a plan query waits for its replies
 
 
 class Vetting:
@@ -183,6 +184,13 @@ class Vetting:
             got[chunks[1]] = max(got.get(chunks[1], -1), epoch)
             if chunks[1] in self.unbacked and epoch > self.brain.epoch:
                 self.ahead_of[chunks[1]] = max(epoch, self.ahead_of.get(chunks[1], 0))
+
+    def fetch_plans(self, now: float, coordinator_only: bool = False) -> None:
+        """Ask the coordinator and every robot for the plan they follow; adopt the newest."""
+        self.last_fetch = now
+        self.ask("plan", self.keys.plan, PLAN_QUERY_S)
+        if not coordinator_only:
+            self.ask("plan", self.keys.robot_plans, PLAN_QUERY_S)
 
     def fetch_started(self, tag: str) -> None:
         self._claimed[tag] = dict(self.ahead_of)

@@ -259,3 +259,18 @@ def test_a_secure_launch_gives_each_host_its_own_certificates(tmp_path):
         assert args[args.index("--secure") + 1] == f"certs-{host}", name
     assert remote.cert_names(procs) == {"a": ["rendezvous", "coordinator", "sensors", "R1"],
                                         "b": ["R2", "R3"]}
+
+
+def test_help_says_where_the_logs_are():
+    """In this process (help starts nothing; it was a process test of 3 commands, 25 s)."""
+    from typer.testing import CliRunner
+
+    from deploy.cli import app
+
+    runner = CliRunner()
+    for command in ("run", "launch"):
+        out = runner.invoke(app, [command, "--help"])
+        assert out.exit_code == 0 and "RUN_DIR/logs/" in out.stdout, out.stdout
+        assert "-vv" in out.stdout
+    out = runner.invoke(app, ["sensors", "--help"])
+    assert "publishes its report" in " ".join(out.stdout.split())
