@@ -30,6 +30,8 @@ from qlacs_kernel.defaults import CLAIM_HOLD_S
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.round_plan import check_plan, commits_of
 
+DEFERRED_MAX = 256  # claims and ignores of a plan epoch not held yet, kept until it comes
+
 
 class Claims:
     m: Mission
@@ -43,6 +45,16 @@ class Claims:
         self.doubtful = claims.Held(CLAIM_HOLD_S)
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
         self._plan_doubts: dict[tuple[str, int], float] = {}  # (by, epoch) -> first seen
+        self._deferred: list[tuple[str, p.Message]] = []  # claims, ignores of epochs to come
+
+    def retake_deferred(self) -> None:
+        """A plan was recorded: take in again what waited for an epoch (in the order it came;
+        what is still ahead waits again). Without it, a claim made on a re-plan the
+        coordinator had not fetched yet was lost, and the report's claims depended on timing
+        (found by test_simclock's same-seed runs under load)."""
+        waiting, self._deferred = self._deferred, []
+        for rid, msg in waiting:
+            self._retake(rid, msg)
 
     def believed_dead(self) -> set[str]:
         """Robots dead now in the coordinator's own view (seen to die, token not back)."""
@@ -72,15 +84,18 @@ class Claims:
     def walks_of(self, rid: str) -> list[list]:
         return [plan.routes[rid] for plan in self.m.plans if rid in plan.routes]
 
-    def planned(self, rid: str, room: str, step: int, epoch: int, what: str) -> bool:
-        """True if a plan gives `rid` `room` at `step`; False to wait (an epoch to come);
-        refused otherwise."""
+    def planned(self, rid: str, room: str, step: int, epoch: int, what: str,
+                msg: p.Message | None = None) -> bool:
+        """True if a plan gives `rid` `room` at `step`; False to wait (an epoch to come:
+        `msg`, sent only once, is taken in again when a plan comes); refused otherwise."""
         walks = self.walks_of(rid)
         if claims.on_walk(walks, room, step):
             return True
         latest = self.m.plans[-1].epoch if self.m.plans else 0
         if epoch > latest and rid not in self.unbacked:
             self._fetch_wanted = True  # (a robot whose epoch claim was refuted waits no more)
+            if msg is not None and len(self._deferred) < DEFERRED_MAX:
+                self._deferred.append((rid, msg))
             return False
         view = self.m.robots.get(rid)
         if what == "result" and view is not None and view.status == "dead":

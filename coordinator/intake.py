@@ -114,7 +114,7 @@ class RobotIntake(Claims):
                 self._result(inner.msg, relayed_by=rid)
         elif isinstance(msg, p.RoomIgnored):
             if self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
-                                                           "ignore"):
+                                                           "ignore", msg):
                 m.on_ignored(msg)
                 if (rid, msg.room) not in self._ignored:
                     self._ignored.add((rid, msg.room))
@@ -122,7 +122,7 @@ class RobotIntake(Claims):
                                             "step": msg.step, "epoch": msg.epoch}, msg.t)
         elif isinstance(msg, p.RoomClaimed):
             if self._check_room(msg.room) and msg.room not in m.claims.get(rid, []) and (
-                    self.planned(rid, msg.room, msg.step, msg.epoch, "claim")):
+                    self.planned(rid, msg.room, msg.step, msg.epoch, "claim", msg)):
                 m.on_claim(msg)
                 self._event("claim", {"robot": rid, "room": msg.room}, msg.t)
         elif isinstance(msg, p.ReplanCommit):

@@ -183,6 +183,7 @@ class Plans(RobotIntake):
         for rid in sorted(plan.routes):
             self._log(fx.info, f"  {rid}: now planned to finish at cost "
                       f"{plan.routes[rid][-1][1]:g}")
+        self.retake_deferred()
 
 def _plan_event(plan: p.Plan) -> dict:
     return {"epoch": plan.epoch, "by": plan.by, "planner": plan.planner,
