@@ -29,7 +29,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from deploy import bench_plan_quality, bench_plan_time, bench_processes, bench_sim
+from deploy import bench_auth, bench_plan_quality, bench_plan_time, bench_processes, bench_sim
 from deploy.bench_problems import closed_tour_problem, load_bks, load_cities, mine_problem
 from deploy.bench_solvers import check_routes, ortools_version, run_ours, solve_ortools
 from qlacs_kernel.errors import ConfigError
@@ -66,6 +66,7 @@ add_suite("mission", bench_processes.mission, bench_processes.show_mission)
 add_suite("bus", bench_processes.bus, bench_processes.show_bus)
 add_suite("fleet", bench_processes.fleet, bench_processes.show_fleet)
 add_suite("sim", bench_sim.sim, bench_sim.show)
+add_suite("auth", bench_auth.bench_auth, bench_auth.show)
 # A new suite: one more add_suite line here, before `show` (which stays last in --help).
 
 

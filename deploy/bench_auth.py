@@ -1,5 +1,5 @@
-"""What signing and checking envelopes costs (`qlacs_kernel.auth`), per message and per 2EE
-mission: ``python -m deploy.bench_auth CERTS_DIR`` (a directory `qlacs certs init DIR` made).
+"""`qlacs bench auth`: what signing and checking envelopes costs (`qlacs_kernel.auth`), per
+message and per 2EE mission (certificates from `--certs DIR`, or made for the run).
 
 Per message: encoding and signing one `RoomInspected`, and decoding, checking its signature and
 its sequence number, for a plain mission, the simulator's keyed hash and ECDSA P-256 with the
@@ -8,12 +8,21 @@ same cores, counted), times the ECDSA figures."""
 
 from __future__ import annotations
 
-import sys
+import tempfile
 import timeit
 from pathlib import Path
+from typing import Annotated, Optional
 
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from deploy.bench_options import OutOpt
+from deploy.bench_results import TABLE_STYLE, consoles, finish, start
 from qlacs_kernel import auth
 from qlacs_kernel import protocol as p
+from qlacs_kernel.errors import QlacsError
+from qlacs_kernel.io.cli_options import fail
 from qlacs_kernel.io.security import Identity
 from qlacs_kernel.io.signing import process_auth
 from qlacs_kernel.keys import Keys
@@ -58,28 +67,62 @@ def per_mission(robots: int) -> tuple[int, int]:
     return n["sign"], n["verify"]
 
 
-def main(certs: Path) -> None:
-    ring = auth.HashKeyring(1)
-    rows = {
-        "plain": (auth.Auth("m"), auth.Auth("m")),
-        "keyed hash (sim)": (auth.Auth("m", ring.signer("R1"), ring),
-                             auth.Auth("m", ring.signer("coordinator"), ring)),
-        "ECDSA P-256 (--secure)": (process_auth("m", Identity(certs, "R1"), 1),
-                                   process_auth("m", Identity(certs, "coordinator"), 1)),
-    }
-    ecdsa = (0.0, 0.0)
-    for name, (tx, rx) in rows.items():
-        t_sign, t_open, size = per_message(tx, rx)
-        print(f"{name:24} encode+sign {t_sign * 1e6:6.1f} us   open {t_open * 1e6:6.1f} us   "
-              f"{size} bytes")
-        ecdsa = (t_sign, t_open)
-    plain = per_message(auth.Auth("m"), auth.Auth("m"))
+def bench_auth(
+    certs: Annotated[Optional[Path], typer.Option(
+        help="A directory `qlacs certs init DIR` made (default: one made for the run).")] = None,
+    out: OutOpt = None,
+) -> None:
+    """What signed envelopes cost: encoding and signing one result, and opening it (decode,
+    signature, replay window), plain, with the simulator's keyed hash and with ECDSA P-256;
+    and how many envelopes a simulated 2EE mission signs and checks."""
+    options = dict(locals())
+    console, say = consoles()
+    started = start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            if certs is None:
+                from deploy.certs import init
+                certs = Path(tmp) / "certs"
+                init(certs, 1, [])
+            ring = auth.HashKeyring(1)
+            pairs = {
+                "plain": (auth.Auth("m"), auth.Auth("m")),
+                "keyed hash (sim)": (auth.Auth("m", ring.signer("R1"), ring),
+                                     auth.Auth("m", ring.signer("coordinator"), ring)),
+                "ECDSA P-256 (--secure)": (process_auth("m", Identity(certs, "R1"), 1),
+                                           process_auth("m", Identity(certs, "coordinator"), 1)),
+            }
+            rows, cost = [], {}
+            for name, (tx, rx) in pairs.items():
+                say(f"per message: {name}")
+                cost[name] = per_message(tx, rx)
+                rows.append({"name": name, "robots": 1, "sign_us": cost[name][0] * 1e6,
+                             "open_us": cost[name][1] * 1e6, "bytes": cost[name][2],
+                             "errors": []})
+    except QlacsError as err:
+        raise fail(err) from None
+    (es, eo, _), (ps, po, _) = cost["ECDSA P-256 (--secure)"], cost["plain"]
     for robots in (2, 4):
+        say(f"2EE mission, {robots} robots")
         signs, checks = per_mission(robots)
-        extra = signs * (ecdsa[0] - plain[0]) + checks * (ecdsa[1] - plain[1])
-        print(f"2EE, {robots} robots: {signs} envelopes signed, {checks} checked: "
-              f"{extra * 1e3:.0f} ms of CPU more than plain, over all processes")
+        rows.append({"name": f"2EE mission, {robots} robots", "robots": robots,
+                     "signed": signs, "checked": checks,
+                     "ecdsa_extra_ms": (signs * (es - ps) + checks * (eo - po)) * 1e3,
+                     "errors": []})
+    show(console, rows, options)
+    finish("auth", options, started, rows, out, console, {})
 
 
-if __name__ == "__main__":
-    main(Path(sys.argv[1]))
+def show(console: Console, rows: list[dict], options: dict) -> None:
+    table = Table(title="auth: signed envelopes", title_justify="left", **TABLE_STYLE)
+    for head in ("row", "figure"):
+        table.add_column(head, justify="left")
+    for r in rows:
+        if "sign_us" in r:
+            figure = (f"encode+sign {r['sign_us']:.1f} us, open {r['open_us']:.1f} us, "
+                      f"{r['bytes']} bytes")
+        else:
+            figure = (f"{r['signed']} signed, {r['checked']} checked: ECDSA adds "
+                      f"{r['ecdsa_extra_ms']:.0f} ms of CPU over all processes")
+        table.add_row(r["name"], figure)
+    console.print(table)

@@ -314,3 +314,16 @@ def test_bus_suite_measures_both_stacks_and_loses_nothing(tmp_path: Path) -> Non
         assert r["received"] == 200  # reliable puts: nothing lost
         assert 0 < r["p50_ms"] <= r["p99_ms"] and r["throughput_msg_s"] > 0
     assert abs(rows["zenoh"]["payload_bytes"] - rows["qlacs"]["payload_bytes"]) < 16
+
+
+def test_auth_suite_measures_every_backend_and_counts_a_missions_envelopes(tmp_path: Path):
+    out = tmp_path / "auth.json"
+    result = invoke("auth", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())
+    assert doc["suite"] == "auth" and doc["failures"] == 0
+    rows = {r["name"]: r for r in doc["rows"]}
+    ecdsa, plain = rows["ECDSA P-256 (--secure)"], rows["plain"]
+    assert ecdsa["bytes"] > plain["bytes"] and ecdsa["sign_us"] > 0 < plain["open_us"]
+    two, four = rows["2EE mission, 2 robots"], rows["2EE mission, 4 robots"]
+    assert 0 < two["signed"] < four["signed"] and 0 < two["checked"] < four["checked"]
