@@ -48,13 +48,13 @@ class Stolen:
     def wait_plan(self, timeout: float = 60.0) -> p.Plan:
         """The mission's first plan, asked of the coordinator's queryable until it has one
         (the stolen name may read every key)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        def asked() -> p.Plan | None:
             for reply in self.session.get(self.keys.plan, timeout=1.0):
                 if reply.ok is not None:
                     return p.decode(reply.ok.payload.to_bytes(), expect=p.Plan).msg
-            time.sleep(0.02)
-        raise AssertionError(f"no plan within {timeout:g} s")
+            return None
+
+        return wait_for(asked, timeout, "the mission's plan", every=0.02)
 
     def encode(self, msg: p.Message, key: str, sender: str | None = None) -> bytes:
         """`msg` for `key` (what the signature covers), stamped as `sender`."""
