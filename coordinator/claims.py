@@ -26,11 +26,9 @@ from collections.abc import Callable
 from coordinator.mission import Mission
 from qlacs_kernel import claims
 from qlacs_kernel import protocol as p
-from qlacs_kernel.defaults import CLAIM_HOLD_S
+from qlacs_kernel.defaults import CLAIM_HOLD_S, DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.round_plan import check_plan, commits_of
-
-DEFERRED_MAX = 256  # claims and ignores of a plan epoch not held yet, kept until it comes
 
 
 class Claims:

@@ -56,3 +56,6 @@ CAP_MESSAGES_PER_S = 500.0
 CAP_MESSAGES_BURST = 1000.0
 CAP_BYTES_PER_S = 2.0 * (1 << 20)
 CAP_BYTES_BURST = 4.0 * (1 << 20)
+#: Messages of a plan epoch a receiver does not hold yet, kept (robots and coordinator alike)
+#: until that plan comes.
+DEFERRED_MAX = 256

@@ -25,12 +25,11 @@ from dataclasses import replace
 
 from qlacs_kernel import claims
 from qlacs_kernel import protocol as p
-from qlacs_kernel.defaults import CLAIM_HOLD_S
+from qlacs_kernel.defaults import CLAIM_HOLD_S, DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.round_plan import FORGED_PLAN, check_plan, commits_of
 from robot_agent.recovery import FETCH_EVERY_S
 
-DEFERRED_MAX = 256  # messages of a plan epoch not held yet, kept until it comes
 PLAN_QUERY_S = 0.5  # how long a plan query waits for its replies
 
 
