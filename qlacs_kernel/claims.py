@@ -98,7 +98,11 @@ class Held:
 
     def hold(self, sender: str, kind: str, deaths: Iterable[str], item: Any,
              now: float) -> None:
-        self.items[(sender, kind)] = (now, frozenset(deaths), item)
+        # A re-send of the same deaths keeps its first time: robots re-send commits every
+        # half second, and a hold that began again with each never ended (found by the
+        # simulator: a round held open for an hour).
+        dead, was = frozenset(deaths), self.items.get((sender, kind))
+        self.items[(sender, kind)] = (was[0] if was and was[1] == dead else now, dead, item)
 
     def ready(self, seen_dead: set[str]) -> list[Any]:
         """The held items all of whose deaths are now seen, taken out."""

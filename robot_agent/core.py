@@ -91,6 +91,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
         self.sim_now, self._seen = 0.0, 0
         self._heard: dict[str, int] = {}  # robot -> visits of its route we know it decided
         self.gone: set[str] = set()  # robots whose liveliness we saw vanish
+        self.seen_up: set[str] = set()  # robots whose liveliness we ever saw
         self._told: tuple | None = None
         self._last_told = -1e18
         Reading.__init__(self)

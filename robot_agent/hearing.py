@@ -62,7 +62,9 @@ class Hearing:
             self.coordinator_up = alive
             if alive:  # a (re)started coordinator: send it what it may not have, now
                 self._last_resend = self._last_relay = -1e18
-        elif role == "robot" and not alive:
+        elif role == "robot" and alive:
+            self.seen_up.add(rid)
+        elif role == "robot":
             self.gone.add(rid)
             self.heard_gone(rid, now)
             self.doubts(now)  # what was held for this death is believed now

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
+from qlacs_kernel.round_plan import commits_of
 from robot_agent import plans
 
 COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
@@ -95,6 +96,12 @@ class Recovery:
         self.out.actions.append(fx.Serve(self.keys.robot_plan(self.s.robot), payload))
         b.outside = plan.outside
         b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
+        if plan.commits:
+            # What the round's commits say is decided and inspected holds for us too, even
+            # if their results have not reached us yet (found by the simulator: survivors
+            # that missed a cut-off robot's results saw its rooms planned for nobody and
+            # opened a round at once).
+            b.heard_round(commits_of(plan))
         # Say so at once: the others (and the coordinator) fetch a plan they see someone
         # follow, and the robot that computed it may freeze or die the next moment (found by
         # the simulator: a plan only two robots had was lost with them).
@@ -270,8 +277,13 @@ class Recovery:
             b.cancel_round()
             return
         dead = frozenset((b.dead | b.plan_dead) & set(b.routes))
-        if not b.needs_round():
-            b.cancel_round()  # the death it was for was taken back (the robot shut down)
+        if not b.needs_round() and not b.asked_to_round():
+            # The death it was for was taken back (the robot shut down), or what we missed
+            # came in. Not while another participant's commit is out: a commit cannot be taken
+            # back, and a robot that left a round it was asked to join, then joined again
+            # when asked, loops (found by the simulator: five robots re-opened and left one
+            # round at the same instant for minutes of CPU). Such a round ends in a plan.
+            b.cancel_round()
             return
         if dead != b.round.dead:
             self._commit(b.open_round(self.run.step, self.wall(now)), now)

@@ -27,6 +27,7 @@ from qlacs_kernel import claims
 from qlacs_kernel import protocol as p
 from qlacs_kernel.defaults import CLAIM_HOLD_S, DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.keys import natural_key
 from qlacs_kernel.round_plan import FORGED_PLAN, check_plan, commits_of
 from robot_agent.recovery import FETCH_EVERY_S
 
@@ -122,7 +123,17 @@ class Vetting:
         """Take in what was held for deaths now seen; refuse what was held too long."""
         for key, payload in self.doubtful.ready(self.seen_dead()):
             self.retake(key, payload, now)
-        for sender, unseen, (key, _) in self.doubtful.expired(now):
+        for sender, unseen, (key, payload) in self.doubtful.expired(now):
+            if not unseen & self.seen_up:
+                # Robots whose token this robot never saw in all that time: not alive in its
+                # view either (found by the simulator: R3 joined while R2's token was on its
+                # way, R2 died, and R3 refused every commit naming R2 dead: a round that
+                # never closed).
+                for rid in sorted(unseen, key=natural_key):
+                    self.gone.add(rid)
+                    self.heard_gone(rid, now)
+                self.retake(key, payload, now)
+                continue
             self.reject(ProtocolError(claims.FALSE_DEATH, f"re-plan commit from {sender} "
                                       f"names {','.join(sorted(unseen))} dead, whose "
                                       "liveliness this robot did not see end"), key)

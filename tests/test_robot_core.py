@@ -172,6 +172,39 @@ def test_a_plan_that_leaves_it_out_in_the_middle_of_a_reading_is_taken():
     assert r.puts("robot.shutdown")[0].status == "recalled"
 
 
+def _commit_naming_r2_dead(r: Robot, seen_r2: bool) -> None:
+    """R3 of three: R1's commit names R2 dead and is re-sent every half second, as robots
+    do; R3 saw R1's token, and R2's only if `seen_r2`."""
+    r.feed(fx.Liveliness(K.alive("sensors", "sensors"), True))
+    r.feed(fx.Liveliness(K.alive("coordinator", "main"), True))
+    r.feed(fx.Liveliness(K.alive("robot", "R1"), True))
+    if seen_r2:
+        r.feed(fx.Liveliness(K.alive("robot", "R2"), True))
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2", "R3"])))
+    commit = p.ReplanCommit(robot="R1", base_epoch=1, dead=["R2"], step=1, room="G",
+                            cost=1.0, inspected=["F"], detected={"R2": 0.0})
+    r1 = p.Encoder("R1")
+    for i in range(14):  # 0.5 s apart: 6.5 s, past the hold
+        r.feed(fx.Received(K.robot_event("R1"), r1.encode(commit, 0.0)), at=0.1 + 0.5 * i)
+
+
+def test_a_death_of_a_robot_it_never_saw_is_believed_once_the_hold_is_over():
+    """Regression (found by the simulator): R3 joined while R2's token was on its way, R2
+    died, and R3 never saw R2 at all. It held R1's commit naming R2 dead; each re-send of the
+    commit began the hold again, so it never ended, and the round never closed."""
+    r = Robot("R3")
+    _commit_naming_r2_dead(r, seen_r2=False)
+    assert "R2" in r.core.brain.dead
+    assert r.core.brain.round is not None and r.core.brain.round.dead == {"R2"}  # it joins
+
+
+def test_a_death_of_a_robot_it_sees_alive_is_refused_once_the_hold_is_over():
+    r = Robot("R3")
+    _commit_naming_r2_dead(r, seen_r2=True)
+    assert "R2" not in r.core.brain.dead
+    assert any("false-death" in k for k in r.core.rejected.counts), r.core.rejected.counts
+
+
 def test_the_core_does_no_io():
     """No Zenoh, clock, thread, signal, process or file in the robot's core modules."""
     banned = {"zenoh", "time", "threading", "signal", "subprocess", "os", "socket", "resource",

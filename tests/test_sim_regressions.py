@@ -52,6 +52,13 @@ CASES = [
     ("a recalled robot's shutdown took its death back: its rooms were planned for no one",
      MINE, 4, 1, 0.1, 4740, ["pause:R4:at=1.546,for=1.664", "sensor:C:rc:slow"],
      lambda r: not r["missed"]),
+    ("a robot that joined while a robot's token was on its way never saw it, refused every "
+     "commit naming it dead (each re-send began the hold again), and the round never closed",
+     MINE, 3, 1, 0.1, 8, ["kill:R2:after=1"], lambda r: not r["missed"]),
+    ("five robots opened and left one re-plan round at the same instant for minutes of CPU "
+     "(a robot left a round it was asked to join, then joined when asked again)", GRID, 5, 1,
+     0.1, 50089, ["sensor:g0019:tg:range", "drop:R3:at=0.53,for=2.627",
+                  "pause:R5:at=1.414,for=3.249"], lambda r: not r["missed"]),
 ]
 
 
