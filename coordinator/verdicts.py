@@ -5,7 +5,13 @@ The verdict that stands is the worst of the results that count (a re-inspection'
 result that was not trusted has one), unsafe before inconclusive as in `hazards.classify`. A
 result the robot called safe or a warning, from a sensor the coordinator knows to be suspect at
 that step (the robot may not have known yet), is never shown as safe: it is inconclusive, and
-says why."""
+says why.
+
+A disputed room (two robots' readings disagree beyond tolerance, `trust.Dispute`) keeps both
+results, and until a third robot's result decides it the worse verdict stands: unsafe if either
+said unsafe, else inconclusive (two instruments that cannot both be right are a doubt about the
+room, so it is not cleared on either's "safe" or "warning"). The room says who disputed it and
+who decided (`disputed`)."""
 
 from __future__ import annotations
 
@@ -29,7 +35,7 @@ def room_view(trust: Trust, room: str, recs: list[Inspection]) -> dict[str, Any]
     reasons behind it, and every inspection (who, when, readings, what was not trusted)."""
     if not recs:
         return {"inspected_by": [], "verdict": None, "readings": {}, "reasons": [],
-                "inspections": [], "reinspected": False}
+                "inspections": [], "reinspected": False, "disputed": None}
     counting = {r.robot for r in trust.counting(room)} or {r.robot for r in recs}
     judged = [(rec, *_judge(trust, rec)) for rec in recs]
     standing = [j for j in judged if j[0].robot in counting]
@@ -37,13 +43,21 @@ def room_view(trust: Trust, room: str, recs: list[Inspection]) -> dict[str, Any]
     if any(v == UNSAFE for _, v, _ in standing):
         verdict = UNSAFE  # a hazard found is certain, whatever else could not be trusted
     decider = next(j for j in standing if j[1] == verdict)
+    reasons = decider[2]
+    dispute = trust.disputes.get(room)
+    if dispute is not None and dispute.decider is None and verdict != UNSAFE:
+        verdict = INCONCLUSIVE
+        reasons = [*reasons, f"disputed by {' and '.join(dispute.robots)} ({dispute.why}): not "
+                   "cleared until a third robot re-inspects it (inconclusive)"]
     return {
         "inspected_by": [r.robot for r in recs],
         "verdict": verdict,
         "readings": decider[0].readings,
-        "reasons": decider[2],
+        "reasons": reasons,
         "cost": decider[0].cost,
         "reinspected": trust.reinspected(room),
+        "disputed": None if dispute is None else {
+            "by": list(dispute.robots), "why": dispute.why, "decided_by": dispute.decider},
         "inspections": [_inspection(trust, rec, v, why, rec.robot in counting)
                         for rec, v, why in judged],
     }

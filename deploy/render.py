@@ -110,10 +110,12 @@ def headline(report: dict[str, Any]) -> Text:
         return Text(f"Mission {report['mission']} ABORTED: {report['aborted']}", style="bold red")
     if report["complete"]:
         again = [r for r, info in rooms.items() if info.get("reinspected")]
-        once = not report["duplicates"] and not again
+        disputed = [r for r, info in rooms.items() if info.get("disputed")]
+        once = not report["duplicates"] and not again and not disputed
         return Text(f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
                     f"inspected{' exactly once' if once else ''}"
-                    + (f" ({', '.join(again)} re-inspected)" if again else ""))
+                    + (f" ({', '.join(again)} re-inspected)" if again else "")
+                    + (f" ({', '.join(disputed)} disputed)" if disputed else ""))
     parts = []
     if report["missed"]:
         parts.append(f"{len(report['missed'])} room(s) NOT inspected: "

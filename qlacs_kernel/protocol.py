@@ -151,6 +151,9 @@ class ReplanCommit(Message):
     suspect: dict[str, dict[str, int]] = field(default_factory=dict)
     recheck: list[str] = field(default_factory=list)
     rechecked: list[str] = field(default_factory=list)
+    #: Rooms awaiting re-inspection because two robots' results disagree -> those robots
+    #: (`qlacs_kernel.trust.Dispute`): the re-plan gives them to a third (`third_robots`).
+    disputed: dict[str, list[str]] = field(default_factory=dict)
 
 
 @message("robot.relay")

@@ -23,6 +23,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
+from qlacs_kernel.trust import third_robots
 
 Walk = list[tuple[str, float]]
 FORGED_PLAN = "forged-plan"  # a plan that is not what its commits give
@@ -39,17 +40,26 @@ def round_routes(routes: Mapping[str, Walk], rooms: list[str],
     suspect: set[str] = set()
     recheck: set[str] = set()
     rechecked: set[str] = set()
+    disputed: dict[str, set[str]] = {}
     for c in commits.values():
         inspected.update(c.inspected)
         suspect.update(r for r, kinds in c.suspect.items() if kinds)
         recheck.update(c.recheck)
         rechecked.update(c.rechecked)
+        for room, robots in c.disputed.items():
+            disputed.setdefault(room, set()).update(robots)
     # With sensors in doubt and a healthy robot alive, the healthy robots take every room
-    # left and every room awaiting re-inspection; the suspect ones walk out.
+    # left and every room awaiting re-inspection; the suspect ones walk out. A disputed room
+    # goes to a robot that is neither disputant (`trust.third_robots`): while one lives, the
+    # disputants walk out too; else the room stays disputed (its worse verdict stands).
     healthy = [r for r in commits if r not in suspect]
     doubt = bool(healthy) and bool(suspect & set(commits) or recheck - rechecked)
-    remaining = [r for r in rooms if r not in inspected or (doubt and r in recheck - rechecked)]
-    planners = {r: c for r, c in commits.items() if not doubt or r in healthy}
+    disputed = {room: robots for room, robots in disputed.items()
+                if room in recheck and room not in rechecked}
+    able, plannable = third_robots(healthy, disputed)
+    remaining = [r for r in rooms if r not in inspected or (
+        doubt and r in recheck - rechecked and (r not in disputed or r in plannable))]
+    planners = {r: c for r, c in commits.items() if not doubt or r in able}
     starts = {r: (c.room, c.cost) for r, c in planners.items()}
     # Warm start: each survivor's route ahead of its commit point, as every survivor knows
     # it from the current plan (so all start from the same solution).

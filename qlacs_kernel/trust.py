@@ -14,6 +14,15 @@ one, so the same rules decide everywhere (docs/decisions.md, "Sensors are carrie
 - A room whose results are all not trusted *awaits re-inspection* until a result from another
   robot comes: that one decides (it is never re-inspected a third time). A robot says it
   re-inspects (`Result.recheck`), so the coordinator knows whichever result reaches it first.
+- Two results for a room from different robots, neither a re-inspection nor of a robot whose
+  sensor is not trusted, whose readings of a kind both trusted disagree beyond tolerance make
+  the room *disputed* (`Dispute`): two instruments cannot both be right, and nothing tells which
+  is wrong, so neither robot is suspect yet and both results are kept. (Readings, not verdicts:
+  two verdicts that differ on readings within tolerance are a reading near a limit, which a
+  third instrument of the same accuracy does not settle; the worse of them stands.) The room
+  awaits re-inspection by a robot that is neither disputant; the first result of such a robot
+  decides it, and each disputant whose reading disagrees with that one becomes suspect. Who may
+  re-inspect it is `third_robots`, the one rule the re-plan and the robots share.
 """
 
 from __future__ import annotations
@@ -40,6 +49,15 @@ class Result:
 
 
 @dataclass(frozen=True, slots=True)
+class Dispute:
+    """Two robots' results for one room that cannot both be right, and who settled it."""
+
+    robots: tuple[str, str]  # the disputants, in the order their results came
+    why: str  # what they read, e.g. "R1 read CH4 0.12 %, R2 read CH4 2 %"
+    decider: str | None = None  # the third robot whose result decides the room
+
+
+@dataclass(frozen=True, slots=True)
 class Suspicion:
     """Since when (the step of its route) and why a robot's sensor of one kind is suspect."""
 
@@ -54,6 +72,8 @@ class Trust:
         self.suspect: dict[str, dict[str, Suspicion]] = {}
         self._pending: set[str] = set()  # known from others (re-plan commits) only
         self._rechecked: set[str] = set()
+        self.disputes: dict[str, Dispute] = {}  # room -> what its own results dispute
+        self._heard_disputes: dict[str, tuple[str, ...]] = {}  # from others' commits
         #: `pending` and `rechecked` as last computed; every change above drops them. A robot
         #: asks after every event it handles, and the answer changes only with a result.
         self._memo: tuple[tuple[str, ...], frozenset[str]] | None = None
@@ -75,14 +95,56 @@ class Trust:
         for kind in r.untrusted:
             self._suspect(r.robot, kind, Suspicion(
                 r.step, room, f"its {SENSOR_NAMES[kind]} failed its checks in {room}"))
-        first = recs[0]
-        for later in recs[1:]:
-            if later.robot != first.robot:
-                self._compare(room, first, later)
+        self._settle(room, recs)
         return True
 
+    def _settle(self, room: str, recs: list[Result]) -> None:
+        """What the room's results say of each other, in the order they came: a re-inspection
+        (a robot said so, or the first result was not trusted) makes the first robot suspect
+        where they disagree; two results that disagree otherwise are a dispute, which the next
+        result of a third robot decides."""
+        first, rechecked = recs[0], False
+        self.disputes.pop(room, None)
+        dispute: Dispute | None = None
+        for later in recs[1:]:
+            if later.robot == first.robot:
+                continue
+            if dispute is not None:
+                if later.robot in dispute.robots:
+                    continue
+                for x in recs:
+                    if x.robot in dispute.robots:
+                        self._compare(room, x, later)
+                dispute = Dispute(dispute.robots, dispute.why, later.robot)
+                break
+            if rechecked or later.recheck or self.untrusted(first):
+                rechecked = True
+                self._compare(room, first, later)
+                continue
+            apart = self._apart(first, later)
+            if apart:
+                dispute = Dispute((first.robot, later.robot), "; ".join(apart))
+        if dispute is not None:
+            self.disputes[room] = dispute
+
+    def _apart(self, a: Result, b: Result) -> list[str]:
+        """The readings of kinds both robots trusted on which `a` and `b` cannot both be
+        right, as the report says them."""
+        doubt = set(self.untrusted(a)) | set(self.untrusted(b))
+        out = []
+        for name, x in a.readings.items():
+            y = b.readings.get(name)
+            if x is None or y is None or name not in READINGS or READINGS[name].sensor in doubt:
+                continue
+            if disagree(name, x, y):
+                spec = READINGS[name]
+                out.append(f"{a.robot} read {spec.label} {x:.4g} {spec.unit}, {b.robot} "
+                           f"{y:.4g} {spec.unit}")
+        return out
+
     def merge(self, suspect: Mapping[str, Mapping[str, int]], pending: Iterable[str],
-              rechecked: Iterable[str], by: str) -> None:
+              rechecked: Iterable[str], disputed: Mapping[str, Iterable[str]] | None = None,
+              *, by: str) -> None:
         """What another robot knew when it committed to a re-plan (`export`)."""
         for robot, kinds in suspect.items():
             for kind, step in kinds.items():
@@ -91,6 +153,11 @@ class Trust:
         n = len(self._pending) + len(self._rechecked)
         self._pending.update(pending)
         self._rechecked.update(rechecked)
+        for room, robots in (disputed or {}).items():
+            heard = tuple(sorted({*self._heard_disputes.get(room, ()), *robots}, key=natural_key))
+            if heard != self._heard_disputes.get(room):
+                self._heard_disputes[room] = heard
+                n = -1
         if len(self._pending) + len(self._rechecked) != n:
             self._memo = self._memo_rechecked = None  # (`_suspect` drops it for a new suspicion)
 
@@ -112,11 +179,13 @@ class Trust:
                               for room, r in mine if r.untrusted},
                 "rechecked": {room: r.step for room, r in mine if r.recheck}}
 
-    def export(self) -> tuple[dict[str, dict[str, int]], list[str], list[str]]:
-        """(suspects: robot -> kind -> step, rooms awaiting re-inspection, rooms re-inspected),
-        for a re-plan commit."""
+    def export(self) -> tuple[dict[str, dict[str, int]], list[str], list[str],
+                              dict[str, list[str]]]:
+        """(suspects: robot -> kind -> step, rooms awaiting re-inspection, rooms re-inspected,
+        rooms disputed and not decided -> their disputants), for a re-plan commit."""
         suspect = {r: {k: s.step for k, s in kinds.items()} for r, kinds in self.suspect.items()}
-        return suspect, self.pending(), sorted(self.rechecked(), key=natural_key)
+        disputed = {room: list(robots) for room, robots in self.disputed().items()}
+        return suspect, self.pending(), sorted(self.rechecked(), key=natural_key), disputed
 
     def _suspect(self, robot: str, kind: str, s: Suspicion) -> None:
         kinds = self.suspect.setdefault(robot, {})
@@ -149,12 +218,34 @@ class Trust:
     def is_suspect(self, robot: str) -> bool:
         return bool(self.suspect.get(robot))
 
+    def disputants(self, room: str) -> tuple[str, ...]:
+        """The robots whose results dispute `room` (as we hold them, or as commits said),
+        until a third robot's result decides it; () if none."""
+        d = self.disputes.get(room)
+        if d is not None and d.decider is not None:
+            return ()
+        own = d.robots if d is not None else ()
+        heard = self._heard_disputes.get(room, ())
+        if not heard:
+            return own
+        return tuple(sorted({*own, *heard}, key=natural_key))
+
+    def disputed(self) -> dict[str, tuple[str, ...]]:
+        """Rooms awaiting re-inspection because they are disputed -> their disputants."""
+        pending = self.pending_set()
+        if not pending or not (self.disputes or self._heard_disputes):
+            return {}
+        out = {room: self.disputants(room) for room in pending}
+        return {room: robots for room, robots in out.items() if robots}
+
     def reinspected(self, room: str) -> bool:
         """A re-inspection of the room is in: a robot said so, or the first result was not
-        trusted and another robot's came after it."""
+        trusted and another robot's came after it, or a third robot's decided a dispute."""
         recs = self.results.get(room, [])
-        return any(x.recheck for x in recs) or (bool(recs) and bool(self.untrusted(recs[0]))
-                                                and any(x.robot != recs[0].robot for x in recs))
+        d = self.disputes.get(room)
+        return any(x.recheck for x in recs) or (d is not None and d.decider is not None) or (
+            bool(recs) and bool(self.untrusted(recs[0]))
+            and any(x.robot != recs[0].robot for x in recs))
 
     def rechecked(self) -> set[str]:
         if self._memo_rechecked is None:
@@ -163,7 +254,8 @@ class Trust:
         return set(self._memo_rechecked)
 
     def pending(self) -> list[str]:
-        """Rooms awaiting re-inspection by another robot: every result in is not trusted."""
+        """Rooms awaiting re-inspection by another robot: every result in is not trusted, or
+        the room is disputed."""
         return list(self._answers()[0])
 
     def awaits(self, room: str) -> bool:
@@ -177,22 +269,43 @@ class Trust:
     def _answers(self) -> tuple[tuple[str, ...], frozenset[str]]:
         """(pending in order, pending), computed once per change."""
         if self._memo is None:
-            if not self.suspect and not self._pending:
+            if not self.suspect and not self._pending and not self.disputes:
                 pending: list[str] = []  # a result not trusted always makes its robot suspect
             else:
                 own = {room for room, recs in self.results.items()
                        if all(self.untrusted(x) for x in recs)}
+                own |= {room for room, d in self.disputes.items() if d.decider is None}
                 pending = sorted((own | self._pending) - self.rechecked(), key=natural_key)
             self._memo = (tuple(pending), frozenset(pending))
         return self._memo
 
     def counting(self, room: str) -> list[Result]:
-        """The results that decide the room: the re-inspection's once there is one, else all
-        of them."""
+        """The results that decide the room: the re-inspection's once there is one (a
+        dispute's: the third robot's), else all of them (a dispute's: both)."""
         recs = self.results.get(room, [])
+        d = self.disputes.get(room)
+        if d is not None and d.decider is not None:
+            return [x for x in recs if x.robot == d.decider]
         rechecks = [x for x in recs if x.recheck]
         if rechecks:
             return rechecks
         if self.reinspected(room):
             return [x for x in recs if x.robot != recs[0].robot]
         return list(recs)
+
+
+def third_robots(healthy: Iterable[str], disputed: Mapping[str, Iterable[str]]
+                 ) -> tuple[set[str], set[str]]:
+    """Who re-inspects disputed rooms: (the robots that may plan a round, the disputed rooms it
+    may give them). The re-planner splits rooms among robots without saying which robot takes
+    which, so a disputant cannot be kept off one room only: while a healthy robot that disputes
+    no room lives, the disputants plan nothing (they walk out, as suspect robots do) and the
+    others take every disputed room. Otherwise every healthy robot plans and no disputed room
+    is planned: it stays disputed, with the worse verdict (never safe). Deterministic in its
+    arguments (a round's commits)."""
+    healthy = set(healthy)
+    disputants = {r for robots in disputed.values() for r in robots}
+    third = healthy - disputants
+    if third:
+        return third, set(disputed)
+    return healthy, set()

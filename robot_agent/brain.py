@@ -24,6 +24,11 @@ re-inspection. A robot with a suspect sensor clears no room while a healthy robo
 passes rooms nobody inspected (no Q update, the room stays to be inspected). Rooms no healthy
 robot is planned to visit open a re-plan round as a death does; its plan gives them to the
 healthy robots and walks the suspect ones out.
+
+Disputed rooms (two robots' results disagree, `qlacs_kernel.trust.Dispute`). A disputant never
+re-inspects a room it disputes: it passes it. Such a room is an orphan only if
+`trust.third_robots` lets a round give it to a robot that disputes nothing, and only that robot's
+visits to come count; with no such robot alive the room stays disputed and opens no round.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.round_plan import round_routes
-from qlacs_kernel.trust import Result, Trust
+from qlacs_kernel.trust import Result, Trust, third_robots
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 
 #: A robot with a suspect sensor at a room nobody has cleared: decided without a Q update.
@@ -187,7 +192,7 @@ class Brain:
         if c.robot in self.dead or c.base_epoch < self.epoch:
             return
         self.commits[c.robot] = c
-        self.trust.merge(c.suspect, c.recheck, c.rechecked, c.robot)
+        self.trust.merge(c.suspect, c.recheck, c.rechecked, c.disputed, by=c.robot)
         for r in c.dead:
             if r == self.robot:
                 continue  # they think we died: `declared_dead` tells the agent
@@ -209,8 +214,17 @@ class Brain:
 
     def all_inspected(self) -> bool:
         """Every room inspected, and none awaits re-inspection while a healthy robot lives."""
-        return bool(self.rooms) and all(r in self.inspected_by for r in self.rooms) and not (
-            self.trust.pending_set() and self._healthy_set())
+        if not self.rooms or not all(r in self.inspected_by for r in self.rooms):
+            return False
+        pending = self.trust.pending_set()
+        if not pending:
+            return True
+        healthy = self._healthy_set()
+        if not healthy:
+            return True
+        disputed = self.trust.disputed()
+        _, plannable = third_robots(healthy, disputed)
+        return not any(room not in disputed or room in plannable for room in pending)
 
     def healthy(self) -> list[str]:
         """Participants none of whose sensors is suspect: the robots that can clear rooms."""
@@ -227,13 +241,18 @@ class Brain:
         if not (pending or self.trust.suspect) or self.epoch == 0:
             return []
         healthy = self._healthy_set()
+        disputed = self.trust.disputed()
+        able, plannable = third_robots(healthy, disputed) if disputed else (healthy, set())
         # A healthy robot never passes a room: one that decided its visit inspected it or saw
         # it inspected (its result may not have reached us yet: found by the simulator, a
         # round opened for a room whose result was lost on the way, and nobody joined). A room
         # awaiting re-inspection needs a visit still to come.
+        # A disputed room counts only while a robot that disputes nothing may take it, and
+        # only such a robot's visits.
         return [room for room in self.rooms
                 if (room not in self.inspected_by or room in self.lost or room in pending)
-                and not any(v.robot in healthy and (
+                and (room not in disputed or room in plannable)
+                and not any(v.robot in (able if room in disputed else healthy) and (
                     room not in pending or self.progress.get(v.robot, 0) <= v.step)
                     for v in self._visits.get(room, ()))]
 
@@ -263,6 +282,8 @@ class Brain:
         if self.round is not None:
             return None
         pending = self.trust.awaits(room)
+        if pending and self.robot in self.trust.disputants(room):
+            return PASS  # a third robot decides it, or it stays disputed
         undone = pending or room in self.lost or room not in self.inspected_by
         if self.trust.is_suspect(self.robot) and undone and self._healthy_set():
             return PASS  # a healthy robot clears it (planned for one by a re-plan round)
@@ -319,12 +340,12 @@ class Brain:
         if self.round is not None and self.round.base_epoch == self.epoch:
             step = self.round.commit.step  # we already promised where we stand
         k, room, cost = self.commit_point(step)
-        suspect, recheck, rechecked = self.trust.export()
+        suspect, recheck, rechecked, disputed = self.trust.export()
         commit = p.ReplanCommit(
             robot=self.robot, base_epoch=self.epoch, dead=sorted(dead, key=natural_key), step=k,
             room=room, cost=cost, inspected=sorted(self.inspected_by, key=natural_key),
             detected={r: t for r, t in self.detected.items() if r in dead},
-            suspect=suspect, recheck=recheck, rechecked=rechecked)
+            suspect=suspect, recheck=recheck, rechecked=rechecked, disputed=disputed)
         self.round = Round(self.epoch, dead, commit)
         return commit
 
