@@ -237,3 +237,89 @@ def test_a_robot_heard_shut_down_after_its_token_vanished_did_not_die():
     other.heard_dead("R2", 1.0)
     other.heard_done("R2", [], recalled=True)
     assert "R2" in other.dead and other.needs_round()
+
+
+def _dispute(brains: dict[str, Brain], room: str) -> None:
+    """R1 and R2 both inspected `room` (a re-plan after a freeze, say), and cannot both be
+    right: every robot hears both results."""
+    for rid, ch4 in (("R1", 0.12), ("R2", 2.0)):
+        msg = p.RoomInspected(robot=rid, room=room, epoch=1, step=0, cost=0.0,
+                              verdict="safe" if ch4 < 1 else "unsafe", reasons=[],
+                              readings={"rc_mm": 2.0, "ch4": ch4, "o2": 20.9}, q=50.0)
+        for b in brains.values():
+            b.heard_inspection(msg)
+            b.heard_q(rid, room, 50.0, inspected=True)
+
+
+def _only_r1s(walks: dict) -> str:
+    """A room of R1's route no other route passes."""
+    return next(x for x, _ in walks["R1"] if x != MINE.outside and not any(
+        x == y for r, w in walks.items() if r != "R1" for y, _ in w))
+
+
+def test_a_disputed_room_goes_to_a_third_robot_and_the_disputants_walk_out():
+    brains, walks = _brains(3)
+    room = _only_r1s(walks)
+    _dispute(brains, room)
+    assert all(b.trust.disputants(room) == ("R1", "R2") and not b.trust.suspect
+               for b in brains.values())
+    # A disputant never re-inspects it.
+    assert brains["R1"].next_action(_step(walks["R1"], room)) == "pass"
+    assert all(b.needs_round() for b in brains.values())
+    commits = [b.open_round(1, 1.0) for b in brains.values()]
+    assert all(c.disputed == {room: ["R1", "R2"]} and room in c.recheck for c in commits)
+    _exchange(brains, commits)
+    asked = _spy(brains["R1"])
+    plans = [b.compute_round(MINE, 1)[0] for b in brains.values()]
+    assert plans[0] == plans[1] == plans[2]
+    assert room in asked["remaining"] and set(asked["starts"]) == {"R3"}  # only R3 plans
+    new, by = plans[0], {c.robot: c for c in commits}
+    assert any(x == room for x, _ in new["R3"][by["R3"].step:])
+    for rid in ("R1", "R2"):  # walked out: what they pass, they do not re-inspect
+        assert new[rid][-1][0] == MINE.outside
+    for b in brains.values():
+        b.set_plan(2, new)
+    assert not any(b.needs_round() for b in brains.values())
+    # R3's re-inspection decides: R1, which disagrees with it, is suspect; R2 is not.
+    r3 = brains["R3"]
+    at = next(i for i, (x, _) in enumerate(new["R3"]) if x == room and i >= by["R3"].step)
+    for rid in ("R1", "R2"):
+        r3.heard_progress(rid, len(new[rid]))
+    assert r3.trust.awaits(room) and r3.next_action(at) == "inspect"
+    recheck = p.RoomInspected(robot="R3", room=room, epoch=2, step=at, cost=6.0,
+                              verdict="unsafe", reasons=[], q=50.0, recheck=True,
+                              readings={"rc_mm": 2.0, "ch4": 2.02, "o2": 20.9})
+    for b in brains.values():
+        b.heard_inspection(recheck)
+        assert room not in b.trust.pending() and set(b.trust.suspect) == {"R1"}
+
+
+def test_with_no_third_robot_a_disputed_room_stays_disputed_and_opens_no_round():
+    brains, walks = _brains(2)
+    room = _only_r1s(walks)
+    _dispute(brains, room)
+    for b in brains.values():
+        assert room in b.trust.pending() and not b.needs_round()
+    assert brains["R1"].next_action(_step(walks["R1"], room)) == "pass"
+    # Were a round opened (a death, say), its plan gives the room to neither disputant.
+    commits = [b.open_round(1, 1.0) for b in brains.values()]
+    _exchange(brains, commits)
+    asked = _spy(brains["R1"])
+    brains["R1"].compute_round(MINE, 1)
+    assert room not in asked["remaining"] and set(asked["starts"]) == {"R1", "R2"}
+
+
+def _spy(b: Brain) -> dict:
+    """What `b`'s rounds ask the re-planner: who plans, which rooms."""
+    asked: dict = {}
+
+    def spy(mine, starts, remaining, seed, current=None):
+        asked.update(starts=dict(starts), remaining=list(remaining))
+        return replan(mine, starts, remaining, seed, current=current)
+
+    b.replanner = spy
+    return asked
+
+
+def _step(walk: list, room: str) -> int:
+    return next(i for i, (x, _) in enumerate(walk) if x == room)

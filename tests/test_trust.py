@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from coordinator.mission import Inspection
 from coordinator.verdicts import duplicates, result_of, room_view, suspect_entry
+from qlacs_kernel.entry import DO_NOT_ENTER, NOT_CLEARED, decide
 from qlacs_kernel.hazards import disagree
-from qlacs_kernel.trust import Result, Trust
+from qlacs_kernel.trust import Result, Trust, third_robots
 
 GOOD = {"rc_mm": 2.0, "ch4": 2.0, "o2": 20.9}
 NO_GAS = {"rc_mm": 2.0, "ch4": None, "o2": None}
@@ -103,3 +104,99 @@ def test_the_coordinator_never_shows_safe_from_a_sensor_it_knows_is_suspect():
     assert duplicates(t, ["B", "E"], recs) == []
     assert suspect_entry(t, "R1") == {"tg": {"room": "E", "step": 2,
                                              "why": "its gas sensor failed its checks in E"}}
+
+
+# -- disputes: two robots' results for one room that cannot both be right (issue 17) --------
+
+LOW = {"rc_mm": 2.0, "ch4": 0.12, "o2": 20.9}  # what a stolen identity or a bad head says
+
+
+def test_two_results_that_disagree_are_a_dispute_that_a_third_robot_decides():
+    t = Trust()
+    t.add("E", Result("R1", 1, LOW))
+    t.add("E", Result("R2", 2, GOOD))  # not a re-inspection: R2 was planned there too
+    assert t.suspect == {} and t.disputants("E") == ("R1", "R2")
+    assert t.pending() == ["E"] and not t.reinspected("E")
+    assert "R1 read methane CH4 0.12 %, R2 2 %" in t.disputes["E"].why
+    assert [r.robot for r in t.counting("E")] == ["R1", "R2"]  # both kept
+    assert t.export()[3] == {"E": ["R1", "R2"]}
+    # The third robot's re-inspection decides; the disputant it disagrees with is suspect.
+    t.add("E", Result("R3", 4, {"rc_mm": 2.1, "ch4": 2.05, "o2": 20.9}, recheck=True))
+    assert t.reinspected("E") and t.pending() == [] and t.disputants("E") == ()
+    assert t.disputes["E"].decider == "R3" and [r.robot for r in t.counting("E")] == ["R3"]
+    assert set(t.suspect) == {"R1"} and t.suspect["R1"]["tg"].step == 1
+    assert "R3's re-inspection" in t.suspect["R1"]["tg"].why
+    assert t.export()[3] == {}
+
+
+def test_a_dispute_needs_readings_both_trusted_and_apart_beyond_tolerance():
+    near = Trust()
+    near.add("E", Result("R1", 1, {"rc_mm": 2.0, "ch4": 0.12, "o2": 20.9}))
+    near.add("E", Result("R2", 2, {"rc_mm": 2.2, "ch4": 0.15, "o2": 20.9}))
+    assert not near.disputes and near.pending() == [] and near.suspect == {}
+    doubt = Trust()  # R2's gas sensor failed its checks: its readings decide nothing
+    doubt.add("E", Result("R1", 1, LOW))
+    doubt.add("E", Result("R2", 2, GOOD, ("tg",)))
+    assert not doubt.disputes and "R1" not in doubt.suspect
+
+
+def test_a_re_inspection_that_disagrees_keeps_the_rule_the_first_robot_is_suspect():
+    t = Trust()
+    t.add("E", Result("R1", 1, LOW))
+    t.add("E", Result("R2", 2, GOOD, recheck=True))
+    assert not t.disputes and set(t.suspect) == {"R1"}
+    assert [r.robot for r in t.counting("E")] == ["R2"]
+
+
+def test_a_disputant_never_decides_and_commits_carry_the_dispute():
+    t = Trust()
+    t.add("E", Result("R1", 1, LOW))
+    t.add("E", Result("R2", 2, GOOD))
+    t.add("E", Result("R2", 5, GOOD, recheck=True))  # a repeat of R2's result: ignored
+    assert t.disputants("E") == ("R1", "R2") and t.pending() == ["E"]
+    u = Trust()  # a robot that heard neither result learns the dispute from a commit
+    u.merge(*t.export(), by="R2")
+    assert u.pending() == ["E"] and u.disputants("E") == ("R1", "R2") and u.suspect == {}
+    assert u.disputed() == {"E": ("R1", "R2")}
+
+
+def test_third_robots_keeps_disputants_off_their_rooms():
+    assert third_robots({"R1", "R2", "R3"}, {"E": ["R1", "R2"]}) == ({"R3"}, {"E"})
+    # Nobody else lives: everyone plans, the disputed room is planned for no one.
+    assert third_robots({"R1", "R2"}, {"E": ["R1", "R2"]}) == ({"R1", "R2"}, set())
+    assert third_robots({"R1", "R2"}, {}) == ({"R1", "R2"}, set())
+
+
+def _view(recs: list[Inspection]) -> tuple[Trust, dict]:
+    t = Trust()
+    for rec in recs:
+        t.add("E", result_of(rec))
+    return t, room_view(t, "E", recs)
+
+
+SAFE_LOW = Inspection("R1", "safe", [], LOW, 2.0, 1, 9.0, step=1)
+UNSAFE_E = Inspection("R2", "unsafe", ["methane CH4 2 % >= 1.5 % (unsafe)"], GOOD, 3.0, 2,
+                      12.0, step=2)
+
+
+def test_a_disputed_room_stands_at_the_worse_verdict_and_is_never_cleared_until_decided():
+    for recs in ([SAFE_LOW, UNSAFE_E], [UNSAFE_E, SAFE_LOW]):  # whichever came first
+        t, e = _view(recs)
+        assert e["verdict"] == "unsafe" and e["readings"] == GOOD
+        assert sorted(e["disputed"]["by"]) == ["R1", "R2"] and e["disputed"]["decided_by"] is None
+        assert all(i["counts"] for i in e["inspections"]) and t.suspect == {}
+        assert decide({"E": e}, {}).decision == DO_NOT_ENTER
+    # "safe" against a warning whose readings cannot both be right: not cleared (inconclusive).
+    warn = Inspection("R2", "warning", ["methane CH4 1.2 % >= 1 % (warning)"],
+                      {"rc_mm": 2.0, "ch4": 1.2, "o2": 20.9}, 3.0, 2, 12.0, step=2)
+    _, e = _view([SAFE_LOW, warn])
+    assert e["verdict"] == "inconclusive" and "disputed by R1 and R2" in e["reasons"][-1]
+    entry = decide({"E": e}, {})
+    assert entry.decision == NOT_CLEARED and "disputed by R1 and R2" in entry.inconclusive["E"][-1]
+    # The third robot decides: its verdict stands, R1 (which disagreed with it) is suspect.
+    third = Inspection("R3", "unsafe", ["methane CH4 2 % >= 1.5 % (unsafe)"], GOOD, 4.0, 2,
+                       14.0, step=3, recheck=True)
+    t, e = _view([SAFE_LOW, UNSAFE_E, third])
+    assert e["verdict"] == "unsafe" and e["disputed"]["decided_by"] == "R3" and e["reinspected"]
+    assert [i["counts"] for i in e["inspections"]] == [False, False, True]
+    assert set(t.suspect) == {"R1"}
