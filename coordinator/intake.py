@@ -200,6 +200,7 @@ class RobotIntake(Claims):
     def _send_acks(self) -> None:
         """Acknowledge what the event brought: the shell sends these puts only once the
         store writes (`Persist`) of their batch have committed."""
+        disputed = {room: list(robots) for room, robots in self.m.trust.disputed().items()}
         for rid in sorted(self._acks):
             view = self.m.robots.get(rid)
             stored = self.m.stored_rooms(rid)
@@ -208,7 +209,8 @@ class RobotIntake(Claims):
             final = bool(view and view.final and set(view.final.inspected) <= {*stored, *refused}
                          and self._epochs.get(rid, 0) <= self._latest_epoch())
             self._out.append(fx.Put(self.keys.ack(rid), self._encode(
-                p.Ack(robot=rid, rooms=stored, final=final, refused=refused),
+                p.Ack(robot=rid, rooms=stored, final=final, refused=refused,
+                      disputed=disputed),
                 self.keys.ack(rid))))
         self._acks = set()
 

@@ -211,6 +211,11 @@ class Ack(Message):
     #: cut followed a plan that is not the mission's, `coordinator.claims`): not stored, and
     #: not to be sent again.
     refused: list[str] = field(default_factory=list)
+    #: Rooms the coordinator holds disputed (two robots' results that cannot both be right,
+    #: `qlacs_kernel.trust.Dispute`), not yet decided -> the disputants. Robots refuse a
+    #: result a robot sends after they saw it die, so a frozen robot's late result reaches the
+    #: coordinator only: this is how the robots learn to send a third robot.
+    disputed: dict[str, list[str]] = field(default_factory=dict)
 
 
 @message("sensor.reading")

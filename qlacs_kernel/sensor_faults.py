@@ -29,6 +29,11 @@ low        every output reads ``factor`` (default 0.5, more than 0 and below 1) 
            truth: a poisoned catalytic head. Its samples pass every plausibility check; only
            the bump test against the reference gas can catch it (if the factor is far enough
            from 1)
+leak       the samples read ``factor`` (default 0.5, more than 0 and below 1) of the mine's
+           air, the rest fresh air: a cracked sample line. The bump test gas reaches the head
+           directly and reads true, so nothing the robot checks catches it; only another
+           robot's reading of the same room shows it (a disputed room, `qlacs_kernel.trust`).
+           Not among `qlacs sim`'s random faults: it is the false safe no check can see
 =========  ==================================================================================
 
 An *output* is one sample or one reading of the sensor's built-in reference: a fault in the
@@ -79,6 +84,7 @@ MODES: dict[str, dict[str, _Param]] = {
     "drift": {"rate": _Param(0.1, lambda x: True, "a finite number (units per second)")},
     "flap": {"period": _count(2)},
     "low": {"factor": _Param(0.5, lambda x: 0.0 < x < 1.0, "more than 0 and below 1")},
+    "leak": {"factor": _Param(0.5, lambda x: 0.0 < x < 1.0, "more than 0 and below 1")},
 }
 
 

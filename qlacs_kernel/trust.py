@@ -144,22 +144,29 @@ class Trust:
 
     def merge(self, suspect: Mapping[str, Mapping[str, int]], pending: Iterable[str],
               rechecked: Iterable[str], disputed: Mapping[str, Iterable[str]] | None = None,
-              *, by: str) -> None:
-        """What another robot knew when it committed to a re-plan (`export`)."""
+              *, by: str) -> bool:
+        """What another robot knew when it committed to a re-plan (`export`), or what the
+        coordinator holds disputed; returns whether any of it was news."""
+        before = self._news()
         for robot, kinds in suspect.items():
             for kind, step in kinds.items():
                 if kind in SENSOR_KINDS:
                     self._suspect(robot, kind, Suspicion(int(step), "", f"reported by {by}"))
-        n = len(self._pending) + len(self._rechecked)
         self._pending.update(pending)
         self._rechecked.update(rechecked)
         for room, robots in (disputed or {}).items():
             heard = tuple(sorted({*self._heard_disputes.get(room, ()), *robots}, key=natural_key))
             if heard != self._heard_disputes.get(room):
                 self._heard_disputes[room] = heard
-                n = -1
-        if len(self._pending) + len(self._rechecked) != n:
+        if self._news() != before:
             self._memo = self._memo_rechecked = None  # (`_suspect` drops it for a new suspicion)
+            return True
+        return False
+
+    def _news(self) -> tuple[int, ...]:
+        """What `merge` may add to, counted (every addition grows one count)."""
+        return (len(self._pending), len(self._rechecked), sum(map(len, self.suspect.values())),
+                sum(map(len, self._heard_disputes.values())))
 
     def heard_state(self, robot: str, untrusted: Mapping[str, Mapping[str, int]],
                     rechecked: Mapping[str, int]) -> None:

@@ -155,6 +155,10 @@ class Brain:
     def heard_stored(self, rooms) -> None:
         self.stored.update(rooms)
 
+    def heard_disputes(self, disputed: dict[str, list[str]]) -> bool:
+        """Rooms the coordinator holds disputed (its acks): whether that is news."""
+        return bool(disputed) and self.trust.merge({}, disputed, (), disputed, by="coordinator")
+
     def heard_dead(self, robot: str, at: float) -> None:
         if robot != self.robot and robot not in self.dead and robot not in self.done:
             self.dead.add(robot)

@@ -115,12 +115,13 @@ class Hearing:
             if len(chunks) != 2 or chunks[1] != msg.robot:
                 raise ProtocolError("sender", f"ack for {msg.robot!r} on {key}")
             self.brain.heard_stored(msg.rooms)
+            disputed = self.brain.heard_disputes(msg.disputed)
             if msg.robot != self.s.robot:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms + msg.refused:
                     held.pop(room, None)
                 # What we hold for others matters to no decision before our own end.
-                self.quiet = self.phase != FINAL
+                self.quiet = self.phase != FINAL and not disputed
                 return
             for room in msg.rooms + msg.refused:  # stored, or refused for good
                 self.run.unacked.pop(room, None)

@@ -94,6 +94,8 @@ class FaultBox:
                 silent |= (track.queries // int(params["period"])) % 2 == 0
             elif mode == "slow":
                 delay = max(delay, params["delay"])
+            elif mode == "leak":
+                output = _leak(output, params["factor"])
             else:
                 corruption = _CORRUPTIONS[mode](active, track, now)
                 output = _corrupt(output, track, corruption)
@@ -134,6 +136,18 @@ _CORRUPTIONS: dict[str, Callable[[_Active, _Track, float], Corruption]] = {
     "stuck": _stuck, "spike": _spike, "nan": _nan, "range": _range, "drift": _drift,
     "low": _low,
 }
+
+
+#: What a reading is in fresh air, which a leak draws in (0 for the readings not listed).
+FRESH_AIR = {"o2": 20.9}
+
+
+def _leak(output: Output, factor: float) -> Output:
+    """The samples `factor` of the mine's air and the rest fresh air; the reference (the
+    bump test's gas, applied at the head) untouched."""
+    samples = {name: [factor * x + (1 - factor) * FRESH_AIR.get(name, 0.0) for x in xs]
+               for name, xs in output.samples.items()}
+    return Output(samples, dict(output.reference))
 
 
 def _out_of_range(name: str, index: int, value: float) -> float:
