@@ -98,7 +98,7 @@ def test_every_mode_round_trips_with_its_defaults():
     ("E:tg", "use ROOM:KIND:MODE"),
     ("E:xx:nan", "unknown sensor kind 'xx' (use rc, tg, *)"),
     ("E:tg:boom", "unknown mode 'boom' (use one of stuck, dropout, slow, spike, nan, range, "
-                  "drift, flap, low)"),
+                  "drift, flap, low, leak)"),
     ("E:tg:slow:delay=abc", "delay='abc' is not a number"),
     ("E:tg:slow:speed=3", "unknown parameter 'speed' for mode slow (use delay)"),
     ("E:tg:nan:x=1", "unknown parameter 'x' for mode nan (mode nan takes none)"),

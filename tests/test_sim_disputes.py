@@ -10,6 +10,7 @@ a result sent after they saw its robot die); its acks tell the robots the room i
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from test_sim_sensors import inspector_of_e, robot, simulated
 
@@ -17,7 +18,10 @@ from coordinator.mission import Inspection
 from coordinator.verdicts import result_of, room_view
 from deploy.render import headline
 from deploy.render_sensors import sensor_lines
+from qlacs_kernel.sensor_faults import parse_sensor_fault
 from qlacs_kernel.trust import Trust
+from sensor_sim.corruption import FaultBox
+from sensor_sim.truth import Output
 
 LEAK = "robot-sensor:{rid}:tg:leak:factor=0.1"
 LATE = {
@@ -61,3 +65,14 @@ def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot
 def _inspection(i: dict) -> Inspection:
     return Inspection(i["robot"], i["verdict"], i["reasons"], i["readings"], i["cost"], 1,
                       i["at"], i.get("t"), i["step"], list(i["untrusted"]), i["recheck"])
+
+
+def test_a_leak_dilutes_the_samples_with_fresh_air_and_leaves_the_bump_test_true():
+    box = FaultBox(np.random.default_rng(1))
+    box.add(parse_sensor_fault("robot-sensor:R5:tg:leak:factor=0.1"))
+    healthy = Output({"ch4": [2.0, 2.02], "o2": [19.0, 19.1]}, {"ch4": 2.5, "o2": 18.0})
+    out = box.apply("E", "tg", healthy, robot="R5").output
+    assert out is not None and out.reference == healthy.reference
+    assert out.samples["ch4"] == pytest.approx([0.2, 0.202])
+    assert out.samples["o2"] == pytest.approx([0.1 * 19.0 + 0.9 * 20.9, 0.1 * 19.1 + 0.9 * 20.9])
+    assert box.apply("E", "tg", healthy, robot="R4").output == healthy  # R5's sensor only
