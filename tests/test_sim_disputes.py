@@ -2,10 +2,10 @@
 both be right are both kept, the worse verdict stands until a third robot re-inspects the
 room, and the robot whose reading disagrees with that re-inspection is suspect after.
 
-The liar is R5's gas sensor with a leaking sample line (`leak`: it reads a tenth of the mine's
-methane, and passes every check); E (2 % methane) is R5's only room. R5 is frozen, or cut off
-with R3, just after it read E, before anyone heard its result: the others re-plan E, an honest
-robot reads it unsafe, and R5's "safe" comes late. Only the coordinator takes it (robots refuse
+The liar is a gas sensor with a leaking sample line (`leak`: it reads a tenth of the mine's
+methane, and passes every check). E (2 % methane) is R5's only room; R5 is frozen, or cut off
+with R3, just after it read E, before anyone heard its result: the others re-plan E, another
+robot reads it, and R5's result comes late. Only the coordinator takes it (robots refuse
 a result sent after they saw its robot die); its acks tell the robots the room is disputed."""
 
 from __future__ import annotations
@@ -23,24 +23,32 @@ from qlacs_kernel.trust import Trust
 from sensor_sim.corruption import FaultBox
 from sensor_sim.truth import Output
 
-LEAK = "robot-sensor:{rid}:tg:leak:factor=0.1"
+LEAK = "robot-sensor:{liar}:tg:leak:factor=0.1"
 LATE = {
-    "frozen": ("drop:{rid}:at=0,for=5.5", "pause:{rid}:at=1.05,for=3"),
-    "cut off": ("cut:{rid}+R3:at=0.5,for=4",),
+    "frozen": ("drop:{late}:at=0,for=5.5", "pause:{late}:at=1.05,for=3"),
+    "cut off": ("cut:{late}+R3:at=0.5,for=4",),
 }
 
 
-@pytest.mark.parametrize("how", sorted(LATE))
-def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot_decides(how):
-    rid = inspector_of_e(5)
-    r = simulated(5, *(f.format(rid=rid) for f in (LEAK, *LATE[how])), time_scale=1.0)
+@pytest.mark.parametrize("how, liar", [("frozen", "late"), ("cut off", "late"),
+                                       ("frozen", "R1")])
+def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot_decides(
+        how, liar):
+    """The late result is the liar's (today's rule made the honest first robot suspect), or
+    the honest one's, after R1, which took E over, read it through a leak."""
+    late = inspector_of_e(5)
+    liar = late if liar == "late" else liar
+    faults = (f.format(liar=liar, late=late) for f in (LEAK, *LATE[how]))
+    r = simulated(5, *faults, time_scale=1.0)
     e = r["rooms"]["E"]
-    honest, late, third = e["inspections"]
-    assert late["robot"] == rid and late["verdict"] == "safe" and late["readings"]["ch4"] < 0.5
-    assert honest["verdict"] == "unsafe" and not honest["recheck"]
-    assert third["recheck"] and third["robot"] not in (honest["robot"], rid)
+    first, second, third = e["inspections"]
+    assert second["robot"] == late and not first["recheck"] and not second["recheck"]
+    lie, truth = (second, first) if liar == late else (first, second)
+    assert lie["robot"] == liar and lie["verdict"] == "safe" and lie["readings"]["ch4"] < 0.5
+    assert truth["verdict"] == "unsafe"
+    assert third["recheck"] and third["robot"] not in (first["robot"], late)
     assert [i["counts"] for i in e["inspections"]] == [False, False, True]
-    assert e["disputed"]["by"] == [honest["robot"], rid]
+    assert e["disputed"]["by"] == [first["robot"], late]
     assert e["disputed"]["decided_by"] == third["robot"] and e["reinspected"]
     assert e["verdict"] == "unsafe" and r["entry_decision"] == "do-not-enter"
     # The worse verdict stood from the dispute until the third robot's result.
@@ -51,14 +59,14 @@ def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot
         t.add("E", result_of(recs[-1]))
         view = room_view(t, "E", recs)
         seen.append((view["verdict"], view["disputed"] and view["disputed"]["decided_by"]))
-    assert seen == [("unsafe", None), ("unsafe", None), ("unsafe", third["robot"])]
-    # R5 disagreed with the re-inspection: suspect. The honest robot is not.
-    assert "re-inspection" in robot(r, rid)["sensor_suspect"]["tg"]["why"]
-    assert not robot(r, honest["robot"])["sensor_suspect"]
+    assert seen[1:] == [("unsafe", None), ("unsafe", third["robot"])]
+    # The liar disagreed with the re-inspection: suspect. The honest robot is not.
+    assert "re-inspection" in robot(r, liar)["sensor_suspect"]["tg"]["why"]
+    assert not robot(r, truth["robot"])["sensor_suspect"]
     assert not robot(r, third["robot"])["sensor_suspect"]
-    lines = sensor_lines(r)
-    assert f"E disputed by {honest['robot']} and {rid}" in "\n".join(lines)
-    assert f"{third['robot']}'s re-inspection decides (unsafe)" in "\n".join(lines)
+    lines = "\n".join(sensor_lines(r))
+    assert f"E disputed by {first['robot']} and {late}" in lines
+    assert f"{third['robot']}'s re-inspection decides (unsafe)" in lines
     assert "(E disputed)" in headline(r).plain
 
 
