@@ -112,10 +112,11 @@ def headline(report: dict[str, Any]) -> Text:
         again = [r for r, info in rooms.items() if info.get("reinspected")]
         disputed = [r for r, info in rooms.items() if info.get("disputed")]
         once = not report["duplicates"] and not again and not disputed
+        notes = ([f"{', '.join(again)} re-inspected"] if again else []) + (
+            [f"{', '.join(disputed)} disputed"] if disputed else [])
         return Text(f"Mission {report['mission']} on {report['mine']}: COMPLETE, all {n} rooms "
                     f"inspected{' exactly once' if once else ''}"
-                    + (f" ({', '.join(again)} re-inspected)" if again else "")
-                    + (f" ({', '.join(disputed)} disputed)" if disputed else ""))
+                    + (f" ({'; '.join(notes)})" if notes else ""))
     parts = []
     if report["missed"]:
         parts.append(f"{len(report['missed'])} room(s) NOT inspected: "

@@ -67,7 +67,7 @@ def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot
     lines = "\n".join(sensor_lines(r))
     assert f"E disputed by {first['robot']} and {late}" in lines
     assert f"{third['robot']}'s re-inspection decides (unsafe)" in lines
-    assert "(E disputed)" in headline(r).plain
+    assert "(E re-inspected; E disputed)" in headline(r).plain
 
 
 def _inspection(i: dict) -> Inspection:
