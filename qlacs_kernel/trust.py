@@ -99,15 +99,21 @@ class Trust:
         return True
 
     def _settle(self, room: str, recs: list[Result]) -> None:
-        """What the room's results say of each other, in the order they came: a re-inspection
-        (a robot said so, or the first result was not trusted) makes the first robot suspect
-        where they disagree; two results that disagree otherwise are a dispute, which the next
-        result of a third robot decides."""
-        first, rechecked = recs[0], False
+        """What the room's results say of each other, in the order they came. A re-inspection
+        (a robot said so, or the first result was not trusted) makes each other robot whose
+        reading disagrees with it suspect (it may come first: the network reorders). Two
+        results that disagree otherwise are a dispute, which the next result of a third robot
+        decides. Suspicions only grow, so settling again after each result is safe."""
+        first = recs[0]
         self.disputes.pop(room, None)
+        decider: Result | None = first if first.recheck else None
         dispute: Dispute | None = None
         for later in recs[1:]:
             if later.robot == first.robot:
+                continue
+            if decider is not None:
+                if not later.recheck:
+                    self._compare(room, later, decider)
                 continue
             if dispute is not None:
                 if later.robot in dispute.robots:
@@ -117,9 +123,9 @@ class Trust:
                         self._compare(room, x, later)
                 dispute = Dispute(dispute.robots, dispute.why, later.robot)
                 break
-            if rechecked or later.recheck or self.untrusted(first):
-                rechecked = True
+            if later.recheck or self.untrusted(first):
                 self._compare(room, first, later)
+                decider = later
                 continue
             apart = self._apart(first, later)
             if apart:

@@ -200,3 +200,11 @@ def test_a_disputed_room_stands_at_the_worse_verdict_and_is_never_cleared_until_
     assert e["verdict"] == "unsafe" and e["disputed"]["decided_by"] == "R3" and e["reinspected"]
     assert [i["counts"] for i in e["inspections"]] == [False, False, True]
     assert set(t.suspect) == {"R1"}
+
+
+def test_a_re_inspection_heard_first_makes_the_original_that_disagrees_suspect_not_itself():
+    t = Trust()
+    t.add("E", Result("R3", 4, GOOD, recheck=True))
+    t.add("E", Result("R1", 1, LOW))
+    assert set(t.suspect) == {"R1"} and "R3's re-inspection" in t.suspect["R1"]["tg"].why
+    assert not t.disputes and [r.robot for r in t.counting("E")] == ["R3"]
