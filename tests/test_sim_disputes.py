@@ -18,6 +18,7 @@ from coordinator.mission import Inspection
 from coordinator.verdicts import result_of, room_view
 from deploy.render import headline
 from deploy.render_sensors import sensor_lines
+from deploy.sim import invariants
 from qlacs_kernel.sensor_faults import parse_sensor_fault
 from qlacs_kernel.trust import Trust
 from sensor_sim.corruption import FaultBox
@@ -84,3 +85,21 @@ def test_a_leak_dilutes_the_samples_with_fresh_air_and_leaves_the_bump_test_true
     assert out.samples["ch4"] == pytest.approx([0.2, 0.202])
     assert out.samples["o2"] == pytest.approx([0.1 * 19.0 + 0.9 * 20.9, 0.1 * 19.1 + 0.9 * 20.9])
     assert box.apply("E", "tg", healthy, robot="R4").output == healthy  # R5's sensor only
+
+
+def test_the_simulators_invariant_catches_a_disputant_deciding_or_an_undecided_safe():
+    def report(verdict: str, decided_by: str | None) -> dict:
+        room = {"verdict": verdict, "readings": {}, "inspections": [], "reinspected": False,
+                "disputed": {"by": ["R1", "R2"], "why": "", "decided_by": decided_by}}
+        return {"robots": [], "rooms": {"E": room}}
+
+    class Out:
+        faults: list = []
+
+    def found(r: dict) -> list[str]:
+        return [v.invariant for v in invariants._trust(r, Out())]
+
+    assert found(report("unsafe", None)) == found(report("safe", "R3")) == []
+    assert found(report("inconclusive", None)) == []
+    assert found(report("safe", None)) == found(report("warning", None)) == ["disputes"]
+    assert found(report("unsafe", "R2")) == ["disputes"]

@@ -6,6 +6,8 @@
   robot the report calls sensor_suspect for a kind since an earlier step;
 - re-inspection: a room whose first result was not trusted is re-inspected by another robot,
   unless no robot with healthy sensors finished the mission (or robots died or were cut off);
+- disputes: a disputed room (two robots' results that cannot both be right) is decided only by
+  a robot that is neither disputant, and until then it is unsafe or inconclusive;
 - nothing acknowledged is lost: every result the coordinator acknowledged is in the report;
 - no duplicate inspection, unless the schedule froze, cut off or silenced a robot, or the
   network loses, repeats or reorders messages (then it is counted in the report, which is the
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 from deploy.sim.mission import Outcome
 from deploy.sim.schedule import disturbs_sends
 from qlacs_kernel.entry import entry_of, exit_code
-from qlacs_kernel.hazards import SAFE, classify
+from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, UNSAFE, classify
 from qlacs_kernel.mine import Mine
 from sensor_sim.truth import GroundTruth
 
@@ -112,6 +114,13 @@ def _trust(r: dict, out: Outcome) -> list[Violation]:
                 if i["untrusted"] or late:
                     v.append(Violation("never a false safe", f"{room} safe from {i['robot']}'s "
                                        f"untrusted {','.join(i['untrusted'] or late)} sensor"))
+        d = info.get("disputed")
+        if d and d["decided_by"] in d["by"]:
+            v.append(Violation("disputes", f"{room}: decided by {d['decided_by']}, one of its "
+                               f"disputants {','.join(d['by'])}"))
+        if d and not d["decided_by"] and info["verdict"] not in (UNSAFE, INCONCLUSIVE):
+            v.append(Violation("disputes", f"{room} {info['verdict']} while disputed by "
+                               f"{','.join(d['by'])} and not re-inspected"))
         first = next((i for i in info.get("inspections", []) if not i["recheck"]), None)
         healthy = [x["id"] for x in r["robots"] if x["status"] == "shutdown"
                    and not suspect[x["id"]]]
