@@ -19,6 +19,7 @@ from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
+from qlacs_kernel.defaults import DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
 
@@ -149,6 +150,17 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
 
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
+        off = set(msg.inspected) - claims.rooms_on(self.walks_of(rid))
+        if off:
+            # Rooms no plan gives it: a plan we have not fetched yet, or a lie that would hold
+            # the mission open (it waits for the results of every room a shutdown lists).
+            if self._epochs.get(rid, 0) > self._latest_epoch():
+                self._fetch_wanted = True
+                if len(self._deferred) < DEFERRED_MAX:
+                    self._deferred.append((rid, msg))
+                return
+            claims.refuse(claims.NOT_PLANNED, f"shutdown of {rid} lists "
+                          f"{','.join(sorted(off, key=natural_key))}, which no plan gives it")
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         self.m.on_shutdown(msg)
         if first:

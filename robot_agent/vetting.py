@@ -76,6 +76,16 @@ class Vetting:
             claims.check_visit(sender, msg.room, msg.step, walks, type(msg).__name__)
         if isinstance(msg, p.RobotState):
             return self._state(sender, msg, walks)
+        if isinstance(msg, p.RobotShutdown):
+            off = set(msg.inspected) - claims.rooms_on(walks)
+            if off:  # a plan we do not hold yet, or rooms it would have us count inspected
+                if self.ahead_of.get(sender, 0) > b.epoch:
+                    if len(self.deferred) < DEFERRED_MAX:
+                        self.deferred.append((key, payload))
+                    return None, None
+                claims.refuse(claims.NOT_PLANNED, f"shutdown of {sender} lists "
+                              f"{','.join(sorted(off, key=natural_key))}, which no plan "
+                              "gives it")
         if isinstance(msg, p.ReplanCommit):
             if self.s.robot in msg.dead:
                 claims.refuse(claims.FALSE_DEATH, f"re-plan commit from {sender} names "

@@ -24,6 +24,12 @@ def result(rid: str, room: str, step: int, verdict: str = "safe", ch4: float = 0
                            verdict=verdict, reasons=[], readings={"ch4": ch4}, q=50.0)
 
 
+def _shutdown(rid: str, inspected: list[str]) -> p.RobotShutdown:
+    return p.RobotShutdown(robot=rid, pid=1, entrance="C", exit="F", path=["C", "F"],
+                           inspected=inspected, ignored=[], cost=1.0, q_values={},
+                           rss_bytes=0, learning_bytes=0)
+
+
 def stored(d, room: str) -> list[str]:
     return [rec.robot for rec in d.core.m.results.get(room, [])]
 
@@ -64,6 +70,15 @@ def test_a_result_for_a_room_of_another_robots_route_is_refused(tmp_path):
         d.send("R2", result("R2", "E", step))
     assert stored(d, "E") == [] and d.core.rejected.get(claims.NOT_PLANNED) == 6
     assert d.core.m.report({})["rooms"]["E"]["verdict"] is None
+
+
+def test_a_shutdown_listing_another_robots_room_holds_nothing(tmp_path):
+    """R2's shutdown lists E (R1's room): the mission would wait for R2's result of E, which
+    never comes. Refused and counted; R2's account is not taken."""
+    d = planned(tmp_path)
+    d.send("R2", _shutdown("R2", ["C", "E"]))
+    assert d.core.rejected.get(claims.NOT_PLANNED) == 1
+    assert d.core.m.robots["R2"].final is None
 
 
 def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
@@ -166,6 +181,18 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
     assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 3
 
 
+def test_a_shutdown_listing_another_robots_room_makes_no_robot_skip_it():
+    """R2 was seen to die; a shutdown on its key (its thief's) takes the death back and lists
+    a room of R3's route: R3 would count it inspected. Refused; the room is R3's to do."""
+    r = _robot("R3")
+    room, _ = r.core.brain.route[1]
+    r.feed(fx.Liveliness(K.alive("robot", "R2"), False))
+    r.feed(_from("R2", _shutdown("R2", [room])))
+    b = r.core.brain
+    assert room not in b.inspected_by and "R2" not in b.done
+    assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 1
+
+
 # -- the simulator --------------------------------------------------------------------------
 
 
@@ -193,7 +220,7 @@ def test_a_check_switched_off_is_found_by_the_simulator(monkeypatch, off):
     else:
         monkeypatch.setattr(vetting.Vetting, "vet", lambda self, k, s, msg, *a: (msg, None))
         want = ""
-    found = _campaign(20)
+    found = _campaign(40)  # the robots' check: found at seeds 27 and 39 (5 of the first 100)
     assert any(want in v for v in found), found
 
 
