@@ -22,6 +22,7 @@ from deploy.lost import LostRule
 from deploy.monitor_rows import robot_row
 from deploy.render import verdict_text
 from deploy.render_live import LIVE_EVENTS, clock
+from deploy.render_sensors import inspectors
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth, refusal_lines
 from qlacs_kernel.entry import entry_of
@@ -371,7 +372,7 @@ class Watch:
             if not by and room in self.inspected:
                 by, verdict = [self.inspected[room][0]], self.inspected[room][1]
             if by:
-                rooms.append((room, "inspected", ",".join(by), verdict))
+                rooms.append((room, "inspected", inspectors(info, by), verdict))
             elif room in claimed:
                 rooms.append((room, "claimed", claimed[room], None))
             else:

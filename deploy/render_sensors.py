@@ -33,6 +33,13 @@ def sensor_lines(report: dict[str, Any]) -> list[str]:
     return out
 
 
+def inspectors(info: dict[str, Any], by: list[str]) -> str:
+    """Who inspected a room, for the live view: "R4,R5 (disputed)" while a dispute awaits its
+    third robot."""
+    d = info.get("disputed")
+    return ",".join(by) + (" (disputed)" if d and not d.get("decided_by") else "")
+
+
 def dispute_line(room: str, info: dict[str, Any]) -> str:
     """A disputed room: who disagreed on what, and who decided it (or that nobody could)."""
     d = info["disputed"]

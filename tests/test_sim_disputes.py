@@ -17,7 +17,7 @@ from test_sim_sensors import inspector_of_e, robot, simulated
 from coordinator.mission import Inspection
 from coordinator.verdicts import result_of, room_view
 from deploy.render import headline
-from deploy.render_sensors import sensor_lines
+from deploy.render_sensors import inspectors, sensor_lines
 from deploy.sim import invariants
 from qlacs_kernel.sensor_faults import parse_sensor_fault
 from qlacs_kernel.trust import Trust
@@ -103,3 +103,11 @@ def test_the_simulators_invariant_catches_a_disputant_deciding_or_an_undecided_s
     assert found(report("inconclusive", None)) == []
     assert found(report("safe", None)) == found(report("warning", None)) == ["disputes"]
     assert found(report("unsafe", "R2")) == ["disputes"]
+
+
+def test_the_live_view_says_a_room_is_disputed_until_the_third_robot_decides():
+    waiting = {"disputed": {"by": ["R4", "R5"], "why": "", "decided_by": None}}
+    decided = {"disputed": {"by": ["R4", "R5"], "why": "", "decided_by": "R2"}}
+    assert inspectors(waiting, ["R4", "R5"]) == "R4,R5 (disputed)"
+    assert inspectors(decided, ["R4", "R5", "R2"]) == "R4,R5,R2"
+    assert inspectors({}, ["R1"]) == "R1"  # a report from before disputes
