@@ -53,7 +53,7 @@ class Dispute:
     """Two robots' results for one room that cannot both be right, and who settled it."""
 
     robots: tuple[str, str]  # the disputants, in the order their results came
-    why: str  # what they read, e.g. "R1 read CH4 0.12 %, R2 read CH4 2 %"
+    why: str  # what they read, e.g. "R1 read methane CH4 0.12 %, R2 2 %"
     decider: str | None = None  # the third robot whose result decides the room
 
 
@@ -73,7 +73,7 @@ class Trust:
         self._pending: set[str] = set()  # known from others (re-plan commits) only
         self._rechecked: set[str] = set()
         self.disputes: dict[str, Dispute] = {}  # room -> what its own results dispute
-        self._heard_disputes: dict[str, tuple[str, ...]] = {}  # from others' commits
+        self._heard_disputes: dict[str, tuple[str, ...]] = {}  # from commits and acks
         #: `pending` and `rechecked` as last computed; every change above drops them. A robot
         #: asks after every event it handles, and the answer changes only with a result.
         self._memo: tuple[tuple[str, ...], frozenset[str]] | None = None
