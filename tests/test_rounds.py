@@ -11,6 +11,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.replan import replan
+from qlacs_kernel.round_plan import round_routes
 from robot_agent.brain import Brain
 
 MINE = load_mine("2ee")
@@ -323,3 +324,28 @@ def _spy(b: Brain) -> dict:
 
 def _step(walk: list, room: str) -> int:
     return next(i for i, (x, _) in enumerate(walk) if x == room)
+
+
+def test_round_routes_gives_a_disputed_room_only_to_robots_that_dispute_nothing():
+    _, walks = _brains(4)
+    rooms = list(MINE.rooms)
+
+    def commits(disputed: dict) -> dict[str, p.ReplanCommit]:
+        return {r: p.ReplanCommit(robot=r, base_epoch=1, dead=[], step=1, room=w[1][0],
+                                  cost=w[1][1], inspected=rooms, detected={}, recheck=["E"],
+                                  disputed=disputed) for r, w in walks.items()}
+
+    asked: dict = {}
+
+    def spy(mine, starts, remaining, seed, current=None):
+        asked.update(starts=sorted(starts), remaining=list(remaining))
+        return replan(mine, starts, remaining, seed, current=current)
+
+    new, *_ = round_routes(walks, rooms, commits({"E": ["R1", "R2"]}), MINE, 2, spy)
+    assert asked == {"starts": ["R3", "R4"], "remaining": ["E"]}
+    for r in ("R1", "R2"):  # they walk out from where they committed
+        assert new[r][:1] == walks[r][:1] and new[r][-1][0] == MINE.outside
+    assert any(x == "E" for r in ("R3", "R4") for x, _ in new[r][1:])
+    # Disputes that leave no robot out: everyone plans, no disputed room is planned.
+    round_routes(walks, rooms, commits({"E": ["R1", "R2", "R3", "R4"]}), MINE, 2, spy)
+    assert asked == {"starts": ["R1", "R2", "R3", "R4"], "remaining": []}
