@@ -8,7 +8,7 @@ core owns the state it reads and the action list (`_out`) it appends to."""
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 from coordinator.claims import Claims
@@ -97,6 +97,12 @@ class RobotIntake(Claims):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
             if rid in self.believed_dead():
+                # Settled, as a counted-dead robot's result off our plan is: a robot that comes
+                # back after it was declared dead sends its last results on its own key, and
+                # its account listed a room the mission then waited for until the timeout
+                # (found by the simulator, run 777661).
+                self.m.refused.setdefault(rid, set()).add(msg.room)
+                self._acks.add(rid)
                 claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "
                               f"after {rid} was seen to die (its results come relayed)")
             self._result(msg)
@@ -152,15 +158,19 @@ class RobotIntake(Claims):
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
         off = set(msg.inspected) - claims.rooms_on(self.walks_of(rid))
         if off:
-            # Rooms no plan gives it: a plan we have not fetched yet, or a lie that would hold
-            # the mission open (it waits for the results of every room a shutdown lists).
-            if self._epochs.get(rid, 0) > self._latest_epoch():
+            # Rooms no plan we hold gives it: a plan not fetched yet, a plan its side of a cut
+            # made that we refused, or a lie that would hold the mission open (it waits for
+            # the result of every room a shutdown lists). Its end is taken, those rooms not.
+            if self._epochs.get(rid, 0) > self._latest_epoch() and rid not in self.unbacked:
                 self._fetch_wanted = True
                 if len(self._deferred) < DEFERRED_MAX:
                     self._deferred.append((rid, msg))
                 return
-            claims.refuse(claims.NOT_PLANNED, f"shutdown of {rid} lists "
-                          f"{','.join(sorted(off, key=natural_key))}, which no plan gives it")
+            msg = replace(msg, inspected=[r for r in msg.inspected if r not in off])
+            if rid not in self.unbacked:  # (its plan's refusal is counted already)
+                self._reject(ProtocolError(claims.NOT_PLANNED, f"shutdown of {rid} lists "
+                                           f"{','.join(sorted(off, key=natural_key))}, which "
+                                           "no plan gives it"), self.keys.robot_event(rid))
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         self.m.on_shutdown(msg)
         if first:

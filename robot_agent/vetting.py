@@ -83,9 +83,12 @@ class Vetting:
                     if len(self.deferred) < DEFERRED_MAX:
                         self.deferred.append((key, payload))
                     return None, None
-                claims.refuse(claims.NOT_PLANNED, f"shutdown of {sender} lists "
-                              f"{','.join(sorted(off, key=natural_key))}, which no plan "
-                              "gives it")
+                # Its end is taken (the others need not wait for it), its word for rooms no
+                # plan gives it is not.
+                kept = replace(msg, inspected=[r for r in msg.inspected if r not in off])
+                return kept, ProtocolError(claims.NOT_PLANNED, f"shutdown of {sender} lists "
+                                           f"{','.join(sorted(off, key=natural_key))}, which "
+                                           "no plan gives it")
         if isinstance(msg, p.ReplanCommit):
             if self.s.robot in msg.dead:
                 claims.refuse(claims.FALSE_DEATH, f"re-plan commit from {sender} names "

@@ -74,11 +74,11 @@ def test_a_result_for_a_room_of_another_robots_route_is_refused(tmp_path):
 
 def test_a_shutdown_listing_another_robots_room_holds_nothing(tmp_path):
     """R2's shutdown lists E (R1's room): the mission would wait for R2's result of E, which
-    never comes. Refused and counted; R2's account is not taken."""
+    never comes. Its end is taken, E is not, and that is counted."""
     d = planned(tmp_path)
     d.send("R2", _shutdown("R2", ["C", "E"]))
     assert d.core.rejected.get(claims.NOT_PLANNED) == 1
-    assert d.core.m.robots["R2"].final is None
+    assert d.core.m.robots["R2"].final.inspected == ["C"]
 
 
 def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
@@ -183,13 +183,14 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
 
 def test_a_shutdown_listing_another_robots_room_makes_no_robot_skip_it():
     """R2 was seen to die; a shutdown on its key (its thief's) takes the death back and lists
-    a room of R3's route: R3 would count it inspected. Refused; the room is R3's to do."""
+    a room of R3's route: R3 would count it inspected. That room is refused and counted; it
+    is R3's to do."""
     r = _robot("R3")
     room, _ = r.core.brain.route[1]
     r.feed(fx.Liveliness(K.alive("robot", "R2"), False))
     r.feed(_from("R2", _shutdown("R2", [room])))
     b = r.core.brain
-    assert room not in b.inspected_by and "R2" not in b.done
+    assert room not in b.inspected_by
     assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 1
 
 

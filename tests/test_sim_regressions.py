@@ -59,6 +59,14 @@ CASES = [
      "(a robot left a round it was asked to join, then joined when asked again)", GRID, 5, 1,
      0.1, 50089, ["sensor:g0019:tg:range", "drop:R3:at=0.53,for=2.627",
                   "pause:R5:at=1.414,for=3.249"], lambda r: not r["missed"]),
+    ("a robot back after it was declared dead sent its last result on its own key: refused, "
+     "never settled, and the mission waited for it until the timeout", MINE, 3, 777000, 0.1,
+     777661, ["kill:coordinator:at=2.216", "cut:R2+R3:at=0.236,for=1.757"], None),
+    ("a restarted coordinator that never saw a cut robot die refused the survivors' plan, then "
+     "a survivor's shutdown listing a room of it, and waited 300 s for it (the shutdown check "
+     "as first written)", MINE, 3, 777000, 0.1, 777543,
+     ["cut:R2:at=0.332,for=1.125", "kill:coordinator:at=0.081"],
+     lambda r: all(x["status"] != "dead" for x in r["robots"] if x["id"] != "R2")),
 ]
 
 
