@@ -22,6 +22,7 @@ from qlacs_kernel.auth import Auth
 from qlacs_kernel.defaults import DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
+from qlacs_kernel.trust import Result
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
@@ -96,11 +97,15 @@ class RobotIntake(Claims):
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
-            if rid in self.believed_dead():
+            if rid in self.believed_dead() and not self.m.trust.would_dispute(msg.room, Result(
+                    rid, msg.step, dict(msg.readings), tuple(msg.untrusted), msg.recheck)):
                 # Settled, as a counted-dead robot's result off our plan is: a robot that comes
                 # back after it was declared dead sends its last results on its own key, and
                 # its account listed a room the mission then waited for until the timeout
-                # (found by the simulator, run 777661).
+                # (found by the simulator, run 777661). Unless it disputes the result we hold
+                # for that room: then it is kept, the worse verdict stands and a third robot
+                # decides (dropped, a cut-off robot's late "unsafe" left another's leaky
+                # "safe" alone: found by the simulator, tests/test_sim_disputes.py).
                 self.m.refused.setdefault(rid, set()).add(msg.room)
                 self._acks.add(rid)
                 claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "

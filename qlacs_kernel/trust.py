@@ -231,6 +231,13 @@ class Trust:
     def is_suspect(self, robot: str) -> bool:
         return bool(self.suspect.get(robot))
 
+    def would_dispute(self, room: str, r: Result) -> bool:
+        """Whether `r`, not taken in yet, would make `room` disputed with its first result."""
+        recs = self.results.get(room, [])
+        if r.recheck or not recs or any(x.robot == r.robot for x in recs) or recs[0].recheck:
+            return False
+        return not self.untrusted(recs[0]) and bool(self._apart(recs[0], r))
+
     def disputants(self, room: str) -> tuple[str, ...]:
         """The robots whose results dispute `room` (as we hold them, or as commits said),
         until a third robot's result decides it; () if none."""

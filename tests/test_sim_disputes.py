@@ -32,11 +32,14 @@ LATE = {
 
 
 @pytest.mark.parametrize("how, liar", [("frozen", "late"), ("cut off", "late"),
-                                       ("frozen", "R1")])
+                                       ("frozen", "R1"), ("cut off", "R4")])
 def test_a_late_result_that_disagrees_is_kept_the_worse_stands_and_a_third_robot_decides(
         how, liar):
-    """The late result is the liar's (today's rule made the honest first robot suspect), or
-    the honest one's, after R1, which took E over, read it through a leak."""
+    """The late result is the liar's (the old rule made the honest first robot suspect), or
+    the honest one's, after the robot that took E over (R1, or R4 after the cut) read it
+    through a leak. (A cut-off robot's late result comes on its own key before its token is
+    back: the coordinator keeps it because it disputes what it holds; settled unheard, the
+    leaky "safe" stood alone and the entry was clear.)"""
     late = inspector_of_e(5)
     liar = late if liar == "late" else liar
     faults = (f.format(liar=liar, late=late) for f in (LEAK, *LATE[how]))

@@ -208,3 +208,14 @@ def test_a_re_inspection_heard_first_makes_the_original_that_disagrees_suspect_n
     t.add("E", Result("R1", 1, LOW))
     assert set(t.suspect) == {"R1"} and "R3's re-inspection" in t.suspect["R1"]["tg"].why
     assert not t.disputes and [r.robot for r in t.counting("E")] == ["R3"]
+
+
+def test_would_dispute_says_whether_a_result_not_taken_in_yet_makes_a_dispute():
+    t = Trust()
+    assert not t.would_dispute("E", Result("R2", 2, GOOD))  # nothing to dispute
+    t.add("E", Result("R1", 1, LOW))
+    assert t.would_dispute("E", Result("R2", 2, GOOD))
+    assert not t.would_dispute("E", Result("R2", 2, LOW))  # agrees
+    assert not t.would_dispute("E", Result("R2", 2, GOOD, recheck=True))  # decides instead
+    assert not t.would_dispute("E", Result("R1", 2, GOOD))  # R1's own again
+    assert t.disputes == {} and t.suspect == {}  # asking changes nothing
