@@ -172,6 +172,10 @@ class RobotIntake(Claims):
                                            f"{','.join(sorted(off, key=natural_key))}, which "
                                            "no plan gives it"), self.keys.robot_event(rid))
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
+        if not first and msg != self.m.robots[rid].final:
+            # A robot shuts down once (and sends that account again until it is acked): a
+            # second, different one is its thief's, whose rooms never reported held missions.
+            claims.refuse(claims.NOT_PLANNED, f"a second, different shutdown of {rid}")
         self.m.on_shutdown(msg)
         if first:
             self.changed_after_report |= self.code is not None
