@@ -64,6 +64,11 @@ class Hearing:
                 self._last_resend = self._last_relay = -1e18
         elif role == "robot" and alive:
             self.seen_up.add(rid)
+            if rid in self.brain.dead and not (self.suspect_until or self.cut_off):
+                # Its link to us broke and healed before anyone else noticed: alive after all,
+                # unless a plan left it out (found by the simulator: the others refused our
+                # commit naming it dead, seeing it alive, and our round never closed).
+                self.brain.heard_alive(rid)
         elif role == "robot":
             self.gone.add(rid)
             self.heard_gone(rid, now)

@@ -67,6 +67,11 @@ CASES = [
      "as first written)", MINE, 3, 777000, 0.1, 777543,
      ["cut:R2:at=0.332,for=1.125", "kill:coordinator:at=0.081"],
      lambda r: all(x["status"] != "dead" for x in r["robots"] if x["id"] != "R2")),
+    ("a cut that healed before anyone but R1 noticed: the others refused R1's commit naming R3 "
+     "dead (they saw it alive), and R1 waited in its round for an hour", GRID, 3, 31000, 0.1,
+     31303, ["cut:R3:at=0.344,for=0.79"], lambda r: not r["missed"]),
+    ("a stolen identity's second shutdown, listing rooms never reported, held the mission "
+     "open", GRID, 5, 90000, 0.1, 90166, ["byzantine:R5:at=0.345"], None),
 ]
 
 
