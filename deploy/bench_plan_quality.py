@@ -1,5 +1,6 @@
 """`qlacs bench plan-quality`: our min-max planner's makespan against best known values (the
-mtsp instances) and the lower bound (the SubT maps), beside OR-Tools on the same problem."""
+mtsp instances) and the lower bound (the SubT maps), beside LKH-3, PyVRP and OR-Tools on the
+same problem, the same budget, in the same run; the median of several seeds each."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from rich.table import Table
 from deploy.bench_options import OutOpt, SeedOpt, counts, pick
 from deploy.bench_problems import closed_tour_problem, load_bks, load_cities, mine_problem
 from deploy.bench_results import TABLE_STYLE, consoles, finish, gap_pct, pct, start
-from deploy.bench_solvers import OrTools, run_ours
+from deploy.bench_solvers import PEERS, Peer, peers, run_ours, run_seeds
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.io.cli_options import fail
 
@@ -27,28 +28,32 @@ DEFAULT_SUBT = tuple(
     f"{circuit}_practice_0{k}" for circuit in ("tunnel_circuit", "cave_circuit",
                                                "urban_circuit", "finals") for k in (1, 2, 3))
 
+#: The tables' width: ours and three peers, three columns each.
+QUALITY_WIDTH = 150
+
 SharedOpt = Annotated[Path, typer.Option(
     help="The benchmark data directory, not in the repository: benchmarks/mtsp (min-max "
     "mTSP instances) and maps/subt (the *.dot files of osrf/subt's subt_ign/worlds).")]
 
 
-def compare(problem: PlanningProblem, reference: float | None, seed: int, budget: float,
-            ortools: OrTools, bound: float | None = None) -> dict[str, Any]:
-    """Ours then OR-Tools on one problem, each with its gap to the reference value; `bound`
-    is the problem's lower bound if the caller has it already."""
+def compare(problem: PlanningProblem, reference: float | None, seeds: list[int],
+            budget: float, others: list[Peer], bound: float | None = None) -> dict[str, Any]:
+    """Ours then each peer on one problem, once per seed (the median counts), each with its
+    gap to the reference value; `bound` is the problem's lower bound if the caller has it."""
     from qlacs_kernel.planning import lower_bound
 
     row: dict[str, Any] = {"lower_bound": lower_bound(problem) if bound is None else bound,
-                           "ours": run_ours(problem, seed, budget),
-                           "ortools": ortools.run(problem, budget)}
-    for solver in ("ours", "ortools"):
+                           "ours": run_seeds(lambda s: run_ours(problem, s, budget), seeds)}
+    for peer in others:
+        row[peer.key] = peer.run(problem, budget, seeds)
+    for solver in ("ours", *(peer.key for peer in others)):
         if row[solver] is not None:
             row[solver]["gap_pct"] = gap_pct(row[solver]["makespan"], reference)
     return row
 
 
-def mtsp_rows(data: Path, chosen: list[str], robots: list[int] | None, seed: int,
-              budget: float, ortools: OrTools, say: Callable[[str], None]) -> list[dict]:
+def mtsp_rows(data: Path, chosen: list[str], robots: list[int] | None, seeds: list[int],
+              budget: float, others: list[Peer], say: Callable[[str], None]) -> list[dict]:
     """One row per (instance, m): the m listed in bks.json unless --robots gives them."""
     if not chosen:
         return []
@@ -62,12 +67,12 @@ def mtsp_rows(data: Path, chosen: list[str], robots: list[int] | None, seed: int
         rows.append({"set": "mtsp", "name": name, "size": len(xy), "robots": m,
                      "reference": "best_known", "reference_value": best,
                      "certified": certified,
-                     **compare(closed_tour_problem(xy, m), best, seed, budget, ortools)})
+                     **compare(closed_tour_problem(xy, m), best, seeds, budget, others)})
     return rows
 
 
-def subt_rows(maps: Path, chosen: list[str], robots: list[int], seed: int, budget: float,
-              ortools: OrTools, say: Callable[[str], None]) -> list[dict]:
+def subt_rows(maps: Path, chosen: list[str], robots: list[int], seeds: list[int],
+              budget: float, others: list[Peer], say: Callable[[str], None]) -> list[dict]:
     """One row per (map, robots), measured against the lower bound (no best known exists).
 
     Maps are loaded with skip_unreachable: two of them hold an isolated tile that no robot
@@ -86,13 +91,14 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seed: int, budge
         rows.append({"set": "subt", "name": name, "size": len(mine.rooms), "robots": m,
                      "reference": "lower_bound", "reference_value": bound,
                      "unreachable": list(mine.unreachable),
-                     **compare(problem, bound, seed, budget, ortools, bound=bound)})
+                     **compare(problem, bound, seeds, budget, others, bound=bound)})
     return rows
 
 
 def plan_quality(
     budget: Annotated[float, typer.Option(
-        help="Seconds each solver may search per problem (ours and OR-Tools alike).")] = 10.0,
+        help="Seconds each solver may search per problem and seed (ours and every peer "
+        "alike).")] = 10.0,
     instances: Annotated[str, typer.Option(
         help="mtsp instances: all, none or a comma-separated list, e.g. mtsp51,kroa200.")
     ] = "all",
@@ -106,16 +112,24 @@ def plan_quality(
                            ] = "2,4,8",
     no_ortools: Annotated[bool, typer.Option("--no-ortools", help="Do not run OR-Tools.")
                           ] = False,
+    no_lkh: Annotated[bool, typer.Option("--no-lkh", help="Do not run LKH-3 (elkai).")
+                      ] = False,
+    no_pyvrp: Annotated[bool, typer.Option("--no-pyvrp", help="Do not run PyVRP.")] = False,
     seed: SeedOpt = 1,
+    seeds: Annotated[int, typer.Option(
+        help="Seeds per row, --seed onwards, for every solver that takes one (ours, LKH-3, "
+        "PyVRP): the median makespan counts. OR-Tools is deterministic: it runs once.")] = 5,
     shared: SharedOpt = SHARED,
     out: OutOpt = None,
 ) -> None:
-    """Makespan against best known (mtsp) and the lower bound (SubT), beside OR-Tools."""
+    """Makespan against best known (mtsp) and the lower bound (SubT), beside the peers."""
     options = dict(locals())
     console, say = consoles()
     try:
         if not budget > 0:
             raise ConfigError(f"--budget {budget}: must be > 0 seconds")
+        if seeds < 1:
+            raise ConfigError(f"--seeds {seeds}: must be >= 1")
         data, maps = shared / "benchmarks" / "mtsp", shared / "maps" / "subt"
         chosen = pick(instances, _available(data, ".tsv", instances, "--instances"),
                       "--instances")
@@ -125,25 +139,38 @@ def plan_quality(
         mtsp_m = counts(robots, "--robots") if robots else None
         subt_m = counts(subt_robots, "--subt-robots")
         started = start()
-        ortools = OrTools(not no_ortools, console)
-        rows = (mtsp_rows(data, chosen, mtsp_m, seed, budget, ortools, say)
-                + subt_rows(maps, maps_chosen, subt_m, seed, budget, ortools, say))
+        others = peers({"ortools": not no_ortools, "lkh": not no_lkh,
+                        "pyvrp": not no_pyvrp}, console)
+        used = list(range(seed, seed + seeds))
+        rows = (mtsp_rows(data, chosen, mtsp_m, used, budget, others, say)
+                + subt_rows(maps, maps_chosen, subt_m, used, budget, others, say))
     except QlacsError as err:
         raise fail(err) from None
-    print_quality(console, rows, budget)
-    finish("plan-quality", options, started, rows, out, console, {"ortools": ortools.status})
+    status = {peer.key: peer.status for peer in others}
+    print_quality(console, rows, budget, status, used)
+    finish("plan-quality", options, started, rows, out, console,
+           {**status, "versions": {peer.key: peer.version for peer in others}})
 
 
-def print_quality(console: Console, rows: list[dict], budget: float) -> None:
+def print_quality(console: Console, rows: list[dict], budget: float,
+                  status: dict[str, str], seeds: list[int]) -> None:
+    """The tables, one per set; `status` says for each peer whether it ran ("ok") or why
+    not, which its column then reads."""
+    console.width = max(console.width, QUALITY_WIDTH)
     for part, title in (("mtsp", "makespan / best known"), ("subt", "makespan / lower bound")):
         part_rows = [r for r in rows if r["set"] == part]
         if part_rows:
-            console.print(_quality_table(part_rows, f"{part}: {title}, budget {budget:g} s"))
+            console.print(_quality_table(part_rows, f"{part}: {title}, budget {budget:g} s",
+                                         status, seeds))
 
 
 def show(console: Console, rows: list[dict], options: dict) -> None:
-    """A saved run's tables, for `qlacs bench show`."""
-    print_quality(console, rows, options["budget"])
+    """A saved run's tables, for `qlacs bench show` (a run from before the peers or --seeds:
+    one seed, and the peers it did not run read "not run")."""
+    seeds = list(range(options["seed"], options["seed"] + options.get("seeds", 1)))
+    status = {key: "ok" if any(r.get(key) for r in rows) else "not run"
+              for key, *_ in PEERS}
+    print_quality(console, rows, options["budget"], status, seeds)
 
 
 #: What each data set is and where it comes from (neither is in the repository).
@@ -167,34 +194,49 @@ def _available(folder: Path, suffix: str, wanted: str, option: str) -> list[str]
                       f"or leave the set out with {option} none")
 
 
-def _quality_table(rows: list[dict], title: str) -> Table:
-    certified = any(r.get("certified") for r in rows)
+def _quality_table(rows: list[dict], title: str, status: dict[str, str],
+                   seeds: list[int]) -> Table:
+    said = "once" if len(seeds) == 1 else f"the median of {len(seeds)} seeds " + (
+        f"({seeds[0]}-{seeds[-1]})")
+    caption = (f"{'* certified optimal. ' if any(r.get('certified') for r in rows) else ''}"
+               f"Each solver {said}, OR-Tools once (deterministic). s: median wall seconds. "
+               "ours/best: ours to the best peer.")
     table = Table(title=title, title_justify="left", caption_justify="left",
-                  caption="* certified optimal" if certified else None, **TABLE_STYLE)
+                  caption=caption, **TABLE_STYLE)
     reference = "best known" if rows[0]["reference"] == "best_known" else "bound"
-    for head in ("instance", "n", "m", reference, "ours", "gap", "s", "OR-Tools", "gap", "s",
-                 "ours/OR"):
+    for head in ("instance", "n", "m", reference, "ours", "gap", "s"):
         table.add_column(head, justify="left" if head == "instance" else "right")
+    ran = [(key, label) for key, label, *_ in PEERS if status[key] == "ok"]
+    for key, label, *_ in PEERS:
+        for head in ((label, "gap", "s") if status[key] == "ok" else (label,)):
+            table.add_column(head, justify="right")
+    table.add_column("ours/best", justify="right")
     digits = 2 if rows[0]["set"] == "mtsp" else 1  # as published; SubT doors cost whole units
     for r in rows:
         value = r["reference_value"]
         ref = "-" if value is None else f"{value:.{digits}f}{'*' if r.get('certified') else ''}"
-        table.add_row(r["name"], str(r["size"]), str(r["robots"]), ref,
-                      *_solver_cells(r["ours"], digits), *_solver_cells(r["ortools"], digits),
-                      _versus(r["ours"], r["ortools"]))
+        cells = [r["name"], str(r["size"]), str(r["robots"]), ref,
+                 *_solver_cells(r["ours"], digits)]
+        for key, _, *_ in PEERS:
+            cells += _solver_cells(r.get(key), digits) if status[key] == "ok" else [
+                status[key]]
+        table.add_row(*cells, _versus(r["ours"], [r.get(key) for key, _ in ran]))
     return table
 
 
-def _versus(ours: dict, other: dict | None) -> str:
-    """Our makespan against OR-Tools', in percent (negative: ours is shorter)."""
-    if other is None or ours["makespan"] is None or other["makespan"] is None:
+def _versus(ours: dict, others: list[dict | None]) -> str:
+    """Our makespan against the best peer's, in percent (negative: ours is shorter)."""
+    theirs = [o["makespan"] for o in others if o and o.get("makespan") is not None]
+    if ours["makespan"] is None or not theirs:
         return "-"
-    return pct((ours["makespan"] / other["makespan"] - 1) * 100)
+    return pct((ours["makespan"] / min(theirs) - 1) * 100)
 
 
 def _solver_cells(result: dict | None, digits: int) -> tuple[str, str, str]:
     if result is None:
         return "-", "-", "-"
+    if result.get("unsupported"):
+        return "n/a", "", ""
     if result["errors"]:
         return "[bold red]INVALID[/]", "", f"{result['seconds']:.1f}"
     gap = result["gap_pct"]

@@ -129,7 +129,8 @@ def _failures(rows: list[dict]) -> Iterator[str]:
     """One line per failed plan: which solver, on what, and everything wrong with it."""
     for row in rows:
         where = row.get("name") or f"{row['kind']} {row['rooms']} rooms"
-        solved = [(s, row[s]) for s in ("ours", "ortools") if row.get(s)] or [("ours", row)]
+        solved = [(s, row[s]) for s in ("ours", "ortools", "lkh", "pyvrp") if row.get(s)
+                  ] or [("ours", row)]
         for solver, result in solved:
             if result["errors"]:
                 yield (f"{solver} on {where}, {row['robots']} robots: "

@@ -1,10 +1,13 @@
-"""The solvers plan-quality compares: our min-max planner and OR-Tools' routing solver, each
-run on a `PlanningProblem` and its routes checked before its makespan counts."""
+"""The solvers plan-quality compares: our min-max planner, OR-Tools' routing solver and the
+peers of bench_peers (LKH-3, PyVRP), each run on a `PlanningProblem`, once per seed if it
+takes one, and its routes checked before its makespan counts."""
 
 from __future__ import annotations
 
+import statistics
 import time
 from collections import Counter
+from collections.abc import Callable
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
 
@@ -120,20 +123,77 @@ def solve_ortools(problem: PlanningProblem, budget: float) -> dict[str, Any]:
             "tours": tours}
 
 
-class OrTools:
-    """Whether and how OR-Tools runs in this suite; says once when it is not installed."""
+#: Each peer: (key in the rows, label in the tables, its package, whether it takes a seed).
+PEERS = (("lkh", "LKH-3", "elkai", True), ("pyvrp", "PyVRP", "pyvrp", True),
+         ("ortools", "OR-Tools", "ortools", False))
 
-    def __init__(self, wanted: bool, console: Console) -> None:
-        self.version = ortools_version()
-        self.status = "skipped (--no-ortools)" if not wanted else (
-            "ok" if self.version else "not installed")
-        if wanted and not self.version:
-            console.print("OR-Tools is not installed (pip install 'qlacs-fleet[bench]'): its "
-                          "columns show -")
 
-    def run(self, problem: PlanningProblem, budget: float) -> dict[str, Any] | None:
+def version_of(package: str) -> str | None:
+    """An installed package's version, or None (its column then says so)."""
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def median_of(results: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """One solver's runs on one problem, one per seed, as one result: the median makespan
+    (the lower middle one for an even count, so it is a real plan's), every seed's makespan,
+    and every seed's errors (any error fails the row)."""
+    errors = [f"seed {s}: {e}" if len(seeds) > 1 else e
+              for s, r in zip(seeds, results) for e in r["errors"]]
+    makespans = [r["makespan"] for r in results]
+    return {"makespan": None if errors else statistics.median_low(makespans),
+            "seconds": statistics.median(r["seconds"] for r in results),
+            "seeds": seeds, "makespans": makespans, "errors": errors}
+
+
+def run_seeds(solve: Callable[[int], dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """`solve(seed)` for every seed, as `median_of` sums them up."""
+    return median_of([solve(seed) for seed in seeds], seeds)
+
+
+class Peer:
+    """One solver beside ours in this suite: whether it runs (installed, wanted), and its
+    runs on a problem, one per seed if it takes a seed, else one (OR-Tools: deterministic)."""
+
+    def __init__(self, key: str, label: str, package: str, seeded: bool, wanted: bool,
+                 solve: Callable[[PlanningProblem, float, int], dict[str, Any]],
+                 version: str | None, console: Console) -> None:
+        self.key, self.label, self.seeded, self.solve = key, label, seeded, solve
+        self.version = version
+        self.status = f"skipped (--no-{key})" if not wanted else (
+            "ok" if version else "not installed")
+        if wanted and not version:
+            console.print(f"{label} ({package}) is not installed (pip install "
+                          f"'qlacs-fleet[bench]'): its column says so")
+
+    def run(self, problem: PlanningProblem, budget: float,
+            seeds: list[int]) -> dict[str, Any] | None:
+        from deploy.bench_peers import Unsupported
+
         if self.status != "ok":
             return None
-        result = solve_ortools(problem, budget)
-        result.pop("tours", None)
+        used = seeds if self.seeded else seeds[:1]
+        try:
+            result = run_seeds(lambda seed: self.solve(problem, budget, seed), used)
+        except Unsupported as why:
+            return {"makespan": None, "seconds": 0.0, "errors": [], "unsupported": str(why)}
         return result
+
+
+def peers(wanted: dict[str, bool], console: Console) -> list[Peer]:
+    """The peers of a plan-quality run, in table order, each told whether it is wanted."""
+    from deploy.bench_peers import solve_lkh, solve_pyvrp
+
+    solvers = {"lkh": solve_lkh, "pyvrp": solve_pyvrp,
+               "ortools": lambda problem, budget, seed: _without_tours(
+                   solve_ortools(problem, budget))}
+    return [Peer(key, label, package, seeded, wanted[key], solvers[key],
+                 ortools_version() if key == "ortools" else version_of(package), console)
+            for key, label, package, seeded in PEERS]
+
+
+def _without_tours(result: dict[str, Any]) -> dict[str, Any]:
+    result.pop("tours", None)
+    return result

@@ -150,7 +150,8 @@ def invoke(*args: str):
 def test_plan_quality_end_to_end_writes_parseable_json(tmp_path: Path) -> None:
     out = tmp_path / "pq.json"
     result = invoke("plan-quality", "--budget", "0.5", "--instances", "mtsp51", "--robots",
-                    "3", "--subt", "niosh_ex_config_a", "--subt-robots", "2", "--out", str(out))
+                    "3", "--subt", "niosh_ex_config_a", "--subt-robots", "2", "--seeds", "2",
+                    "--no-lkh", "--no-pyvrp", "--out", str(out))
     assert result.exit_code == 0, result.output
     assert "mtsp51" in result.stdout and "niosh_ex_config_a" in result.stdout
     doc = json.loads(out.read_text())
@@ -161,10 +162,14 @@ def test_plan_quality_end_to_end_writes_parseable_json(tmp_path: Path) -> None:
     mtsp, subt = doc["rows"]
     assert (mtsp["set"], mtsp["robots"], mtsp["reference_value"]) == ("mtsp", 3, 159.57)
     assert mtsp["ours"]["errors"] == [] and mtsp["ours"]["makespan"] >= 159.57 - 0.01
+    assert mtsp["ours"]["seeds"] == [1, 2] and len(mtsp["ours"]["makespans"]) == 2
+    assert mtsp["ours"]["makespan"] == min(mtsp["ours"]["makespans"])  # the lower middle
+    assert doc["lkh"] == "skipped (--no-lkh)" and mtsp["lkh"] is None
     assert subt["reference"] == "lower_bound" and subt["unreachable"] == []
     assert subt["ours"]["makespan"] >= subt["lower_bound"]
     if bench.ortools_version():
         assert doc["ortools"] == "ok" and mtsp["ortools"]["errors"] == []
+        assert mtsp["ortools"]["seeds"] == [1]  # deterministic: run once
         assert subt["ortools"]["makespan"] >= subt["lower_bound"]
 
 
@@ -174,13 +179,15 @@ def test_plan_quality_without_ortools_fills_its_column_with_dashes(
     monkeypatch.setattr(bench_solvers, "ortools_version", lambda: None)
     out = tmp_path / "pq.json"
     result = invoke("plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots",
-                    "10", "--subt", "none", "--out", str(out))
+                    "10", "--subt", "none", "--seeds", "1", "--no-lkh", "--no-pyvrp", "--out",
+                    str(out))
     assert result.exit_code == 0, result.output
-    assert result.stdout.count("OR-Tools is not installed") == 1
+    assert result.stdout.count("OR-Tools (ortools) is not installed") == 1
     doc = json.loads(out.read_text())
     assert doc["ortools"] == "not installed" and doc["rows"][0]["ortools"] is None
     skipped = invoke("plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots",
-                     "10", "--subt", "none", "--no-ortools", "--out", str(out))
+                     "10", "--subt", "none", "--no-ortools", "--seeds", "1", "--no-lkh",
+                     "--no-pyvrp", "--out", str(out))
     assert skipped.exit_code == 0 and "not installed" not in skipped.stdout
     assert json.loads(out.read_text())["ortools"] == "skipped (--no-ortools)"
 
@@ -194,11 +201,13 @@ def test_an_invalid_plan_is_reported_loudly_not_as_a_number(
                         lambda problem, result: ["a planted bug"])
     out = tmp_path / "pq.json"
     result = invoke("plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots",
-                    "10", "--subt", "none", "--no-ortools", "--out", str(out))
+                    "10", "--subt", "none", "--no-ortools", "--no-lkh", "--no-pyvrp",
+                    "--seeds", "2", "--out", str(out))
     assert result.exit_code == 1
-    assert "INVALID" in result.stdout and "a planted bug" in result.stdout
+    assert "INVALID" in result.stdout and "seed 2: a planted bug" in result.stdout
     row = json.loads(out.read_text())["rows"][0]
-    assert row["ours"]["makespan"] is None and row["ours"]["errors"] == ["a planted bug"]
+    assert row["ours"]["makespan"] is None
+    assert row["ours"]["errors"] == ["seed 1: a planted bug", "seed 2: a planted bug"]
 
 
 def test_show_prints_a_saved_run_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -251,7 +260,7 @@ def test_plan_quality_without_its_data_says_what_it_needs_and_where_to_get_it(tm
     (tmp_path / "maps" / "subt" / example.name).write_text(example.read_text())
     ran = invoke("plan-quality", "--shared", str(tmp_path), "--no-ortools", "--instances",
                  "none", "--subt", "flooded-drift", "--subt-robots", "2", "--budget", "0.2",
-                 "--out", str(tmp_path / "pq.json"))
+                 "--seeds", "1", "--no-lkh", "--no-pyvrp", "--out", str(tmp_path / "pq.json"))
     assert ran.exit_code == 0, ran.stderr
     assert json.loads((tmp_path / "pq.json").read_text())["rows"][0]["name"] == "flooded-drift"
 
