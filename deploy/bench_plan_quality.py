@@ -196,11 +196,11 @@ def _available(folder: Path, suffix: str, wanted: str, option: str) -> list[str]
 
 def _quality_table(rows: list[dict], title: str, status: dict[str, str],
                    seeds: list[int]) -> Table:
-    said = "once" if len(seeds) == 1 else f"the median of {len(seeds)} seeds " + (
-        f"({seeds[0]}-{seeds[-1]})")
+    said = (f"seed {seeds[0]}" if len(seeds) == 1 else
+            f"the median of seeds {seeds[0]}-{seeds[-1]}")
     caption = (f"{'* certified optimal. ' if any(r.get('certified') for r in rows) else ''}"
-               f"Each solver {said}, OR-Tools once (deterministic). s: median wall seconds. "
-               "ours/best: ours to the best peer.")
+               f"Each solver: {said}; OR-Tools (deterministic) runs once. s: median wall "
+               "seconds. ours/best: ours to the best peer.")
     table = Table(title=title, title_justify="left", caption_justify="left",
                   caption=caption, **TABLE_STYLE)
     reference = "best known" if rows[0]["reference"] == "best_known" else "bound"
