@@ -212,3 +212,18 @@ def test_pyvrp_bisection_improves_on_its_unlimited_solve() -> None:
     longest = min(p["longest"] for p in probes if p["ok"]) / bench_peers.PYVRP_SCALE
     assert result["makespan"] == pytest.approx(longest, abs=1e-2)  # re-costed, unrounded
     assert lower_bound(problem) <= result["makespan"] <= probes[0]["longest"] / 1000
+
+
+def test_a_peers_invalid_plan_fails_the_suite(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("elkai")
+    if not MTSP.is_dir():
+        pytest.skip(f"{MTSP} not present")
+    monkeypatch.setattr(bench_solvers, "check_routes", lambda problem, tours: ["a planted bug"])
+    out = tmp_path / "pq.json"
+    result = CliRunner().invoke(bench.app, [
+        "plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots", "10", "--subt",
+        "none", "--seeds", "1", "--no-ortools", "--no-pyvrp", "--out", str(out)])
+    assert result.exit_code == 1
+    assert "INVALID PLAN lkh on mtsp51, 10 robots: a planted bug" in result.stdout
+    assert json.loads(out.read_text())["rows"][0]["lkh"]["makespan"] is None
