@@ -168,7 +168,9 @@ def show(console: Console, rows: list[dict], options: dict) -> None:
     """A saved run's tables, for `qlacs bench show` (a run from before the peers or --seeds:
     one seed, and the peers it did not run read "not run")."""
     seeds = list(range(options["seed"], options["seed"] + options.get("seeds", 1)))
-    status = {key: "ok" if any(r.get(key) for r in rows) else "not run"
+    status = {key: f"skipped (--no-{key})" if options.get(f"no_{key}") else
+              "ok" if any(r.get(key) for r in rows) else
+              "not installed" if f"no_{key}" in options else "not run"
               for key, *_ in PEERS}
     print_quality(console, rows, options["budget"], status, seeds)
 

@@ -227,3 +227,21 @@ def test_a_peers_invalid_plan_fails_the_suite(tmp_path: Path,
     assert result.exit_code == 1
     assert "INVALID PLAN lkh on mtsp51, 10 robots: a planted bug" in result.stdout
     assert json.loads(out.read_text())["rows"][0]["lkh"]["makespan"] is None
+
+
+def test_show_prints_the_peers_columns_as_the_run_did(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    if not MTSP.is_dir():
+        pytest.skip(f"{MTSP} not present")
+    monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
+    out = tmp_path / "pq.json"
+    ran = CliRunner().invoke(bench.app, [
+        "plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots", "10", "--subt",
+        "none", "--seeds", "2", "--no-ortools", "--no-pyvrp", "--out", str(out)])
+    assert ran.exit_code == 0, ran.output
+    shown = CliRunner().invoke(bench.app, ["show", str(out)])
+    assert shown.exit_code == 0, shown.output
+    table = ran.stdout[ran.stdout.index("mtsp: makespan"):ran.stdout.index("results:")]
+    assert table in shown.stdout  # the same table: seeds, statuses, numbers
+    assert "not installed" in table and "skipped (--no-pyvrp)" in table
+    assert "the median of seeds 1-2" in table
