@@ -173,8 +173,14 @@ class RobotIntake(Claims):
                                            "no plan gives it"), self.keys.robot_event(rid))
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         if not first and msg != self.m.robots[rid].final:
-            # A robot shuts down once (and sends that account again until it is acked): a
-            # second, different one is its thief's, whose rooms never reported held missions.
+            # A robot shuts down once (and sends that account again until it is acked): two
+            # different ones are its own and its thief's, and we cannot tell which is which.
+            # The mission waits only for the rooms both list (an account listing rooms never
+            # reported held missions open); the other's end is refused, and counted.
+            view = self.m.robots[rid]
+            view.final = replace(view.final, inspected=[
+                r for r in view.final.inspected if r in set(msg.inspected)])
+            self._acks.add(rid)
             claims.refuse(claims.NOT_PLANNED, f"a second, different shutdown of {rid}")
         self.m.on_shutdown(msg)
         if first:
