@@ -73,7 +73,7 @@ CASES = [
     ("a stolen identity's second shutdown, listing rooms never reported, held the mission "
      "open", GRID, 5, 90000, 0.1, 90166, ["byzantine:R5:at=0.345"], None),
     ("a stolen identity's shutdown came before the robot's own and held the mission open",
-     generate_mine("grid", 30, 2, 7), 4, 44000, 0.1, 44092, ["byzantine:R1:at=0.412"], None),
+     GRID, 4, 44000, 0.1, 44092, ["byzantine:R1:at=0.412"], None),
 ]
 
 
