@@ -59,6 +59,21 @@ CASES = [
      "(a robot left a round it was asked to join, then joined when asked again)", GRID, 5, 1,
      0.1, 50089, ["sensor:g0019:tg:range", "drop:R3:at=0.53,for=2.627",
                   "pause:R5:at=1.414,for=3.249"], lambda r: not r["missed"]),
+    ("a robot back after it was declared dead sent its last result on its own key: refused, "
+     "never settled, and the mission waited for it until the timeout", MINE, 3, 777000, 0.1,
+     777661, ["kill:coordinator:at=2.216", "cut:R2+R3:at=0.236,for=1.757"], None),
+    ("a restarted coordinator that never saw a cut robot die refused the survivors' plan, then "
+     "a survivor's shutdown listing a room of it, and waited 300 s for it (the shutdown check "
+     "as first written)", MINE, 3, 777000, 0.1, 777543,
+     ["cut:R2:at=0.332,for=1.125", "kill:coordinator:at=0.081"],
+     lambda r: all(x["status"] != "dead" for x in r["robots"] if x["id"] != "R2")),
+    ("a cut that healed before anyone but R1 noticed: the others refused R1's commit naming R3 "
+     "dead (they saw it alive), and R1 waited in its round for an hour", GRID, 3, 31000, 0.1,
+     31303, ["cut:R3:at=0.344,for=0.79"], lambda r: not r["missed"]),
+    ("a stolen identity's second shutdown, listing rooms never reported, held the mission "
+     "open", GRID, 5, 90000, 0.1, 90166, ["byzantine:R5:at=0.345"], None),
+    ("a stolen identity's shutdown came before the robot's own and held the mission open",
+     GRID, 4, 44000, 0.1, 44092, ["byzantine:R1:at=0.412"], None),
 ]
 
 
