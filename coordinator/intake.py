@@ -97,12 +97,13 @@ class RobotIntake(Claims):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
             if rid in self.believed_dead():
-                # Settled, as a counted-dead robot's result off our plan is: a robot that comes
-                # back after it was declared dead sends its last results on its own key, and
-                # its account listed a room the mission then waited for until the timeout
-                # (found by the simulator, run 777661).
-                self.m.refused.setdefault(rid, set()).add(msg.room)
-                self._acks.add(rid)
+                if m.plans and rid in m.plans[-1].dead:
+                    # Settled, once a plan left it out: a robot back after it was declared
+                    # dead sends its last results on its own key, and its account listed a
+                    # room the mission then waited for until the timeout (run 777661). Before
+                    # that it may be alive after all, and its re-sends are taken (run 44067).
+                    m.refused.setdefault(rid, set()).add(msg.room)
+                    self._acks.add(rid)
                 claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "
                               f"after {rid} was seen to die (its results come relayed)")
             self._result(msg)

@@ -69,6 +69,8 @@ class Hearing:
                 # unless a plan left it out (found by the simulator: the others refused our
                 # commit naming it dead, seeing it alive, and our round never closed).
                 self.brain.heard_alive(rid)
+                if rid not in self.brain.dead:
+                    self.gone.discard(rid)  # nor do others' commits naming it dead hold now
         elif role == "robot":
             self.gone.add(rid)
             self.heard_gone(rid, now)
