@@ -97,17 +97,18 @@ class RobotIntake(Claims):
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
         elif isinstance(msg, p.RoomInspected):
-            if rid in self.believed_dead() and not self.m.trust.would_dispute(msg.room, Result(
+            # A counted-dead robot's own result is refused, unless it disputes the one we hold:
+            # kept, the worse verdict stands and a third robot decides (refused, a cut-off
+            # robot's late "unsafe" left another's leaky "safe" alone: test_sim_disputes.py).
+            if rid in self.believed_dead() and not m.trust.would_dispute(msg.room, Result(
                     rid, msg.step, dict(msg.readings), tuple(msg.untrusted), msg.recheck)):
-                # Settled, as a counted-dead robot's result off our plan is: a robot that comes
-                # back after it was declared dead sends its last results on its own key, and
-                # its account listed a room the mission then waited for until the timeout
-                # (found by the simulator, run 777661). Unless it disputes the result we hold
-                # for that room: then it is kept, the worse verdict stands and a third robot
-                # decides (dropped, a cut-off robot's late "unsafe" left another's leaky
-                # "safe" alone: found by the simulator, tests/test_sim_disputes.py).
-                self.m.refused.setdefault(rid, set()).add(msg.room)
-                self._acks.add(rid)
+                if m.plans and rid in m.plans[-1].dead:
+                    # Settled, once a plan left it out: a robot back after it was declared
+                    # dead sends its last results on its own key, and its account listed a
+                    # room the mission then waited for until the timeout (run 777661). Before
+                    # that it may be alive after all, and its re-sends are taken (run 44067).
+                    m.refused.setdefault(rid, set()).add(msg.room)
+                    self._acks.add(rid)
                 claims.refuse(claims.FROM_DEAD, f"result of {msg.room} on {rid}'s own key "
                               f"after {rid} was seen to die (its results come relayed)")
             self._result(msg)
@@ -178,8 +179,14 @@ class RobotIntake(Claims):
                                            "no plan gives it"), self.keys.robot_event(rid))
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         if not first and msg != self.m.robots[rid].final:
-            # A robot shuts down once (and sends that account again until it is acked): a
-            # second, different one is its thief's, whose rooms never reported held missions.
+            # A robot shuts down once (and sends that account again until it is acked): two
+            # different ones are its own and its thief's, and we cannot tell which is which.
+            # The mission waits only for the rooms both list (an account listing rooms never
+            # reported held missions open); the other's end is refused, and counted.
+            view = self.m.robots[rid]
+            view.final = replace(view.final, inspected=[
+                r for r in view.final.inspected if r in set(msg.inspected)])
+            self._acks.add(rid)
             claims.refuse(claims.NOT_PLANNED, f"a second, different shutdown of {rid}")
         self.m.on_shutdown(msg)
         if first:
