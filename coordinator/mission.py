@@ -384,12 +384,12 @@ class Mission:
 
 
 def _live_room(view: dict[str, Any]) -> dict[str, Any]:
-    """A room in the snapshot: who inspected it, its verdict (and whether it was re-inspected,
-    where the view says); for a room not safe, also what the entry decision rests on
+    """A room in the snapshot: who inspected it, its verdict (whether it was re-inspected, and
+    its dispute if it has one); for a room not safe, also what the entry decision rests on
     (readings, reasons), so `qlacs status` can decide live."""
     keep = ("inspected_by", "verdict", "reinspected", "disputed") + (
         () if view["verdict"] in (None, "safe") else ("readings", "reasons"))
-    return {k: view[k] for k in keep if k in view}
+    return {k: view[k] for k in keep if k in view and (k != "disputed" or view[k])}
 
 
 def _grow(old: list[str], new: list[str]) -> list[str]:
