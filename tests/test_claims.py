@@ -81,6 +81,17 @@ def test_a_shutdown_listing_another_robots_room_holds_nothing(tmp_path):
     assert d.core.m.robots["R2"].final.inspected == ["C"]
 
 
+def test_two_different_shutdowns_of_one_robot_wait_only_for_the_rooms_both_list(tmp_path):
+    """Its own and its thief's, which cannot be told apart: the second is counted, and the
+    mission waits for no room only one of them lists."""
+    d = planned(tmp_path)
+    walk = [x[0] for x in d.core.m.plans[-1].routes["R2"]]
+    d.send("R2", _shutdown("R2", walk[:3]))
+    d.send("R2", _shutdown("R2", walk[:1]))
+    assert d.core.rejected.get(claims.NOT_PLANNED) == 1
+    assert d.core.m.robots["R2"].final.inspected == walk[:1]
+
+
 def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
     d = planned(tmp_path)
     d.send("R2", p.ReplanCommit(robot="R2", base_epoch=1, dead=["R1"], step=0, room="C",

@@ -70,14 +70,10 @@ CASES = [
     ("a cut that healed before anyone but R1 noticed: the others refused R1's commit naming R3 "
      "dead (they saw it alive), and R1 waited in its round for an hour", GRID, 3, 31000, 0.1,
      31303, ["cut:R3:at=0.344,for=0.79"], lambda r: not r["missed"]),
-    ("a stolen identity's second shutdown, listing rooms never reported, held the mission "
-     "open", GRID, 5, 90000, 0.1, 90166, ["byzantine:R5:at=0.345"], None),
     ("two robots cut, taken back when their tokens came back: a stale commit made one dead "
      "again, and its result, refused while it counted dead, was settled and lost", GRID, 4,
      44000, 0.1, 44067, ["cut:R2+R3:at=0.784,for=1.006", "drop:R4:at=0.522,for=1.143"],
      lambda r: not r["missed"]),
-    ("a stolen identity's shutdown came before the robot's own and held the mission open",
-     GRID, 4, 44000, 0.1, 44092, ["byzantine:R1:at=0.412"], None),
 ]
 
 

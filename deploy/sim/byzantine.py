@@ -10,7 +10,6 @@ It hears what a robot hears and, every 0.05-0.4 s, puts one forgery drawn from t
 - ``commit``: a re-plan commit naming live robots (perhaps every other one) dead;
 - ``plan``: a forged plan served on R2's plan queryable (dead robots that live, a robot left
   out, routes changed, with or without commits), and a state claiming its epoch;
-- ``shutdown``: R2's shutdown (or recall) listing every room inspected, the others' too;
 - ``replay``: captured bytes put again, R2's own on R2's key, another's on its key;
 - ``abort``: an `Abort` on the coordinator's control key, a plan on its plan key.
 
@@ -18,7 +17,8 @@ What it may not publish (another robot's keys, `control`, `plan`) the simulated 
 and counts, as Zenoh's access control does (`deploy.sim.network.allowed`). It cannot sign as
 another robot (issue 17's end-to-end signatures): what it puts under another's name are that
 robot's own bytes, captured. It never lies about R2's own rooms at R2's own steps: nobody can
-tell that from the truth, nor how far R2 has got (docs/security.md, the residual risk).
+tell that from the truth, nor how far R2 has got, and a shutdown is that (docs/security.md, the
+residual risk; what a shutdown may claim of other robots' rooms is tested in test_claims.py).
 """
 
 from __future__ import annotations
@@ -31,8 +31,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
 from qlacs_kernel.keys import Keys
 
-KINDS = ("relay", "result", "ignore", "claim", "state", "commit", "plan", "shutdown", "replay",
-         "abort")
+KINDS = ("relay", "result", "ignore", "claim", "state", "commit", "plan", "replay", "abort")
 CAPTURED = 64  # captured payloads kept per key
 
 
@@ -145,11 +144,6 @@ class Attacker:
             forged = self._plan(now)
             payload = self.enc.encode(forged, now, k.robot_plan(me))
             return [fx.Serve(k.robot_plan(me), payload), self._state(forged.epoch, now)]
-        if kind == "shutdown":
-            return [self._put(ev, p.RobotShutdown(
-                robot=me, pid=666, entrance=plan.rooms[0], exit=plan.outside, path=[],
-                inspected=list(plan.rooms), ignored=[], cost=1.0, q_values={}, rss_bytes=0,
-                learning_bytes=0, status=rng.choice(("shutdown", "recalled"))), now)]
         if kind == "replay":
             keys = sorted(self.captured)
             key = rng.choice(keys) if keys else ev
