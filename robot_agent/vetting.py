@@ -186,7 +186,11 @@ class Vetting:
                 return False
             self.adopt(inner, plan.base, now)
             return self.check_served(plan, now)
-        check_plan(plan, base, self.brain.routes, self.mine, self.seen_dead(), self.s.robot,
+        # Deaths our own commit in it names we believed then (our link may have healed since,
+        # and the death been taken back: found by the simulator, run 923).
+        ours = commits.get(self.s.robot)
+        seen = self.seen_dead() | set(ours.dead if ours is not None else ())
+        check_plan(plan, base, self.brain.routes, self.mine, seen, self.s.robot,
                    self.brain.replanner)
         return True
 

@@ -74,6 +74,9 @@ CASES = [
      "again, and its result, refused while it counted dead, was settled and lost", GRID, 4,
      44000, 0.1, 44067, ["cut:R2+R3:at=0.784,for=1.006", "drop:R4:at=0.522,for=1.143"],
      lambda r: not r["missed"]),
+    ("a robot whose cut link healed took the death back, then refused the plan made from its "
+     "own commit naming that death, and stayed on the old plan", GRID, 4, 7, 0.1, 923,
+     ["kill:R3:after=3", "cut:R1:at=0.527,for=0.9"], lambda r: not r["missed"]),
 ]
 
 
