@@ -127,15 +127,20 @@ def test_peer_routes_are_checked_and_recosted_by_our_code() -> None:
     assert bad["makespan"] is None and bad["errors"] == ["nodes not visited: [7]"]
 
 
+def _plan_quality(out: Path, *extra: str):
+    """`qlacs bench plan-quality` on mtsp51 with 10 robots, 0.2 s, no OR-Tools, in-process."""
+    return CliRunner().invoke(bench.app, [
+        "plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots", "10", "--subt",
+        "none", "--no-ortools", "--out", str(out), *extra])
+
+
 def test_peers_not_installed_are_columns_saying_so(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     if not MTSP.is_dir():
         pytest.skip(f"{MTSP} not present")
     monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
     out = tmp_path / "pq.json"
-    result = CliRunner().invoke(bench.app, [
-        "plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots", "10", "--subt",
-        "none", "--seeds", "1", "--no-ortools", "--out", str(out)])
+    result = _plan_quality(out, "--seeds", "1")
     assert result.exit_code == 0, result.output
     assert "LKH-3 (elkai) is not installed" in result.stdout
     assert "PyVRP (pyvrp) is not installed" in result.stdout
@@ -235,9 +240,7 @@ def test_show_prints_the_peers_columns_as_the_run_did(tmp_path: Path,
         pytest.skip(f"{MTSP} not present")
     monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
     out = tmp_path / "pq.json"
-    ran = CliRunner().invoke(bench.app, [
-        "plan-quality", "--budget", "0.2", "--instances", "mtsp51", "--robots", "10", "--subt",
-        "none", "--seeds", "2", "--no-ortools", "--no-pyvrp", "--out", str(out)])
+    ran = _plan_quality(out, "--seeds", "2", "--no-pyvrp")
     assert ran.exit_code == 0, ran.output
     shown = CliRunner().invoke(bench.app, ["show", str(out)])
     assert shown.exit_code == 0, shown.output
