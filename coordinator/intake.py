@@ -19,7 +19,6 @@ from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
-from qlacs_kernel.defaults import DEFERRED_MAX
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
 from qlacs_kernel.trust import Result
@@ -162,21 +161,6 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
 
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
-        off = set(msg.inspected) - claims.rooms_on(self.walks_of(rid))
-        if off:
-            # Rooms no plan we hold gives it: a plan not fetched yet, a plan its side of a cut
-            # made that we refused, or a lie that would hold the mission open (it waits for
-            # the result of every room a shutdown lists). Its end is taken, those rooms not.
-            if self._epochs.get(rid, 0) > self._latest_epoch() and rid not in self.unbacked:
-                self._fetch_wanted = True
-                if len(self._deferred) < DEFERRED_MAX:
-                    self._deferred.append((rid, msg))
-                return
-            msg = replace(msg, inspected=[r for r in msg.inspected if r not in off])
-            if rid not in self.unbacked:  # (its plan's refusal is counted already)
-                self._reject(ProtocolError(claims.NOT_PLANNED, f"shutdown of {rid} lists "
-                                           f"{','.join(sorted(off, key=natural_key))}, which "
-                                           "no plan gives it"), self.keys.robot_event(rid))
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         if not first and msg != self.m.robots[rid].final:
             # A robot shuts down once (and sends that account again until it is acked): two

@@ -72,15 +72,6 @@ def test_a_result_for_a_room_of_another_robots_route_is_refused(tmp_path):
     assert d.core.m.report({})["rooms"]["E"]["verdict"] is None
 
 
-def test_a_shutdown_listing_another_robots_room_holds_nothing(tmp_path):
-    """R2's shutdown lists E (R1's room): the mission would wait for R2's result of E, which
-    never comes. Its end is taken, E is not, and that is counted."""
-    d = planned(tmp_path)
-    d.send("R2", _shutdown("R2", ["C", "E"]))
-    assert d.core.rejected.get(claims.NOT_PLANNED) == 1
-    assert d.core.m.robots["R2"].final.inspected == ["C"]
-
-
 def test_two_different_shutdowns_of_one_robot_wait_only_for_the_rooms_both_list(tmp_path):
     """Its own and its thief's, which cannot be told apart: the second is counted, and the
     mission waits for no room only one of them lists."""
