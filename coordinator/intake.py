@@ -167,9 +167,9 @@ class RobotIntake(Claims):
             # different ones are its own and its thief's, and we cannot tell which is which.
             # The mission waits only for the rooms both list (an account listing rooms never
             # reported held missions open); the other's end is refused, and counted.
-            view = self.m.robots[rid]
+            view, both = self.m.robots[rid], set(msg.inspected)
             view.final = replace(view.final, inspected=[
-                r for r in view.final.inspected if r in set(msg.inspected)])
+                r for r in view.final.inspected if r in both])
             self._acks.add(rid)
             claims.refuse(claims.NOT_PLANNED, f"a second, different shutdown of {rid}")
         self.m.on_shutdown(msg)

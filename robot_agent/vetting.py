@@ -70,9 +70,7 @@ class Vetting:
             if claims.on_walk(walks, msg.room, msg.step):
                 return msg, None
             if msg.epoch > b.epoch:  # its plan may give it the room: see once we have it
-                if len(self.deferred) < DEFERRED_MAX:
-                    self.deferred.append((key, payload))
-                return None, None
+                return self._defer(key, payload)
             claims.check_visit(sender, msg.room, msg.step, walks, type(msg).__name__)
         if isinstance(msg, p.RobotState):
             return self._state(sender, msg, walks)
@@ -80,9 +78,7 @@ class Vetting:
             off = set(msg.inspected) - claims.rooms_on(walks)
             if off:  # a plan we do not hold yet, or rooms it would have us count inspected
                 if self.ahead_of.get(sender, 0) > b.epoch:
-                    if len(self.deferred) < DEFERRED_MAX:
-                        self.deferred.append((key, payload))
-                    return None, None
+                    return self._defer(key, payload)
                 # Its end is taken (the others need not wait for it), its word for rooms no
                 # plan gives it is not.
                 kept = replace(msg, inspected=[r for r in msg.inspected if r not in off])
@@ -100,6 +96,13 @@ class Vetting:
                 self.doubtful.hold(sender, "commit", msg.dead, (key, payload), now)
                 return None, None
         return msg, None
+
+    def _defer(self, key: str, payload: bytes) -> tuple[None, None]:
+        """Learn nothing of it yet: taken in again once a newer plan is in (at most
+        DEFERRED_MAX wait)."""
+        if len(self.deferred) < DEFERRED_MAX:
+            self.deferred.append((key, payload))
+        return None, None
 
     def _state(self, sender: str, msg: p.RobotState, walks: list
                ) -> tuple[p.Message | None, ProtocolError | None]:
