@@ -127,6 +127,15 @@ def test_peer_routes_are_checked_and_recosted_by_our_code() -> None:
     assert bad["makespan"] is None and bad["errors"] == ["nodes not visited: [7]"]
 
 
+@pytest.fixture
+def no_peers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """No peer installed, the mtsp data present: where the run's JSON goes."""
+    if not MTSP.is_dir():
+        pytest.skip(f"{MTSP} not present")
+    monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
+    return tmp_path / "pq.json"
+
+
 def _plan_quality(out: Path, *extra: str):
     """`qlacs bench plan-quality` on mtsp51 with 10 robots, 0.2 s, no OR-Tools, in-process."""
     return CliRunner().invoke(bench.app, [
@@ -134,12 +143,8 @@ def _plan_quality(out: Path, *extra: str):
         "none", "--no-ortools", "--out", str(out), *extra])
 
 
-def test_peers_not_installed_are_columns_saying_so(tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    if not MTSP.is_dir():
-        pytest.skip(f"{MTSP} not present")
-    monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
-    out = tmp_path / "pq.json"
+def test_peers_not_installed_are_columns_saying_so(no_peers: Path) -> None:
+    out = no_peers
     result = _plan_quality(out, "--seeds", "1")
     assert result.exit_code == 0, result.output
     assert "LKH-3 (elkai) is not installed" in result.stdout
@@ -234,12 +239,8 @@ def test_a_peers_invalid_plan_fails_the_suite(tmp_path: Path,
     assert json.loads(out.read_text())["rows"][0]["lkh"]["makespan"] is None
 
 
-def test_show_prints_the_peers_columns_as_the_run_did(tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    if not MTSP.is_dir():
-        pytest.skip(f"{MTSP} not present")
-    monkeypatch.setattr(bench_solvers, "version_of", lambda package: None)
-    out = tmp_path / "pq.json"
+def test_show_prints_the_peers_columns_as_the_run_did(no_peers: Path) -> None:
+    out = no_peers
     ran = _plan_quality(out, "--seeds", "2", "--no-pyvrp")
     assert ran.exit_code == 0, ran.output
     shown = CliRunner().invoke(bench.app, ["show", str(out)])

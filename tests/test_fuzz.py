@@ -4,6 +4,7 @@ default 400); set it higher to fuzz longer, e.g. QLACS_FUZZ_EXAMPLES=20000."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
@@ -160,10 +161,8 @@ def test_inventories_of_any_text_load_or_give_a_config_error(tmp_path_factory, l
 @given(st.text(max_size=60))
 def test_fault_specs_of_any_text_parse_or_give_a_config_error(text):
     for parse in (parse_fault, parse_sensor_fault):
-        try:
+        with contextlib.suppress(ConfigError):  # a clear error is an answer too
             parse(text)
-        except ConfigError:
-            pass
 
 
 @fuzz
@@ -171,7 +170,5 @@ def test_fault_specs_of_any_text_parse_or_give_a_config_error(text):
 def test_a_fleet_list_of_any_bytes_reads_or_gives_a_config_error(tmp_path_factory, fleet):
     d = tmp_path_factory.mktemp("sec")
     (d / "fleet.json").write_bytes(fleet)
-    try:
+    with contextlib.suppress(ConfigError):
         read_fleet(d)
-    except ConfigError:
-        pass
