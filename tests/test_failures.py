@@ -132,10 +132,13 @@ def _publish_garbage(endpoint: str, keys: Keys) -> int:
                 session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                 sent += 1
         # A well-formed message under another robot's key: the sender does not match.
-        session.put(keys.ack("R1"), good)
+        # BLOCK as above: after the oversized payloads Zenoh's queue may be full, and a put
+        # with its default congestion control (DROP) was lost in one CI run.
+        block = zenoh.CongestionControl.BLOCK
+        session.put(keys.ack("R1"), good, congestion_control=block)
         session.put(keys.robot_state("R1"), p.Encoder("R2").encode(p.RobotState(
             robot="R2", pid=1, entrance=None, status="moving", epoch=1, room=None, step=0,
-            cost=0.0, inspected=[], ignored=[], q={})))
+            cost=0.0, inspected=[], ignored=[], q={})), congestion_control=block)
         sent += 2
         time.sleep(0.3)
     finally:
