@@ -22,11 +22,12 @@ shares the core's state).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 from coordinator.mission import Mission
 from qlacs_kernel import claims
 from qlacs_kernel import protocol as p
-from qlacs_kernel.defaults import CLAIM_HOLD_S, DEFERRED_MAX
+from qlacs_kernel.defaults import CLAIM_HOLD_S, DEFERRED_MAX, UNREPORTED_WAIT_S
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.round_plan import check_plan, commits_of
 
@@ -44,6 +45,7 @@ class Claims:
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
         self._plan_doubts: dict[tuple[str, int], float] = {}  # (by, epoch) -> first seen
         self._deferred: list[tuple[str, p.Message]] = []  # claims, ignores of epochs to come
+        self.unreported_since: float | None = None  # every robot gone, an account unbacked
 
     def retake_deferred(self) -> None:
         """A plan was recorded: take in again what waited for an epoch (in the order it came;
@@ -166,3 +168,40 @@ class Claims:
         not serve holds the mission open no more: the fetch its claims ask for decides)."""
         if rid not in self.unbacked:
             self._epochs[rid] = max(self._epochs.get(rid, 0), epoch)
+
+    # -- accounts nobody is left to back ------------------------------------------------------
+
+    def unreported_due(self) -> float | None:
+        since = self.unreported_since
+        return None if since is None else since + UNREPORTED_WAIT_S
+
+    def settle_unreported(self) -> None:
+        """A shutdown lists rooms whose results the store never got (a stolen identity's
+        account, or a robot that died before its re-sends arrived): the mission waits for
+        them only while a robot is there to send them, its own or relayed. Once the robot has
+        left and every other robot of the plan is settled and gone too, none can come: its
+        account keeps what was stored, and the rest is refused and counted. (Before, one such
+        account held the mission to its timeout.) The robot, or one that heard its results,
+        may be cut off rather than gone: they are waited for `UNREPORTED_WAIT_S` more."""
+        m = self.m
+        robots = m.plan.robots if m.plan else ()
+        waiting = [r for r in robots if not m.settled(r, False)]
+        if (not waiting or any(r in self.robot_tokens for r in robots)
+                or any(m.robots[r].final is None for r in waiting)):
+            self.unreported_since = None
+            return
+        if self.unreported_since is None:
+            self.unreported_since = self.now
+        if self.now < self.unreported_since + UNREPORTED_WAIT_S:
+            return
+        for rid in waiting:
+            view = m.robots[rid]
+            held = {*m.stored_rooms(rid), *m.refused.get(rid, ())}
+            missing = [r for r in view.final.inspected if r not in held]
+            view.final = replace(view.final, inspected=[
+                r for r in view.final.inspected if r in held])
+            self._save_robot(rid)
+            self._reject(ProtocolError(claims.UNREPORTED, f"{rid}'s shutdown lists "
+                                       f"{','.join(missing)}: no result of them reached the "
+                                       "store, and no robot is left to send one"),
+                         self.keys.robot_event(rid))

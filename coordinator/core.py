@@ -196,8 +196,8 @@ class CoordinatorCore(Plans):
         else:
             due = self.m.return_due()
             times = [t for t in (self.mission_deadline, self.recovering_until,
-                                 None if due is None else self.now + due - self.m.wall)
-                     if t is not None]
+                                 None if due is None else self.now + due - self.m.wall,
+                                 self.unreported_due()) if t is not None]
             if self._fetch_wanted and self._fetch is None:
                 times.append(self.now if self._last_fetch is None
                              else self._last_fetch + FETCH_PERIOD_S)
@@ -279,6 +279,7 @@ class CoordinatorCore(Plans):
                 self._after_recovery()
             if self.mission_deadline is None:
                 self.mission_deadline = self.now + self.s.mission_timeout_s
+            self.settle_unreported()
             if m.finished(self.robot_tokens) and not self._plan_behind() and (
                     self._fetch is None):
                 m.phase = "finished"

@@ -262,9 +262,9 @@ class Mission:
         as in its log (ending before, the report said `dead`, `recalled: false`)."""
         if self.plan is None:
             return False
-        return all(self._settled(r, r in alive) for r in self.plan.robots)
+        return all(self.settled(r, r in alive) for r in self.plan.robots)
 
-    def _settled(self, rid: str, alive: bool) -> bool:
+    def settled(self, rid: str, alive: bool) -> bool:
         v = self.robots[rid]
         if v.status == ACTIVE:
             return False

@@ -34,7 +34,8 @@ RELAY_OF_LIVE = "relay-of-live"  # a relay for a robot the receiver has not seen
 FALSE_DEATH = "false-death"  # a death the receiver's liveliness view does not confirm
 UNBACKED_EPOCH = "unbacked-epoch"  # a plan epoch claimed with no such plan behind it
 FROM_DEAD = "from-dead"  # a robot's own result after the receiver saw it die
-KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH, FROM_DEAD)
+UNREPORTED = "unreported"  # a shutdown listing rooms whose results no robot left can send
+KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH, FROM_DEAD, UNREPORTED)
 
 Walk = Sequence[Sequence]  # [(room, cost), ...] or [[room, cost], ...]
 

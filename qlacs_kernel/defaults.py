@@ -33,6 +33,9 @@ CLOCK = "wall"
 #: Seconds a message that reports a death the receiver has not seen yet is held (its own
 #: liveliness view may notice a death later than the sender's) before it is refused as false.
 CLAIM_HOLD_S = 5.0
+#: Once every robot of the plan is gone, how long the coordinator still waits for the results
+#: a shutdown listed (its robot, or one that heard them, may be cut off and come back).
+UNREPORTED_WAIT_S = 30.0
 #: After a restart, how long the coordinator gives robots to show they are alive.
 RECOVER_GRACE_S = 3.0
 #: Peak resident memory of one robot process, and of the rest of a mission on one machine

@@ -6,7 +6,7 @@ is found at once."""
 from __future__ import annotations
 
 import pytest
-from test_coordinator_core import MINE, WALL0, K, planned, replan_of
+from test_coordinator_core import MINE, ROUTES, WALL0, K, planned, replan_of
 from test_robot_core import Robot, plan_message
 
 from deploy.sim import invariants
@@ -15,7 +15,7 @@ from deploy.sim.schedule import parse
 from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
-from qlacs_kernel.defaults import CLAIM_HOLD_S
+from qlacs_kernel.defaults import CLAIM_HOLD_S, UNREPORTED_WAIT_S
 
 
 def result(rid: str, room: str, step: int, verdict: str = "safe", ch4: float = 0.12
@@ -81,6 +81,34 @@ def test_two_different_shutdowns_of_one_robot_wait_only_for_the_rooms_both_list(
     d.send("R2", _shutdown("R2", walk[:1]))
     assert d.core.rejected.get(claims.NOT_PLANNED) == 1
     assert d.core.m.robots["R2"].final.inspected == walk[:1]
+
+
+def test_a_shutdown_listing_rooms_never_reported_holds_the_mission_only_while_robots_are_there(
+        tmp_path):
+    """R2's account (its thief's, or R2 died before its re-sends arrived) lists three rooms
+    no result came for: the mission waits while a robot is up that could send or relay them;
+    once every robot has left, it ends (it ran to its timeout before), the account keeps only
+    what was stored, and the rest is counted (after a wait: a robot gone may be cut off)."""
+    d = planned(tmp_path)
+    walk = [x[0] for x in d.core.m.plans[-1].routes["R2"]]
+    d.inspected("R2", walk[1])
+    d.send("R2", _shutdown("R2", walk[1:4]))
+    for room in ROUTES["R1"]:
+        d.inspected("R1", room)
+    d.shutdown("R1", "F")
+    d.alive("R2", up=False)
+    assert d.core.m.phase == "running"  # R1 is still up: it may relay R2's results
+    d.alive("R1", up=False)
+    assert d.core.wake_at == d.now + UNREPORTED_WAIT_S  # either may be cut off, and come back
+    d.alive("R2", at=d.now + 1.0)
+    d.alive("R2", up=False, at=d.now + 1.0)
+    assert d.core.m.phase == "running" and d.core.wake_at == d.now + UNREPORTED_WAIT_S
+    d.feed(fx.Wake(), at=d.core.wake_at)
+    assert d.core.m.phase == "finished"
+    assert d.core.m.robots["R2"].final.inspected == [walk[1]]
+    assert d.core.rejected.get(claims.UNREPORTED) == 1
+    report = d.core.m.report({})
+    assert all(report["rooms"][r]["verdict"] is None for r in walk[2:4])
 
 
 def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
