@@ -193,7 +193,15 @@ class RobotIntake(Claims):
         if not (self._check_room(msg.room) and self.planned(rid, msg.room, msg.step, msg.epoch,
                                                             "result")):
             return  # for a plan epoch to come: neither stored nor acked, sent again
+        stated, implied = msg.verdict, claims.understated(msg.verdict, msg.readings)
+        if implied is not None:
+            msg = replace(msg, verdict=implied.verdict, reasons=list(dict.fromkeys(
+                [*implied.reasons, *msg.reasons])))
         if self.m.on_inspected(msg):
+            if implied is not None:
+                self._reject(ProtocolError(claims.UNDERSTATED, f"{rid} says {msg.room} is "
+                                           f"{stated}, its readings say {implied.verdict}: "
+                                           "stored as they say"), self.keys.robot_event(rid))
             self.changed_after_report |= self.code is not None
             via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
                 relayed_by) else ""

@@ -22,11 +22,12 @@ their one rejection tally (`Tally`) with the other bad messages, and the process
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 from qlacs_kernel.errors import ProtocolError
+from qlacs_kernel.hazards import SAFE, WARNING, Verdict, implied, rank
 
 #: The reasons a claim is refused, as counted in `rejected_messages`.
 NOT_PLANNED = "not-planned"  # a room that robot's plan does not give it at that step
@@ -35,7 +36,9 @@ FALSE_DEATH = "false-death"  # a death the receiver's liveliness view does not c
 UNBACKED_EPOCH = "unbacked-epoch"  # a plan epoch claimed with no such plan behind it
 FROM_DEAD = "from-dead"  # a robot's own result after the receiver saw it die
 UNREPORTED = "unreported"  # a shutdown listing rooms whose results no robot left can send
-KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH, FROM_DEAD, UNREPORTED)
+UNDERSTATED = "understated"  # a result whose verdict is better than its own readings give
+KINDS = (NOT_PLANNED, RELAY_OF_LIVE, FALSE_DEATH, UNBACKED_EPOCH, FROM_DEAD, UNREPORTED,
+         UNDERSTATED)
 
 Walk = Sequence[Sequence]  # [(room, cost), ...] or [[room, cost], ...]
 
@@ -62,6 +65,16 @@ def check_visit(robot: str, room: str, step: int, walks: Iterable[Walk], what: s
     if not on_walk(walks, room, step):
         refuse(NOT_PLANNED, f"{what} of {room} by {robot} at step {step}: no plan gives "
                f"{robot} that room there")
+
+
+def understated(verdict: str, readings: Mapping[str, object]) -> Verdict | None:
+    """What a result's readings give, if its verdict (`safe` or `warning`) is better than
+    that: a result saying "safe" beside its own CH4 of 2 % is stored as unsafe. Inconclusive
+    stands (a reading within its margin of a level is inconclusive, not past it)."""
+    found = implied(readings)
+    if verdict in (SAFE, WARNING) and rank(found.verdict) > rank(verdict):
+        return found
+    return None
 
 
 def check_deaths(robot: str, named: Iterable[str], seen_dead: set[str], me: str | None,

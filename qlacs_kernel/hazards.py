@@ -27,6 +27,11 @@ VERDICTS = (SAFE, WARNING, UNSAFE, INCONCLUSIVE)
 _RANK = {SAFE: 0, WARNING: 1, UNSAFE: 2, INCONCLUSIVE: 3}
 
 
+def rank(verdict: str) -> int:
+    """How bad a verdict is: safe < warning < unsafe < inconclusive (unknown: the worst)."""
+    return _RANK.get(verdict, len(_RANK))
+
+
 #: Samples a sensor takes per reading; a reply with fewer is not trusted.
 SAMPLES = 3
 
@@ -164,6 +169,26 @@ def classify(readings: Mapping[str, float | None], profile: Profile | None = Non
     # An unsafe finding is certain even if another reading failed: report it as unsafe.
     if worst == INCONCLUSIVE and any(r.endswith("(unsafe)") for r in reasons):
         worst = UNSAFE
+    return Verdict(worst, tuple(reasons))
+
+
+def implied(readings: Mapping[str, object], profile: Profile | None = None) -> Verdict:
+    """The least a result's own readings say: each reading it gives judged as it stands (no
+    margin); one not given, not a number or implausible is passed over (the result says why
+    it was not trusted). An honest verdict is never better: a reading past a level by more
+    than its margin is judged past it, and one within its margin of a level is inconclusive."""
+    profile = profile or PROFILES[DEFAULT_PROFILE]
+    worst, reasons = SAFE, []
+    for name, limit in profile.limits.items():
+        value, spec = readings.get(name), READINGS[name]
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not math.isfinite(value) or not spec.low <= value <= spec.high):
+            continue
+        level, why = _judge(spec, limit, value, 0.0)
+        if level != SAFE:
+            reasons.append(why)
+        if _RANK[level] > _RANK[worst]:
+            worst = level
     return Verdict(worst, tuple(reasons))
 
 

@@ -111,6 +111,20 @@ def test_a_shutdown_listing_rooms_never_reported_holds_the_mission_only_while_ro
     assert all(report["rooms"][r]["verdict"] is None for r in walk[2:4])
 
 
+def test_a_safe_result_beside_its_own_unsafe_reading_is_stored_unsafe_and_counted(tmp_path):
+    """A thief's result for its own room says "safe" with CH4 2 %: the room reads unsafe, as
+    its readings say, the refusal is counted once (re-sends are not), and the entry says do
+    not enter."""
+    d = planned(tmp_path)
+    walk = [x[0] for x in d.core.m.plans[-1].routes["R2"]]
+    for _ in range(2):
+        d.send("R2", result("R2", walk[1], 1, "safe", 2.0))
+    room = d.core.m.report({})["rooms"][walk[1]]
+    assert room["verdict"] == "unsafe" and any("(unsafe)" in r for r in room["reasons"])
+    assert d.core.rejected.get(claims.UNDERSTATED) == 1
+    assert d.core.m.report({})["entry"]["decision"] == "do-not-enter"
+
+
 def test_a_commit_naming_a_live_robot_dead_is_refused(tmp_path):
     d = planned(tmp_path)
     d.send("R2", p.ReplanCommit(robot="R2", base_epoch=1, dead=["R1"], step=0, room="C",

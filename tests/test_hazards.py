@@ -57,3 +57,31 @@ def test_ground_truth_is_safe_unless_planted_and_reproducible():
         assert readings == {**again.read(room, "rc"), **again.read(room, "tg")}
         expected = "unsafe" if room == "r7" else "safe"
         assert classify(readings).verdict == expected, (room, readings)
+
+
+def test_an_honest_verdict_is_never_better_than_what_its_readings_imply():
+    """`implied` (what the coordinator checks a result's verdict against, issue 17) judges
+    each reading as it stands: for every value and margin, the verdict a robot reaches with
+    that margin is at least as bad, unless it is inconclusive."""
+    from qlacs_kernel.claims import understated
+    from qlacs_kernel.hazards import implied, rank
+    for name, values in {"ch4": [0.1, 0.95, 1.0, 1.02, 1.45, 1.5, 1.6, 2.0],
+                         "o2": [18.0, 19.4, 19.5, 19.6, 20.8], "rc_mm": [1.0, 5.0, 24.9, 25]
+                         }.items():
+        for value in values:
+            for margin in (0.0, 0.01, 0.05, 0.2):
+                readings = {**NORMAL, name: value}
+                honest = classify(readings, margins={name: margin}).verdict
+                assert honest == "inconclusive" or rank(honest) >= rank(
+                    implied(readings).verdict), (name, value, margin)
+                assert understated(honest, readings) is None, (name, value, margin)
+
+
+def test_a_safe_verdict_beside_its_own_unsafe_reading_is_understated():
+    from qlacs_kernel.claims import understated
+    found = understated("safe", {**NORMAL, "ch4": 2.0})
+    assert found is not None and found.verdict == "unsafe" and "(unsafe)" in found.reasons[0]
+    assert understated("warning", {**NORMAL, "ch4": 1.2}) is None  # a warning is a warning
+    assert understated("safe", {**NORMAL, "ch4": 1.2}).verdict == "warning"
+    assert understated("safe", {"ch4": None, "co": math.nan}) is None  # nothing to judge
+    assert understated("inconclusive", {**NORMAL, "ch4": 2.0}) is None

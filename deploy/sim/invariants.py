@@ -1,8 +1,8 @@
 """What must hold after every simulated mission, whatever the fault schedule (issue 7):
 
 - coverage: every room inspected, if a robot lived to the end and no cut was left open;
-- never a false "safe": a room reported safe has every reading trusted, and its ground truth is
-  below every warning level; it rests on no inspection the report marks untrusted, nor on a
+- never a false "safe": a room's verdict is never better than its own readings; one reported
+  safe has every reading trusted, and its ground truth is below every warning level; it rests on no inspection the report marks untrusted, nor on a
   robot the report calls sensor_suspect for a kind since an earlier step;
 - re-inspection: a room whose first result was not trusted is re-inspected by another robot,
   unless no robot with healthy sensors finished the mission (or robots died or were cut off);
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 from deploy.sim.mission import Outcome
 from deploy.sim.schedule import disturbs_sends
+from qlacs_kernel.claims import understated
 from qlacs_kernel.entry import entry_of, exit_code
 from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, UNSAFE, classify
 from qlacs_kernel.mine import Mine
@@ -69,6 +70,9 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
                            f"{','.join(survivors)} lived"))
     truth = GroundTruth(list(mine.rooms), mine.truth, seed).truth
     for room, info in r["rooms"].items():
+        if info["verdict"] and understated(info["verdict"], info["readings"]):
+            v.append(Violation("never a false safe", f"{room} {info['verdict']} beside its "
+                               f"own readings {info['readings']}"))
         if info["verdict"] != SAFE:
             continue
         untrusted = [k for k, x in info["readings"].items() if x is None]
