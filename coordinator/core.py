@@ -342,12 +342,13 @@ class CoordinatorCore(Plans):
                                  "abort_reason": m.abort_reason,
                                  "disagreements": m.disagreements,
                                  "rejected": dict(rejected), "extra": extra,
+                                 "senders": self._tally.senders,
                                  "unreachable": list(self.s.mine.unreachable),
                                  "failures": m.failures,
                                  "robot_states": {rid: {name: getattr(v, name)
                                                         for name in STATE_FIELDS}
                                                   for rid, v in m.robots.items()}})
-        self._report_extra = (rejected, extra)
+        self._report_extra = (rejected, extra, self._tally.senders)
         self._write_report()
         self._linger_until = self.now + (LINGER_S if linger else 0.0)
         self._linger()

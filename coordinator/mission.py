@@ -377,10 +377,10 @@ class Mission:
             out.append(f)
         return out
 
-    def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None
-               ) -> dict[str, Any]:
+    def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None,
+               senders: dict[str, dict[str, int]] | None = None) -> dict[str, Any]:
         """The mission report (`coordinator.report`), ending at `finished_at` (else now)."""
-        return mission_report(self, rejected, extra)
+        return mission_report(self, rejected, extra, senders)
 
 
 def _live_room(view: dict[str, Any]) -> dict[str, Any]:

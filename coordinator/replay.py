@@ -157,7 +157,7 @@ def _rebuild(store: MissionStore) -> tuple[dict[str, Any], list[dict[str, Any]],
     m.failures = end.get("failures", m.failures)
     m.phase, m.finished_at = end["phase"], end["finished_at"]
     m.abort_reason, m.disagreements = end["abort_reason"], end["disagreements"]
-    report = m.report(end["rejected"], end["extra"])
+    report = m.report(end["rejected"], end["extra"], end.get("senders"))
     return report, log, mine
 
 

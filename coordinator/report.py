@@ -20,10 +20,11 @@ if TYPE_CHECKING:
 REPORT_SCHEMA = "qlacs.report/1"
 
 
-def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] | None = None
-                   ) -> dict[str, Any]:
-    """The report of `m`; `rejected` counts the coordinator's own rejected messages, `extra`
-    is added at the top level (pid, memory, store, clock...)."""
+def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] | None = None,
+                   senders: dict[str, dict[str, int]] | None = None) -> dict[str, Any]:
+    """The report of `m`; `rejected` counts the coordinator's own rejected messages (`senders`:
+    those that came on a robot's own keys, per robot), `extra` is added at the top level (pid,
+    memory, store, clock...)."""
     end = m.finished_at or m.wall
     rooms = {room: m.room_view(room) for room in m.mine.rooms}
     verdicts = [r["verdict"] for r in rooms.values() if r["verdict"]]
@@ -61,7 +62,7 @@ def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] |
         "unsafe": [r for r, v in rooms.items() if v["verdict"] == UNSAFE],
         "warning": [r for r, v in rooms.items() if v["verdict"] == WARNING],
         "verdict_counts": {v: verdicts.count(v) for v in VERDICTS},
-        "rejected_messages": _rejections(rejected, m.robots),
+        "rejected_messages": _rejections(rejected, m.robots, senders or {}),
     }
     entry = decide_report(report)
     report["entry_decision"], report["entry"] = entry.decision, entry.as_dict()
@@ -70,8 +71,10 @@ def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] |
     return report
 
 
-def _rejections(own: dict[str, int], robots: dict[str, RobotView]) -> dict[str, Any]:
-    """Bad messages per kind, in all (coordinator and robots), and per process."""
+def _rejections(own: dict[str, int], robots: dict[str, RobotView],
+                senders: dict[str, dict[str, int]]) -> dict[str, Any]:
+    """Bad messages per kind, in all (coordinator and robots), per process, and per robot
+    that sent what the coordinator rejected (`by_sender`)."""
     by = {"coordinator": dict(own)}
     for rid in sorted(robots, key=natural_key):
         final = robots[rid].final
@@ -81,7 +84,8 @@ def _rejections(own: dict[str, int], robots: dict[str, RobotView]) -> dict[str, 
     for counts in by.values():
         for kind, n in counts.items():
             total[kind] = total.get(kind, 0) + n
-    return {"total": sum(total.values()), "by_kind": total, "by_process": by}
+    return {"total": sum(total.values()), "by_kind": total, "by_process": by,
+            "by_sender": {r: dict(senders[r]) for r in sorted(senders, key=natural_key)}}
 
 
 def iso(t: float) -> str:

@@ -191,6 +191,10 @@ def failure_lines(report: dict[str, Any]) -> list[Text]:
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(rest.items()))
         out.append(Text(f"Rejected {sum(rest.values())} bad message(s) on the bus ({kinds}); "
                         "every process went on.", style="yellow"))
+    for who, kinds in (bad.get("by_sender") or {}).items():
+        out.append(Text(f"The coordinator rejected {sum(kinds.values())} message(s) from {who} ("
+                        + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) + ").",
+                        style="yellow"))
     return out
 
 

@@ -49,6 +49,10 @@ class Tally:
         self.who = who
         self._counts: dict[str, int] = {}
         self._extra = extra
+        #: robot -> kind -> count, for what came on a robot's own keys (only that robot may
+        #: publish there: the summary names who sent it); not for a signature that failed,
+        #: whose claimed sender is in its kind, and may be a lie.
+        self.senders: dict[str, dict[str, int]] = {}
 
     @property
     def counts(self) -> dict[str, int]:
@@ -58,6 +62,11 @@ class Tally:
         """Count one rejection; the log line to write for the first of its kind, else None."""
         n = self._counts.get(err.kind, 0) + 1
         self._counts[err.kind] = n
+        parts = key.split("/")  # qlacs/<mission>/robot/<id>/...
+        if len(parts) == 5 and parts[2] == "robot" and parts[3] != "*" and not hasattr(
+                err, "sender"):
+            robot = self.senders.setdefault(parts[3], {})
+            robot[err.kind] = robot.get(err.kind, 0) + 1
         if n > 1:
             return None
         return (f"{self.who} rejected a message on {key}: {err} (further {err.kind} "

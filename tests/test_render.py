@@ -5,6 +5,8 @@ header over no rows); `qlacs status --once` has the live view's columns."""
 from __future__ import annotations
 
 import io
+import tempfile
+from pathlib import Path
 
 from rich.console import Console
 
@@ -71,3 +73,16 @@ def test_the_summary_names_who_the_caps_held_back_and_keeps_access_control_apart
             "oversized 1)") in text
     assert "Rejected 2 bad message(s) on the bus (shape 2)" in text
     assert "access control and signature checks refused nothing." in text  # caps are not
+
+
+def test_the_summary_names_the_robot_whose_claims_the_coordinator_refused():
+    """Issue 17: each refusal counted with its reason, and the summary names who sent it."""
+    from test_claims import result
+    from test_coordinator_core import planned
+    d = planned(Path(tempfile.mkdtemp()))
+    for step in range(3):
+        d.send("R2", result("R2", "E", step))  # E is on R1's route: refused, on R2's key
+    report = d.core.m.report(d.core.rejected, {}, d.core._tally.senders)
+    assert report["rejected_messages"]["by_sender"] == {"R2": {"not-planned": 3}}
+    assert "The coordinator rejected 3 message(s) from R2 (not-planned 3)." in _text(
+        summary(report))

@@ -2,8 +2,9 @@
 
 - coverage: every room inspected, if a robot lived to the end and no cut was left open;
 - never a false "safe": a room's verdict is never better than its own readings; one reported
-  safe has every reading trusted, and its ground truth is below every warning level; it rests on no inspection the report marks untrusted, nor on a
-  robot the report calls sensor_suspect for a kind since an earlier step;
+  safe has every reading trusted, and its ground truth is below every warning level; it rests
+  on no inspection the report marks untrusted, nor on a robot the report calls sensor_suspect
+  for a kind since an earlier step;
 - re-inspection: a room whose first result was not trusted is re-inspected by another robot,
   unless no robot with healthy sensors finished the mission (or robots died or were cut off);
 - disputes: a disputed room (two robots' results that cannot both be right) is decided only by
