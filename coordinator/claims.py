@@ -185,9 +185,9 @@ class Claims:
         may be cut off rather than gone: they are waited for `UNREPORTED_WAIT_S` more."""
         m = self.m
         robots = m.plan.robots if m.plan else ()
-        waiting = [r for r in robots if not m.settled(r, False)]
-        if (not waiting or any(r in self.robot_tokens for r in robots)
-                or any(m.robots[r].final is None for r in waiting)):
+        up = any(r in self.robot_tokens for r in robots)
+        waiting = [] if up else [r for r in robots if not m.settled(r, False)]
+        if not waiting or any(m.robots[r].final is None for r in waiting):
             self.unreported_since = None
             return
         if self.unreported_since is None:
