@@ -46,6 +46,7 @@ class Claims:
         self._plan_doubts: dict[tuple[str, int], float] = {}  # (by, epoch) -> first seen
         self._deferred: list[tuple[str, p.Message]] = []  # claims, ignores of epochs to come
         self.unreported_since: float | None = None  # every robot gone, an account unbacked
+        self.pending_end: dict[str, p.RobotShutdown] = {}  # shutdowns ahead of their robots
 
     def retake_deferred(self) -> None:
         """A plan was recorded: take in again what waited for an epoch (in the order it came;

@@ -309,8 +309,11 @@ class CoordinatorCore(Plans):
         self.recovering_until = None
         for rid in self.m.plan.robots if self.m.plan else ():
             v = self.m.robots.get(rid)
-            if v is not None and v.status != "shutdown" and rid not in self.robot_tokens:
-                self.saw_die(rid)  # dead in the store, or gone while we were down
+            if v is not None and rid not in self.robot_tokens:
+                # Dead in the store, or gone while we were down: as a token seen to vanish
+                # (a shutdown is no exception: one on the key of a robot that died while we
+                # were down, its thief's, had us refuse the survivors' plan naming it dead).
+                self.saw_die(rid)
             if v is not None and v.status == "active" and rid not in self.robot_tokens:
                 if self.m.on_lost(rid):
                     self._log(fx.warning, f"robot {rid} did not come back after the restart: "

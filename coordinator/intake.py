@@ -95,6 +95,8 @@ class RobotIntake(Claims):
             raise ProtocolError("unknown-robot", f"robot {rid!r} is not part of this mission")
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
+            if rid in self.pending_end:
+                self._shutdown(rid, self.pending_end.pop(rid))
         elif isinstance(msg, p.RoomInspected):
             # A counted-dead robot's own result is refused, unless it disputes the one we hold:
             # kept, the worse verdict stands and a third robot decides (refused, a cut-off
@@ -161,6 +163,14 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
 
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
+        view, walk = self.m.robots.get(rid), self.m.planned_walk(rid) or ()
+        if view is not None and view.status != "dead" and view.step < len(walk):
+            # Believed once its own states reach the end of its walk (an honest robot's last
+            # one comes with it, before or after): a thief's, while the robot is silent, had
+            # the mission end without it (found by the simulator). As the robots do
+            # (`robot_agent.vetting.heard_end`).
+            self.pending_end[rid] = msg
+            return
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
         if not first and msg != self.m.robots[rid].final:
             # A robot shuts down once (and sends that account again until it is acked): two

@@ -29,6 +29,28 @@ Walk = list[tuple[str, float]]
 FORGED_PLAN = "forged-plan"  # a plan that is not what its commits give
 
 
+def held_inspected(commits: Mapping[str, p.ReplanCommit], walks: Mapping[str, Walk]
+                   ) -> dict[str, str]:
+    """The rooms a round's commits hold inspected, each with the robot it is put down to: a
+    room a commit lists among the visits its robot has made (its word about its own walk,
+    which is all a stolen identity can say), or one every commit lists. (The union of the
+    lists let one forged commit listing every room make the others skip theirs: found by
+    the simulator.) Deterministic in its arguments; the walks keep their history, so the
+    base plan's or the round's give the same."""
+    order = sorted(commits, key=natural_key)
+    held: dict[str, str] = {}
+    for r in order:
+        c = commits[r]
+        own = {x[0] for x in walks.get(r, ())[:c.step + 1]}
+        for room in c.inspected:
+            if room in own:
+                held.setdefault(room, r)
+    common = set.intersection(*(set(commits[r].inspected) for r in order)) if order else set()
+    for room in sorted(common, key=natural_key):
+        held.setdefault(room, order[0])
+    return held
+
+
 def round_routes(routes: Mapping[str, Walk], rooms: list[str],
                  commits: Mapping[str, p.ReplanCommit], mine: Mine, seed: int,
                  replanner: Callable | None = None
@@ -36,13 +58,12 @@ def round_routes(routes: Mapping[str, Walk], rooms: list[str],
     """The round's new routes (history kept, so step numbers stay valid): (routes, makespan,
     lower bound, planning seconds). `routes` are the base plan's walks, `seed` the plan's
     seed + base epoch + 1. Deterministic in its arguments."""
-    inspected: set[str] = set()
+    inspected = set(held_inspected(commits, routes))
     suspect: set[str] = set()
     recheck: set[str] = set()
     rechecked: set[str] = set()
     disputed: dict[str, set[str]] = {}
     for c in commits.values():
-        inspected.update(c.inspected)
         suspect.update(r for r, kinds in c.suspect.items() if kinds)
         recheck.update(c.recheck)
         rechecked.update(c.rechecked)

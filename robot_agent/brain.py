@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from qlacs_kernel import protocol as p
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
-from qlacs_kernel.round_plan import round_routes
+from qlacs_kernel.round_plan import held_inspected, round_routes
 from qlacs_kernel.trust import Result, Trust, third_robots
 from robot_agent.qlearning import IGNORE, INSPECT, SHUTDOWN, QTable, decide
 
@@ -200,6 +200,7 @@ class Brain:
         for r in c.dead:
             if r == self.robot:
                 continue  # they think we died: `declared_dead` tells the agent
+            self.done.discard(r)  # seen gone (vetting), done or not: so that rounds agree
             self.heard_dead(r, at)
 
     def declared_dead(self) -> bool:
@@ -385,14 +386,13 @@ class Brain:
 
     def heard_round(self, commits: dict[str, p.ReplanCommit]) -> None:
         """What a round's commits tell us holds from now on: the route up to each commit
-        point is decided, and every room a commit lists is inspected (nobody inspects it
-        again)."""
+        point is decided, and the rooms they hold inspected are (`held_inspected`)."""
         for r, c in commits.items():
             self.heard_progress(r, c.step)
-            for room in c.inspected:
-                self.lost.discard(room)  # its committer holds the result, or the store has it
-                self.inspected_by.setdefault(room, r)
-                self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
+        for room, r in held_inspected(commits, self.routes).items():
+            self.lost.discard(room)  # its committer holds the result, or the store has it
+            self.inspected_by.setdefault(room, r)
+            self.shared_q[room] = max(self.shared_q.get(room, 0.0), _HEARD)
 
     def cancel_round(self) -> None:
         self.round = None

@@ -92,6 +92,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
         self._heard: dict[str, int] = {}  # robot -> visits of its route we know it decided
         self.gone: set[str] = set()  # robots whose liveliness we saw vanish
         self.seen_up: set[str] = set()  # robots whose liveliness we ever saw
+        self.up: set[str] = set()  # robots whose token is up now
         self._told: tuple | None = None
         self._last_told = -1e18
         Reading.__init__(self)
@@ -264,11 +265,11 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
     def _arrive(self, now: float) -> bool:
         """Move along the edge into the room of the step we travel to. The route may change
         meanwhile (a re-plan keeps the visit we are walking to)."""
-        if self.run.recalled:
-            self.phase = MOVE
-            return True
         assert self._travel is not None
         step, until = self._travel
+        if self.run.recalled or step >= len(self.brain.route):
+            self.phase = MOVE  # recalled, or a plan that cut our walk short (_decide's rule)
+            return True
         if self.sim:
             if not (self._seen >= 1 and self.sim_now >= until):
                 return False

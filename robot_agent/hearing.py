@@ -64,6 +64,7 @@ class Hearing:
                 self._last_resend = self._last_relay = -1e18
         elif role == "robot" and alive:
             self.seen_up.add(rid)
+            self.up.add(rid)
             if rid in self.brain.dead and not (self.suspect_until or self.cut_off):
                 # Its link to us broke and healed before anyone else noticed: alive after all,
                 # unless a plan left it out (found by the simulator: the others refused our
@@ -72,6 +73,7 @@ class Hearing:
                 if rid not in self.brain.dead:
                     self.gone.discard(rid)  # nor do others' commits naming it dead hold now
         elif role == "robot":
+            self.up.discard(rid)
             self.gone.add(rid)
             self.heard_gone(rid, now)
             self.doubts(now)  # what was held for this death is believed now
@@ -162,10 +164,16 @@ class Hearing:
             b.heard_q(msg.robot, msg.room, msg.q, inspected=False)
             b.heard_progress(msg.robot, msg.step + 1)
         elif isinstance(msg, p.RobotShutdown):
-            b.heard_progress(msg.robot, len(b.routes.get(msg.robot, ())))
-            b.heard_done(msg.robot, msg.inspected, recalled=msg.status == "recalled")
+            self.heard_end(msg)
         elif isinstance(msg, p.ReplanCommit):
+            if msg.robot in b.done:  # done robots join no round: one of the two is a thief's
+                b.done.discard(msg.robot)
+                if msg.robot in self.gone:
+                    self.heard_gone(msg.robot, now)
             b.heard_commit(msg, self.wall0 + now)
+        if self.pending_end and not isinstance(msg, p.RobotShutdown) and (
+                msg.robot in self.pending_end):
+            self.heard_end(self.pending_end[msg.robot])
 
     def _heard_step(self, msg: p.Message) -> None:
         """How far each robot has got: the simulated clock waits until everyone has heard

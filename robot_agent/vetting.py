@@ -45,6 +45,7 @@ class Vetting:
         self._served: dict[str, dict[str, int]] = {}  # plan fetch tag -> robot -> epoch
         self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
+        self.pending_end: dict[str, p.RobotShutdown] = {}  # robot -> its end, not believed yet
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -96,6 +97,24 @@ class Vetting:
                 self.doubtful.hold(sender, "commit", msg.dead, (key, payload), now)
                 return None, None
         return msg, None
+
+    def heard_end(self, msg: p.RobotShutdown) -> None:
+        """A shutdown is believed once its robot's own states and events have taken it to
+        the end of its walk (an honest one publishes its last state as it sends it: on
+        another subscription, before or after); of one we count dead (we take no state of it),
+        once its token is back, or at once if recalled. Until then it is pending: a thief can
+        say its robot is done while the robot is silent (killed, frozen, cut off), and the
+        others would leave its rooms to no one, or take its death back (found by the
+        simulator)."""
+        b, rid = self.brain, msg.robot
+        recalled = msg.status == "recalled" and rid in b.dead
+        back = rid in b.dead and rid in self.up
+        if not (recalled or back) and b.progress.get(rid, 0) < len(b.routes.get(rid, ())):
+            self.pending_end[rid] = msg
+            return
+        self.pending_end.pop(rid, None)
+        b.heard_progress(rid, len(b.routes.get(rid, ())))
+        b.heard_done(rid, msg.inspected, recalled=recalled)
 
     def _defer(self, key: str, payload: bytes) -> tuple[None, None]:
         """Learn nothing of it yet: taken in again once a newer plan is in (at most

@@ -77,6 +77,7 @@ def test_two_different_shutdowns_of_one_robot_wait_only_for_the_rooms_both_list(
     mission waits for no room only one of them lists."""
     d = planned(tmp_path)
     walk = [x[0] for x in d.core.m.plans[-1].routes["R2"]]
+    d.at_end("R2")
     d.send("R2", _shutdown("R2", walk[:3]))
     d.send("R2", _shutdown("R2", walk[:1]))
     assert d.core.rejected.get(claims.NOT_PLANNED) == 1
@@ -92,6 +93,7 @@ def test_a_shutdown_listing_rooms_never_reported_holds_the_mission_only_while_ro
     d = planned(tmp_path)
     walk = [x[0] for x in d.core.m.plans[-1].routes["R2"]]
     d.inspected("R2", walk[1])
+    d.at_end("R2")
     d.send("R2", _shutdown("R2", walk[1:4]))
     for room in ROUTES["R1"]:
         d.inspected("R1", room)
@@ -225,6 +227,23 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
     assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 3
 
 
+def test_a_shutdown_ahead_of_its_robot_is_believed_only_once_its_states_catch_up(tmp_path):
+    """R2's shutdown while R2's own states put it at step 1 (its thief's, R2 frozen or
+    killed): the coordinator does not count R2 out, so R2's death is a death; an honest end
+    is taken when its last state comes (before or after it)."""
+    d = planned(tmp_path)
+    d.state("R2", "C", epoch=1, status="moving", step=1)
+    d.send("R2", _shutdown("R2", []))
+    assert d.core.m.robots["R2"].final is None and d.core.m.robots["R2"].status == "active"
+    d.alive("R2", up=False)
+    assert d.core.m.robots["R2"].status == "dead"
+    honest = planned(tmp_path / "honest")
+    honest.send("R2", _shutdown("R2", []))
+    assert honest.core.m.robots["R2"].final is None
+    honest.at_end("R2")
+    assert honest.core.m.robots["R2"].status == "shutdown"
+
+
 def test_a_shutdown_listing_another_robots_room_makes_no_robot_skip_it():
     """R2 was seen to die; a shutdown on its key (its thief's) takes the death back and lists
     a room of R3's route: R3 would count it inspected. That room is refused and counted; it
@@ -280,3 +299,50 @@ def test_the_byzantine_fault_parses_like_the_others_and_says_what_is_wrong():
             parse(bad)
     with pytest.raises(ConfigError, match="'R9' is not a process"):
         check([parse("byzantine:R9")], ["R1", "R2"], list(MINE.rooms))
+
+
+def _claim(rid: str, room: str, step: int) -> p.RoomClaimed:
+    return p.RoomClaimed(robot=rid, room=room, epoch=1, step=step, cost=float(step))
+
+
+def _state_at(rid: str, step: int) -> p.RobotState:
+    return p.RobotState(robot=rid, pid=1, entrance=None, status="shutdown", epoch=1,
+                        room=None, step=step, cost=0.0, inspected=[], ignored=[], q={})
+
+
+def test_a_shutdown_is_believed_once_its_robot_has_reached_the_end_of_its_walk():
+    """R2's shutdown while R2's own messages put it at step 1 of its walk (its thief's, R2
+    being frozen or killed): pending, so R2's token vanishing is a death and its rooms are
+    re-planned (they were planned for no one). An honest end comes with (before or after)
+    the state at the end of its walk: believed."""
+    r = _robot("R3")
+    walk = [x[0] for x in r.core.brain.routes["R2"]]
+    r.feed(_from("R2", _claim("R2", walk[1], 1)))
+    r.feed(_from("R2", _shutdown("R2", [])))
+    assert "R2" not in r.core.brain.done
+    r.feed(fx.Liveliness(K.alive("robot", "R2"), False))
+    assert "R2" in r.core.brain.dead
+    honest = _robot("R3")
+    honest.feed(_from("R2", _shutdown("R2", [])))
+    honest.feed(_from("R2", _state_at("R2", len(walk))))
+    assert "R2" in honest.core.brain.done
+
+
+def test_a_forged_end_while_its_robot_is_silent_leaves_no_room_to_no_one(monkeypatch):
+    """A thief that forges only R2's shutdown, R2 killed at 0.25 s: over 20 seeds no room is
+    missed; believing a shutdown at once (the rule before) misses rooms in some."""
+    from deploy.sim import byzantine
+    from robot_agent import vetting
+
+    monkeypatch.setattr(byzantine, "KINDS", ("shutdown",))
+    spec, faults = SimSpec(mine=MINE, robots=3), [parse("byzantine:R2:at=0"),
+                                                 parse("kill:R2:at=0.25")]
+
+    def missed() -> list[str]:
+        return [f"{s}: {v}" for s in range(20) for v in invariants.check(
+            simulate(spec, faults, seed=s), MINE, spec.seed)]
+
+    assert missed() == []
+    monkeypatch.setattr(vetting.Vetting, "heard_end", lambda self, msg: self.brain.heard_done(
+        msg.robot, msg.inspected, recalled=msg.status == "recalled"))
+    assert any("coverage" in v for v in missed())

@@ -66,8 +66,14 @@ class Driver:
     def state(self, rid: str, entrance: str, epoch: int = 0, **kw) -> list:
         return self.send(rid, p.RobotState(
             robot=rid, pid=100, entrance=entrance, status=kw.pop("status", "waiting"),
-            epoch=epoch, room=entrance, step=0, cost=0.0, inspected=[], ignored=[], q={},
-            **kw), state=True)
+            epoch=epoch, room=entrance, step=kw.pop("step", 0), cost=0.0, inspected=[],
+            ignored=[], q={}, **kw), state=True)
+
+    def at_end(self, rid: str) -> list:
+        """The state a robot publishes as it shuts down: at the end of its walk (a shutdown
+        is believed once its robot's states say so)."""
+        walk = self.core.m.plans[-1].routes[rid] if self.core.m.plans else []
+        return self.state(rid, "H", epoch=1, status="shutdown", step=len(walk))
 
     def alive(self, rid: str, up: bool = True, role: str = "robot", at: float | None = None
               ) -> list:
@@ -82,6 +88,7 @@ class Driver:
                                               readings={"ch4": 0.1}, q=50.0))
 
     def shutdown(self, rid: str, entrance: str) -> list:
+        self.at_end(rid)
         return self.send(rid, p.RobotShutdown(
             robot=rid, pid=100, entrance=entrance, exit=entrance, path=[entrance, "H"],
             inspected=ROUTES[rid], ignored=[], cost=5.0, q_values={}, rss_bytes=1,

@@ -349,3 +349,22 @@ def test_round_routes_gives_a_disputed_room_only_to_robots_that_dispute_nothing(
     # Disputes that leave no robot out: everyone plans, no disputed room is planned.
     round_routes(walks, rooms, commits({"E": ["R1", "R2", "R3", "R4"]}), MINE, 2, spy)
     assert asked == {"starts": ["R1", "R2", "R3", "R4"], "remaining": []}
+
+
+def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists():
+    """One commit listing every room (a stolen identity's) made the others skip theirs: a
+    room counts inspected if its commit's robot has visited it, or if every commit lists it."""
+    from qlacs_kernel.round_plan import held_inspected
+    walks = {"R1": [("F", 0.0), ("G", 1.0), ("F", 2.0), ("H", 3.0)],
+             "R2": [("C", 0.0), ("B", 1.0), ("A", 3.0), ("D", 5.0), ("F", 6.0), ("H", 7.0)]}
+
+    def commit(rid: str, step: int, inspected: list[str]) -> p.ReplanCommit:
+        return p.ReplanCommit(robot=rid, base_epoch=1, dead=["R3"], step=step,
+                              room=walks[rid][step][0], cost=walks[rid][step][1],
+                              inspected=inspected, detected={})
+
+    honest = commit("R1", 1, ["F", "C"])
+    liar = commit("R2", 1, ["C", "B", "A", "D", "E", "G", "F"])  # at B: A, D, E, G not its
+    held = held_inspected({"R1": honest, "R2": liar}, walks)
+    assert held == {"F": "R1", "C": "R2", "B": "R2"}
+    assert set(held_inspected({"R2": liar}, walks)) == set(liar.inspected)  # alone: its word

@@ -62,6 +62,21 @@ CASES = [
     ("a robot back after it was declared dead sent its last result on its own key: refused, "
      "never settled, and the mission waited for it until the timeout", MINE, 3, 777000, 0.1,
      777661, ["kill:coordinator:at=2.216", "cut:R2+R3:at=0.236,for=1.757"], None),
+    ("a stolen identity's shutdown for a robot that died while the coordinator was down: the "
+     "restarted coordinator did not count it gone and refused the survivors' plan naming it "
+     "dead", MINE, 3, 1, 0.1, 145,
+     ["byzantine:R2:at=0", "kill:coordinator:at=0.091", "kill:R2:after=2"], None),
+    ("a robot in reserve that its thief's shutdown made done for the others planned a round "
+     "alone beside theirs", GRID, 4, 9100, 0.1, 9279,
+     ["byzantine:R2:at=0", "cut:R1+R3:at=1.125,for=3.784"], None),
+    ("robots that took a thief's shutdown as their robot's end and one that counted it dead "
+     "opened rounds on different dead sets, and waited an hour", GRID, 4, 9100, 0.1, 9133,
+     ["byzantine:R2:at=0", "sensor:g0002:tg:slow", "kill:R2:at=3.38"], None),
+    ("a robot counted dead while cut off came back and shut down: its end, pending until its "
+     "states reached its walk's end (which a dead robot's never do), held the others in "
+     "reserve an hour (the pending rule as first written)", MINE, 3, 777000, 0.1, 777675,
+     ["kill:coordinator:at=1.068", "pause:R3:at=1.082,for=2.014", "cut:R2:at=0.451,for=3.717"],
+     None),
     ("a restarted coordinator that never saw a cut robot die refused the survivors' plan, then "
      "a survivor's shutdown listing a room of it, and waited 300 s for it (the shutdown check "
      "as first written)", MINE, 3, 777000, 0.1, 777543,

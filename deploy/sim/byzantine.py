@@ -7,18 +7,21 @@ It hears what a robot hears and, every 0.05-0.4 s, puts one forgery drawn from t
 - ``result``, ``ignore``, ``claim``: on R2's key, for a room no plan gives R2 at that step;
 - ``state``: R2's state claiming every room inspected, a Q-value for every room, or epoch 99
   (not more progress than R2 made: that is R2's own word, see below);
-- ``commit``: a re-plan commit naming live robots (perhaps every other one) dead;
+- ``commit``: a re-plan commit naming live robots (perhaps every other one) dead, holding
+  every other robot's room inspected;
 - ``plan``: a forged plan served on R2's plan queryable (dead robots that live, a robot left
   out, routes changed, with or without commits), and a state claiming its epoch;
 - ``replay``: captured bytes put again, R2's own on R2's key, another's on its key;
-- ``abort``: an `Abort` on the coordinator's control key, a plan on its plan key.
+- ``abort``: an `Abort` on the coordinator's control key, a plan on its plan key;
+- ``shutdown``: R2's end while the real R2 goes on (its walk, the rooms it did inspect).
 
 What it may not publish (another robot's keys, `control`, `plan`) the simulated network drops
 and counts, as Zenoh's access control does (`deploy.sim.network.allowed`). It cannot sign as
 another robot (issue 17's end-to-end signatures): what it puts under another's name are that
 robot's own bytes, captured. It never lies about R2's own rooms at R2's own steps: nobody can
-tell that from the truth, nor how far R2 has got, and a shutdown is that (docs/security.md, the
-residual risk; what a shutdown may claim of other robots' rooms is tested in test_claims.py).
+tell that from the truth (docs/security.md, the residual risk; what a shutdown may claim of
+other robots' rooms is tested in test_claims.py). Its early end is believed only once R2's own
+messages reach the end of its walk (`robot_agent.vetting.heard_end`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
 from qlacs_kernel.keys import Keys
 
-KINDS = ("relay", "result", "ignore", "claim", "state", "commit", "plan", "replay", "abort")
+KINDS = ("relay", "result", "ignore", "claim", "state", "commit", "plan", "replay", "abort",
+         "shutdown")
 CAPTURED = 64  # captured payloads kept per key
 
 
@@ -136,9 +140,13 @@ class Attacker:
             dead = sorted(rng.sample(live, k=rng.randint(1, len(live)))) if live else [me]
             walk = plan.routes.get(me) or [[plan.outside, 0.0]]
             at = rng.randrange(len(walk))
+            # Every room held inspected: the others' (a lie the checks must catch), and of
+            # ours only those R2 did inspect (a lie about them nobody can tell).
+            ours = {x[0] for x in walk}
+            inspected = sorted(self._inspected() | (set(plan.rooms) - ours))
             return [self._put(ev, p.ReplanCommit(
                 robot=me, base_epoch=plan.epoch, dead=dead, step=at, room=walk[at][0],
-                cost=float(walk[at][1]), inspected=list(plan.rooms),
+                cost=float(walk[at][1]), inspected=inspected,
                 detected={r: 0.0 for r in dead}), now)]
         if kind == "plan":
             forged = self._plan(now)
@@ -150,9 +158,19 @@ class Attacker:
             if self.captured.get(key):
                 return [fx.Put(key, rng.choice(self.captured[key]))]
             return []
+        if kind == "shutdown":  # an early end: the rooms R2 really inspected, its whole walk
+            walk = [x[0] for x in plan.routes.get(me) or [[plan.outside, 0.0]]]
+            return [self._put(ev, p.RobotShutdown(
+                robot=me, pid=666, entrance=walk[0], exit=walk[-2] if len(walk) > 1 else None,
+                path=walk, inspected=sorted(self._inspected()), ignored=[], cost=1.0,
+                q_values={}, rss_bytes=0, learning_bytes=0), now)]
         # abort: keys only the coordinator may publish
         return [self._put(k.control, p.Abort(reason="forged by a stolen identity"), now),
                 self._put(k.plan, self._plan(now), now)]
+
+    def _inspected(self) -> set[str]:
+        """The rooms the real R2 inspected, as heard."""
+        return {p.decode(x).msg.room for x in self.results.get(self.me, [])}
 
     def _result(self, room: str, step: int) -> p.RoomInspected:
         assert self.plan is not None
