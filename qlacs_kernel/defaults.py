@@ -59,3 +59,10 @@ CAP_BYTES_BURST = 4.0 * (1 << 20)
 #: Messages of a plan epoch a receiver does not hold yet, kept (robots and coordinator alike)
 #: until that plan comes.
 DEFERRED_MAX = 256
+#: The radio model of a mission (`qlacs_kernel.comms`): full (every process hears every
+#: other) or visibility (SubT's: two radios hear each other when the cheapest path between
+#: their rooms costs at most COMMS_COST_MAX; the SubT competition's `comms_cost_max` was 10),
+#: and the relays each robot carries to drop on the way.
+COMMS = "full"
+COMMS_COST_MAX = 10.0
+COMMS_RELAYS = 0
