@@ -25,6 +25,8 @@ class Lifecycle:
         self.record(f"{name} crash")
         node.state = "crashed"
         self._gone(node, crash=True)
+        if self.air is not None:
+            self.air.place(node)  # a killed robot's radio is gone
         if restart and not self.stopping:
             node.state = "restarting"
             self.at(self.now + RESTART_S, self.start, name)

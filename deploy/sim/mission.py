@@ -16,11 +16,13 @@ from coordinator.store import MissionStore
 from deploy.sim import memo
 from deploy.sim.byzantine import Attacker
 from deploy.sim.network import Profile
+from deploy.sim.radio import Air
 from deploy.sim.world import STOP_AFTER_S, World, decode
 from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
+from qlacs_kernel.comms import CommsSpec, Radios
 from qlacs_kernel.entry import EXIT_USAGE, MISSION_CODES
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
@@ -51,6 +53,7 @@ class SimSpec:
     join_timeout_s: float = defaults.JOIN_TIMEOUT_S
     mission_timeout_s: float = defaults.MISSION_TIMEOUT_S
     profile: Profile = field(default_factory=Profile)
+    comms: CommsSpec = CommsSpec()  # full, or SubT's visibility model (`deploy.sim.radio`)
 
 
 class SimStore(MissionStore):
@@ -88,6 +91,7 @@ class Outcome:
     problems: list[str]
     plan_t: float | None
     logs: list[tuple[float, str, int, str]]
+    comms: dict = field(default_factory=dict)  # under visibility: relays, time out of contact
 
 
 def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: bool = False,
@@ -118,6 +122,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
         world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth))
     if extra is not None:
         extra(world)
+    if not spec.comms.full:
+        world.air = Air(world, Radios(mine, spec.comms.max_cost), spec.comms.relays)
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited
@@ -134,7 +140,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
                    honest=watch.honest,
-                   problems=world.problems, plan_t=watch.plan_t, logs=world.logs)
+                   problems=world.problems, plan_t=watch.plan_t, logs=world.logs,
+                   comms=world.air.finish() if world.air is not None else {})
 
 
 def _coordinator(settings: CoordinatorSettings, store: SimStore, auth: Auth):

@@ -6,6 +6,8 @@ gets lost, with the liveliness rules Zenoh applies. Pure: one seeded `random.Ran
   unless `reorder` lets a message overtake; `loss` drops and `dup` repeats a message, beyond
   what Zenoh itself would do, to stress the protocol.
 - Partitions cut every link between a set of nodes and the rest until they heal.
+- Under ``--comms visibility`` a node hears another only while their radios share a mesh
+  component (`deploy.sim.radio`); its breaks and heals follow the liveliness rules of a cut.
 - Liveliness (see ../shared/ZENOH.md): a crashed process's tokens vanish for the others after
   a latency (its TCP links reset); a frozen or cut-off one's after its lease, at 76-95 % of it
   as measured. The side of a cut without the coordinator notices late, each token after a lease
@@ -79,8 +81,15 @@ class Links:
         self.cut: list[frozenset[str]] = []  # each: nodes cut off from all the others
         self._last: dict[tuple[str, str], float] = {}  # (src, dst) -> last delivery time
         self.extra_loss = 0.0  # a loss burst from the fault schedule
+        #: Under ``--comms visibility`` (`deploy.sim.radio`): node -> its mesh component.
+        self.radio: dict[str, str] | None = None
 
     def connected(self, a: str, b: str) -> bool:
+        radio = self.radio
+        if radio is not None and a != b:  # --comms visibility: one mesh component only
+            ra, rb = radio.get(a), radio.get(b)
+            if ra is not None and rb is not None and ra != rb:
+                return False
         return not self.cut or a == b or not any((a in c) != (b in c) for c in self.cut)
 
     def latency(self) -> float:

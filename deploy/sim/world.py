@@ -96,6 +96,7 @@ class World(Lifecycle):
         self.running = 0  # processes up or frozen, and restarts due
         self.stopping = False  # the mission is over: nothing is restarted any more
         self.refused: dict[str, int] = {}  # identity -> puts the access rules dropped
+        self.air: Any = None  # the radios under --comms visibility (`deploy.sim.radio.Air`)
     # -- building and running ---------------------------------------------------------------
 
     def add(self, name: str, role: str, make: Callable[[], Any]) -> Node:
@@ -186,6 +187,8 @@ class World(Lifecycle):
             self._do(node, a)
         if node.state == "up":
             self._schedule_wake(node)
+        if self.air is not None:
+            self.air.place(node)  # it may have moved, exited or crashed
 
     def _do(self, node: Node, a: Any) -> None:
         if isinstance(a, fx.Put):

@@ -1,0 +1,137 @@
+"""The radios of a `qlacs sim` mission under ``--comms visibility`` (`qlacs_kernel.comms`):
+where each radio is, which processes share a mesh component, and what their liveliness views
+make of contact breaking and healing.
+
+Where a radio is: the coordinator's, the sensors' and any other process's (an attacker of a
+``byzantine`` fault) at the base station, in the mine's outside; a robot's in the room its core
+last reached (`run.path`, or its entrance before it moved), while its process is up or frozen (a
+killed robot's radio is gone, an exited one is at base or idle); relays where robots dropped
+them (`comms.drop_relay`, checked each time a robot reaches a new room). Components are
+computed again whenever one of these changes.
+
+`network.Links.connected` then holds only within a component: a message is sent, and arrives,
+only while its two ends share one. Liveliness follows the rules of a cut (`deploy.sim.network`):
+when two processes fall apart, each sees the other's tokens vanish after a lease notice (the
+side without the base station up to `cut_lag_s` later), unless contact came back meanwhile;
+back in contact, the tokens reappear after a relink delay.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from qlacs_kernel.comms import BASE, Radios, drop_relay
+
+if TYPE_CHECKING:
+    from deploy.sim.world import Node, World
+
+
+class Air:
+    """The radio state of one simulated mission; `place` after a node acted or changed state."""
+
+    def __init__(self, world: World, radios: Radios, relays: int) -> None:
+        self.world = world
+        self.radios = radios
+        self.carried = relays
+        self.at: dict[str, str] = {}  # robot -> the room its radio is in
+        self.left: dict[str, int] = {}  # robot -> relays it still carries
+        self.relays: list[tuple[str, str, float]] = []  # (robot, room, time) dropped
+        self._apart: dict[tuple[str, str], float] = {}  # (watcher, owner) -> apart since
+        self._away: dict[str, float] = {}  # robot -> out of contact with base since
+        self.out_of_contact_s: dict[str, float] = {}  # robot -> time apart from base so far
+        self._parts = ""
+
+    def place(self, node: Node) -> None:
+        """Note where `node`'s radio is now; on a change, drop a relay if the rule says so,
+        and work out the components again."""
+        if node.role != "robot":
+            return
+        room = None
+        if node.state in ("up", "frozen") and node.core is not None:
+            path = node.core.run.path
+            room = path[-1] if path else node.core.entrance
+        old = self.at.get(node.name)
+        if room == old:
+            return
+        if room is None:
+            del self.at[node.name]
+        else:
+            self.at[node.name] = room
+            left = self.left.setdefault(node.name, self.carried)
+            fixed = [r for _, r, _ in self.relays]
+            if old is not None and drop_relay(self.radios, fixed, old, room, left):
+                self.left[node.name] = left - 1
+                self.relays.append((node.name, old, self.world.now))
+                self.world.record(f"{node.name} drops a relay in {old}")
+        self._recompute()
+
+    def _recompute(self) -> None:
+        w = self.world
+        radios = {BASE: self.radios.base_room,
+                  **{f"relay{k}": room for k, (_, room, _) in enumerate(self.relays)},
+                  **self.at}
+        comps = self.radios.components(radios)
+        labels = {n.name: comps[n.name] if n.role == "robot" else comps[BASE]
+                  for n in w.nodes.values() if n.role != "robot" or n.name in self.at}
+        old, w.links.radio = w.links.radio or {}, labels
+        parts = " | ".join(sorted("+".join(sorted(n for n, c in labels.items() if c == label))
+                                  for label in set(labels.values())))
+        if parts != self._parts:
+            self._parts = parts
+            w.record(f"radio {parts}")
+        self._contact(labels, comps[BASE])
+        for watcher in w.nodes.values():
+            for owner in w.nodes.values():
+                if watcher is owner:
+                    continue
+                pair = (watcher.name, owner.name)
+                was, now = _apart(old, *pair), _apart(labels, *pair)
+                if now and not was:
+                    self._apart[pair] = w.now
+                    lag = w.links.lease_notice()
+                    if labels.get(watcher.name) != comps[BASE]:
+                        lag += w.links.cut_lag()  # the side without the base station: late
+                    w.at(w.now + lag, self._vanish, pair, w.now)
+                elif was and not now:
+                    self._apart.pop(pair, None)
+                    w.at(w.now + w.links.relink(), self._rejoin, pair)
+
+    def _contact(self, labels: dict[str, str], base: str | None) -> None:
+        """Per robot, the time spent out of contact with the base station."""
+        now = self.world.now
+        for rid in sorted(set(self.at) | set(self._away)):
+            away = rid in self.at and labels.get(rid) != base
+            if away and rid not in self._away:
+                self._away[rid] = now
+            elif not away and rid in self._away:
+                since = self._away.pop(rid)
+                self.out_of_contact_s[rid] = self.out_of_contact_s.get(rid, 0.0) + now - since
+
+    def finish(self) -> dict:
+        """What the radios did in the mission (for the outcome)."""
+        self._contact({}, None)
+        return {"relays": [list(x) for x in self.relays],
+                "out_of_contact_s": {r: round(t, 6) for r, t in
+                                     sorted(self.out_of_contact_s.items())}}
+
+    def _vanish(self, pair: tuple[str, str], since: float) -> None:
+        if self._apart.get(pair) != since:
+            return  # back in contact meanwhile (perhaps apart again since)
+        watcher, owner = pair
+        for key in list(self.world.nodes[owner].tokens):
+            self.world._see(watcher, key, False)
+
+    def _rejoin(self, pair: tuple[str, str]) -> None:
+        w = self.world
+        watcher, owner = pair
+        node = w.nodes[owner]
+        if pair in self._apart or node.state not in ("up", "frozen"):
+            return
+        if w.links.connected(owner, watcher):
+            for key in list(node.tokens):
+                w._see(watcher, key, True)
+
+
+def _apart(labels: dict[str, str], a: str, b: str) -> bool:
+    la, lb = labels.get(a), labels.get(b)
+    return la is not None and lb is not None and la != lb
