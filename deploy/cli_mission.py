@@ -20,6 +20,7 @@ from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import StopFlag
 from qlacs_kernel.io.cli_options import (
     Clock,
+    Comms,
     MineSpec,
     Secure,
     SkipUnreachable,
@@ -89,6 +90,7 @@ def run(
     clock: Clock = defaults.CLOCK,
     secure: Secure = None,
     force: ForceOpt = False,
+    comms: Comms = defaults.COMMS,
 ) -> None:
     """Run a whole mission on this machine, every role its own process.
 
@@ -109,7 +111,7 @@ def run(
             time_scale=time_scale, seed=seed, listen=listen, mission=mission, report=report,
             run_dir=run_dir, skip_unreachable=skip_unreachable, lease_ms=lease_ms,
             timeout_s=timeout, verbose=verbose, topology=topology, clock=clock, secure=secure,
-            force=force,
+            force=force, comms=comms,
             faults=fault_specs.collect(fault or [], scenario, robot_ids(robots), seed))
         outcome = launcher.run(settings, emit, StopFlag().install())
     except QlacsError as err:

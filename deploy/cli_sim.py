@@ -16,9 +16,10 @@ from deploy.sim import engines, schedule
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.network import Profile
 from qlacs_kernel import defaults
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError, QlacsError
 from qlacs_kernel.fleet import robot_ids
-from qlacs_kernel.io.cli_options import MineSpec, SkipUnreachable, Verbose, fail
+from qlacs_kernel.io.cli_options import Comms, MineSpec, SkipUnreachable, Verbose, fail
 from qlacs_kernel.io.files import write_json
 from qlacs_kernel.mine_io import load_mine
 
@@ -50,6 +51,7 @@ def sim(
     net: Annotated[Optional[str], typer.Option(
         help="The simulated links, e.g. latency=5,jitter=2,loss=0.01,dup=0.01,reorder=0.05,"
         "lease=1000,cut-lag=10 (ms for latency, jitter and lease).")] = None,
+    comms: Comms = defaults.COMMS,
     workers: Annotated[int, typer.Option(help="Processes to spread the runs over.")] = 1,
     engine: Annotated[str, typer.Option(
         help="Where the runs go: local (this machine, --workers processes) or dask (an "
@@ -88,7 +90,7 @@ def sim(
         spec = SimSpec(mine=m, mine_spec=mine, robots=robots,
                        entrances=entrance_list(entrances), planner=planner, seed=seed,
                        time_scale=time_scale, time_budget_s=time_budget,
-                       profile=Profile.parse(net))
+                       profile=Profile.parse(net), comms=parse_comms(comms))
         c = camp.Campaign(spec=spec, runs=runs, seed=first, faults=mode, given=given,
                           workers=workers, engine=engine, scheduler=scheduler,
                           horizon_s=_horizon(spec))

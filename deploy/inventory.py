@@ -17,7 +17,7 @@ RENDEZVOUS_PORT = 7447
 #: The keys of [mission]: a mission option each (a field of MissionSpec, and how to read it),
 #: and workdir, a place.
 MISSION_KEYS = {"mine": str, "planner": str, "seed": int, "time_scale": float,
-                "lease_ms": int, "secure": lambda value: Path(str(value))}
+                "lease_ms": int, "secure": lambda value: Path(str(value)), "comms": str}
 
 
 @dataclass(frozen=True)

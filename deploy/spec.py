@@ -15,6 +15,7 @@ from pathlib import Path
 
 from deploy.injector import check_sim_faults, sensor_args
 from qlacs_kernel import defaults
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
 from qlacs_kernel.keys import check_id, new_mission_id
@@ -28,7 +29,7 @@ MODULES = {"rendezvous": "deploy", "coordinator": "coordinator", "sensors": "sen
 OPTIONS = {"robots": "--robots", "planner": "--planner", "time_scale": "--time-scale",
            "clock": "--clock", "lease_ms": "--lease-ms", "timeout_s": "--timeout",
            "join_timeout_s": "--join-timeout", "robots_per_host": "robots per host",
-           "topology": "--topology", "force": "--force"}
+           "topology": "--topology", "force": "--force", "comms": "--comms"}
 
 
 class SpecError(ConfigError):
@@ -84,6 +85,8 @@ class MissionSpec:
     force: bool = False
     #: The processes' log level: 0 or 1 INFO, 2 DEBUG (`-v`, `-vv`).
     verbose: int = 0
+    #: The radio model (`qlacs_kernel.comms`): only full for real processes so far.
+    comms: str = defaults.COMMS
 
     def __post_init__(self) -> None:
         self.check()
@@ -111,6 +114,14 @@ class MissionSpec:
             check_id(self.mission, "mission id")
         if self.clock == "sim":
             check_sim_faults(self.faults)
+        try:
+            comms = parse_comms(self.comms)
+        except ConfigError as err:
+            raise SpecError("comms", repr(self.comms), str(err).partition(": ")[2]) from None
+        if not comms.full:
+            raise SpecError("comms", repr(self.comms), "not built yet for real processes "
+                            "(it needs each robot in its own network namespace); qlacs sim "
+                            "--comms applies it on the simulated network")
 
     def check_mine(self, mine: Mine) -> dict[str, str]:
         """The checks that need the mine loaded here (`qlacs run` and `qlacs experiment` load

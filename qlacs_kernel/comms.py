@@ -78,8 +78,11 @@ def parse_comms(text: str | None) -> CommsSpec:
     values: dict[str, float | int] = {}
     for part in tail.split(",") if tail else ():
         key, eq, value = (x.strip() for x in part.partition("="))
-        if key not in ("max", "relays") or not eq:
+        if key not in ("max", "relays"):
             raise ConfigError(f"{what}: unknown setting {part.strip()!r} (use max=C, relays=K)")
+        if not eq:
+            raise ConfigError(f"{what}: {key} needs a value, e.g. {key}="
+                              f"{'10' if key == 'max' else '2'}")
         if key in values:
             raise ConfigError(f"{what}: {key} is given twice")
         values[key] = _number(what, key, value)

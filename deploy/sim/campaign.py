@@ -181,6 +181,8 @@ def replay_command(c: Campaign, r: RunResult) -> str:
              "--robots", str(s.robots), "--seed", str(s.seed)]
     if s.time_scale != SimSpec.time_scale:
         parts += ["--time-scale", f"{s.time_scale:g}"]
+    if not s.comms.full:
+        parts += ["--comms", s.comms.label]
     for f in (r.shrunk if r.shrunk is not None else r.faults):
         parts += ["--fault", f]
     return " ".join(shlex.quote(x) for x in parts)

@@ -48,6 +48,11 @@ Clock = Annotated[str, typer.Option(
     help="wall: robots travel in real time (--time-scale seconds per unit of cost); sim: on "
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
+Comms = Annotated[str, typer.Option(
+    metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
+    "the DARPA SubT model, radios hear each other within a path cost of C (default 10) and "
+    "messages hop over any chain of radios; each robot drops up to K relays (default 0). "
+    "docs/comms.md.")]
 Secure = Annotated[Optional[Path], typer.Option(
     "--secure", metavar="DIR", help="Secure profile: mutual TLS and access "
     "control with the certificates in DIR (make them with `qlacs certs init DIR`). Endpoints "

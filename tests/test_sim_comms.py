@@ -1,0 +1,135 @@
+"""`qlacs sim --comms visibility` (issue 15, first step): every message and liveliness token
+follows the radio model, the robots' policy is today's. Deterministic, and robots out of range
+of the base station are really cut off (and, today, declared dead)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from conftest import REPO, SUBT, needs_shared
+
+from deploy.sim import invariants
+from deploy.sim.mission import SimSpec, simulate
+from qlacs_kernel.comms import Radios, parse_comms
+from qlacs_kernel.mine_gen import generate_mine
+from qlacs_kernel.mine_io import load_mine
+
+MINE = load_mine("2ee")
+
+
+def _run(mine, comms: str, robots: int = 3, seed: int = 1, faults=()):
+    spec = SimSpec(mine=mine, robots=robots, comms=parse_comms(comms))
+    return simulate(spec, list(faults), seed=seed, keep_log=True)
+
+
+def _at(line: str) -> float:
+    return float(line.split(" ", 1)[0])
+
+
+def test_a_visibility_mission_is_deterministic_and_not_the_full_one():
+    a, b = _run(MINE, "visibility:max=1"), _run(MINE, "visibility:max=1")
+    assert a.digest == b.digest and a.log == b.log
+    assert a.digest != _run(MINE, "visibility:max=2").digest
+    assert a.digest != simulate(SimSpec(mine=MINE, robots=3), [], seed=1).digest
+
+
+def test_every_radio_in_range_is_todays_mission():
+    out = _run(MINE, "visibility:max=100")  # 2EE's farthest room is 4 from the outside
+    r = out.report
+    assert invariants.check(out, MINE, 1) == []
+    assert r["complete"] and r["makespan"] == 7 and not r["duplicates"]
+    assert {x["status"] for x in r["robots"]} == {"shutdown"}
+    assert out.comms == {"relays": [], "out_of_contact_s": {}}
+
+
+def test_robots_out_of_range_of_base_are_cut_off_after_a_lease():
+    """With max=1 only F and C hear the outside: robots one room further are cut off, stop
+    reaching the coordinator, and (today's policy) are declared dead once their token has been
+    gone a lease: no sooner than 76 % of it after the radio split."""
+    out = _run(MINE, "visibility:max=1")
+    r = out.report
+    splits = [x for x in out.log if " radio " in x and "|" in x]
+    assert splits, "no radio split"
+    first = _at(splits[0])
+    downs = [x for x in out.log if x.split(" ")[1:3] == ["coordinator", "sees"]
+             and "/alive/robot/" in x and x.endswith(" down")]
+    assert downs and all(_at(x) >= first + 0.76 for x in downs)  # lease 1 s, 76-95 %
+    dead = [x["id"] for x in r["robots"] if x["status"] == "dead"]
+    assert dead and not r["complete"]
+    assert set(out.comms["out_of_contact_s"]) >= set(dead)
+    assert all(t > 0 for t in out.comms["out_of_contact_s"].values())
+    found = {v.invariant for v in invariants.check(out, MINE, 1)}
+    assert "never a healthy robot dead" in found  # today's policy meeting a radio-less mine
+
+
+def test_nothing_crosses_between_components():
+    """Every message that reaches a process came from one in its mesh component, as the model
+    computes it from the robots' rooms at that instant (worked out here on its own, from the
+    cores, not from the world's labels)."""
+    radios = Radios(MINE, 1.0)
+    seen = {"delivered": 0, "wrong": [], "dropped": 0}
+
+    def spy(world):
+        arrive = world._arrive
+
+        def checked(name, event, src):
+            at = {"base": MINE.outside}
+            at.update({f"relay{k}": room for k, (_, room, _) in enumerate(world.air.relays)})
+            for n in world.nodes.values():
+                if n.role == "robot" and n.state in ("up", "frozen"):
+                    at[n.name] = n.core.run.path[-1] if n.core.run.path else n.core.entrance
+            comps = radios.components(at)
+            here = [comps.get(x if x in at else "base") for x in (name, src)]
+            if None in here or world.nodes[name].state not in ("up", "frozen"):
+                return arrive(name, event, src)
+            if here[0] == here[1]:
+                seen["delivered"] += 1
+            else:
+                seen["dropped"] += 1
+                if world.links.connected(src, name):  # the world would deliver it
+                    seen["wrong"].append((world.now, src, name))
+            return arrive(name, event, src)
+
+        world._arrive = checked
+
+    spec = SimSpec(mine=MINE, robots=3, comms=parse_comms("visibility:max=1"))
+    simulate(spec, [], seed=1, extra=spy)
+    assert seen["delivered"] > 0 and seen["dropped"] > 0  # messages flew, some into a cut
+    assert seen["wrong"] == []
+
+
+@needs_shared
+def test_relays_go_down_in_a_chain_back_to_base_on_a_subt_tunnel():
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    out = _run(mine, "visibility:max=10,relays=3", robots=4)
+    assert out.digest == _run(mine, "visibility:max=10,relays=3", robots=4).digest
+    relays = out.comms["relays"]
+    radios = Radios(mine, 10.0)
+    assert relays and all(sum(1 for x in relays if x[0] == rid) <= 3 for rid in "R1 R2 R3 R4")
+    for k, (_, room, _) in enumerate(relays):  # each in contact with base through the earlier
+        assert radios.reaches_base(room, [x[1] for x in relays[:k]])
+    assert sum(f" drops a relay in {room}" in line for line in out.log
+               for _, room, _ in relays) >= len(relays)
+
+
+def test_a_generated_tunnel_mission_with_visibility_runs_to_its_end():
+    mine = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)
+    out = _run(mine, "visibility:max=20", robots=4)
+    assert out.ended and out.report is not None
+
+
+def test_qlacs_sim_takes_comms_and_run_refuses_visibility_in_one_line():
+    def qlacs(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "deploy", *args], capture_output=True,
+                              text=True, timeout=120, cwd=REPO, stdin=subprocess.DEVNULL)
+
+    ok = qlacs("sim", "--robots", "3", "--faults", "none", "--comms", "visibility:max=100")
+    assert ok.returncode == 0 and "1 complete" in ok.stdout
+    bad = qlacs("sim", "--comms", "visibility:max=x")
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == ("qlacs: error: --comms 'visibility:max=x': max needs a "
+                                  "number, got 'x'")
+    real = qlacs("run", "--comms", "visibility", "--time-scale", "0")
+    assert real.returncode == 2 and "not built yet for real processes" in real.stderr
+    assert len(real.stderr.strip().splitlines()) == 1
