@@ -16,6 +16,7 @@ from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
 
 MINE = load_mine("2ee")
+TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
 
 
 def _run(mine, comms: str, robots: int = 3, seed: int = 1, faults=()):
@@ -44,10 +45,10 @@ def test_every_radio_in_range_is_todays_mission():
 
 
 def test_robots_out_of_range_of_base_are_cut_off_after_a_lease():
-    """With max=1 only F and C hear the outside: robots one room further are cut off, stop
-    reaching the coordinator, and (today's policy) are declared dead once their token has been
-    gone a lease: no sooner than 76 % of it after the radio split."""
-    out = _run(MINE, "visibility:max=1")
+    """On a tunnel deeper than the range, robots beyond it stop reaching the coordinator and
+    (today's policy) are declared dead once their token has been gone a lease: no sooner than
+    76 % of it after the radio split."""
+    out = _run(TUNNEL, "visibility:max=5")
     r = out.report
     splits = [x for x in out.log if " radio " in x and "|" in x]
     assert splits, "no radio split"
@@ -58,9 +59,23 @@ def test_robots_out_of_range_of_base_are_cut_off_after_a_lease():
     dead = [x["id"] for x in r["robots"] if x["status"] == "dead"]
     assert dead and not r["complete"]
     assert set(out.comms["out_of_contact_s"]) >= set(dead)
-    assert all(t > 0 for t in out.comms["out_of_contact_s"].values())
-    found = {v.invariant for v in invariants.check(out, MINE, 1)}
+    assert all(t > 0.76 for t in out.comms["out_of_contact_s"].values())
+    # The sensors process has no radio (it is each robot's own instruments): a robot cut off
+    # still reads its sensors, never taking a cut for a failed sensor.
+    assert not [text for _, _, _, text in out.logs if "no valid reply" in text]
+    found = {v.invariant for v in invariants.check(out, TUNNEL, 1)}
     assert "never a healthy robot dead" in found  # today's policy meeting a radio-less mine
+
+
+def test_a_cut_shorter_than_a_lease_kills_nobody():
+    """On 2EE with max=1 only F and C hear the outside: a robot one room further is cut off
+    for a few tenths of a second, less than a lease, so nobody sees its token go."""
+    out = _run(MINE, "visibility:max=1")
+    r = out.report
+    assert [x for x in out.log if " radio " in x and "|" in x]
+    assert 0 < max(out.comms["out_of_contact_s"].values()) < 0.76
+    assert r["complete"] and {x["status"] for x in r["robots"]} == {"shutdown"}
+    assert invariants.check(out, MINE, 1) == []
 
 
 def test_nothing_crosses_between_components():
@@ -114,8 +129,7 @@ def test_relays_go_down_in_a_chain_back_to_base_on_a_subt_tunnel():
 
 
 def test_a_generated_tunnel_mission_with_visibility_runs_to_its_end():
-    mine = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)
-    out = _run(mine, "visibility:max=20", robots=4)
+    out = _run(TUNNEL, "visibility:max=20", robots=4)
     assert out.ended and out.report is not None
 
 

@@ -2,12 +2,12 @@
 where each radio is, which processes share a mesh component, and what their liveliness views
 make of contact breaking and healing.
 
-Where a radio is: the coordinator's, the sensors' and any other process's (an attacker of a
-``byzantine`` fault) at the base station, in the mine's outside; a robot's in the room its core
-last reached (`run.path`, or its entrance before it moved), while its process is up or frozen (a
-killed robot's radio is gone, an exited one is at base or idle); relays where robots dropped
-them (`comms.drop_relay`, checked each time a robot reaches a new room). Components are
-computed again whenever one of these changes.
+Where a radio is: the coordinator's and any other process's (an attacker of a ``byzantine``
+fault) at the base station, in the mine's outside; the sensors process has none (`UNWIRED`); a
+robot's in the room its core last reached (`run.path`, or its entrance before it moved), while
+its process is up or frozen (a killed robot's radio is gone, an exited one is at base or idle);
+relays where robots dropped them (`comms.drop_relay`, checked each time a robot reaches a new
+room). Components are computed again whenever one of these changes.
 
 `network.Links.connected` then holds only within a component: a message is sent, and arrives,
 only while its two ends share one. Liveliness follows the rules of a cut (`deploy.sim.network`):
@@ -21,6 +21,11 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from qlacs_kernel.comms import BASE, Radios, drop_relay
+
+#: Roles with no radio of their own, heard by everyone: the sensors process answers each robot
+#: with what its own instruments read in its room (ground truth, noise and that robot's sensor
+#: faults), so a robot reads its sensors wherever it is; only results travel by radio.
+UNWIRED = ("sensors",)
 
 if TYPE_CHECKING:
     from deploy.sim.world import Node, World
@@ -72,7 +77,8 @@ class Air:
                   **self.at}
         comps = self.radios.components(radios)
         labels = {n.name: comps[n.name] if n.role == "robot" else comps[BASE]
-                  for n in w.nodes.values() if n.role != "robot" or n.name in self.at}
+                  for n in w.nodes.values()
+                  if n.role not in UNWIRED and (n.role != "robot" or n.name in self.at)}
         old, w.links.radio = w.links.radio or {}, labels
         parts = " | ".join(sorted("+".join(sorted(n for n, c in labels.items() if c == label))
                                   for label in set(labels.values())))
