@@ -262,9 +262,9 @@ class Mission:
         as in its log (ending before, the report said `dead`, `recalled: false`)."""
         if self.plan is None:
             return False
-        return all(self._settled(r, r in alive) for r in self.plan.robots)
+        return all(self.settled(r, r in alive) for r in self.plan.robots)
 
-    def _settled(self, rid: str, alive: bool) -> bool:
+    def settled(self, rid: str, alive: bool) -> bool:
         v = self.robots[rid]
         if v.status == ACTIVE:
             return False
@@ -377,10 +377,10 @@ class Mission:
             out.append(f)
         return out
 
-    def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None
-               ) -> dict[str, Any]:
+    def report(self, rejected: dict[str, int], extra: dict[str, Any] | None = None,
+               senders: dict[str, dict[str, int]] | None = None) -> dict[str, Any]:
         """The mission report (`coordinator.report`), ending at `finished_at` (else now)."""
-        return mission_report(self, rejected, extra)
+        return mission_report(self, rejected, extra, senders)
 
 
 def _live_room(view: dict[str, Any]) -> dict[str, Any]:
