@@ -15,7 +15,7 @@ from pathlib import Path
 
 from deploy.injector import check_sim_faults, sensor_args
 from qlacs_kernel import defaults
-from qlacs_kernel.comms import parse_comms
+from qlacs_kernel.comms import CommsError, parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import PLANNERS, resolve_entrances, robot_ids
 from qlacs_kernel.keys import check_id, new_mission_id
@@ -116,8 +116,8 @@ class MissionSpec:
             check_sim_faults(self.faults)
         try:
             comms = parse_comms(self.comms)
-        except ConfigError as err:
-            raise SpecError("comms", repr(self.comms), str(err).partition(": ")[2]) from None
+        except CommsError as err:
+            raise SpecError("comms", repr(self.comms), err.why) from None
         if not comms.full:
             raise SpecError("comms", repr(self.comms), "not built yet for real processes "
                             "(it needs each robot in its own network namespace); qlacs sim "

@@ -42,6 +42,14 @@ MODES = (FULL, VISIBILITY)
 BASE = "base"
 
 
+class CommsError(ConfigError):
+    """A ``--comms`` text that does not parse; `why` is the problem alone (without the text)."""
+
+    def __init__(self, text: str, why: str) -> None:
+        self.why = why
+        super().__init__(f"--comms {text!r}: {why}")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CommsSpec:
     """A parsed ``--comms``: the mode, and for visibility the cost limit and relays per robot."""
@@ -64,27 +72,27 @@ class CommsSpec:
 
 def parse_comms(text: str | None) -> CommsSpec:
     """``full`` (or nothing) or ``visibility[:max=C,relays=K]``; anything else is a one-line
-    ConfigError naming the problem."""
+    CommsError (a ConfigError) naming the problem."""
     raw = (text if text is not None else defaults.COMMS).strip()
     mode, _, tail = raw.partition(":")
-    what = f"--comms {raw!r}"
+    what = raw
     if mode not in MODES:
-        raise ConfigError(f"{what}: unknown mode {mode!r} (use full, or visibility[:max=C,"
+        raise CommsError(what, f"unknown mode {mode!r} (use full, or visibility[:max=C,"
                           "relays=K])")
     if mode == FULL:
         if tail:
-            raise ConfigError(f"{what}: full takes no settings")
+            raise CommsError(what, "full takes no settings")
         return CommsSpec(mode=FULL)
     values: dict[str, float | int] = {}
     for part in tail.split(",") if tail else ():
         key, eq, value = (x.strip() for x in part.partition("="))
         if key not in ("max", "relays"):
-            raise ConfigError(f"{what}: unknown setting {part.strip()!r} (use max=C, relays=K)")
+            raise CommsError(what, f"unknown setting {part.strip()!r} (use max=C, relays=K)")
         if not eq:
-            raise ConfigError(f"{what}: {key} needs a value, e.g. {key}="
+            raise CommsError(what, f"{key} needs a value, e.g. {key}="
                               f"{'10' if key == 'max' else '2'}")
         if key in values:
-            raise ConfigError(f"{what}: {key} is given twice")
+            raise CommsError(what, f"{key} is given twice")
         values[key] = _number(what, key, value)
     return CommsSpec(mode=VISIBILITY,
                      max_cost=float(values.get("max", defaults.COMMS_COST_MAX)),
@@ -96,11 +104,11 @@ def _number(what: str, key: str, value: str) -> float | int:
         number = int(value) if key == "relays" else float(value)
     except ValueError:
         kind = "a whole number" if key == "relays" else "a number"
-        raise ConfigError(f"{what}: {key} needs {kind}, got {value!r}") from None
+        raise CommsError(what, f"{key} needs {kind}, got {value!r}") from None
     if key == "max" and not 0 <= number < float("inf"):
-        raise ConfigError(f"{what}: max must be a finite cost of 0 or more, got {value!r}")
+        raise CommsError(what, f"max must be a finite cost of 0 or more, got {value!r}")
     if key == "relays" and number < 0:
-        raise ConfigError(f"{what}: relays must be 0 or more, got {value!r}")
+        raise CommsError(what, f"relays must be 0 or more, got {value!r}")
     return number
 
 

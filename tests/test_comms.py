@@ -122,3 +122,20 @@ def test_subt_tunnel_costs_are_the_dot_labels_and_hops_extend_the_range():
     assert drop_relay(radios, [], "234", "233", left=2)
     assert radios.reaches_base("233", ["234"])
     assert not drop_relay(radios, ["234"], "234", "233", left=2)
+
+
+def test_an_inventory_takes_comms_and_refuses_visibility(tmp_path):
+    from deploy.inventory import load_inventory
+
+    def inventory(comms: str):
+        path = tmp_path / "hosts.toml"
+        path.write_text(f'[mission]\nmine = "2ee"\ncomms = "{comms}"\n\n'
+                        '[hosts.a]\nssh = "a"\naddress = "10.0.0.1"\n\n'
+                        '[roles]\nrendezvous = "a"\ncoordinator = "a"\nsensors = "a"\n\n'
+                        '[robots]\nR1 = "a"\n')
+        return load_inventory(path)
+
+    assert inventory("full").spec.comms == "full"
+    with pytest.raises(ConfigError) as err:
+        inventory("visibility:max=20")
+    assert "comms 'visibility:max=20': not built yet for real processes" in str(err.value)
