@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from coordinator.contact import Contact
 from coordinator.mission import Mission
 from coordinator.plans import FETCH_PERIOD_S, Fetch, Plans
 from coordinator.replay import STATE_FIELDS, recover
@@ -64,7 +65,7 @@ def build_core(s: CoordinatorSettings, store: Any, **host: Any) -> CoordinatorCo
     return CoordinatorCore(s, recovered=recovered, **host)
 
 
-class CoordinatorCore(Plans):
+class CoordinatorCore(Contact, Plans):
     """One mission's coordinator as a state machine.
 
     Args:
@@ -110,6 +111,7 @@ class CoordinatorCore(Plans):
         self._lost: set[str] = set()
         self._epochs: dict[str, int] = {}
         self._claims_init()
+        self._contact_init()
         #: Once the mission is over: its exit code, the report, and until when to linger.
         self.code: int | None = None
         self.report: dict | None = None
@@ -197,7 +199,7 @@ class CoordinatorCore(Plans):
             due = self.m.return_due()
             times = [t for t in (self.mission_deadline, self.recovering_until,
                                  None if due is None else self.now + due - self.m.wall,
-                                 self.unreported_due()) if t is not None]
+                                 self.unreported_due(), self.overdue_wake()) if t is not None]
             if self._fetch_wanted and self._fetch is None:
                 times.append(self.now if self._last_fetch is None
                              else self._last_fetch + FETCH_PERIOD_S)
@@ -280,6 +282,7 @@ class CoordinatorCore(Plans):
             if self.mission_deadline is None:
                 self.mission_deadline = self.now + self.s.mission_timeout_s
             self.settle_unreported()
+            self.check_overdue()
             if m.finished(self.robot_tokens) and not self._plan_behind() and (
                     self._fetch is None):
                 m.phase = "finished"

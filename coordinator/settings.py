@@ -36,6 +36,10 @@ class CoordinatorSettings:
     #: After a restart, how long robots get to show they live.
     recover_grace_s: float = defaults.RECOVER_GRACE_S
     clock: str = "wall"  # sim: events are stamped with the mission's simulated time
+    #: The radio model (`qlacs_kernel.comms`) and the robots' seconds per unit of cost: under
+    #: visibility a robot out of contact is dead only once overdue (`coordinator.contact`).
+    comms: str = defaults.COMMS
+    time_scale: float = defaults.TIME_SCALE
 
 
 def store_path(s: CoordinatorSettings) -> Path:

@@ -69,3 +69,7 @@ DEFERRED_MAX = 256
 COMMS = "full"
 COMMS_COST_MAX = 10.0
 COMMS_RELAYS = 0
+#: Under visibility (`qlacs_kernel.overdue`): a robot out of contact is suspected only once it
+#: is overdue, OVERDUE_FACTOR times its plan's travel time after the plan, plus OVERDUE_MARGIN_S.
+OVERDUE_FACTOR = 2.0
+OVERDUE_MARGIN_S = 60.0

@@ -29,6 +29,7 @@ from qlacs_kernel.errors import ProtocolError, Tally
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import SIM, SIM_DIGITS
 from robot_agent.brain import PASS, Brain
+from robot_agent.contact import Contact
 from robot_agent.duties import Duties
 from robot_agent.hearing import Hearing
 from robot_agent.outbox import Outbox
@@ -45,7 +46,7 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
+class RobotCore(Hearing, Reading, Contact, Recovery, Duties, Vetting):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
@@ -97,6 +98,7 @@ class RobotCore(Hearing, Reading, Recovery, Duties, Vetting):
         self._last_told = -1e18
         Reading.__init__(self)
         Recovery.__init__(self)
+        Contact.__init__(self)
         Vetting.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------

@@ -26,6 +26,7 @@ class RobotSettings:
     state_period_s: float = defaults.STATE_PERIOD_S
     clock: str = WALL  # wall: travel takes real time; sim: the mission's simulated clock
     lease_ms: int = defaults.LEASE_MS  # our Zenoh lease: what a freeze must exceed to matter
+    comms: str = defaults.COMMS  # the radio model (`qlacs_kernel.comms`): see `contact`
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """`qlacs sim --comms visibility` (issue 15, first step): every message and liveliness token
-follows the radio model, the robots' policy is today's. Deterministic, and robots out of range
-of the base station are really cut off (and, today, declared dead)."""
+follows the radio model. Deterministic, and robots out of range of the base station are really
+cut off (and carry on: `test_sim_contact`)."""
 
 from __future__ import annotations
 
@@ -45,9 +45,9 @@ def test_every_radio_in_range_is_todays_mission():
 
 
 def test_robots_out_of_range_of_base_are_cut_off_after_a_lease():
-    """On a tunnel deeper than the range, robots beyond it stop reaching the coordinator and
-    (today's policy) are declared dead once their token has been gone a lease: no sooner than
-    76 % of it after the radio split."""
+    """On a tunnel deeper than the range, robots beyond it stop reaching the coordinator: it
+    sees their tokens go no sooner than 76 % of a lease after the radio split. Out of contact
+    is not dead (`test_sim_contact`): they are never declared dead for it."""
     out = _run(TUNNEL, "visibility:max=5")
     r = out.report
     splits = [x for x in out.log if " radio " in x and "|" in x]
@@ -56,15 +56,12 @@ def test_robots_out_of_range_of_base_are_cut_off_after_a_lease():
     downs = [x for x in out.log if x.split(" ")[1:3] == ["coordinator", "sees"]
              and "/alive/robot/" in x and x.endswith(" down")]
     assert downs and all(_at(x) >= first + 0.76 for x in downs)  # lease 1 s, 76-95 %
-    dead = [x["id"] for x in r["robots"] if x["status"] == "dead"]
-    assert dead and not r["complete"]
-    assert set(out.comms["out_of_contact_s"]) >= set(dead)
+    assert {x["status"] for x in r["robots"]} == {"shutdown"} and r["complete"]
     assert all(t > 0.76 for t in out.comms["out_of_contact_s"].values())
     # The sensors process has no radio (it is each robot's own instruments): a robot cut off
     # still reads its sensors, never taking a cut for a failed sensor.
     assert not [text for _, _, _, text in out.logs if "no valid reply" in text]
-    found = {v.invariant for v in invariants.check(out, TUNNEL, 1)}
-    assert "never a healthy robot dead" in found  # today's policy meeting a radio-less mine
+    assert invariants.check(out, TUNNEL, 1) == []
 
 
 def test_a_cut_shorter_than_a_lease_kills_nobody():

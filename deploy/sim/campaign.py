@@ -23,6 +23,7 @@ from pathlib import Path
 from deploy.sim import engines, invariants
 from deploy.sim.mission import SimSpec, simulate
 from deploy.sim.schedule import random_schedule
+from qlacs_kernel import overdue
 from qlacs_kernel.entry import DECISIONS
 from qlacs_kernel.fault_specs import FaultSpec
 from qlacs_kernel.fleet import robot_ids
@@ -105,6 +106,8 @@ def _too_long(out, c: Campaign) -> list[invariants.Violation]:
         return []
     spans = sum((f.duration or 0.0) for f in out.faults)
     bound = 3 * r["planned_makespan"] * c.spec.time_scale + spans + 60.0
+    if not c.spec.comms.full:  # a robot out of contact is waited for until it is overdue
+        bound += overdue.due_at(0.0, [("", r["planned_makespan"])], 1, c.spec.time_scale)
     took = out.end_s - out.plan_t
     if took > bound:
         return [invariants.Violation("it ends", f"took {took:.1f} s after the plan, bound "

@@ -22,6 +22,11 @@
   process sent, with those readings (a stolen identity's forgeries never reach it);
 - never a healthy robot dead: a robot the report counts dead was killed, frozen or cut off by
   the schedule, never declared dead by a forgery.
+
+Under ``--comms visibility`` (issue 15) the radio's own cuts are never an excuse, and neither
+is a cut of the schedule, since out of contact is ordinary: a robot the report counts dead was
+killed or frozen; a room inspected twice needs a freeze or a network that loses, repeats or
+reorders messages (or a stolen identity).
 """
 
 from __future__ import annotations
@@ -89,7 +94,9 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
     if lost:
         v.append(Violation("nothing acknowledged is lost", f"acknowledged, not in the report: "
                            f"{', '.join(f'{a}:{b}' for a, b in lost)}"))
-    if r["duplicates"] and not (lossy or disturbs_sends(out.faults)):
+    radio = bool(out.comms)  # --comms visibility: out of contact is no excuse
+    excuses = [f for f in out.faults if not (radio and f.action == "cut")]
+    if r["duplicates"] and not (lossy or disturbs_sends(excuses)):
         v.append(Violation("no duplicate", f"rooms {','.join(r['duplicates'])} inspected "
                            "twice on a network that lost nothing"))
     # A cut lets each side re-plan without the other; the side that lost is recalled. The
@@ -146,7 +153,8 @@ def _forged(r: dict, out: Outcome) -> list[Violation]:
                 v.append(Violation("never a forged verdict", f"{room}: {i['robot']}'s "
                                    f"inspection ({i['verdict']}, {i['readings']}) is not one "
                                    f"{i['robot']} sent"))
-    hit = {x for f in out.faults if f.action in ("kill", "pause", "cut")
+    hits = ("kill", "pause") if out.comms else ("kill", "pause", "cut")
+    hit = {x for f in out.faults if f.action in hits
            for x in f.target.split("+")}
     for x in r["robots"]:
         if x["status"] == "dead" and x["id"] not in hit:

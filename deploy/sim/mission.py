@@ -110,7 +110,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     coord = CoordinatorSettings(
         mission=MISSION, bus=None, mine=mine, robots=spec.robots, planner=spec.planner,
         seed=spec.seed, join_timeout_s=spec.join_timeout_s,
-        mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s)
+        mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s,
+        comms=spec.comms.label, time_scale=spec.time_scale)
     start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
     lease_ms = int(round(spec.profile.lease_s * 1000))
     world.add("coordinator", "coordinator", lambda auth: _coordinator(coord, store, auth))
@@ -118,7 +119,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     for i, rid in enumerate(robots):
         rs = RobotSettings(robot=rid, mission=MISSION, entrance=entrances[rid],
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
-                           join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms)
+                           join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms,
+                           comms=spec.comms.label)
         world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth))
     if extra is not None:
         extra(world)

@@ -1,0 +1,86 @@
+"""Out of contact is not dead (issue 15): the coordinator's side under ``--comms visibility``
+(a mixin of `CoordinatorCore`, before `Plans` and its `RobotIntake`).
+
+Under ``--comms full`` nothing here acts. Under visibility a robot whose token vanished is
+"out of contact": still active (the mission waits for it, its results are taken when they
+come), and counted dead only once it is overdue (`qlacs_kernel.overdue`, from the plan every
+robot follows, so the robots and the coordinator reach the same time). The mission then ends
+as it always did: when every robot of the plan has shut down with its results stored, or is
+dead, overdue robots included.
+"""
+
+from __future__ import annotations
+
+from qlacs_kernel import effects as fx
+from qlacs_kernel.comms import parse_comms
+from qlacs_kernel.keys import natural_key
+from qlacs_kernel.overdue import due_at, next_check, overdue
+
+
+class Contact:
+    """Contact handling of `CoordinatorCore` (a mixin: it shares the core's state)."""
+
+    def _contact_init(self) -> None:
+        self.visibility = not parse_comms(self.s.comms).full
+        self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
+
+    def _robot_alive(self, rid: str, alive: bool) -> None:
+        if not self.visibility:
+            super()._robot_alive(rid, alive)
+            return
+        if alive:
+            self.away_since.pop(rid, None)
+            super()._robot_alive(rid, alive)
+            return
+        self.robot_tokens.discard(rid)
+        self.saw_die(rid)  # as a vanished token: claims naming it dead may be believed
+        v = self.m.robots.get(rid)
+        if v is not None and v.status == "active" and rid not in self.away_since:
+            self.away_since[rid] = self._wall()
+            self._log(fx.info, f"robot {rid} out of contact in {v.room} after {v.step} "
+                      "step(s): waiting for it until it is overdue")
+
+    def _after_recovery(self) -> None:
+        if not self.visibility:
+            super()._after_recovery()
+            return
+        self.recovering_until = None
+        for rid in self.m.plan.robots if self.m.plan else ():
+            if rid in self.m.robots and rid not in self.robot_tokens:
+                self._robot_alive(rid, False)
+
+    def due(self, rid: str) -> float | None:
+        """When `rid` should be back in contact at the latest (wall), from the newest plan
+        that has a route for it."""
+        m = self.m
+        for plan in reversed(m.plans):
+            if rid in plan.routes:
+                return due_at(plan.made_at, plan.routes[rid], plan.epoch, self.s.time_scale)
+        if m.plan is None or m.plan_at is None or rid not in m.plan.walks:
+            return None
+        return due_at(m.plan_at, m.plan.walks[rid], 1, self.s.time_scale)
+
+    def check_overdue(self) -> None:
+        """Count dead the robots out of contact that are overdue now."""
+        now = self._wall()
+        for rid in sorted(self.away_since, key=natural_key):
+            v = self.m.robots.get(rid)
+            if v is None or v.status != "active" or rid in self.robot_tokens:
+                del self.away_since[rid]
+                continue
+            due = self.due(rid)
+            if due is None or not overdue(due, self.away_since[rid], False, now):
+                continue
+            del self.away_since[rid]
+            if self.m.on_lost(rid):
+                self._log(fx.warning, f"robot {rid} overdue (due back {due - now:.1f} s ago, "
+                          f"last in {v.room} after {v.step} step(s)): marked dead")
+                self._event_lost(rid)
+                self._save_robot(rid)
+                self._save_failure(rid)
+
+    def overdue_wake(self) -> float | None:
+        """The next time (core time) a robot out of contact may turn overdue."""
+        times = [next_check(due, since) for rid, since in self.away_since.items()
+                 if (due := self.due(rid)) is not None]
+        return min(times) - self.wall0 if times else None

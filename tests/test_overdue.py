@@ -1,0 +1,43 @@
+"""The overdue rule (`qlacs_kernel.overdue`): when a robot out of contact is suspected."""
+
+from __future__ import annotations
+
+import pytest
+
+from qlacs_kernel import defaults
+from qlacs_kernel.overdue import due_at, next_check, overdue, walk_time
+
+WALK = [("A", 2.0), ("B", 5.0), ("C", 9.0), ("H", 12.0)]
+
+
+def test_the_first_plan_counts_the_whole_walk_a_re_plan_from_its_commit_point():
+    assert walk_time(WALK, 1, 0.5) == 6.0
+    assert walk_time(WALK, 2, 0.5) == 5.0  # from A (cost 2), where the robot committed
+    assert walk_time([], 1, 0.5) == 0.0
+    assert walk_time([("H", 7.0)], 3, 0.1) == 0.0
+
+
+def test_due_is_the_plan_time_plus_the_factor_times_the_walk_plus_the_margin():
+    assert due_at(100.0, WALK, 1, 0.5) == pytest.approx(
+        100.0 + defaults.OVERDUE_FACTOR * 6.0 + defaults.OVERDUE_MARGIN_S)
+    assert due_at(100.0, WALK, 1, 0.5, factor=1.0, margin_s=0.0) == 106.0
+    assert due_at(0.0, WALK, 2, 1.0, factor=3.0, margin_s=4.0) == 34.0
+
+
+@pytest.mark.parametrize(("in_contact", "now", "last", "expected"), [
+    (False, 120.0, 0.0, True),  # past due, silent long enough
+    (False, 119.9, 0.0, False),  # not due yet
+    (True, 500.0, 0.0, False),  # in contact: never overdue
+    (False, 120.0, 100.0, False),  # heard 20 s ago: alive, late
+    (False, 160.0, 100.0, True),  # and silent a margin since
+])
+def test_overdue_needs_out_of_contact_past_due_and_silent_a_margin(in_contact, now, last,
+                                                                     expected):
+    assert overdue(120.0, last, in_contact, now, margin_s=60.0) is expected
+
+
+def test_next_check_is_when_overdue_first_turns_true():
+    for due, last in ((120.0, 0.0), (120.0, 100.0), (50.0, 80.0)):
+        t = next_check(due, last, margin_s=60.0)
+        assert overdue(due, last, False, t, margin_s=60.0)
+        assert not overdue(due, last, False, t - 1e-6, margin_s=60.0)

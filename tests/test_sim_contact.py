@@ -1,0 +1,82 @@
+"""Out of contact is not dead (issue 15, step 2) in `qlacs sim --comms visibility`: a robot
+out of range keeps inspecting, is never declared dead, and its results reach base when it is
+back; a robot killed out there is re-planned once it is overdue, not before."""
+
+from __future__ import annotations
+
+from conftest import SUBT, needs_shared
+
+from deploy.sim import invariants
+from deploy.sim.mission import WALL0, SimSpec, simulate
+from qlacs_kernel.comms import Radios, parse_comms
+from qlacs_kernel.fault_specs import parse_fault
+from qlacs_kernel.mine_gen import generate_mine
+from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.overdue import due_at
+
+TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
+SCALE = 1.0  # seconds per unit of cost: out of contact for many leases on this small tunnel
+
+
+def _run(mine, comms: str, robots: int = 4, seed: int = 1, faults=(), scale: float = SCALE):
+    spec = SimSpec(mine=mine, robots=robots, comms=parse_comms(comms), time_scale=scale)
+    return simulate(spec, list(faults), seed=seed, keep_log=True)
+
+
+def _beyond(mine, cost: float) -> set[str]:
+    """Rooms out of range of the base station."""
+    radios = Radios(mine, cost)
+    return {room for room in mine.rooms if not radios.reaches_base(room, [])}
+
+
+def _out_there_and_back(mine, comms: str, cost: float, scale: float = SCALE) -> None:
+    out = _run(mine, comms, scale=scale)
+    r = out.report
+    assert invariants.check(out, mine, 1) == []
+    assert r["complete"] and not r["duplicates"] and not r["missed"]
+    assert {x["status"] for x in r["robots"]} == {"shutdown"}  # nobody declared dead
+    far = _beyond(mine, cost)
+    assert far, "the mine is not deeper than the range"
+    # Rooms beyond the range were inspected there, out of contact, and reached base later.
+    assert far <= set(r["rooms"]) and all(r["rooms"][room]["inspected_by"] for room in far)
+    assert all(len(r["rooms"][room]["inspected_by"]) == 1 for room in r["rooms"])
+    away = out.comms["out_of_contact_s"]
+    assert away and max(away.values()) > 10.0  # far longer than a lease
+    logs = [text for _, _, _, text in out.logs]
+    assert any("out of contact: carrying on" in text for text in logs)
+    assert not any("cut off" in text or "marked dead" in text for text in logs)
+
+
+def test_a_robot_out_of_range_keeps_inspecting_and_reports_when_back():
+    _out_there_and_back(TUNNEL, "visibility:max=5", 5.0)
+
+
+@needs_shared
+def test_out_of_range_on_a_subt_tunnel_with_the_competitions_range():
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    _out_there_and_back(mine, "visibility:max=10", 10.0, scale=0.1)
+
+
+def test_a_robot_killed_out_of_contact_is_re_planned_once_overdue_not_before():
+    kill = parse_fault("kill:R3:after=3")
+    out = _run(TUNNEL, "visibility:max=5", faults=[kill])
+    r = out.report
+    assert invariants.check(out, TUNNEL, 1) == []
+    assert r["complete"] and not r["missed"]
+    assert {x["id"]: x["status"] for x in r["robots"]}["R3"] == "dead"
+    assert [x["id"] for x in r["robots"] if x["status"] == "dead"] == ["R3"]
+    walk = out.adopted[1]["R1"]["R3"]
+    due = WALL0 + due_at(out.plan_t, walk, 1, SCALE)
+    (failure,) = [f for f in r["failures"] if f["robot"] == "R3"]
+    assert failure["detected_at"] >= due - 1e-6  # neither the coordinator
+    assert failure["replanned_at"] >= due - 1e-6  # nor the survivors before it is overdue
+    assert failure.get("robots_detected_at") is None or failure["robots_detected_at"] >= due - 1e-6
+    assert failure["replan_epoch"] >= 2
+
+
+def test_full_comms_still_counts_a_vanished_token_dead_at_once():
+    """The same kill under --comms full: declared dead within seconds, as ever."""
+    kill = parse_fault("kill:R3:after=3")
+    out = simulate(SimSpec(mine=TUNNEL, robots=4), [kill], seed=1)
+    (failure,) = [f for f in out.report["failures"] if f["robot"] == "R3"]
+    assert failure["replanned_at"] - WALL0 - out.plan_t < 30.0
