@@ -6,7 +6,8 @@ Under ``--comms full`` nothing here acts. Under visibility a robot whose token v
 come), and counted dead only once it is overdue (`qlacs_kernel.overdue`, from the plan every
 robot follows, so the robots and the coordinator reach the same time). The mission then ends
 as it always did: when every robot of the plan has shut down with its results stored, or is
-dead, overdue robots included.
+dead, overdue robots included. Whenever a token comes back, every robot's stored results
+are acknowledged again, so that the robot back in contact learns what base holds.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ class Contact:
         if alive:
             self.away_since.pop(rid, None)
             super()._robot_alive(rid, alive)
+            # Back in contact (or new): tell it what base holds, every robot's stored results
+            # and who is done (a robot out of contact missed the others' shutdowns).
+            self._acks |= {r for r, v in self.m.robots.items()
+                           if v.final is not None or self.m.stored_rooms(r)}
             return
         self.robot_tokens.discard(rid)
         self.saw_die(rid)  # as a vanished token: claims naming it dead may be believed

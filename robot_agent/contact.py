@@ -16,17 +16,22 @@ Under visibility:
   says; if they never come back, the round for them re-plans it. Waiting would stall us until
   they are overdue, and make us late in turn.
 - Our results are re-sent until the store acknowledges them (`Duties`), so they reach base
-  at the next contact.
+  at the next contact; and what base holds reaches us there: the coordinator acknowledges
+  every robot's stored results again whenever a token comes back, and an acknowledgement of
+  another robot's rooms counts them inspected for us (`merge_ack`), a final one counts that
+  robot done. (Found by the simulator: a robot out of contact when another shut down never
+  heard its shutdown nor its results, counted it overdue and re-planned 60 rooms.)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
-from robot_agent.brain import PASS, Brain
+from robot_agent.brain import _HEARD, PASS, Brain
 
 
 @dataclass
@@ -106,6 +111,21 @@ class Contact:
                 super().heard_gone(rid, now)
         if self.visibility:
             self.brain.away = set(self.away_since)
+
+    def merge_ack(self, msg: p.Ack) -> bool:
+        """The store's acknowledgement of another robot's results: those rooms are inspected
+        (their results are at base), and a final one means that robot is done. Whether it is
+        news."""
+        b = self.brain
+        news = [room for room in msg.rooms if room not in b.inspected_by or room in b.lost]
+        for room in msg.rooms:
+            b.lost.discard(room)
+            b.inspected_by.setdefault(room, msg.robot)
+            b.shared_q[room] = max(b.shared_q.get(room, 0.0), _HEARD)
+        done = msg.final and msg.robot not in b.done
+        if done:
+            b.heard_done(msg.robot, msg.rooms)
+        return bool(news) or done
 
     def recovery_wakes(self) -> list[float]:
         out = super().recovery_wakes()
