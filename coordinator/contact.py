@@ -17,6 +17,11 @@ from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
 
+#: How often, under visibility, the coordinator acknowledges every robot's stored results
+#: again (a robot that was out of contact for less than a lease saw no token go, yet may
+#: have missed another's shutdown and results).
+REACK_S = 2.0
+
 
 class Contact:
     """Contact handling of `CoordinatorCore` (a mixin: it shares the core's state)."""
@@ -24,6 +29,7 @@ class Contact:
     def _contact_init(self) -> None:
         self.visibility = not parse_comms(self.s.comms).full
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
+        self._reacked = -1e18  # when every robot's results were last acknowledged again
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
         if not self.visibility:
@@ -34,22 +40,24 @@ class Contact:
             super()._robot_alive(rid, alive)
             # Back in contact (or new): tell it what base holds, every robot's stored results
             # and who is done (a robot out of contact missed the others' shutdowns).
-            self._acks |= {r for r, v in self.m.robots.items()
-                           if v.final is not None or self.m.stored_rooms(r)}
+            self._reack()
             return
+        # Not `saw_die`: a vanished token is no evidence of a death here; claims naming it dead
+        # are believed once it is overdue (a stolen identity's were believed at once).
         self.robot_tokens.discard(rid)
-        self.saw_die(rid)  # as a vanished token: claims naming it dead may be believed
         v = self.m.robots.get(rid)
         if v is not None and v.status == "active" and rid not in self.away_since:
             self.away_since[rid] = self._wall()
             self._log(fx.info, f"robot {rid} out of contact in {v.room} after {v.step} "
                       "step(s): waiting for it until it is overdue")
 
-    def _after_recovery(self) -> None:
-        if not self.visibility:
-            super()._after_recovery()
-            return
-        self.recovering_until = None
+    def _reack(self) -> None:
+        self._reacked = self._wall()
+        self._acks |= {r for r, v in self.m.robots.items()
+                       if v.final is not None or self.m.stored_rooms(r)}
+
+    def recovered_away(self) -> None:
+        """After a restart's grace: robots of the plan showing no token are out of contact."""
         for rid in self.m.plan.robots if self.m.plan else ():
             if rid in self.m.robots and rid not in self.robot_tokens:
                 self._robot_alive(rid, False)
@@ -66,8 +74,14 @@ class Contact:
         return due_at(m.plan_at, m.plan.walks[rid], 1, self.s.time_scale)
 
     def check_overdue(self) -> None:
-        """Count dead the robots out of contact that are overdue now."""
+        """Count dead the robots out of contact that are overdue now; and every REACK_S,
+        acknowledge every robot's stored results again."""
+        if not self.visibility:
+            return
         now = self._wall()
+        if now >= self._reacked + REACK_S:
+            self._reack()
+            self._send_acks()
         for rid in sorted(self.away_since, key=natural_key):
             v = self.m.robots.get(rid)
             if v is None or v.status != "active" or rid in self.robot_tokens:
@@ -77,6 +91,7 @@ class Contact:
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
+            self.saw_die(rid)
             if self.m.on_lost(rid):
                 self._log(fx.warning, f"robot {rid} overdue (due back {due - now:.1f} s ago, "
                           f"last in {v.room} after {v.step} step(s)): marked dead")
@@ -85,7 +100,12 @@ class Contact:
                 self._save_failure(rid)
 
     def overdue_wake(self) -> float | None:
-        """The next time (core time) a robot out of contact may turn overdue."""
-        times = [next_check(due, since) for rid, since in self.away_since.items()
+        """The next time (core time) a robot out of contact may turn overdue, or every
+        robot's results are acknowledged again."""
+        if not self.visibility:
+            return None
+        times = [next_check(due, since) - self.wall0 for rid, since in self.away_since.items()
                  if (due := self.due(rid)) is not None]
-        return min(times) - self.wall0 if times else None
+        # Not before a restart's grace is over (nothing is checked meanwhile).
+        times.append(max(self._reacked - self.wall0 + REACK_S, self.recovering_until or 0.0))
+        return min(times)

@@ -308,8 +308,11 @@ class CoordinatorCore(Contact, Plans):
 
     def _after_recovery(self) -> None:
         """The grace is over: a robot of the plan that is still active in the store but shows
-        no token died while we were down."""
+        no token died while we were down (under visibility: is out of contact, `contact`)."""
         self.recovering_until = None
+        if self.visibility:
+            self.recovered_away()
+            return
         for rid in self.m.plan.robots if self.m.plan else ():
             v = self.m.robots.get(rid)
             if v is not None and rid not in self.robot_tokens:

@@ -55,6 +55,7 @@ class Contact:
     def __init__(self) -> None:
         self.visibility = not parse_comms(self.s.comms).full
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
+        self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         if self.visibility:
             self.brain = ContactBrain(self.s.robot, outside="H")
 
@@ -108,9 +109,20 @@ class Contact:
                 del self.away_since[rid]
                 self.warn(f"robot {rid} overdue (due back at t={due:.1f} s, out of contact "
                           f"since t={since:.1f} s): counting it dead, its rooms re-planned")
+                self.overdue_seen.add(rid)
                 super().heard_gone(rid, now)
+                self.doubts(now)  # claims of its death held until we saw it are believed now
         if self.visibility:
             self.brain.away = set(self.away_since)
+
+    def seen_dead(self) -> set[str]:
+        """Under visibility a vanished token is no evidence of a death (`Vetting.seen_dead`):
+        only the robots we counted overdue ourselves, and those the plan leaves out. (Found by
+        the simulator: a stolen identity's commit named its robot dead, out of contact, and
+        was believed at once.)"""
+        if not self.visibility:
+            return super().seen_dead()
+        return self.overdue_seen | self.brain.plan_dead
 
     def merge_ack(self, msg: p.Ack) -> bool:
         """The store's acknowledgement of another robot's results: those rooms are inspected
