@@ -1,5 +1,5 @@
 """Out of contact is not dead (issue 15): how a robot's core treats vanished tokens under
-``--comms visibility`` (a mixin of `RobotCore`, before `Recovery` and `Duties`).
+``--comms visibility`` (a mixin of `RobotCore`, before the mixins whose methods it wraps).
 
 Under ``--comms full`` nothing here acts: every method hands over to the one it overrides.
 Under visibility:
@@ -50,7 +50,8 @@ class ContactBrain(Brain):
 
 
 class Contact:
-    """Contact handling of `RobotCore` (a mixin: it shares the core's state)."""
+    """Contact handling of `RobotCore` (a mixin before `Reading`, `Recovery`, `Duties` and
+    `Vetting`, whose methods it wraps: it shares the core's state)."""
 
     def __init__(self) -> None:
         self.visibility = not parse_comms(self.s.comms).full
@@ -74,6 +75,12 @@ class Contact:
             super().enter_cut_off(why, now)
             return
         self.info(f"{why}: out of contact, carrying on with the plan")
+
+    def contact_for_reading(self, answered: bool, now: float) -> None:
+        """A silent sensor is a sensor fault here, whoever answers: the sensors are the
+        robot's own instruments, read anywhere (`deploy.sim.radio.UNWIRED`). (Found by the
+        simulator: a robot out of contact with a slow sensor retried it for ever, "cut off".)"""
+        super().contact_for_reading(answered or self.visibility, now)
 
     def housekeeping(self, now: float) -> None:
         if self.visibility:

@@ -46,7 +46,7 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Reading, Contact, Recovery, Duties, Vetting):
+class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from conftest import SUBT, needs_shared
 
-from deploy.sim import invariants
+from deploy.sim import invariants, schedule
 from deploy.sim.mission import WALL0, SimSpec, simulate
 from qlacs_kernel.comms import Radios, parse_comms
 from qlacs_kernel.fault_specs import parse_fault
@@ -80,3 +80,26 @@ def test_full_comms_still_counts_a_vanished_token_dead_at_once():
     out = simulate(SimSpec(mine=TUNNEL, robots=4), [kill], seed=1)
     (failure,) = [f for f in out.report["failures"] if f["robot"] == "R3"]
     assert failure["replanned_at"] - WALL0 - out.plan_t < 30.0
+
+
+def test_a_restarted_coordinator_waits_for_robots_out_of_contact():
+    """Found by the campaign: after a restart's grace the coordinator marked every robot
+    without a token dead; out there, that is every robot."""
+    out = _run(TUNNEL, "visibility:max=5", faults=[parse_fault("kill:coordinator:at=8")])
+    r = out.report
+    assert invariants.check(out, TUNNEL, 1) == []
+    assert r["complete"] and {x["status"] for x in r["robots"]} == {"shutdown"}
+    logs = [text for _, _, _, text in out.logs]
+    assert any("coordinator restarted" in text for text in logs)
+
+
+@needs_shared
+def test_a_stolen_identity_cannot_get_a_robot_out_of_contact_counted_dead():
+    """Found by the campaign (SubT max=10, seed 9): the thief's commit named R4 dead while R4
+    was out of contact; a vanished token was taken for evidence, and R4 was recalled."""
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    faults = [schedule.parse("byzantine:R4:at=33.52"),
+              schedule.parse("cut:R3+R4:at=47.143,for=7.841")]
+    out = _run(mine, "visibility:max=10", seed=9, faults=faults, scale=0.1)
+    assert invariants.check(out, mine, 1) == []
+    assert {x["status"] for x in out.report["robots"]} == {"shutdown"}
