@@ -22,8 +22,9 @@ assumed. ``--comms visibility[:max=C,relays=K]``: the DARPA SubT simulator's vis
   the graph "cost at most C" over every radio (`Radios.components`).
 
 Radios: every robot (in the room it last reached), the base station at the mine's outside
-(the portal: the coordinator's and the sensors' uplink; a SubT world's base station is its
-outside, `mine_io`), and relays robots drop. A robot carries K relays and drops one by
+(the portal: the coordinator's uplink; a SubT world's base station is its outside, `mine_io`),
+and relays robots drop. The sensors process has none: it stands for each robot's own
+instruments (`deploy.sim.radio`). A robot carries K relays and drops one by
 `drop_relay`'s rule. Not modelled: SubT's log-normal fading and range loss.
 """
 
