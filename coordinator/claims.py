@@ -47,6 +47,7 @@ class Claims:
         self._deferred: list[tuple[str, p.Message]] = []  # claims, ignores of epochs to come
         self.unreported_since: float | None = None  # every robot gone, an account unbacked
         self.pending_end: dict[str, p.RobotShutdown] = {}  # shutdowns ahead of their robots
+        self.decided: dict[str, int] = {}  # robot -> one past its last result or ignore heard
 
     def retake_deferred(self) -> None:
         """A plan was recorded: take in again what waited for an epoch (in the order it came;

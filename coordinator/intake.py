@@ -93,10 +93,11 @@ class RobotIntake(Claims):
         m = self.m
         if m.plan is not None and rid not in m.plan.robots and rid not in m.robots:
             raise ProtocolError("unknown-robot", f"robot {rid!r} is not part of this mission")
+        if isinstance(msg, (p.RoomInspected, p.RoomIgnored)) and claims.on_walk(
+                self.walks_of(rid), msg.room, msg.step):
+            self.decided[rid] = max(self.decided.get(rid, 0), msg.step + 1)
         if isinstance(msg, p.RobotState):
             self._state(rid, msg)
-            if rid in self.pending_end:
-                self._shutdown(rid, self.pending_end.pop(rid))
         elif isinstance(msg, p.RoomInspected):
             # A counted-dead robot's own result is refused, unless it disputes the one we hold:
             # kept, the worse verdict stands and a third robot decides (refused, a cut-off
@@ -146,6 +147,8 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, msg)
+        if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
+            self._shutdown(rid, self.pending_end.pop(rid))  # is its end due now?
 
     def _state(self, rid: str, msg: p.RobotState) -> None:
         new = rid not in self.m.robots
@@ -164,7 +167,8 @@ class RobotIntake(Claims):
 
     def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
         view, walk = self.m.robots.get(rid), self.m.planned_walk(rid) or ()
-        if view is not None and view.status != "dead" and view.step < len(walk):
+        if view is not None and view.status != "dead" and not claims.walk_done(
+                walk, max(view.step, self.decided.get(rid, 0)), self.s.mine.outside):
             # Believed once its own states reach the end of its walk (an honest robot's last
             # one comes with it, before or after): a thief's, while the robot is silent, had
             # the mission end without it (found by the simulator). As the robots do

@@ -60,6 +60,17 @@ def rooms_on(walks: Iterable[Walk]) -> set[str]:
     return {x[0] for w in walks for x in w}
 
 
+def walk_done(walk: Walk, progress: int, outside: str) -> bool:
+    """Whether a robot that has decided `progress` visits of `walk` (its states' step, or one
+    past its last result or ignore) has decided all of it: the visits at the outside that end a
+    walk need no decision, and no event says them (a state does, but a flood on the robot's
+    state key may hold its states up)."""
+    end = len(walk)
+    while end and walk[end - 1][0] == outside:
+        end -= 1
+    return progress >= end
+
+
 def check_visit(robot: str, room: str, step: int, walks: Iterable[Walk], what: str) -> None:
     """A robot's word about `room` at `step` (`what`: its result, ignore, claim)."""
     if not on_walk(walks, room, step):

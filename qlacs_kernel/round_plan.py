@@ -33,21 +33,22 @@ def held_inspected(commits: Mapping[str, p.ReplanCommit], walks: Mapping[str, Wa
                    ) -> dict[str, str]:
     """The rooms a round's commits hold inspected, each with the robot it is put down to: a
     room a commit lists among the visits its robot has made (its word about its own walk,
-    which is all a stolen identity can say), or one every commit lists. (The union of the
-    lists let one forged commit listing every room make the others skip theirs: found by
-    the simulator.) Deterministic in its arguments; the walks keep their history, so the
-    base plan's or the round's give the same."""
+    which is all a stolen identity can say), or one that every robot with the room still
+    ahead on its walk lists too (none: any commit's word, as a dead robot's result heard by
+    one survivor). The union of the lists let one forged commit make the others skip rooms
+    ahead of them (found by the simulator); every commit was too strict (a survivor that had
+    not heard a dead robot's last result yet had its room inspected again, in a real
+    mission). Deterministic in its arguments; the walks keep their history, so the base
+    plan's or the round's give the same."""
     order = sorted(commits, key=natural_key)
+    lists = {r: set(commits[r].inspected) for r in order}
+    ahead = {r: {x[0] for x in walks.get(r, ())[commits[r].step + 1:]} for r in order}
     held: dict[str, str] = {}
     for r in order:
-        c = commits[r]
-        own = {x[0] for x in walks.get(r, ())[:c.step + 1]}
-        for room in c.inspected:
-            if room in own:
-                held.setdefault(room, r)
-    common = set.intersection(*(set(commits[r].inspected) for r in order)) if order else set()
-    for room in sorted(common, key=natural_key):
-        held.setdefault(room, order[0])
+        own = {x[0] for x in walks.get(r, ())[:commits[r].step + 1]}
+        for room in sorted(lists[r] - held.keys(), key=natural_key):
+            if room in own or all(room in lists[q] for q in order if room in ahead[q]):
+                held[room] = r
     return held
 
 

@@ -109,7 +109,8 @@ class Vetting:
         b, rid = self.brain, msg.robot
         recalled = msg.status == "recalled" and rid in b.dead
         back = rid in b.dead and rid in self.up
-        if not (recalled or back) and b.progress.get(rid, 0) < len(b.routes.get(rid, ())):
+        if not (recalled or back or claims.walk_done(b.routes.get(rid, ()), b.progress.get(
+                rid, 0), b.outside)):
             self.pending_end[rid] = msg
             return
         self.pending_end.pop(rid, None)

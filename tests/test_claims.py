@@ -346,3 +346,10 @@ def test_a_forged_end_while_its_robot_is_silent_leaves_no_room_to_no_one(monkeyp
     monkeypatch.setattr(vetting.Vetting, "heard_end", lambda self, msg: self.brain.heard_done(
         msg.robot, msg.inspected, recalled=msg.status == "recalled"))
     assert any("coverage" in v for v in missed())
+
+
+def test_a_walk_is_done_once_every_visit_but_the_outside_that_ends_it_is_decided():
+    walk = [("C", 0.0), ("B", 1.0), ("H", 2.0), ("A", 3.0), ("F", 4.0), ("H", 5.0)]
+    assert not claims.walk_done(walk, 4, "H")  # F undecided
+    assert claims.walk_done(walk, 5, "H") and claims.walk_done(walk, 6, "H")
+    assert claims.walk_done([], 0, "H")

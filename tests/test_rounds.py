@@ -353,7 +353,8 @@ def test_round_routes_gives_a_disputed_room_only_to_robots_that_dispute_nothing(
 
 def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists():
     """One commit listing every room (a stolen identity's) made the others skip theirs: a
-    room counts inspected if its commit's robot has visited it, or if every commit lists it."""
+    room counts inspected if its commit's robot has visited it, or if every robot with it
+    still ahead lists it too."""
     from qlacs_kernel.round_plan import held_inspected
     walks = {"R1": [("F", 0.0), ("G", 1.0), ("F", 2.0), ("H", 3.0)],
              "R2": [("C", 0.0), ("B", 1.0), ("A", 3.0), ("D", 5.0), ("F", 6.0), ("H", 7.0)]}
@@ -364,7 +365,11 @@ def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists
                               inspected=inspected, detected={})
 
     honest = commit("R1", 1, ["F", "C"])
-    liar = commit("R2", 1, ["C", "B", "A", "D", "E", "G", "F"])  # at B: A, D, E, G not its
+    liar = commit("R2", 1, ["C", "B", "A", "D", "E", "G", "F"])  # at B: A, D ahead of it
     held = held_inspected({"R1": honest, "R2": liar}, walks)
-    assert held == {"F": "R1", "C": "R2", "B": "R2"}
-    assert set(held_inspected({"R2": liar}, walks)) == set(liar.inspected)  # alone: its word
+    # E (dead R3's) is ahead of no one: a survivor's word; G is behind R1, which does not
+    # list it: R2 may have heard it; A, D are ahead of R2, which lists them: its own word.
+    assert held == {"C": "R1", "F": "R1", "B": "R2", "A": "R2", "D": "R2", "E": "R2",
+                    "G": "R2"}
+    ahead = commit("R1", 0, ["F"])  # G still ahead of R1, which does not list it
+    assert "G" not in held_inspected({"R1": ahead, "R2": liar}, walks)
