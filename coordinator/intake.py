@@ -169,10 +169,10 @@ class RobotIntake(Claims):
         view, walk = self.m.robots.get(rid), self.m.planned_walk(rid) or ()
         if view is not None and view.status != "dead" and not claims.walk_done(
                 walk, max(view.step, self.decided.get(rid, 0)), self.s.mine.outside):
-            # Believed once its own states reach the end of its walk (an honest robot's last
-            # one comes with it, before or after): a thief's, while the robot is silent, had
-            # the mission end without it (found by the simulator). As the robots do
-            # (`robot_agent.vetting.heard_end`).
+            # Believed once its own states, results and ignores reach the end of its walk
+            # (`claims.walk_done`; an honest robot's come with it, before or after): a thief's,
+            # while the robot is silent, had the mission end without it (found by the
+            # simulator). As the robots do (`robot_agent.vetting.heard_end`).
             self.pending_end[rid] = msg
             return
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
