@@ -91,13 +91,8 @@ class Contact:
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
-            self.saw_die(rid)
-            if self.m.on_lost(rid):
-                self._log(fx.warning, f"robot {rid} overdue (due back {due - now:.1f} s ago, "
-                          f"last in {v.room} after {v.step} step(s)): marked dead")
-                self._event_lost(rid)
-                self._save_robot(rid)
-                self._save_failure(rid)
+            self.mark_dead(rid, f"robot {rid} overdue (due back {due - now:.1f} s ago, last in "
+                           f"{v.room} after {v.step} step(s)): marked dead")
 
     def overdue_wake(self) -> float | None:
         """The next time (core time) a robot out of contact may turn overdue, or every

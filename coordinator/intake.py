@@ -71,11 +71,16 @@ class RobotIntake(Claims):
             self.robot_tokens.add(rid)
             return  # a robot counts as joined once its state arrives
         self.robot_tokens.discard(rid)
+        v = self.m.robots.get(rid)
+        self.mark_dead(rid, f"robot {rid} lost (pid {v.pid}) in {v.room} after {v.step} "
+                       "step(s): marked dead" if v else "")
+
+    def mark_dead(self, rid: str, line: str) -> None:
+        """`rid` is dead to the mission (its token vanished, or it is overdue): seen gone; if
+        that is news, logged (`line`), in the event log and the store."""
         self.saw_die(rid)
         if self.m.on_lost(rid):
-            v = self.m.robots[rid]
-            self._log(fx.warning, f"robot {rid} lost (pid {v.pid}) in {v.room} after "
-                      f"{v.step} step(s): marked dead")
+            self._log(fx.warning, line)
             self._event_lost(rid)
             self._save_robot(rid)
             self._save_failure(rid)

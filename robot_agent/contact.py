@@ -57,8 +57,7 @@ class Contact:
         self.visibility = not parse_comms(self.s.comms).full
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
-        if self.visibility:
-            self.brain = ContactBrain(self.s.robot, outside="H")
+        self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
 
     def heard_gone(self, rid: str, now: float) -> None:
         if not self.visibility:
@@ -119,8 +118,7 @@ class Contact:
                 self.overdue_seen.add(rid)
                 super().heard_gone(rid, now)
                 self.doubts(now)  # claims of its death held until we saw it are believed now
-        if self.visibility:
-            self.brain.away = set(self.away_since)
+        self.brain.away = set(self.away_since)
 
     def seen_dead(self) -> set[str]:
         """Under visibility a vanished token is no evidence of a death (`Vetting.seen_dead`):

@@ -28,7 +28,7 @@ from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError, Tally
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import SIM, SIM_DIGITS
-from robot_agent.brain import PASS, Brain
+from robot_agent.brain import PASS
 from robot_agent.contact import Contact
 from robot_agent.duties import Duties
 from robot_agent.hearing import Hearing
@@ -61,7 +61,6 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         #: Signs what we send and checks what we receive (`qlacs_kernel.auth`).
         self.auth = auth if auth is not None else Auth(s.mission)
         self.out = Outbox(s.robot, wall0, self.auth)
-        self.brain = Brain(s.robot, outside="H")
         self.run = Run()
         self.rejected = Tally(f"robot {s.robot}", refused)
         self.phase = JOIN
