@@ -91,7 +91,7 @@ class Contact:
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
-            self.mark_dead(rid, f"robot {rid} overdue (due back {due - now:.1f} s ago, last in "
+            self.mark_dead(rid, f"robot {rid} overdue (due back {now - due:.1f} s ago, last in "
                            f"{v.room} after {v.step} step(s)): marked dead")
 
     def overdue_wake(self) -> float | None:
