@@ -43,6 +43,7 @@ class RobotIntake(Claims):
     _ignored: set[tuple[str, str]]  # (robot, room) ignores in the event log
     _lost: set[str]  # robots whose death is in the event log
     _epochs: dict[str, int]  # robot -> newest plan epoch it said it follows
+    visibility: bool  # --comms visibility (`coordinator.contact`)
 
     def _wall(self) -> float:
         raise NotImplementedError
@@ -122,7 +123,11 @@ class RobotIntake(Claims):
         elif isinstance(msg, p.ResultRelay):
             if msg.of == rid:
                 claims.check_relay(rid, msg.of, set())
-            if not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of], msg):
+            # Under visibility results travel robot to robot toward base (store and forward,
+            # `robot_agent.forward`): a relay for a robot out of contact is the rule, and the
+            # signatures below are what makes it its robot's word.
+            if not self.visibility and not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of],
+                                                            msg):
                 return  # not for a robot seen dead (yet): held, then refused
             # Each is checked as if its own robot had sent it, signed by that robot for its
             # own key; one that is not makes the whole relay a lie: none of it is stored.
@@ -222,8 +227,9 @@ class RobotIntake(Claims):
                                            f"{stated}, its readings say {implied.verdict}: "
                                            "stored as they say"), self.keys.robot_event(rid))
             self.changed_after_report |= self.code is not None
-            via = f" (relayed by {relayed_by}: {rid} died before it was stored)" if (
-                relayed_by) else ""
+            via = "" if not relayed_by else f" (relayed by {relayed_by}: " + (
+                f"{rid} died before it was stored)" if rid in self.believed_dead() or not (
+                    self.visibility) else f"{rid} out of contact)")
             self._log(fx.info, f"{rid} inspected {msg.room} at cost {msg.cost:g}: "
                       f"{msg.verdict}{via}")
             for kind, s in self.m.trust.suspect.get(rid, {}).items():

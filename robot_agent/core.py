@@ -31,6 +31,7 @@ from qlacs_kernel.simclock import SIM, SIM_DIGITS
 from robot_agent.brain import PASS
 from robot_agent.contact import Contact
 from robot_agent.duties import Duties
+from robot_agent.forward import Forward
 from robot_agent.hearing import Hearing
 from robot_agent.outbox import Outbox
 from robot_agent.qlearning import IGNORE, INSPECT
@@ -46,7 +47,7 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
+class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
@@ -98,6 +99,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         Reading.__init__(self)
         Recovery.__init__(self)
         Contact.__init__(self)
+        Forward.__init__(self)
         Vetting.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------

@@ -90,6 +90,9 @@ class Duties:
         times = [self._last_state + self.s.state_period_s]
         if self.holding(dead_only=self.phase != FINAL):
             times.append(self._last_relay + RESEND_S)
+        forward = self.relay_wake()
+        if forward is not None:
+            times.append(forward)
         if self.run.unacked:
             times.append(self._last_resend + RESEND_S)
         if self.phase == JOIN:

@@ -65,6 +65,7 @@ class Hearing:
         elif role == "robot" and alive:
             self.seen_up.add(rid)
             self.up.add(rid)
+            self.met(rid)
             if rid in self.brain.dead and not (self.suspect_until or self.cut_off):
                 # Its link to us broke and healed before anyone else noticed: alive after all,
                 # unless a plan left it out (found by the simulator: the others refused our
@@ -106,6 +107,8 @@ class Hearing:
                 return
             if isinstance(msg, p.RoomInspected):
                 self.held.setdefault(sender, {})[msg.room] = bytes(payload)
+            elif isinstance(msg, p.ResultRelay):
+                self.carry(msg, now)  # store and forward (`forward`)
             elif isinstance(msg, p.RobotState):
                 # A state the robot announced before, word for word (it re-announces every
                 # state period): learning it again changes nothing, so no step follows.

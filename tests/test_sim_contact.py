@@ -103,3 +103,29 @@ def test_a_stolen_identity_cannot_get_a_robot_out_of_contact_counted_dead():
     out = _run(mine, "visibility:max=10", seed=9, faults=faults, scale=0.1)
     assert invariants.check(out, mine, 1) == []
     assert {x["status"] for x in out.report["robots"]} == {"shutdown"}
+
+
+def test_a_robots_results_reach_base_through_another_robot_before_it_is_overdue():
+    """Store and forward: R4 inspects t0006-t0008 out of range of base, meets R1 out there
+    and is killed; R1 carries R4's signed results home (R4 never reaches base again). They
+    are stored, relayed by R1, long before R4 is overdue, and nobody inspects them again."""
+    out = _run(TUNNEL, "visibility:max=5", faults=[parse_fault("kill:R4:after=3")])
+    r = out.report
+    assert invariants.check(out, TUNNEL, 1) == []
+    assert r["complete"] and not r["missed"]
+    assert {x["id"]: x["status"] for x in r["robots"]}["R4"] == "dead"
+    due = due_at(out.plan_t, out.adopted[1]["R1"]["R4"], 1, SCALE)
+    relayed = {text.split()[2]: t for t, node, _, text in out.logs
+               if node == "coordinator" and "(relayed by R1: R4 out of contact)" in text}
+    assert set(relayed) == {"t0006", "t0007", "t0008"}
+    assert max(relayed.values()) < due - 30.0  # at base, not waiting for R4's due time
+    for room in relayed:
+        assert r["rooms"][room]["inspected_by"] == ["R4"]  # counted: R4's, once
+    assert _beyond(TUNNEL, 5.0) >= set(relayed)  # inspected out of range of base
+
+
+def test_full_comms_relays_only_the_dead_robots_results():
+    """Under --comms full nothing is forwarded for a robot not seen dead (as before)."""
+    out = simulate(SimSpec(mine=TUNNEL, robots=4), [parse_fault("kill:R4:after=3")], seed=1,
+                   keep_log=True)
+    assert not any("out of contact)" in text for _, _, _, text in out.logs)
