@@ -9,6 +9,7 @@ import os
 import socket
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
@@ -19,6 +20,7 @@ from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore
 from robot_agent.state import RobotSettings
+from robot_agent.store import RobotStore
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +31,12 @@ __all__ = ["AgentSettings", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_NOT_IN_PLAN",
 @dataclass(frozen=True, slots=True)
 class AgentSettings:
     """A robot process: its core's settings and how it joins the bus (whose lease is the one
-    the core's freeze check measures against)."""
+    the core's freeze check measures against), and the file of its durable store (None: in
+    memory, lost with the process)."""
 
     core: RobotSettings
     bus: BusSettings
+    store: Path | None = None
 
 
 def run(settings: AgentSettings) -> int:
@@ -43,6 +47,8 @@ def run(settings: AgentSettings) -> int:
         raise ConfigError(f"--time-scale {c.time_scale}: must be 0 or more")
     if c.clock not in CLOCKS:
         raise ConfigError(f"--clock {c.clock!r}: use one of {', '.join(CLOCKS)}")
+    store = RobotStore.open(settings.store) if settings.store else RobotStore.in_memory()
+    stored = store.load()  # what it kept before a restart (nothing at a first start)
     stop = StopFlag().install()
     session = open_session(settings.bus)
     code = EXIT_FAILED
@@ -51,8 +57,10 @@ def run(settings: AgentSettings) -> int:
         core = RobotCore(c, wall0=time.time() - time.monotonic(),
                          pid=os.getpid(), host=socket.gethostname(), rss=peak_rss_bytes,
                          refused=lambda: {**AccessWatch.counts(), **gate.counts()},
-                         auth=process_auth(c.mission, settings.bus.identity, boot_nonce()))
-        code = Shell(session, stop, logger=log, gate=gate).run(core)
+                         auth=process_auth(c.mission, settings.bus.identity, boot_nonce()),
+                         stored=stored)
+        code = Shell(session, stop, store=store, logger=log, gate=gate).run(core)
     finally:
+        store.close()
         close_or_exit(session, code)
     return code

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -42,6 +43,9 @@ def command(
     zenoh_config: ZenohConfig = None,
     client: Client = False,
     clock: Clock = defaults.CLOCK,
+    store: Annotated[Optional[Path], typer.Option(
+        help="File of this robot's durable store: its results and what it carries for others "
+             "survive a restart (default: kept in memory only).")] = None,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
@@ -58,7 +62,8 @@ def command(
                                join_timeout_s=join_timeout, clock=clock),
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
                              mode="client" if client else "peer", secure=secure,
-                             name=robot))
+                             name=robot),
+            store=store)
         return run(settings)
 
     exit_with(body)

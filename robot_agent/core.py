@@ -30,6 +30,7 @@ from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import SIM, SIM_DIGITS
 from robot_agent.brain import PASS
 from robot_agent.contact import Contact
+from robot_agent.durable import Durable
 from robot_agent.duties import Duties
 from robot_agent.forward import Forward
 from robot_agent.hearing import Hearing
@@ -47,20 +48,19 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
+class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, Vetting):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
                  rss: Callable[[], int] = lambda: 0,
                  refused: Callable[[], dict[str, int]] | None = None,
-                 auth: Auth | None = None) -> None:
+                 auth: Auth | None = None, stored: dict[str, bytes] | None = None) -> None:
         self.s = s
         self.keys = Keys(s.mission)
         self._echoes = frozenset((self.keys.robot_state(s.robot), self.keys.robot_event(s.robot)))
         self.wall0 = wall0
         self.pid, self.host, self._rss = pid, host, rss
-        #: Signs what we send and checks what we receive (`qlacs_kernel.auth`).
-        self.auth = auth if auth is not None else Auth(s.mission)
+        self.auth = auth if auth is not None else Auth(s.mission)  # signs, checks: `auth`
         self.out = Outbox(s.robot, wall0, self.auth)
         self.run = Run()
         self.rejected = Tally(f"robot {s.robot}", refused)
@@ -71,7 +71,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
         self.sim = s.clock == SIM
         self.entrance = s.entrance
         self.plan: p.Plan | None = None
-        self.plan_payload: bytes | None = None
+        self.plan_payload: bytes | None = None  # the plan as it came (served, kept)
         self.mine = None  # built from the first plan, for re-planning
         #: Results other robots published that the store has not acknowledged yet, as they
         #: were sent: robot -> room -> payload. Relayed to the store if their robot dies.
@@ -100,6 +100,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
         Recovery.__init__(self)
         Contact.__init__(self)
         Forward.__init__(self)
+        Durable.__init__(self, stored)  # `stored`: what its durable store held, on restart
         Vetting.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------
@@ -116,6 +117,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
             acts.append(fx.Subscribe(k.clock_tick))
         acts += [fx.Watch(k.alive_all(role)) for role in ("robot", "coordinator", "sensors")]
         acts += [fx.Offer(k.robot_plan(me), fixed=True)]
+        self.restore(now)
         self._step(now)
         return acts + self.out.take()
 
@@ -382,13 +384,11 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Duties, Vetting):
         final, next_send, deadline = self._final
         if (r.final_acked and not r.unacked and not self.holding()) or (
                 self._interrupted):
-            if r.recalled:
-                self.info(f"recalled after cost {r.cost:g}: inspected "
-                          f"{','.join(r.inspected) or 'nothing'}, every result handed over")
-            else:
-                self.info(f"shut down at the outside via {r.path[-2] if len(r.path) > 1 else '?'}"
-                          f" after cost {r.cost:g}: inspected "
-                          f"{','.join(r.inspected) or 'nothing'}")
+            rooms = ','.join(r.inspected) or 'nothing'
+            self.info(f"recalled after cost {r.cost:g}: inspected {rooms}, every result handed "
+                      "over" if r.recalled else "shut down at the outside via "
+                      f"{r.path[-2] if len(r.path) > 1 else '?'} after cost {r.cost:g}: "
+                      f"inspected {rooms}")
             self.exit(EXIT_OK)
         elif now > deadline:
             self.warn(f"the coordinator did not confirm our results within "

@@ -13,6 +13,7 @@ from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.overdue import due_at
+from robot_agent.store import RobotStore
 
 TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
 SCALE = 1.0  # seconds per unit of cost: out of contact for many leases on this small tunnel
@@ -129,3 +130,37 @@ def test_full_comms_relays_only_the_dead_robots_results():
     out = simulate(SimSpec(mine=TUNNEL, robots=4), [parse_fault("kill:R4:after=3")], seed=1,
                    keep_log=True)
     assert not any("out of contact)" in text for _, _, _, text in out.logs)
+
+
+class _Forgets(RobotStore):
+    """A robot store that gives nothing back on restart (the robot before issue 15)."""
+
+    def load(self) -> dict[str, bytes]:
+        return {}
+
+
+def test_a_robot_restarted_out_of_contact_goes_on_with_what_its_store_kept():
+    """R1 restarts out of range of base with results not acknowledged yet: it takes its plan,
+    its place and those results back from its durable store, and neither re-inspects nor
+    loses a room. The same restart with a store that forgets: R1 starts its walk again."""
+    restart = schedule.parse("restart:R1:at=12")
+    out = _run(TUNNEL, "visibility:max=5", faults=[restart])
+    r = out.report
+    assert invariants.check(out, TUNNEL, 1) == []
+    assert r["complete"] and not r["duplicates"]
+    assert {x["status"] for x in r["robots"]} == {"shutdown"}
+    (back,) = [text for _, node, _, text in out.logs if node == "R1" and "restarted" in text]
+    assert "step 12" in back and "(8 not acknowledged yet)" in back
+    r1 = [x for x in r["robots"] if x["id"] == "R1"][0]["inspected"]
+    assert len(r1) == len(set(r1)) and all(r["rooms"][room]["inspected_by"] == ["R1"]
+                                           for room in r1)
+
+    def forget(world) -> None:
+        world.stores["R1"] = _Forgets.in_memory()
+
+    spec = SimSpec(mine=TUNNEL, robots=4, comms=parse_comms("visibility:max=5"),
+                   time_scale=SCALE)
+    amnesic = simulate(spec, [restart], seed=1, keep_log=True, extra=forget)
+    again = [text for _, node, _, text in amnesic.logs if node == "R1"
+             and text.startswith(f"inspected {r1[0]} ")]
+    assert len(again) == 2 and amnesic.end_s > out.end_s + 5.0  # its walk done twice

@@ -30,6 +30,7 @@ from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
 from robot_agent.core import RobotCore
 from robot_agent.state import RobotSettings
+from robot_agent.store import RobotStore
 from sensor_sim.core import SensorsCore
 
 #: Unix seconds at virtual time 0: a fixed day, so that reports do not depend on when they ran.
@@ -121,7 +122,9 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
                            join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms,
                            comms=spec.comms.label)
-        world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth))
+        world.stores[rid] = RobotStore.in_memory()  # it outlives a restart, as a file would
+        world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth,
+                                                               world.stores[rs.robot].load()))
     if extra is not None:
         extra(world)
     if not spec.comms.full:
@@ -137,7 +140,8 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     ended = world.run(bound)
     codes = {n.name: n.code for n in world.nodes.values() if n.role != "operator"}
     report = store.reports[-1] if store.reports else None
-    store.close()
+    for s in world.stores.values():
+        s.close()
     return Outcome(seed=seed, faults=list(faults), report=report, codes=codes,
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
@@ -159,8 +163,9 @@ def _sensors(mine: Mine, seed: int, faults: tuple[SensorFault, ...], auth: Auth)
     return core
 
 
-def _robot(settings: RobotSettings, pid: int, auth: Auth) -> RobotCore:
-    core = RobotCore(settings, wall0=WALL0, pid=pid, host="sim", auth=auth)
+def _robot(settings: RobotSettings, pid: int, auth: Auth, stored: dict[str, bytes]
+           ) -> RobotCore:
+    core = RobotCore(settings, wall0=WALL0, pid=pid, host="sim", auth=auth, stored=stored)
     core.brain.replanner = memo.replan_memo
     return core
 
@@ -227,6 +232,8 @@ class _Watch:
         w.record(f"fault {f.label}")
         if f.action == "kill":
             w.crash(f.target, restart=f.target in ("coordinator", "sensors"))
+        elif f.action == "restart":
+            w.crash(f.target, restart=True)  # back with its durable store (`_robot`)
         elif f.action == "pause":
             w.freeze(f.target, f.duration or 0.0)
             # As `qlacs run`'s injector does: the coordinator hears of the pause and of the

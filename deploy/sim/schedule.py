@@ -5,7 +5,10 @@ sensor: `qlacs_kernel.fault_specs`) plus two only a simulated network can apply:
   healed after ``for`` seconds (0: never);
 - ``loss:net:p=P[,at=S,for=S]``: every message is lost with probability P meanwhile;
 - ``byzantine:R2[:at=S]``: from then on an attacker holding R2's identity (while the real R2
-  goes on) puts forgeries drawn from the run's seed (`deploy.sim.byzantine`).
+  goes on) puts forgeries drawn from the run's seed (`deploy.sim.byzantine`);
+- ``restart:R2[:at=S]``: the robot's process crashes and is started again a second later, in
+  the room it was in, with what its durable store holds (`robot_agent.durable`). Never in a
+  random schedule (`qlacs run` restarts no robot).
 
 A random schedule is drawn from the run's seed alone (its own generator, apart from the
 network's): up to three faults, at most one robot fewer than the fleet killed or frozen, every
@@ -25,7 +28,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import PROCESSES, ROBOT_SENSOR, SETTINGS, FaultSpec, parse_fault
 from qlacs_kernel.keys import SENSOR_KINDS
 
-SIM_ACTIONS = ("cut", "loss", "byzantine")
+SIM_ACTIONS = ("cut", "loss", "byzantine", "restart")
 #: Modes a random sensor fault may take (each is caught by the robot's checks or is harmless).
 RANDOM_SENSOR_MODES = ("stuck", "dropout", "nan", "range", "spike", "flap", "slow")
 #: Modes a random fault of a robot's own sensor may take.
@@ -50,16 +53,16 @@ def parse(text: str) -> FaultSpec:
             settings[key.strip()] = float(raw)
         except ValueError:
             raise ConfigError(f"fault {label!r}: {key} needs a number, got {raw!r}") from None
-    allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}, "byzantine": {"at"}}[action]
+    allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}, "byzantine": {"at"},
+               "restart": {"at"}}[action]
     extra = set(settings) - allowed
     if extra:
         raise ConfigError(f"fault {label!r}: {action} takes {', '.join(sorted(allowed))}, not "
                           f"{', '.join(sorted(extra))}")
     if action == "cut" and not target:
         raise ConfigError(f"fault {label!r}: name the processes to cut off, e.g. cut:R1+R2")
-    if action == "byzantine" and not target:
-        raise ConfigError(f"fault {label!r}: name the robot whose identity is stolen, e.g. "
-                          "byzantine:R2:at=1")
+    if action in ("byzantine", "restart") and not target:
+        raise ConfigError(f"fault {label!r}: name the robot, e.g. {action}:R2:at=1")
     if action == "loss" and not 0 <= settings.get("p", 1.0) <= 1:
         raise ConfigError(f"fault {label!r}: p must be between 0 and 1")
     return FaultSpec(action=action, target=target, at=settings.get("at"),

@@ -1,0 +1,119 @@
+"""A robot's durable store (issue 15): what it must not lose in a restart, as actions (a mixin
+of `RobotCore`, before `Duties`, whose `housekeeping` and `publish_state` it wraps). Sans-IO:
+the core emits `Persist` actions (``put`` and ``drop`` of named records) and the shell applies
+them to `robot_agent.store.RobotStore` (a SQLite file; in memory in the simulator, which
+keeps it across a restart as it keeps the coordinator's store) before anything else of the
+same batch leaves. On restart the shell reads the records and the core is given them
+(`RobotCore(stored=...)`), and `restore` takes them back before the core starts.
+
+Records: ``plan`` (the plan we follow, as it came), ``progress`` (where we are on it: path,
+step, cost, rooms inspected and ignored, our Q-values), ``own/ROOM`` (each of our results the
+store has not acknowledged, to be sent again) and ``held/ROBOT/ROOM`` (the results we carry
+for others, as they were signed: `forward`). Records are written when they change, looked at
+after every decision (`publish_state`) and every step (`housekeeping`), so a result is kept
+before anything that says it was inspected leaves. What a restarted robot does with them: it
+follows its plan on from where it was, re-sends its unacknowledged results and hands on what
+it carries. (A robot counted dead meanwhile is recalled as ever, and hands over.)
+"""
+
+from __future__ import annotations
+
+import msgpack
+
+from qlacs_kernel import codec
+from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
+
+PLAN, PROGRESS, OWN, HELD = "plan", "progress", "own/", "held/"
+
+
+class Durable:
+    """The durable store of `RobotCore` (a mixin: it shares the core's state)."""
+
+    def __init__(self, stored: dict[str, bytes] | None) -> None:
+        self.restored = dict(stored or {})  # what the store held when we started
+        self._kept: dict[str, object] = {}  # record name -> what it holds (as we wrote it)
+        self._kept_plan: bytes | None = None
+        self._codec = codec.Encoder(self.s.robot)  # records only: unsigned, its own sequence
+
+    # -- writing ----------------------------------------------------------------------------
+
+    def housekeeping(self, now: float) -> None:
+        super().housekeeping(now)
+        self.keep()
+
+    def publish_state(self, now: float) -> None:
+        super().publish_state(now)
+        self.keep()
+
+    def keep(self) -> None:
+        """Persist what changed since the last call."""
+        if self.plan_payload is not None and self.plan_payload is not self._kept_plan:
+            self._kept_plan = self.plan_payload
+            self._put(PLAN, self.plan_payload)
+        r = self.run
+        progress = (r.path, r.step, r.cost, r.inspected, r.ignored, self.entrance,
+                    self.brain.table.q)
+        if self._kept.get(PROGRESS) != progress:
+            self._kept[PROGRESS] = _copy(progress)
+            self._put(PROGRESS, msgpack.packb(self._kept[PROGRESS]))
+        want = {f"{OWN}{room}": msg for room, msg in r.unacked.items()}
+        want |= {f"{HELD}{rid}/{room}": payload for rid, rooms in self.held.items()
+                 for room, payload in rooms.items()}
+        for name in [n for n in self._kept if n not in want and n != PROGRESS]:
+            del self._kept[name]
+            self.out.actions.append(fx.Persist("drop", (name,)))
+        for name, value in want.items():
+            if self._kept.get(name) is not value:
+                self._kept[name] = value
+                self._put(name, self._codec.encode(value, 0.0) if isinstance(
+                    value, p.RoomInspected) else value)
+
+    def _put(self, name: str, value: bytes) -> None:
+        self.out.actions.append(fx.Persist("put", (name, bytes(value))))
+
+    # -- reading, on restart ----------------------------------------------------------------
+
+    def restore(self, now: float) -> None:
+        """Take back what the store held (before `start` goes on): the plan, where we were on
+        it, our unacknowledged results and what we carried."""
+        got = self.restored
+        if PLAN not in got or PROGRESS not in got:
+            return
+        path, step, cost, inspected, ignored, entrance, q = msgpack.unpackb(
+            got[PROGRESS], strict_map_key=False)
+        r, b = self.run, self.brain
+        r.path, r.step, r.cost = list(path), int(step), float(cost)
+        r.inspected, r.ignored = list(inspected), list(ignored)
+        self.entrance = entrance
+        plan = self.auth.open(self.keys.plan, got[PLAN], expect=p.Plan, fresh=False).msg
+        self.adopt(plan, got[PLAN], now)
+        b.table.q = {room: dict(acts) for room, acts in q.items()}
+        b.heard_progress(self.s.robot, r.step)
+        for name, value in sorted(got.items()):
+            if name.startswith(OWN):
+                msg = p.decode(value, expect=p.RoomInspected, sender=self.s.robot).msg
+                r.unacked[msg.room] = msg
+                b.heard_inspection(msg)
+        for room in r.inspected:
+            b.heard_result(room)
+            b.heard_q(self.s.robot, room, max(b.table.q.get(room, {}).values(), default=0.0),
+                      inspected=True)
+            if room not in r.unacked:
+                b.heard_stored([room])
+        carried = 0
+        for name, value in got.items():
+            if name.startswith(HELD):
+                rid, _, room = name[len(HELD):].partition("/")
+                self.held.setdefault(rid, {})[room] = value
+                carried += 1
+        self.warn(f"restarted: taken back from this robot's store the plan (epoch "
+                  f"{plan.epoch}), step {r.step}, {len(r.inspected)} room(s) inspected "
+                  f"({len(r.unacked)} not acknowledged yet), {carried} result(s) carried for "
+                  "others")
+
+
+def _copy(progress: tuple) -> tuple:
+    path, step, cost, inspected, ignored, entrance, q = progress
+    return (list(path), step, cost, list(inspected), list(ignored), entrance,
+            {room: dict(acts) for room, acts in q.items()})

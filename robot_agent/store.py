@@ -1,0 +1,64 @@
+"""A robot's durable store: the named records its core asks to keep (`robot_agent.durable`),
+in one SQLite table, so that they survive a restart of the robot process. The shell applies
+the core's ``Persist`` actions of a batch in one transaction (`batch`) before anything else
+of that batch leaves; on start it reads every record back (`load`) and gives them to the core.
+The simulator uses the same class in memory, kept in its world across a restart."""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from qlacs_kernel.errors import ConfigError
+
+_SCHEMA = "CREATE TABLE IF NOT EXISTS records (name TEXT PRIMARY KEY, value BLOB NOT NULL)"
+
+
+class RobotStore:
+    """Named byte records. Writes outside `batch()` commit at once."""
+
+    def __init__(self, db: sqlite3.Connection) -> None:
+        """Use `open` or `in_memory`."""
+        self._db = db
+        self._db.execute(_SCHEMA)
+
+    @classmethod
+    def open(cls, path: str | Path) -> RobotStore:
+        """The store in file `path` (made if missing); a one-line ConfigError if unusable."""
+        try:
+            db = sqlite3.connect(path, isolation_level=None)
+            return cls(db)
+        except sqlite3.Error as err:
+            raise ConfigError(f"robot store {path}: {err}") from None
+
+    @classmethod
+    def in_memory(cls) -> RobotStore:
+        return cls(sqlite3.connect(":memory:", isolation_level=None))
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """One transaction for the writes of the block (rolled back if it raises)."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+            self._db.execute("COMMIT")
+        except BaseException:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+            raise
+
+    def put(self, name: str, value: bytes) -> None:
+        self._db.execute("INSERT OR REPLACE INTO records VALUES (?, ?)", (name, value))
+
+    def drop(self, name: str) -> None:
+        self._db.execute("DELETE FROM records WHERE name = ?", (name,))
+
+    def load(self) -> dict[str, bytes]:
+        """Every record, by name."""
+        return {name: bytes(value) for name, value in
+                self._db.execute("SELECT name, value FROM records ORDER BY name")}
+
+    def close(self) -> None:
+        self._db.close()
