@@ -8,14 +8,19 @@ robot follows, so the robots and the coordinator reach the same time). The missi
 as it always did: when every robot of the plan has shut down with its results stored, or is
 dead, overdue robots included. Whenever a token comes back, every robot's stored results
 are acknowledged again, so that the robot back in contact learns what base holds.
+
+Under every comms model, a robot alive but stuck is overdue too (`check_stuck`, the rule the
+robots apply: `qlacs_kernel.overdue.stuck`): its token up, its walk not done, no progress for
+a margin past its due time. Before, such a robot held the mission to its timeout.
 """
 
 from __future__ import annotations
 
+from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import due_at, next_check, overdue
+from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
 
 #: How often, under visibility, the coordinator acknowledges every robot's stored results
 #: again (a robot that was out of contact for less than a lease saw no token go, yet may
@@ -30,6 +35,8 @@ class Contact:
         self.visibility = not parse_comms(self.s.comms).full
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
         self._reacked = -1e18  # when every robot's results were last acknowledged again
+        self.progress_seen = Progress()  # when each robot's progress last changed (wall)
+        self.stuck: set[str] = set()  # robots counted dead alive but stuck: not waited for
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
         if not self.visibility:
@@ -93,6 +100,40 @@ class Contact:
             del self.away_since[rid]
             self.mark_dead(rid, f"robot {rid} overdue (due back {now - due:.1f} s ago, last in "
                            f"{v.room} after {v.step} step(s)): marked dead")
+
+    def _stuck_candidates(self) -> dict[str, tuple[int, bool, float]]:
+        """Robots whose token is up that have not shut down: step, walk done, due time."""
+        out = {}
+        for rid in sorted(self.robot_tokens, key=natural_key):
+            v, walk = self.m.robots.get(rid), self.m.planned_walk(rid)
+            due = self.due(rid)
+            if v is not None and v.status == "active" and walk and due is not None:
+                step = max(v.step, self.decided.get(rid, 0))
+                out[rid] = (step, claims.walk_done(walk, step, self.s.mine.outside), due)
+        return out
+
+    def check_stuck(self) -> None:
+        """Count dead the robots alive but stuck now (`qlacs_kernel.overdue.stuck`)."""
+        now = self._wall()
+        for rid, (step, done, due) in self._stuck_candidates().items():
+            since = self.progress_seen.since(rid, step, done, now)
+            if stuck(due, since, now):
+                v = self.m.robots[rid]
+                self.stuck.add(rid)  # its token stays up: the mission does not wait for it
+                self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at step "
+                               f"{step}, no sign of work for {now - since:.1f} s (due back "
+                               f"{now - due:.1f} s ago): marked dead")
+
+    def stuck_wake(self) -> float | None:
+        """The next time (core time) a robot alive may turn out stuck."""
+        seen = self.progress_seen
+        times = [next_check(due, max(seen.seen[rid][1], seen.heard.get(rid, 0.0)) if done
+                            else seen.seen[rid][1]) - self.wall0
+                 for rid, (_, done, due) in self._stuck_candidates().items()
+                 if rid in seen.seen]
+        # Only later times: one due now is checked at the next event (not during a restart's
+        # grace, when nothing is checked: a wake-up now would spin).
+        return min((t for t in times if t > self.now), default=None)
 
     def overdue_wake(self) -> float | None:
         """The next time (core time) a robot out of contact may turn overdue, or every

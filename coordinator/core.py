@@ -199,7 +199,8 @@ class CoordinatorCore(Contact, Plans):
             due = self.m.return_due()
             times = [t for t in (self.mission_deadline, self.recovering_until,
                                  None if due is None else self.now + due - self.m.wall,
-                                 self.unreported_due(), self.overdue_wake()) if t is not None]
+                                 self.unreported_due(), self.overdue_wake(),
+                                 self.stuck_wake()) if t is not None]
             if self._fetch_wanted and self._fetch is None:
                 times.append(self.now if self._last_fetch is None
                              else self._last_fetch + FETCH_PERIOD_S)
@@ -283,7 +284,8 @@ class CoordinatorCore(Contact, Plans):
                 self.mission_deadline = self.now + self.s.mission_timeout_s
             self.settle_unreported()
             self.check_overdue()
-            if m.finished(self.robot_tokens) and not self._plan_behind() and (
+            self.check_stuck()
+            if m.finished(self.robot_tokens - self.stuck) and not self._plan_behind() and (
                     self._fetch is None):
                 m.phase = "finished"
                 self._finish()

@@ -21,6 +21,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
+from qlacs_kernel.overdue import Progress
 from qlacs_kernel.trust import Result
 
 #: What may come on a robot's event key.
@@ -44,6 +45,7 @@ class RobotIntake(Claims):
     _lost: set[str]  # robots whose death is in the event log
     _epochs: dict[str, int]  # robot -> newest plan epoch it said it follows
     visibility: bool  # --comms visibility (`coordinator.contact`)
+    progress_seen: Progress  # what the coordinator saw of each robot's work (`contact`)
 
     def _wall(self) -> float:
         raise NotImplementedError
@@ -92,6 +94,7 @@ class RobotIntake(Claims):
         """A message from robot `rid` (decoded and authenticated by `auth.open`)."""
         if self.doubtful.items:
             self.doubts()
+        self.progress_seen.heard_from(rid, self._wall())  # alive and stuck? (`contact`)
         p.expect_type(msg, (p.RobotState,) if state else EVENTS)
         t = getattr(msg, "t", None)
         if self.sim_now is not None and t is not None and t > self.sim_now:

@@ -15,11 +15,22 @@ another robot's earlier visit of a room, a re-plan round. A robot is overdue whe
 contact now, `due` has passed, and it has not been heard from for a MARGIN either (one heard
 late in its walk is alive). Only then are its unreported rooms re-planned, by the rounds that
 re-plan a dead robot's rooms.
+
+Alive but stuck is overdue too (`stuck`), under every comms model: liveliness is not
+progress (RACER's issue #53: a swarm went home early because a stuck drone kept its token, and
+its grids). A robot whose token is up but that has decided no further visit of its walk (the
+same room, the same failed step) is overdue once `due` has passed and it has made no progress
+for a MARGIN; one whose walk is done (in reserve, or before its shutdown), once it has not been
+heard from for a MARGIN. Each observer notes when it saw each robot's progress change and
+when it heard from it (`Progress`); the
+robots and the coordinator see the same messages, so they reach the same time give or take a
+message's latency, and a claim of the death is believed by whoever reached it itself.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 from qlacs_kernel import defaults
 
@@ -52,3 +63,32 @@ def next_check(due: float, last_heard: float, *,
                margin_s: float = defaults.OVERDUE_MARGIN_S) -> float:
     """When `overdue` may first turn true for a robot out of contact (a wake-up time)."""
     return max(due, last_heard + margin_s)
+
+
+def stuck(due: float, since: float, now: float, *,
+          margin_s: float = defaults.OVERDUE_MARGIN_S) -> bool:
+    """Whether a robot whose token is up is overdue now: past its due time, and no sign of
+    work since `since` (`Progress.since`) for `margin_s`. (Its wake-up time is
+    `next_check(due, since)`.)"""
+    return now >= due and now >= since + margin_s
+
+
+@dataclass
+class Progress:
+    """What one observer saw of each robot's work: when its progress (visits of its walk
+    decided) last changed, and when it was last heard from at all."""
+
+    seen: dict[str, tuple[int, float]] = field(default_factory=dict)  # robot -> (step, since)
+    heard: dict[str, float] = field(default_factory=dict)  # robot -> last message from it
+
+    def heard_from(self, robot: str, now: float) -> None:
+        self.heard[robot] = now
+
+    def since(self, robot: str, step: int, walk_done: bool, now: float) -> float:
+        """When `robot`, now at `step`, last showed a sign of work: its progress changed or,
+        once its walk is done (in reserve, or on its way out to shut down: no decision is
+        left to make), it was heard from (its states come every state period)."""
+        last = self.seen.get(robot)
+        if last is None or last[0] != step:
+            last = self.seen[robot] = (step, now)
+        return max(last[1], self.heard.get(robot, last[1])) if walk_done else last[1]

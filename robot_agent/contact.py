@@ -28,9 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from qlacs_kernel import protocol as p
+from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import due_at, next_check, overdue
+from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
 from robot_agent.brain import _HEARD, PASS, Brain
 
 
@@ -57,6 +58,7 @@ class Contact:
         self.visibility = not parse_comms(self.s.comms).full
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
+        self.progress_seen = Progress()  # when each robot's progress last changed (our time)
         self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
 
     def heard_gone(self, rid: str, now: float) -> None:
@@ -75,6 +77,13 @@ class Contact:
             return
         self.info(f"{why}: out of contact, carrying on with the plan")
 
+    def resumed(self, gap_s: float, now: float) -> None:
+        """After a freeze what we saw of the others' work is stale (we heard nothing): seen
+        afresh from now, or we would count the robots that worked meanwhile stuck."""
+        if gap_s > self.freeze_threshold():
+            self.progress_seen = Progress()
+        super().resumed(gap_s, now)
+
     def contact_for_reading(self, answered: bool, now: float) -> None:
         """A silent sensor is a sensor fault here, whoever answers: the sensors are the
         robot's own instruments, read anywhere (`deploy.sim.radio.UNWIRED`). (Found by the
@@ -84,6 +93,7 @@ class Contact:
     def housekeeping(self, now: float) -> None:
         if self.visibility:
             self._overdue(now)
+        self._stuck(now)
         super().housekeeping(now)
 
     def rounds(self, now: float) -> None:
@@ -120,13 +130,34 @@ class Contact:
                 self.doubts(now)  # claims of its death held until we saw it are believed now
         self.brain.away = set(self.away_since)
 
+    def _stuck(self, now: float) -> None:
+        """Alive but stuck is overdue (`qlacs_kernel.overdue.stuck`), under every comms
+        model: a robot whose token is up that showed no sign of work (progress; once its walk
+        is done, any message) for a margin past its due time is counted dead, and its rooms
+        re-planned. (Robots out of contact are `_overdue`'s.)"""
+        b = self.brain
+        for rid in sorted(self.up & set(b.routes), key=natural_key):
+            if rid == self.s.robot or rid in b.dead or rid in b.done or rid in self.overdue_seen:
+                continue
+            step = b.progress.get(rid, 0)
+            since = self.progress_seen.since(rid, step, walk_done(b.routes[rid], step,
+                                                                  b.outside), now)
+            due = self.due(rid)
+            if due is not None and stuck(due, since, now):
+                self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
+                          f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
+                          "it dead, its rooms re-planned")
+                self.overdue_seen.add(rid)
+                super().heard_gone(rid, now)
+                self.doubts(now)
+
     def seen_dead(self) -> set[str]:
         """Under visibility a vanished token is no evidence of a death (`Vetting.seen_dead`):
         only the robots we counted overdue ourselves, and those the plan leaves out. (Found by
         the simulator: a stolen identity's commit named its robot dead, out of contact, and
         was believed at once.)"""
         if not self.visibility:
-            return super().seen_dead()
+            return super().seen_dead() | self.overdue_seen  # (stuck robots: `_stuck`)
         return self.overdue_seen | self.brain.plan_dead
 
     def merge_ack(self, msg: p.Ack) -> bool:

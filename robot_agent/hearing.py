@@ -100,6 +100,7 @@ class Hearing:
             if len(chunks) != 3:
                 raise ProtocolError("shape", f"unexpected key {key}")
             sender = chunks[1]
+            self.progress_seen.heard_from(sender, now)  # alive and stuck? (`contact`)
             p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
                           p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
             msg, refusal = self.vet(key, sender, msg, payload, now)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from qlacs_kernel import defaults
-from qlacs_kernel.overdue import due_at, next_check, overdue, walk_time
+from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck, walk_time
 
 WALK = [("A", 2.0), ("B", 5.0), ("C", 9.0), ("H", 12.0)]
 
@@ -41,3 +41,22 @@ def test_next_check_is_when_overdue_first_turns_true():
         t = next_check(due, last, margin_s=60.0)
         assert overdue(due, last, False, t, margin_s=60.0)
         assert not overdue(due, last, False, t - 1e-6, margin_s=60.0)
+
+
+def test_alive_but_stuck_needs_past_due_and_no_sign_of_work_for_a_margin():
+    margin = defaults.OVERDUE_MARGIN_S
+    assert stuck(100.0, 50.0, 110.0)  # past due, nothing for 60 s
+    assert not stuck(100.0, 50.0, 99.9)  # not due yet
+    assert not stuck(100.0, 80.0, 139.9)  # it worked 59.9 s ago
+    assert stuck(100.0, 80.0, 80.0 + margin)
+    assert next_check(100.0, 80.0) == 80.0 + margin
+
+
+def test_progress_counts_a_new_step_and_once_the_walk_is_done_any_message():
+    seen = Progress()
+    assert seen.since("R1", 2, False, 10.0) == 10.0  # first seen: from now
+    assert seen.since("R1", 2, False, 30.0) == 10.0  # the same step: no progress
+    seen.heard_from("R1", 40.0)  # a state, say, at the same step
+    assert seen.since("R1", 2, False, 50.0) == 10.0  # walking: a message is not progress
+    assert seen.since("R1", 2, True, 50.0) == 40.0  # walk done (in reserve): it is
+    assert seen.since("R1", 3, False, 60.0) == 60.0  # a visit decided

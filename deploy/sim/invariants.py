@@ -153,7 +153,8 @@ def _forged(r: dict, out: Outcome) -> list[Violation]:
                 v.append(Violation("never a forged verdict", f"{room}: {i['robot']}'s "
                                    f"inspection ({i['verdict']}, {i['readings']}) is not one "
                                    f"{i['robot']} sent"))
-    hits = ("kill", "pause", "restart") if out.comms else ("kill", "pause", "cut", "restart")
+    hits = ("kill", "pause", "restart", "hang")
+    hits += () if out.comms else ("cut",)
     hit = {x for f in out.faults if f.action in hits
            for x in f.target.split("+")}
     for x in r["robots"]:

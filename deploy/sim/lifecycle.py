@@ -47,6 +47,18 @@ class Lifecycle:
                     node.frozen_at)
         self.at(self.now + span, self.thaw, name, node.frozen_at)
 
+    def hang(self, name: str, span: float | None) -> None:
+        """The robot's loop hangs while its Zenoh session lives on (whose own threads keep
+        its lease): it takes in, decides and sends nothing, and its tokens stay up. Thawed
+        after `span` (None: never, until the mission ends)."""
+        node = self.nodes[name]
+        if node.state != "up":
+            return
+        self.record(f"{name} hang {span!r}")
+        node.state, node.frozen_at = "frozen", self.now
+        if span:
+            self.at(self.now + span, self.thaw, name, node.frozen_at)
+
     def _isolate(self, name: str, since: float) -> None:
         node = self.nodes[name]
         if node.state != "frozen" or node.frozen_at != since:

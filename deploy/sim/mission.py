@@ -234,6 +234,8 @@ class _Watch:
             w.crash(f.target, restart=f.target in ("coordinator", "sensors"))
         elif f.action == "restart":
             w.crash(f.target, restart=True)  # back with its durable store (`_robot`)
+        elif f.action == "hang":
+            w.hang(f.target, f.duration)
         elif f.action == "pause":
             w.freeze(f.target, f.duration or 0.0)
             # As `qlacs run`'s injector does: the coordinator hears of the pause and of the

@@ -8,7 +8,10 @@ sensor: `qlacs_kernel.fault_specs`) plus two only a simulated network can apply:
   goes on) puts forgeries drawn from the run's seed (`deploy.sim.byzantine`);
 - ``restart:R2[:at=S]``: the robot's process crashes and is started again a second later, in
   the room it was in, with what its durable store holds (`robot_agent.durable`). Never in a
-  random schedule (`qlacs run` restarts no robot).
+  random schedule (`qlacs run` restarts no robot);
+- ``hang:R2[:at=S,for=S]``: the robot's loop hangs while its session keeps its token up
+  (alive but stuck: counted overdue past its due time, `qlacs_kernel.overdue.stuck`), for
+  ``for`` seconds or, without it, until the mission ends. Never in a random schedule.
 
 A random schedule is drawn from the run's seed alone (its own generator, apart from the
 network's): up to three faults, at most one robot fewer than the fleet killed or frozen, every
@@ -28,7 +31,7 @@ from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import PROCESSES, ROBOT_SENSOR, SETTINGS, FaultSpec, parse_fault
 from qlacs_kernel.keys import SENSOR_KINDS
 
-SIM_ACTIONS = ("cut", "loss", "byzantine", "restart")
+SIM_ACTIONS = ("cut", "loss", "byzantine", "restart", "hang")
 #: Modes a random sensor fault may take (each is caught by the robot's checks or is harmless).
 RANDOM_SENSOR_MODES = ("stuck", "dropout", "nan", "range", "spike", "flap", "slow")
 #: Modes a random fault of a robot's own sensor may take.
@@ -54,14 +57,14 @@ def parse(text: str) -> FaultSpec:
         except ValueError:
             raise ConfigError(f"fault {label!r}: {key} needs a number, got {raw!r}") from None
     allowed = {"cut": {"at", "for"}, "loss": {"at", "for", "p"}, "byzantine": {"at"},
-               "restart": {"at"}}[action]
+               "restart": {"at"}, "hang": {"at", "for"}}[action]
     extra = set(settings) - allowed
     if extra:
         raise ConfigError(f"fault {label!r}: {action} takes {', '.join(sorted(allowed))}, not "
                           f"{', '.join(sorted(extra))}")
     if action == "cut" and not target:
         raise ConfigError(f"fault {label!r}: name the processes to cut off, e.g. cut:R1+R2")
-    if action in ("byzantine", "restart") and not target:
+    if action in ("byzantine", "restart", "hang") and not target:
         raise ConfigError(f"fault {label!r}: name the robot, e.g. {action}:R2:at=1")
     if action == "loss" and not 0 <= settings.get("p", 1.0) <= 1:
         raise ConfigError(f"fault {label!r}: p must be between 0 and 1")
@@ -165,5 +168,5 @@ def disturbs_sends(schedule: list[FaultSpec]) -> bool:
     """Whether a fault may catch a robot in the middle of sending a result (then a second
     inspection of that room is allowed): a freeze, a cut, lost or dropped messages; or a
     stolen identity, whose forged progress may make the others stop waiting for its visits."""
-    return any(f.action in ("pause", "cut", "loss", "drop", "delay", "byzantine")
+    return any(f.action in ("pause", "cut", "loss", "drop", "delay", "byzantine", "hang")
                for f in schedule)
