@@ -37,6 +37,8 @@ class Contact:
         self._reacked = -1e18  # when every robot's results were last acknowledged again
         self.progress_seen = Progress()  # when each robot's progress last changed (wall)
         self.stuck: set[str] = set()  # robots counted dead alive but stuck: not waited for
+        self._walks: tuple[object, dict] = (None, {})  # plans seen -> robot -> (walk, due)
+        self._stuck_wake: float | None = None  # when `check_stuck` should look again
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
         if not self.visibility:
@@ -101,39 +103,39 @@ class Contact:
             self.mark_dead(rid, f"robot {rid} overdue (due back {now - due:.1f} s ago, last in "
                            f"{v.room} after {v.step} step(s)): marked dead")
 
-    def _stuck_candidates(self) -> dict[str, tuple[int, bool, float]]:
-        """Robots whose token is up that have not shut down: step, walk done, due time."""
-        out = {}
-        for rid in sorted(self.robot_tokens, key=natural_key):
-            v, walk = self.m.robots.get(rid), self.m.planned_walk(rid)
-            due = self.due(rid)
-            if v is not None and v.status == "active" and walk and due is not None:
-                step = max(v.step, self.decided.get(rid, 0))
-                out[rid] = (step, claims.walk_done(walk, step, self.s.mine.outside), due)
-        return out
-
     def check_stuck(self) -> None:
-        """Count dead the robots alive but stuck now (`qlacs_kernel.overdue.stuck`)."""
-        now = self._wall()
-        for rid, (step, done, due) in self._stuck_candidates().items():
-            since = self.progress_seen.since(rid, step, done, now)
-            if stuck(due, since, now):
-                v = self.m.robots[rid]
-                self.stuck.add(rid)  # its token stays up: the mission does not wait for it
-                self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at step "
-                               f"{step}, no sign of work for {now - since:.1f} s (due back "
-                               f"{now - due:.1f} s ago): marked dead")
+        """Count dead the robots alive but stuck now (`qlacs_kernel.overdue.stuck`): those
+        whose token is up and that have not shut down; note when one may turn so next."""
+        m, now, key = self.m, self._wall(), (len(self.m.plans), self.m.plan_at)
+        if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
+            self._walks = (key, {rid: (walk, self.due(rid)) for rid in m.plan.robots
+                                 if (walk := m.planned_walk(rid))} if m.plan else {})
+        wakes = []
+        for rid, (walk, due) in self._walks[1].items():  # (the plan's order)
+            v = m.robots.get(rid)
+            if rid not in self.robot_tokens or v is None or v.status != "active" or due is None:
+                continue
+            step = max(v.step, self.decided.get(rid, 0))
+            self.progress_seen.saw(rid, step, now)
+            since = self.progress_seen.since(rid, claims.walk_done(walk, step,
+                                                                   self.s.mine.outside))
+            if since is None:
+                continue
+            if not stuck(due, since, now):
+                wakes.append(next_check(due, since) - self.wall0)
+                continue
+            self.stuck.add(rid)  # its token stays up: the mission does not wait for it
+            self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at step "
+                           f"{step}, no sign of work for {now - since:.1f} s (due back "
+                           f"{now - due:.1f} s ago): marked dead")
+        self._stuck_wake = min(wakes, default=None)
 
     def stuck_wake(self) -> float | None:
-        """The next time (core time) a robot alive may turn out stuck."""
-        seen = self.progress_seen
-        times = [next_check(due, max(seen.seen[rid][1], seen.heard.get(rid, 0.0)) if done
-                            else seen.seen[rid][1]) - self.wall0
-                 for rid, (_, done, due) in self._stuck_candidates().items()
-                 if rid in seen.seen]
-        # Only later times: one due now is checked at the next event (not during a restart's
+        """The next time (core time) a robot alive may turn out stuck, as last checked."""
+        # Only a later time: one due now is checked at the next event (not during a restart's
         # grace, when nothing is checked: a wake-up now would spin).
-        return min((t for t in times if t > self.now), default=None)
+        t = self._stuck_wake
+        return t if t is not None and t > self.now else None
 
     def overdue_wake(self) -> float | None:
         """The next time (core time) a robot out of contact may turn overdue, or every

@@ -84,11 +84,17 @@ class Progress:
     def heard_from(self, robot: str, now: float) -> None:
         self.heard[robot] = now
 
-    def since(self, robot: str, step: int, walk_done: bool, now: float) -> float:
-        """When `robot`, now at `step`, last showed a sign of work: its progress changed or,
-        once its walk is done (in reserve, or on its way out to shut down: no decision is
-        left to make), it was heard from (its states come every state period)."""
+    def saw(self, robot: str, step: int, now: float) -> None:
+        """`robot` is at `step` now (as far as we know): progress, if that is news."""
         last = self.seen.get(robot)
         if last is None or last[0] != step:
-            last = self.seen[robot] = (step, now)
+            self.seen[robot] = (step, now)
+
+    def since(self, robot: str, walk_done: bool) -> float | None:
+        """When `robot` last showed a sign of work (None: never seen): its progress changed
+        or, once its walk is done (in reserve, or on its way out to shut down: no decision is
+        left to make), it was heard from (its states come every state period)."""
+        last = self.seen.get(robot)
+        if last is None:
+            return None
         return max(last[1], self.heard.get(robot, last[1])) if walk_done else last[1]

@@ -20,7 +20,7 @@ from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
 from robot_agent.core import EXIT_ABORTED, EXIT_FAILED, EXIT_NOT_IN_PLAN, EXIT_OK, RobotCore
 from robot_agent.state import RobotSettings
-from robot_agent.store import RobotStore
+from robot_agent.store import MemoryStore, RobotStore
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ def run(settings: AgentSettings) -> int:
         raise ConfigError(f"--time-scale {c.time_scale}: must be 0 or more")
     if c.clock not in CLOCKS:
         raise ConfigError(f"--clock {c.clock!r}: use one of {', '.join(CLOCKS)}")
-    store = RobotStore.open(settings.store) if settings.store else RobotStore.in_memory()
+    store = RobotStore.open(settings.store) if settings.store else MemoryStore()
     stored = store.load()  # what it kept before a restart (nothing at a first start)
     stop = StopFlag().install()
     session = open_session(settings.bus)

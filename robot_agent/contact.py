@@ -59,6 +59,7 @@ class Contact:
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.progress_seen = Progress()  # when each robot's progress last changed (our time)
+        self._dues: tuple[object, dict[str, float | None]] = (None, {})  # (plan, robot -> due)
         self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
 
     def heard_gone(self, rid: str, now: float) -> None:
@@ -135,15 +136,22 @@ class Contact:
         model: a robot whose token is up that showed no sign of work (progress; once its walk
         is done, any message) for a margin past its due time is counted dead, and its rooms
         re-planned. (Robots out of contact are `_overdue`'s.)"""
-        b = self.brain
-        for rid in sorted(self.up & set(b.routes), key=natural_key):
-            if rid == self.s.robot or rid in b.dead or rid in b.done or rid in self.overdue_seen:
+        b, plan = self.brain, self.plan
+        if plan is None:
+            return
+        if self._dues[0] is not plan:  # this runs at every step: due times once per plan
+            self._dues = (plan, {rid: self.due(rid) for rid in plan.routes})
+        dues = self._dues[1]
+        for rid, due in dues.items():  # (the plan's order: the same in every run)
+            if rid not in self.up:
                 continue
             step = b.progress.get(rid, 0)
-            since = self.progress_seen.since(rid, step, walk_done(b.routes[rid], step,
-                                                                  b.outside), now)
-            due = self.due(rid)
-            if due is not None and stuck(due, since, now):
+            self.progress_seen.saw(rid, step, now)
+            if due is None or now < due or rid == self.s.robot or rid in b.dead or (
+                    rid in b.done or rid in self.overdue_seen):
+                continue
+            since = self.progress_seen.since(rid, walk_done(b.routes[rid], step, b.outside))
+            if since is not None and stuck(due, since, now):
                 self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
                           f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
                           "it dead, its rooms re-planned")

@@ -7,13 +7,13 @@ same batch leaves. On restart the shell reads the records and the core is given 
 (`RobotCore(stored=...)`), and `restore` takes them back before the core starts.
 
 Records: ``plan`` (the plan we follow, as it came), ``progress`` (where we are on it: path,
-step, cost, rooms inspected and ignored, our Q-values), ``own/ROOM`` (each of our results the
-store has not acknowledged, to be sent again) and ``held/ROBOT/ROOM`` (the results we carry
-for others, as they were signed: `forward`). Records are written when they change, looked at
-after every decision (`publish_state`) and every step (`housekeeping`), so a result is kept
-before anything that says it was inspected leaves. What a restarted robot does with them: it
-follows its plan on from where it was, re-sends its unacknowledged results and hands on what
-it carries. (A robot counted dead meanwhile is recalled as ever, and hands over.)
+step, cost, rooms inspected and ignored, our Q-values), ``own/STEP/ROOM`` (each of our
+results the store has not acknowledged, to be sent again) and ``held/ROBOT/ROOM`` (the
+results we carry for others, as they were signed: `forward`). Records are written when they
+change, looked at after every decision (`publish_state`) and every step (`housekeeping`), so
+a result is kept before anything that says it was inspected leaves. What a restarted robot
+does with them: it follows its plan on from where it was, re-sends its unacknowledged results
+and hands on what it carries. (A robot counted dead meanwhile is recalled as ever, and hands over.)
 """
 
 from __future__ import annotations
@@ -32,7 +32,10 @@ class Durable:
 
     def __init__(self, stored: dict[str, bytes] | None) -> None:
         self.restored = dict(stored or {})  # what the store held when we started
-        self._kept: dict[str, object] = {}  # record name -> what it holds (as we wrote it)
+        self._kept: set[str] = set()  # the own/ and held/ records written
+        self._kept_mark: tuple | None = None  # what the progress record was written for
+        self._seen_own: tuple = ()  # what `keep` last looked at: our results, by identity,
+        self._seen_held: dict[str, set[str]] = {}  # and the rooms we carried, per robot
         self._kept_plan: bytes | None = None
         self._codec = codec.Encoder(self.s.robot)  # records only: unsigned, its own sequence
 
@@ -47,27 +50,39 @@ class Durable:
         self.keep()
 
     def keep(self) -> None:
-        """Persist what changed since the last call."""
+        """Persist what changed since the last call (cheaply: this runs at every step)."""
         if self.plan_payload is not None and self.plan_payload is not self._kept_plan:
             self._kept_plan = self.plan_payload
             self._put(PLAN, self.plan_payload)
         r = self.run
-        progress = (r.path, r.step, r.cost, r.inspected, r.ignored, self.entrance,
-                    self.brain.table.q)
-        if self._kept.get(PROGRESS) != progress:
-            self._kept[PROGRESS] = _copy(progress)
-            self._put(PROGRESS, msgpack.packb(self._kept[PROGRESS]))
-        want = {f"{OWN}{room}": msg for room, msg in r.unacked.items()}
-        want |= {f"{HELD}{rid}/{room}": payload for rid, rooms in self.held.items()
-                 for room, payload in rooms.items()}
-        for name in [n for n in self._kept if n not in want and n != PROGRESS]:
-            del self._kept[name]
+        # The Q-values change only with a decision, and a decision moves one of these on.
+        mark = (len(r.path), r.step, r.cost, len(r.inspected), len(r.ignored), self.entrance)
+        if self._kept_mark != mark:
+            self._kept_mark = mark
+            self._put(PROGRESS, msgpack.packb((r.path, r.step, r.cost, r.inspected, r.ignored,
+                                               self.entrance, self.brain.table.q)))
+        # Our results by identity; others' by room only: their re-sends are new envelopes of
+        # the same result. Compared first at C speed: most steps change neither.
+        ids = tuple(map(id, r.unacked.values()))
+        if ids == self._seen_own and len(self.held) == len(self._seen_held) and all(
+                rooms.keys() == self._seen_held.get(rid) for rid, rooms in self.held.items()):
+            return
+        self._seen_own = ids
+        self._seen_held = {rid: set(rooms) for rid, rooms in self.held.items()}
+        own = {f"{OWN}{msg.step}/{room}": msg for room, msg in r.unacked.items()}
+        want = set(own)
+        want.update(f"{HELD}{rid}/{room}" for rid, rooms in self.held.items() for room in rooms)
+        if want == self._kept:
+            return
+        for name in sorted(self._kept - want):
             self.out.actions.append(fx.Persist("drop", (name,)))
-        for name, value in want.items():
-            if self._kept.get(name) is not value:
-                self._kept[name] = value
-                self._put(name, self._codec.encode(value, 0.0) if isinstance(
-                    value, p.RoomInspected) else value)
+        for name in sorted(want - self._kept):
+            if name.startswith(OWN):
+                self._put(name, self._codec.encode(own[name], 0.0))
+            else:
+                rid, _, room = name[len(HELD):].partition("/")
+                self._put(name, self.held[rid][room])
+        self._kept = want
 
     def _put(self, name: str, value: bytes) -> None:
         self.out.actions.append(fx.Persist("put", (name, bytes(value))))
@@ -112,8 +127,3 @@ class Durable:
                   f"({len(r.unacked)} not acknowledged yet), {carried} result(s) carried for "
                   "others")
 
-
-def _copy(progress: tuple) -> tuple:
-    path, step, cost, inspected, ignored, entrance, q = progress
-    return (list(path), step, cost, list(inspected), list(ignored), entrance,
-            {room: dict(acts) for room, acts in q.items()})

@@ -2,7 +2,8 @@
 in one SQLite table, so that they survive a restart of the robot process. The shell applies
 the core's ``Persist`` actions of a batch in one transaction (`batch`) before anything else
 of that batch leaves; on start it reads every record back (`load`) and gives them to the core.
-The simulator uses the same class in memory, kept in its world across a restart."""
+`MemoryStore` is the same in memory: the simulator's (kept in its world across a restart, as
+the file would be) and a robot's without ``--store``."""
 
 from __future__ import annotations
 
@@ -27,15 +28,14 @@ class RobotStore:
     @classmethod
     def open(cls, path: str | Path) -> RobotStore:
         """The store in file `path` (made if missing); a one-line ConfigError if unusable."""
+        db = None
         try:
             db = sqlite3.connect(path, isolation_level=None)
             return cls(db)
         except sqlite3.Error as err:
+            if db is not None:
+                db.close()
             raise ConfigError(f"robot store {path}: {err}") from None
-
-    @classmethod
-    def in_memory(cls) -> RobotStore:
-        return cls(sqlite3.connect(":memory:", isolation_level=None))
 
     @contextmanager
     def batch(self) -> Iterator[None]:
@@ -62,3 +62,27 @@ class RobotStore:
 
     def close(self) -> None:
         self._db.close()
+
+
+class MemoryStore:
+    """The records in a dict, with `RobotStore`'s methods (nothing to commit: a batch is the
+    writes it holds, and the process that holds them is the one that would lose them)."""
+
+    def __init__(self) -> None:
+        self._records: dict[str, bytes] = {}
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        yield
+
+    def put(self, name: str, value: bytes) -> None:
+        self._records[name] = bytes(value)
+
+    def drop(self, name: str) -> None:
+        self._records.pop(name, None)
+
+    def load(self) -> dict[str, bytes]:
+        return dict(sorted(self._records.items()))
+
+    def close(self) -> None:
+        pass

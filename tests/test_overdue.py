@@ -54,9 +54,12 @@ def test_alive_but_stuck_needs_past_due_and_no_sign_of_work_for_a_margin():
 
 def test_progress_counts_a_new_step_and_once_the_walk_is_done_any_message():
     seen = Progress()
-    assert seen.since("R1", 2, False, 10.0) == 10.0  # first seen: from now
-    assert seen.since("R1", 2, False, 30.0) == 10.0  # the same step: no progress
+    assert seen.since("R1", False) is None  # never seen
+    seen.saw("R1", 2, 10.0)
+    seen.saw("R1", 2, 30.0)  # the same step: no progress
+    assert seen.since("R1", False) == 10.0
     seen.heard_from("R1", 40.0)  # a state, say, at the same step
-    assert seen.since("R1", 2, False, 50.0) == 10.0  # walking: a message is not progress
-    assert seen.since("R1", 2, True, 50.0) == 40.0  # walk done (in reserve): it is
-    assert seen.since("R1", 3, False, 60.0) == 60.0  # a visit decided
+    assert seen.since("R1", False) == 10.0  # walking: a message is not progress
+    assert seen.since("R1", True) == 40.0  # walk done (in reserve): it is
+    seen.saw("R1", 3, 60.0)  # a visit decided
+    assert seen.since("R1", False) == 60.0

@@ -7,17 +7,19 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
 from test_robot_core import COORDINATOR, K, Robot, plan_message
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth, HashKeyring
+from qlacs_kernel.errors import ConfigError
 from robot_agent.core import RobotCore
 from robot_agent.state import RobotSettings
-from robot_agent.store import RobotStore
+from robot_agent.store import MemoryStore, RobotStore
 
 
-def _apply(store: RobotStore, actions: list) -> None:
+def _apply(store: MemoryStore, actions: list) -> None:
     with store.batch():
         for a in actions:
             if isinstance(a, fx.Persist):
@@ -28,7 +30,7 @@ class Kept(Robot):
     """A `Robot` whose shell keeps its store: every Persist of each event is applied."""
 
     def __init__(self, rid: str, **kw) -> None:
-        self.store = RobotStore.in_memory()
+        self.store = MemoryStore()
         super().__init__(rid, **kw)
 
     def feed(self, event, at: float | None = None) -> list:
@@ -47,11 +49,11 @@ def test_a_result_is_kept_before_it_leaves_and_dropped_once_acknowledged():
     # The event that completes the reading both sends the result and keeps it (the shell
     # writes every Persist of a batch before any put leaves).
     assert r.puts("robot.inspected") and any(
-        isinstance(a, fx.Persist) and a.args[0] == "own/C" for a in r.out)
-    assert "own/C" in r.store.load()
+        isinstance(a, fx.Persist) and a.args[0] == "own/0/C" for a in r.out)
+    assert "own/0/C" in r.store.load()
     ack = COORDINATOR.encode(p.Ack(robot="R2", rooms=["C"], final=False), 0.0)
     r.feed(fx.Received(K.ack("R2"), ack))
-    assert "own/C" not in r.store.load()
+    assert "own/0/C" not in r.store.load()
 
 
 
@@ -122,3 +124,24 @@ def test_a_relay_is_kept_only_as_its_robot_signed_it():
     relays = [p.decode(x.payload).msg for x in out if isinstance(x, fx.Put)
               and p.decode(x.payload).msg.TAG == "robot.relay"]
     assert relays and relays[-1].of == "R1" and relays[-1].results == [real]
+
+
+def test_the_file_store_keeps_its_records_across_a_reopen(tmp_path):
+    path = tmp_path / "R1.db"
+    store = RobotStore.open(path)
+    with store.batch():
+        store.put("plan", b"p")
+        store.put("own/0/C", b"c")
+    store.drop("own/0/C")
+    store.put("held/R2/B", b"b")
+    store.close()
+    again = RobotStore.open(path)
+    assert again.load() == {"held/R2/B": b"b", "plan": b"p"}
+    again.close()
+
+
+def test_a_store_file_that_is_no_store_is_one_line(tmp_path):
+    bad = tmp_path / "R1.db"
+    bad.write_text("not a database " * 100)
+    with pytest.raises(ConfigError, match="robot store"):
+        RobotStore.open(bad)

@@ -13,7 +13,7 @@ from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.overdue import due_at
-from robot_agent.store import RobotStore
+from robot_agent.store import MemoryStore
 
 TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
 SCALE = 1.0  # seconds per unit of cost: out of contact for many leases on this small tunnel
@@ -132,7 +132,7 @@ def test_full_comms_relays_only_the_dead_robots_results():
     assert not any("out of contact)" in text for _, _, _, text in out.logs)
 
 
-class _Forgets(RobotStore):
+class _Forgets(MemoryStore):
     """A robot store that gives nothing back on restart (the robot before issue 15)."""
 
     def load(self) -> dict[str, bytes]:
@@ -156,7 +156,7 @@ def test_a_robot_restarted_out_of_contact_goes_on_with_what_its_store_kept():
                                            for room in r1)
 
     def forget(world) -> None:
-        world.stores["R1"] = _Forgets.in_memory()
+        world.stores["R1"] = _Forgets()
 
     spec = SimSpec(mine=TUNNEL, robots=4, comms=parse_comms("visibility:max=5"),
                    time_scale=SCALE)

@@ -30,7 +30,7 @@ from qlacs_kernel.mine import Mine
 from qlacs_kernel.sensor_faults import SensorFault
 from robot_agent.core import RobotCore
 from robot_agent.state import RobotSettings
-from robot_agent.store import RobotStore
+from robot_agent.store import MemoryStore
 from sensor_sim.core import SensorsCore
 
 #: Unix seconds at virtual time 0: a fixed day, so that reports do not depend on when they ran.
@@ -122,7 +122,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
                            time_scale=spec.time_scale, sensor_timeout_s=spec.sensor_timeout_s,
                            join_timeout_s=spec.join_timeout_s, lease_ms=lease_ms,
                            comms=spec.comms.label)
-        world.stores[rid] = RobotStore.in_memory()  # it outlives a restart, as a file would
+        world.stores[rid] = MemoryStore()  # it outlives a restart, as a file would
         world.add(rid, "robot", lambda auth, rs=rs, i=i: _robot(rs, 100 + i, auth,
                                                                world.stores[rs.robot].load()))
     if extra is not None:
