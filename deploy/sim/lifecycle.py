@@ -152,7 +152,10 @@ class Lifecycle:
 
     def _see(self, watcher: str, key: str, alive: bool) -> None:
         w = self.nodes[watcher]
-        if w.state in ("crashed", "exited", "down"):
+        if w.state in ("crashed", "exited", "down", "restarting"):
+            # Not while it is down to restart either: noted as seen, a token that came up
+            # meanwhile was never shown to the restarted process (found by the campaign: a
+            # restarted coordinator counted two robots at base out of contact, then overdue).
             return
         if alive and not self._holders.get(key):
             return  # withdrawn meanwhile
