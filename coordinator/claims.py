@@ -8,9 +8,9 @@ lives, declare one dead, or hold the mission open.
   robot sends it again until it is), and the robots' plans are fetched.
 - A relay only for a robot the coordinator itself saw die (its token vanished, or did not come
   back after a restart; under ``--comms visibility`` for any robot: results travel robot to
-  robot, each checked as its own robot's, `intake`); a re-plan commit's deaths likewise. One for a death not seen yet is
-  held a while (`Held`: the coordinator may notice a death a little after the robots), then
-  refused.
+  robot, each checked as its own robot's, `intake`); a re-plan commit's deaths likewise. One
+  for a death not seen yet is held a while (`Held`: the coordinator may notice a death a
+  little after the robots), then refused.
 - A plan a robot serves is recorded only if it is what its commits give (`round_plan`), and a
   newer epoch a robot claims holds the mission open only while a plan of that epoch is served.
 

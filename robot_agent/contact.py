@@ -1,7 +1,8 @@
 """Out of contact is not dead (issue 15): how a robot's core treats vanished tokens under
 ``--comms visibility`` (a mixin of `RobotCore`, before the mixins whose methods it wraps).
 
-Under ``--comms full`` nothing here acts: every method hands over to the one it overrides.
+Under ``--comms full`` nothing here acts but the stuck rule (below): every other method
+hands over to the one it overrides.
 Under visibility:
 
 - A robot whose token vanished is out of contact, not dead: no round is opened for it, we keep
@@ -21,6 +22,9 @@ Under visibility:
   another robot's rooms counts them inspected for us (`merge_ack`), a final one counts that
   robot done. (Found by the simulator: a robot out of contact when another shut down never
   heard its shutdown nor its results, counted it overdue and re-planned 60 rooms.)
+
+Under every comms model: a robot whose token is up but that shows no sign of work past its
+due time is overdue too (`_stuck`, `qlacs_kernel.overdue.stuck`: liveliness is not progress).
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ import msgpack
 from qlacs_kernel import codec
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
+from qlacs_kernel.errors import ProtocolError
 
 PLAN, PROGRESS, OWN, HELD = "plan", "progress", "own/", "held/"
 
@@ -95,21 +96,27 @@ class Durable:
         got = self.restored
         if PLAN not in got or PROGRESS not in got:
             return
-        path, step, cost, inspected, ignored, entrance, q = msgpack.unpackb(
-            got[PROGRESS], strict_map_key=False)
+        try:  # everything read before anything is taken: a store is taken whole, or not at all
+            path, step, cost, inspected, ignored, entrance, q = msgpack.unpackb(
+                got[PROGRESS], strict_map_key=False)
+            plan = self.auth.open(self.keys.plan, got[PLAN], expect=p.Plan, fresh=False).msg
+            own = [p.decode(value, expect=p.RoomInspected, sender=self.s.robot).msg
+                   for name, value in sorted(got.items()) if name.startswith(OWN)]
+            q = {str(room): {str(a): float(v) for a, v in acts.items()} for room, acts in
+                 q.items()}
+        except (ProtocolError, ValueError, TypeError, AttributeError) as err:
+            self.error(f"this robot's store is unreadable ({err}): starting afresh")
+            return
         r, b = self.run, self.brain
         r.path, r.step, r.cost = list(path), int(step), float(cost)
         r.inspected, r.ignored = list(inspected), list(ignored)
         self.entrance = entrance
-        plan = self.auth.open(self.keys.plan, got[PLAN], expect=p.Plan, fresh=False).msg
         self.adopt(plan, got[PLAN], now)
-        b.table.q = {room: dict(acts) for room, acts in q.items()}
+        b.table.q = q
         b.heard_progress(self.s.robot, r.step)
-        for name, value in sorted(got.items()):
-            if name.startswith(OWN):
-                msg = p.decode(value, expect=p.RoomInspected, sender=self.s.robot).msg
-                r.unacked[msg.room] = msg
-                b.heard_inspection(msg)
+        for msg in own:
+            r.unacked[msg.room] = msg
+            b.heard_inspection(msg)
         for room in r.inspected:
             b.heard_result(room)
             b.heard_q(self.s.robot, room, max(b.table.q.get(room, {}).values(), default=0.0),

@@ -145,3 +145,11 @@ def test_a_store_file_that_is_no_store_is_one_line(tmp_path):
     bad.write_text("not a database " * 100)
     with pytest.raises(ConfigError, match="robot store"):
         RobotStore.open(bad)
+
+
+def test_an_unreadable_store_is_one_line_and_an_ordinary_start():
+    core = RobotCore(RobotSettings(robot="R1", mission="m1"),
+                     stored={"plan": b"\xc1 garbage", "progress": b"\x90"})
+    out = core.start(0.0)
+    assert core.brain.epoch == 0 and core.run.step == 0
+    assert any("store is unreadable" in a.text for a in out if isinstance(a, fx.Log))
