@@ -123,7 +123,8 @@ class Brain:
                 self._visits.setdefault(room, []).append(Visit(r, step, room, cost))
         return True
 
-    def heard_progress(self, robot: str, step: int) -> None:
+    def heard_progress(self, robot: str, step: int, visit: bool = False) -> None:
+        """`robot` decided its visits before `step` (`visit`: we heard the one at step - 1)."""
         if step > self.progress.get(robot, 0):
             self.progress[robot] = step
 

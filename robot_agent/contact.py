@@ -31,7 +31,7 @@ from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
-from robot_agent.brain import _HEARD, PASS, Brain
+from robot_agent.brain import _HEARD, PASS, Brain, Visit
 
 
 @dataclass
@@ -39,6 +39,56 @@ class ContactBrain(Brain):
     """A `Brain` that does not wait for robots out of contact (`away`) to decide first."""
 
     away: set[str] = field(default_factory=set)
+    #: Robot -> visits decided by its word for all of them (its states, its end, a commit),
+    #: and the single visits whose own message we heard: under visibility a message put while
+    #: we were apart is never delivered, and a later one must not stand for it.
+    whole: dict[str, int] = field(default_factory=dict)
+    heard_visits: set[tuple[str, int]] = field(default_factory=set)
+
+    def heard_progress(self, robot: str, step: int, visit: bool = False) -> None:
+        super().heard_progress(robot, step)
+        if visit:
+            self.heard_visits.add((robot, step - 1))
+        elif step > self.whole.get(robot, 0):
+            self.whole[robot] = step
+        c = self.commits.get(robot)
+        if c is not None and self._walked_past(c):
+            del self.commits[robot]  # it left that round and went on: see `Contact.rounds`
+
+    def heard_commit(self, c: p.ReplanCommit, at: float) -> None:
+        if not self._walked_past(c):  # else a commit of a round it dropped, late
+            super().heard_commit(c, at)
+
+    def _walked_past(self, c: p.ReplanCommit) -> bool:
+        """Its robot decided the visit it promised to stand at (a commit at the end of a
+        route, at the outside, cannot be walked past)."""
+        return (c.base_epoch == self.epoch and self.progress.get(c.robot, 0) > c.step
+                and c.step < len(self.routes.get(c.robot, ())) - 1)
+
+    def heard_q(self, robot: str, room: str, q: float, inspected: bool) -> None:
+        """`Brain.heard_q`; and a live robot's word that it inspected a room whose result
+        died with another robot clears it: that robot holds the result and carries it home.
+        (Found by the simulator: T max=20 run 57, R3's result for a room re-planned after a
+        death was put while R2 was apart; R3's state said it was inspected, the room stayed
+        lost for R2, and R2 inspected it again.)"""
+        if inspected and room in self.lost and robot != self.robot and robot not in self.dead:
+            self.lost.discard(room)
+        super().heard_q(robot, room, q, inspected)
+
+    def blockers(self, step: int) -> list[Visit]:
+        """`Brain.blockers`, and the visits another robot's later event says it is past but
+        whose own decision never reached us. (Found by the simulator: T max=20 run 45, R4's
+        result for 344 was put as R2 and R4 parted; back in range, R4's next result came
+        before its state, and R2 took 344 for undecided by no one and inspected it again.)"""
+        out = super().blockers(step)
+        room, cost = self.route[step]
+        mine = Visit(self.robot, step, room, cost).key()
+        seen = {id(v) for v in out}
+        out += [v for v in self._visits.get(room, ()) if id(v) not in seen
+                and v.robot != self.robot and v.robot not in self.dead and v.key() < mine
+                and self.whole.get(v.robot, 0) <= v.step
+                and (v.robot, v.step) not in self.heard_visits]
+        return out
 
     def next_action(self, step: int) -> str | None:
         action = super().next_action(step)
@@ -87,10 +137,22 @@ class Contact:
         super().housekeeping(now)
 
     def rounds(self, now: float) -> None:
+        """No round opens while a participant is out of contact (it would wait for it, and
+        everyone in it would stand still), and an open round whose participant went out of
+        contact before its commit came is dropped: we carry on with the plan, and our commit
+        is walked past, so nobody plans from it (`ContactBrain.heard_progress`). (Found by the
+        simulator: T max=20 run 82, a sensor round opened in a contact of 0.2 s and stood its
+        robot still for 200 s, until everyone counted everyone overdue.)"""
         b = self.brain
-        if self.visibility and b.round is None and not b.declared_dead() and any(
-                r != self.s.robot and r not in self.up for r in b.participants()):
-            return  # a participant is out of contact: the round would wait for it
+        if self.visibility and not b.declared_dead():
+            away = [r for r in b.participants() if r != self.s.robot and r not in self.up]
+            if b.round is None and away:
+                return
+            if b.round is not None and any(r not in b.commits for r in away):
+                b.cancel_round()
+                self.info(f"robot(s) {','.join(away)} out of contact before the re-plan "
+                          "round closed: round dropped, carrying on with the plan")
+                return
         super().rounds(now)
 
     def due(self, rid: str) -> float | None:

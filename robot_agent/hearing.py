@@ -161,10 +161,10 @@ class Hearing:
             b.heard_inspection(msg)
             b.heard_result(msg.room)
             b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
-            b.heard_progress(msg.robot, msg.step + 1)
+            b.heard_progress(msg.robot, msg.step + 1, visit=True)
         elif isinstance(msg, p.RoomIgnored):
             b.heard_q(msg.robot, msg.room, msg.q, inspected=False)
-            b.heard_progress(msg.robot, msg.step + 1)
+            b.heard_progress(msg.robot, msg.step + 1, visit=True)
         elif isinstance(msg, p.RobotShutdown):
             self.heard_end(msg)
         elif isinstance(msg, p.ReplanCommit):

@@ -4,9 +4,12 @@ back; a robot killed out there is re-planned once it is overdue, not before."""
 
 from __future__ import annotations
 
+import pytest
 from conftest import SUBT, needs_shared
 
 from deploy.sim import invariants, schedule
+from deploy.sim.campaign import Campaign
+from deploy.sim.campaign import _check as campaign_check
 from deploy.sim.mission import WALL0, SimSpec, simulate
 from qlacs_kernel.comms import Radios, parse_comms
 from qlacs_kernel.fault_specs import parse_fault
@@ -103,3 +106,29 @@ def test_a_stolen_identity_cannot_get_a_robot_out_of_contact_counted_dead():
     out = _run(mine, "visibility:max=10", seed=9, faults=faults, scale=0.1)
     assert invariants.check(out, mine, 1) == []
     assert {x["status"] for x in out.report["robots"]} == {"shutdown"}
+
+
+# (what it was, comms, run seed, faults): SubT tunnel, 4 robots, the campaign's mission seed 1.
+SUBT_CASES = [
+    ("a result put as two robots parted was lost; the next result came before the state, "
+     "and the room was taken for undecided and inspected again", "visibility:max=20", 45,
+     ["kill:R3:at=38.167"]),
+    ("a live robot's state said it inspected a room re-planned after a death, the room "
+     "stayed lost for another, which inspected it again", "visibility:max=20", 57,
+     ["kill:R4:at=55.49"]),
+    ("a sensor round opened in a contact of 0.2 s stood its robot still for 200 s, until "
+     "everyone counted everyone overdue", "visibility:max=20", 82,
+     ["sensor:23:rc:nan", "kill:R1:at=45.439"]),
+]
+
+
+@needs_shared
+@pytest.mark.parametrize("case", SUBT_CASES, ids=[c[0][:40] for c in SUBT_CASES])
+def test_a_bug_the_campaign_found_out_of_contact_stays_fixed(case):
+    _, comms, run_seed, faults = case
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
+                 seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
+    out, violations = campaign_check(c, list(c.given), run_seed)
+    assert violations == []  # under visibility: no healthy robot dead, no duplicate, ends
+    assert out.report["complete"]
