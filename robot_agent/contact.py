@@ -75,6 +75,20 @@ class ContactBrain(Brain):
             self.lost.discard(room)
         super().heard_q(robot, room, q, inspected)
 
+    def heard_round(self, commits: dict[str, p.ReplanCommit]) -> None:
+        """`Brain.heard_round`; and a room no commit lists inspected is planned again by the
+        round (`round_routes`) and is to be inspected whatever Q-values we heard: no one in
+        the round holds it inspected, and a Q-value may be another robot's ignore on the
+        word of a robot since dead. (Found by the simulator: T max=10 run 97, R4 ignored 193
+        that R1 had inspected out of contact, R1 died with the result, and R3, which never
+        heard R1, took R4's ignore for an inspection and ignored 193 in turn.)"""
+        super().heard_round(commits)
+        listed = set().union(*(c.inspected for c in commits.values()))
+        for room in self.rooms:
+            if room not in listed and room not in self.results:
+                self.inspected_by.pop(room, None)
+                self.lost.add(room)
+
     def blockers(self, step: int) -> list[Visit]:
         """`Brain.blockers`, and the visits another robot's later event says it is past but
         whose own decision never reached us. (Found by the simulator: T max=20 run 45, R4's

@@ -119,6 +119,8 @@ SUBT_CASES = [
     ("a sensor round opened in a contact of 0.2 s stood its robot still for 200 s, until "
      "everyone counted everyone overdue", "visibility:max=20", 82,
      ["sensor:23:rc:nan", "kill:R1:at=45.439"]),
+    ("a robot ignored a room on the word of one since dead, and another took that ignore "
+     "for an inspection", "visibility:max=10", 97, ["kill:R1:at=29.445", "sensor:388:rc:range"]),
 ]
 
 
