@@ -32,6 +32,7 @@ from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
 from robot_agent.brain import _HEARD, PASS, Brain, Visit
+from robot_agent.qlearning import SHUTDOWN
 
 
 @dataclass
@@ -89,6 +90,19 @@ class ContactBrain(Brain):
                 self.inspected_by.pop(room, None)
                 self.lost.add(room)
 
+    def _orphans(self) -> list[str]:
+        """`Brain._orphans`, and the rooms to inspect again (`lost`) that no healthy robot
+        still has ahead: out of contact a healthy robot may have passed one on a Q-value
+        that turned out false (found by the simulator: T max=20 run 82, rooms no commit held
+        inspected were left to no one, and the robots at the outside shut down)."""
+        out = super()._orphans()
+        if self.epoch == 0 or not self.lost:
+            return out
+        healthy, have = self._healthy_set(), set(out)
+        return out + [room for room in sorted(self.lost - have, key=natural_key)
+                      if not any(v.robot in healthy and self.progress.get(v.robot, 0) <= v.step
+                                 for v in self._visits.get(room, ()))]
+
     def blockers(self, step: int) -> list[Visit]:
         """`Brain.blockers`, and the visits another robot's later event says it is past but
         whose own decision never reached us. (Found by the simulator: T max=20 run 45, R4's
@@ -105,7 +119,15 @@ class ContactBrain(Brain):
         return out
 
     def next_action(self, step: int) -> str | None:
+        """`Brain.next_action`, passing visits only robots out of contact block; and at the
+        outside we do not shut down while a robot of the plan is out of contact: if it never
+        comes back, its rooms are re-planned once it is overdue, and someone must be left to
+        take them. (Found by the simulator: a generated tunnel, max=10, run 136: R1 was
+        killed out there, the others finished and shut down before it was overdue, and its
+        rooms were missed.) The wait ends when it is back, done, or overdue."""
         action = super().next_action(step)
+        if action == SHUTDOWN and self.away & set(self.participants()):
+            return None
         if action is None and self.away and self.round is None and step < len(self.route):
             blockers = self.blockers(step)
             if blockers and all(v.robot in self.away for v in blockers):

@@ -124,6 +124,27 @@ SUBT_CASES = [
 ]
 
 
+# (what it was, comms, run seed, faults): a generated tunnel of 60 rooms, 4 robots, seed 1.
+TUNNEL60_CASES = [
+    ("R1 was killed out there and the others shut down before it was overdue: its rooms "
+     "were missed (robots that finish now wait at the outside for one out of contact)",
+     "visibility:max=10", 136, ["kill:R4:at=5.344", "kill:R1:at=3.445"]),
+    ("a restarting coordinator saw the robots' tokens come back (the simulator's own bug), "
+     "never heard of them once up, and counted robots at base overdue",
+     "visibility:max=5", 58, ["kill:R1:after=1", "kill:coordinator:at=3.738"]),
+]
+
+
+@pytest.mark.parametrize("case", TUNNEL60_CASES, ids=[c[0][:40] for c in TUNNEL60_CASES])
+def test_a_bug_the_campaign_found_on_a_generated_tunnel_stays_fixed(case):
+    _, comms, run_seed, faults = case
+    mine = generate_mine(kind="tunnel", rooms=60, exits=1, seed=14)
+    c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
+                 seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
+    out, violations = campaign_check(c, list(c.given), run_seed)
+    assert violations == [] and out.report["complete"] and not out.report["missed"]
+
+
 @needs_shared
 @pytest.mark.parametrize("case", SUBT_CASES, ids=[c[0][:40] for c in SUBT_CASES])
 def test_a_bug_the_campaign_found_out_of_contact_stays_fixed(case):

@@ -140,8 +140,8 @@ class Lifecycle:
 
     def _see(self, watcher: str, key: str, alive: bool) -> None:
         w = self.nodes[watcher]
-        if w.state in ("crashed", "exited", "down"):
-            return
+        if w.state in ("crashed", "exited", "down", "restarting"):
+            return  # (restarting: found by the campaign, a token seen then was never told)
         if alive and not self._holders.get(key):
             return  # withdrawn meanwhile
         if not any(intersects(expr, key) for expr in w.watches):
