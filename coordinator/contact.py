@@ -1,7 +1,8 @@
 """Out of contact is not dead (issue 15): the coordinator's side under ``--comms visibility``
 (a mixin of `CoordinatorCore`, before `Plans` and its `RobotIntake`).
 
-Under ``--comms full`` nothing here acts. Under visibility a robot whose token vanished is
+Under ``--comms full``, and under visibility with ``policy=recall`` (the comparator: the
+policy before issue 15), nothing here acts. Under visibility a robot whose token vanished is
 "out of contact": still active (the mission waits for it, its results are taken when they
 come), and counted dead only once it is overdue (`qlacs_kernel.overdue`, from the plan every
 robot follows, so the robots and the coordinator reach the same time). The mission then ends
@@ -27,12 +28,13 @@ class Contact:
     """Contact handling of `CoordinatorCore` (a mixin: it shares the core's state)."""
 
     def _contact_init(self) -> None:
-        self.visibility = not parse_comms(self.s.comms).full
+        # Visibility with the carry policy; under full, or recall, the cores run as always.
+        self.carry = parse_comms(self.s.comms).carries
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
         self._reacked = -1e18  # when every robot's results were last acknowledged again
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
-        if not self.visibility:
+        if not self.carry:
             super()._robot_alive(rid, alive)
             return
         if alive:
@@ -76,7 +78,7 @@ class Contact:
     def check_overdue(self) -> None:
         """Count dead the robots out of contact that are overdue now; and every REACK_S,
         acknowledge every robot's stored results again."""
-        if not self.visibility:
+        if not self.carry:
             return
         now = self._wall()
         if now >= self._reacked + REACK_S:
@@ -97,7 +99,7 @@ class Contact:
     def overdue_wake(self) -> float | None:
         """The next time (core time) a robot out of contact may turn overdue, or every
         robot's results are acknowledged again."""
-        if not self.visibility:
+        if not self.carry:
             return None
         times = [next_check(due, since) - self.wall0 for rid, since in self.away_since.items()
                  if (due := self.due(rid)) is not None]

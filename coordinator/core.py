@@ -310,7 +310,7 @@ class CoordinatorCore(Contact, Plans):
         """The grace is over: a robot of the plan that is still active in the store but shows
         no token died while we were down (under visibility: is out of contact, `contact`)."""
         self.recovering_until = None
-        if self.visibility:
+        if self.carry:
             self.recovered_away()
             return
         for rid in self.m.plan.robots if self.m.plan else ():

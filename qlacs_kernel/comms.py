@@ -1,8 +1,8 @@
 """Who hears whom underground: the `--comms` model of a mission. Pure (no I/O, no clock).
 
 ``--comms full`` (the default): every process hears every other, as the fleet has always
-assumed. ``--comms visibility[:max=C,relays=K]``: the DARPA SubT simulator's visibility model
-(osrf/subt at 083c6a8acb0c25aa1a35e34517e628cd3b52ae77):
+assumed. ``--comms visibility[:max=C,relays=K,policy=P]``: the DARPA SubT simulator's
+visibility model (osrf/subt at 083c6a8acb0c25aa1a35e34517e628cd3b52ae77):
 
 - ``subt_ign/src/VisibilityRfModel.cc``, ``VisibilityModel::ComputeReceivedPower``: the
   received power is minus infinity (no link at all) when the visibility cost between the two
@@ -26,6 +26,12 @@ Radios: every robot (in the room it last reached), the base station at the mine'
 and relays robots drop. The sensors process has none: it stands for each robot's own
 instruments (`deploy.sim.radio`). A robot carries K relays and drops one by
 `drop_relay`'s rule. Not modelled: SubT's log-normal fading and range loss.
+
+The policy says what the cores make of the model: ``carry`` (the default, issue 15) keeps a
+robot out of contact working and suspects it only once overdue (`qlacs_kernel.overdue`);
+``recall`` is the fleet's policy before issue 15 (a vanished token is a death: the robot cut
+off stops, is recalled, its rooms re-planned), kept as the comparator of experiments: the
+cores then run exactly as under ``full`` while the radio model still applies.
 """
 
 from __future__ import annotations
@@ -39,6 +45,9 @@ from qlacs_kernel.mine import Mine
 
 FULL, VISIBILITY = "full", "visibility"
 MODES = (FULL, VISIBILITY)
+CARRY, RECALL = "carry", "recall"
+POLICIES = (CARRY, RECALL)
+_SETTINGS = "max=C, relays=K, policy=carry|recall"
 #: The name of the base station's radio among the radios `Radios.components` is given.
 BASE = "base"
 
@@ -53,51 +62,68 @@ class CommsError(ConfigError):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CommsSpec:
-    """A parsed ``--comms``: the mode, and for visibility the cost limit and relays per robot."""
+    """A parsed ``--comms``: the mode, and for visibility the cost limit, relays per robot and
+    the policy of the cores."""
 
     mode: str = defaults.COMMS
     max_cost: float = defaults.COMMS_COST_MAX
     relays: int = defaults.COMMS_RELAYS
+    policy: str = defaults.COMMS_POLICY
 
     @property
     def full(self) -> bool:
         return self.mode == FULL
 
     @property
+    def carries(self) -> bool:
+        """Whether the cores keep working out of contact (visibility, policy carry); False:
+        they run as under full (a vanished token is a death), the radio model or not."""
+        return not self.full and self.policy == CARRY
+
+    @property
     def label(self) -> str:
-        """The text that parses back to this spec (for replay commands)."""
+        """The text that parses back to this spec (for replay commands); the policy only when
+        it is not the default (the label's text before policies existed is unchanged)."""
         if self.full:
             return FULL
-        return f"{VISIBILITY}:max={self.max_cost:g},relays={self.relays}"
+        tail = "" if self.policy == defaults.COMMS_POLICY else f",policy={self.policy}"
+        return f"{VISIBILITY}:max={self.max_cost:g},relays={self.relays}{tail}"
 
 
 def parse_comms(text: str | None) -> CommsSpec:
-    """``full`` (or nothing) or ``visibility[:max=C,relays=K]``; anything else is a one-line
-    CommsError (a ConfigError) naming the problem."""
+    """``full`` (or nothing) or ``visibility[:max=C,relays=K,policy=carry|recall]``; anything
+    else is a one-line CommsError (a ConfigError) naming the problem."""
     raw = (text if text is not None else defaults.COMMS).strip()
     mode, _, tail = raw.partition(":")
     what = raw
     if mode not in MODES:
-        raise CommsError(what, f"unknown mode {mode!r} (use full, or visibility[:max=C,"
-                          "relays=K])")
+        raise CommsError(what, f"unknown mode {mode!r} (use full, or visibility[:{_SETTINGS}])")
     if mode == FULL:
         if tail:
             raise CommsError(what, "full takes no settings")
         return CommsSpec(mode=FULL)
-    values: dict[str, float | int] = {}
+    values: dict[str, float | int | str] = {}
     for part in tail.split(",") if tail else ():
         key, eq, value = (x.strip() for x in part.partition("="))
-        if key not in ("max", "relays"):
-            raise CommsError(what, f"unknown setting {part.strip()!r} (use max=C, relays=K)")
+        if key not in ("max", "relays", "policy"):
+            raise CommsError(what, f"unknown setting {part.strip()!r} (use {_SETTINGS})")
         if not eq:
             raise CommsError(what, f"{key} needs a value, e.g. {key}="
-                              f"{'10' if key == 'max' else '2'}")
+                              + {"max": "10", "relays": "2", "policy": RECALL}[key])
         if key in values:
             raise CommsError(what, f"{key} is given twice")
-        values[key] = _number(what, key, value)
+        values[key] = _policy(what, value) if key == "policy" else _number(what, key, value)
     return CommsSpec(mode=VISIBILITY,
                      max_cost=float(values.get("max", defaults.COMMS_COST_MAX)),
-                     relays=int(values.get("relays", defaults.COMMS_RELAYS)))
+                     relays=int(values.get("relays", defaults.COMMS_RELAYS)),
+                     policy=str(values.get("policy", defaults.COMMS_POLICY)))
+
+
+def _policy(what: str, value: str) -> str:
+    if value not in POLICIES:
+        raise CommsError(what, f"policy {value!r} is not one (use carry: keep working out of "
+                          "contact, or recall: stop when cut off and be recalled)")
+    return value
 
 
 def _number(what: str, key: str, value: str) -> float | int:

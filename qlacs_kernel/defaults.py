@@ -69,6 +69,9 @@ DEFERRED_MAX = 256
 COMMS = "full"
 COMMS_COST_MAX = 10.0
 COMMS_RELAYS = 0
+#: What the cores make of visibility: carry (keep working out of contact, issue 15) or recall
+#: (the policy before it, as under full: a robot cut off is dead, recalled; the comparator).
+COMMS_POLICY = "carry"
 #: Under visibility (`qlacs_kernel.overdue`): a robot out of contact is suspected only once it
 #: is overdue, OVERDUE_FACTOR times its plan's travel time after the plan, plus OVERDUE_MARGIN_S.
 OVERDUE_FACTOR = 2.0

@@ -1,8 +1,9 @@
 """Out of contact is not dead (issue 15): how a robot's core treats vanished tokens under
 ``--comms visibility`` (a mixin of `RobotCore`, before the mixins whose methods it wraps).
 
-Under ``--comms full`` nothing here acts: every method hands over to the one it overrides.
-Under visibility:
+Under ``--comms full``, and under visibility with ``policy=recall`` (the policy before issue
+15, kept as the experiments' comparator), nothing here acts: every method hands over to the
+one it overrides. Under visibility (``policy=carry``, the default):
 
 - A robot whose token vanished is out of contact, not dead: no round is opened for it, we keep
   following our plan. It is counted dead (`Recovery.heard_gone`, and so re-planned by the
@@ -54,13 +55,14 @@ class Contact:
     `Vetting`, whose methods it wraps: it shares the core's state)."""
 
     def __init__(self) -> None:
-        self.visibility = not parse_comms(self.s.comms).full
+        # Visibility with the carry policy; under full, or recall, the cores run as always.
+        self.carry = parse_comms(self.s.comms).carries
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
-        self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
+        self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
 
     def heard_gone(self, rid: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().heard_gone(rid, now)
             return
         if rid not in self.away_since and rid not in self.brain.dead:
@@ -70,7 +72,7 @@ class Contact:
                       "only once overdue)")
 
     def enter_cut_off(self, why: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().enter_cut_off(why, now)
             return
         self.info(f"{why}: out of contact, carrying on with the plan")
@@ -79,16 +81,16 @@ class Contact:
         """A silent sensor is a sensor fault here, whoever answers: the sensors are the
         robot's own instruments, read anywhere (`deploy.sim.radio.UNWIRED`). (Found by the
         simulator: a robot out of contact with a slow sensor retried it for ever, "cut off".)"""
-        super().contact_for_reading(answered or self.visibility, now)
+        super().contact_for_reading(answered or self.carry, now)
 
     def housekeeping(self, now: float) -> None:
-        if self.visibility:
+        if self.carry:
             self._overdue(now)
         super().housekeeping(now)
 
     def rounds(self, now: float) -> None:
         b = self.brain
-        if self.visibility and b.round is None and not b.declared_dead() and any(
+        if self.carry and b.round is None and not b.declared_dead() and any(
                 r != self.s.robot and r not in self.up for r in b.participants()):
             return  # a participant is out of contact: the round would wait for it
         super().rounds(now)
@@ -125,7 +127,7 @@ class Contact:
         only the robots we counted overdue ourselves, and those the plan leaves out. (Found by
         the simulator: a stolen identity's commit named its robot dead, out of contact, and
         was believed at once.)"""
-        if not self.visibility:
+        if not self.carry:
             return super().seen_dead()
         return self.overdue_seen | self.brain.plan_dead
 

@@ -131,7 +131,7 @@ class Hearing:
                     held.pop(room, None)
                 # What we hold for others matters to no decision before our own end.
                 self.quiet = self.phase != FINAL and not disputed
-                if self.visibility and self.merge_ack(msg):
+                if self.carry and self.merge_ack(msg):
                     self.quiet = False  # what the base holds, heard on contact (`contact`)
                 return
             for room in msg.rooms + msg.refused:  # stored, or refused for good

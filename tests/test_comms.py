@@ -101,7 +101,7 @@ def test_mission_spec_refuses_visibility_for_real_processes_in_one_line():
     with pytest.raises(SpecError) as err:
         MissionSpec(comms="wifi")
     assert str(err.value) == ("--comms 'wifi': unknown mode 'wifi' (use full, or "
-                              "visibility[:max=C,relays=K])")
+                              "visibility[:max=C, relays=K, policy=carry|recall])")
 
 
 @needs_shared

@@ -49,10 +49,11 @@ Clock = Annotated[str, typer.Option(
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
 Comms = Annotated[str, typer.Option(
-    metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
-    "the DARPA SubT model, radios hear each other within a path cost of C (default 10) and "
-    "messages hop over any chain of radios; each robot drops up to K relays (default 0). "
-    "docs/comms.md.")]
+    metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K,"
+    "policy=P]: the DARPA SubT model, radios hear each other within a path cost of C (default "
+    "10) and messages hop over any chain of radios; each robot drops up to K relays (default "
+    "0); policy carry (default: keep working out of contact) or recall (the policy before: "
+    "a robot cut off is dead). docs/comms.md.")]
 Secure = Annotated[Optional[Path], typer.Option(
     "--secure", metavar="DIR", help="Secure profile: mutual TLS and access "
     "control with the certificates in DIR (make them with `qlacs certs init DIR`). Endpoints "
