@@ -13,6 +13,11 @@ are acknowledged again, so that the robot back in contact learns what base holds
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from statistics import median
+from typing import Any
+
+from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
@@ -24,16 +29,76 @@ from qlacs_kernel.overdue import due_at, next_check, overdue
 REACK_S = 2.0
 
 
+@dataclass
+class ContactLog:
+    """What base saw of each robot's contact under visibility (either policy): when its
+    token vanished while it was active, when it came back, and who was counted overdue.
+    Pure: every time is passed in (unix seconds, the coordinator's clock)."""
+
+    away: dict[str, float] = field(default_factory=dict)  # robot -> out of contact since
+    total: dict[str, float] = field(default_factory=dict)  # robot -> closed spells, s
+    overdue: set[str] = field(default_factory=set)  # counted dead for being overdue
+
+    def gone(self, rid: str, now: float) -> None:
+        self.away.setdefault(rid, now)
+
+    def back(self, rid: str, now: float) -> None:
+        if rid in self.away:
+            self.total[rid] = self.total.get(rid, 0.0) + now - self.away.pop(rid)
+
+    def entry(self, rid: str, status: str, plan_at: float, now: float) -> dict[str, Any]:
+        """One robot's contact as the report and `qlacs status` give it: `state` (in contact,
+        out of contact, overdue, dead, shut down), `since_s` (out of contact since, seconds
+        after the plan) and `out_of_contact_s` (in all, the spell still open counted to
+        `now`)."""
+        since = self.away.get(rid)
+        state = ({"dead": "overdue" if rid in self.overdue else "dead",
+                  "shutdown": "shut down"}.get(status)
+                 or ("out of contact" if since is not None else "in contact"))
+        spent = self.total.get(rid, 0.0) + (now - since if since is not None else 0.0)
+        return {"state": state,
+                "since_s": round(since - plan_at, 3) if since is not None else None,
+                "out_of_contact_s": round(spent, 3)}
+
+
+def late_results(results: dict[str, list], late_s: float = defaults.LATE_RESULT_S
+                 ) -> dict[str, Any]:
+    """Results that reached base late: stored more than `late_s` after their robot inspected
+    the room (by its `inspected_at`, sent under visibility); in all and per robot, how many
+    and the median and largest delay (s)."""
+    delays: dict[str, list[float]] = {}
+    for recs in results.values():
+        for rec in recs:
+            if rec.inspected_at is not None and rec.at - rec.inspected_at > late_s:
+                delays.setdefault(rec.robot, []).append(rec.at - rec.inspected_at)
+
+    def stats(xs: list[float]) -> dict[str, Any]:
+        return {"count": len(xs), "median_s": round(median(xs), 3) if xs else None,
+                "max_s": round(max(xs), 3) if xs else None}
+
+    return {"threshold_s": late_s, **stats([x for xs in delays.values() for x in xs]),
+            "by_robot": {r: stats(delays[r]) for r in sorted(delays, key=natural_key)}}
+
+
 class Contact:
     """Contact handling of `CoordinatorCore` (a mixin: it shares the core's state)."""
 
     def _contact_init(self) -> None:
+        comms = parse_comms(self.s.comms)
         # Visibility with the carry policy; under full, or recall, the cores run as always.
-        self.carry = parse_comms(self.s.comms).carries
+        self.carry = comms.carries
+        self.radio = not comms.full  # either policy: base keeps its view of contact
+        self.contact = ContactLog()
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
         self._reacked = -1e18  # when every robot's results were last acknowledged again
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
+        if self.radio:
+            v = self.m.robots.get(rid)
+            if alive:
+                self.contact.back(rid, self._wall())
+            elif v is not None and v.status == "active":
+                self.contact.gone(rid, self._wall())
         if not self.carry:
             super()._robot_alive(rid, alive)
             return
@@ -93,6 +158,7 @@ class Contact:
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
+            self.contact.overdue.add(rid)
             self.mark_dead(rid, f"robot {rid} overdue (due back {now - due:.1f} s ago, last in "
                            f"{v.room} after {v.step} step(s)): marked dead")
 
@@ -106,3 +172,20 @@ class Contact:
         # Not before a restart's grace is over (nothing is checked meanwhile).
         times.append(max(self._reacked - self.wall0 + REACK_S, self.recovering_until or 0.0))
         return min(times)
+
+    def contact_view(self) -> dict[str, Any]:
+        """Under visibility, base's view of contact for the report (`extra`, kept by the
+        "finished" event for `qlacs replay`) and the snapshot (`qlacs status`): the comms
+        model and per robot its `ContactLog.entry`; {} under full."""
+        if not self.radio:
+            return {}
+        m = self.m
+        t0 = m.plan_at or m.started
+        return {"comms": parse_comms(self.s.comms).label,
+                "robots": {rid: self.contact.entry(rid, m.robots[rid].status, t0, self._wall())
+                           for rid in sorted(m.robots, key=natural_key)}}
+
+    def contact_extra(self) -> dict[str, Any]:
+        """``{"contact": contact_view()}`` under visibility, {} under full (nothing added)."""
+        view = self.contact_view()
+        return {"contact": view} if view else {}

@@ -245,7 +245,8 @@ class CoordinatorCore(Contact, Plans):
         elif isinstance(e, fx.Asked):
             if e.key == k.snapshot:
                 snap = p.Snapshot(mission=self.s.mission, phase=self.m.phase, state={
-                    **self.m.snapshot(), "rejected": {**self.rejected, **self._refused()}})
+                    **self.m.snapshot(), **self.contact_extra(),
+                    "rejected": {**self.rejected, **self._refused()}})
                 self._out.append(fx.Answer(e.qid, k.snapshot, self._encode(snap, k.snapshot)))
             else:
                 self._out.append(fx.Decline(e.qid))
@@ -338,7 +339,7 @@ class CoordinatorCore(Contact, Plans):
         if m.phase not in ("finished", "aborted"):
             m.phase = "aborted"
         extra = {"coordinator_pid": self.pid, "coordinator_rss_bytes": self._rss(),
-                 "store": str(store_path(self.s)), "clock": self.s.clock}
+                 "store": str(store_path(self.s)), "clock": self.s.clock, **self.contact_extra()}
         if self.sim_now is not None:
             # Simulated seconds from the plan until the last robot was outside.
             ends = [v.final.t for v in m.robots.values()

@@ -234,7 +234,8 @@ class RobotIntake(Claims):
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
                 "step": msg.step, "at": self.m.results[msg.room][-1].at,
                 "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted),
-                "recheck": msg.recheck})
+                "recheck": msg.recheck}
+                | ({"inspected_at": msg.inspected_at} if msg.inspected_at is not None else {}))
             self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                       "step": msg.step, "epoch": msg.epoch,
                                       "verdict": msg.verdict, "relayed_by": relayed_by,

@@ -62,6 +62,7 @@ class Inspection:
     step: int = 0  # the visit of the robot's route
     untrusted: list[str] = field(default_factory=list)  # kinds the robot did not trust
     recheck: bool = False  # a re-inspection of a room whose result was not trusted
+    inspected_at: float | None = None  # unix s, the robot's clock (visibility): how late
 
 
 class Mission:
@@ -121,7 +122,7 @@ class Mission:
         """Store a result; False if it was already stored (a re-send)."""
         return self.add_result(msg.room, Inspection(
             msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
-            self.wall, msg.t, msg.step, list(msg.untrusted), msg.recheck))
+            self.wall, msg.t, msg.step, list(msg.untrusted), msg.recheck, msg.inspected_at))
 
     def add_result(self, room: str, rec: Inspection) -> bool:
         """Keep one robot's result for a room (also what a restart reads back from the

@@ -55,7 +55,7 @@ def recover(store: MissionStore, m: Mission) -> bool:
         m.add_result(room, Inspection(rid, rec["verdict"], rec["reasons"], rec["readings"],
                                       rec["cost"], rec["epoch"], rec["at"], rec.get("t"),
                                       rec.get("step", 0), rec.get("untrusted", []),
-                                      rec.get("recheck", False)))
+                                      rec.get("recheck", False), rec.get("inspected_at")))
     for kind, _, data in store.events():
         if kind == "lost" and data.get("t") is not None:
             m.death_t.setdefault(data["robot"], data["t"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
+from coordinator.contact import late_results
 from qlacs_kernel.entry import decide_report
 from qlacs_kernel.hazards import INCONCLUSIVE, UNSAFE, VERDICTS, WARNING
 from qlacs_kernel.keys import natural_key
@@ -66,9 +67,20 @@ def mission_report(m: Mission, rejected: dict[str, int], extra: dict[str, Any] |
     }
     entry = decide_report(report)
     report["entry_decision"], report["entry"] = entry.decision, entry.as_dict()
+    report["results_at_base_s"] = at_base_s(m)
     if extra:
         report.update(extra)
+    if report.get("contact"):  # under visibility (`coordinator.contact`): how late results came
+        report["contact"] = {**report["contact"], "late": late_results(m.results)}
     return report
+
+
+def at_base_s(m: Mission) -> float | None:
+    """Seconds from the plan until every room's first result was stored (at base, where a
+    result counts); None while a room has none."""
+    if m.plan_at is None or not m.results or m.missed():
+        return None
+    return round(max(recs[0].at for recs in m.results.values() if recs) - m.plan_at, 4)
 
 
 def _rejections(own: dict[str, int], robots: dict[str, RobotView],

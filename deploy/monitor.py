@@ -49,8 +49,8 @@ def from_report(report: dict[str, Any]) -> dict[str, Any]:
             "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
             "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound"),
             "entry": entry_of(report),
-            "rejected": (report.get("rejected_messages") or {}).get("by_kind") or {}}
-
+            "rejected": (report.get("rejected_messages") or {}).get("by_kind") or {},
+            "contact": report.get("contact")}  # under visibility (None: full, or older)
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from deploy.render_contact import contact_cell
 from deploy.render_sensors import suspect_text
 
 if TYPE_CHECKING:
@@ -27,6 +28,9 @@ def q_summary(robot: dict[str, Any]) -> tuple[int | None, float | None]:
 
 def robot_row(w: Watch, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
     status, token = r.get("status"), w.alive.get(rid)
+    # Under visibility, base's view of its contact (`coordinator.contact`): a robot out of
+    # contact is away, not LOST.
+    contact = ((snap.get("contact") or {}).get("robots") or {}).get(rid)
     # Declared dead, came back, handed over: `dead` (recalled) as in the report, not "shut
     # down" (status said so once it left, while the report said dead, recalled: true).
     recalled = rid in w.recalled or bool(r.get("recalled"))
@@ -35,6 +39,8 @@ def robot_row(w: Watch, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> di
     elif status == "dead" or rid in w.dead or recalled:
         alive = "back" if token else "dead"
         doing = "recalled" if recalled or token else "-"
+    elif token is False and contact and contact.get("state") == "out of contact":
+        alive, doing = "away", r.get("activity") or "-"
     elif token is False and w.lost.pending(rid):
         alive, doing = "?", r.get("activity") or "-"  # gone, or shutting down: not known yet
     elif token is False:
@@ -57,4 +63,5 @@ def robot_row(w: Watch, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> di
     return {"id": rid, "alive": alive, "doing": doing, "room": room, "step": step,
             "route_length": route,
             "inspected": len(set(r.get("inspected") or []) | w.heard.get(rid, set())),
-            "cost": cost, "q_entries": entries, "q_max": qmax, "q_last": w.last_q.get(rid)}
+            "cost": cost, "q_entries": entries, "q_max": qmax, "q_last": w.last_q.get(rid)
+            } | ({"contact": contact_cell(contact)} if snap.get("contact") else {})

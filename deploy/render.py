@@ -13,6 +13,7 @@ from rich.text import Text
 
 from deploy.entry_view import lines as entry_lines
 from deploy.entry_view import names, why
+from deploy.render_contact import contact_lines
 from deploy.render_sensors import sensor_lines, suspect_text
 from qlacs_kernel.auth import parse_refusal, refusal_lines
 from qlacs_kernel.entry import entry_of
@@ -220,6 +221,7 @@ def summary(report: dict[str, Any], extra: list[str] | None = None) -> Group:
     dups, missed = report.get("duplicates") or [], report["missed"]
     lines.append(Text(f"Duplicates: {_names(dups) if dups else 'none'}; missed: "
                       f"{_names(missed) if missed else 'none'}."))
+    lines += [Text(line) for line in contact_lines(report)]  # under visibility only
     secure = (report.get("launcher") or {}).get("secure")
     if secure:
         refused = sum(n for k, n in ((report.get("rejected_messages") or {}).get("by_kind")

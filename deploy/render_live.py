@@ -19,8 +19,8 @@ LIVE_EVENTS = 8
 LIVE_ROOMS_IN_FULL = 30
 _PHASE_STYLE = {"running": "bold cyan", "finished": "bold green", "aborted": "bold red"}
 _ROOM_STATE_STYLE = {"inspected": "green", "claimed": "cyan", "not inspected": "dim"}
-_ALIVE_STYLE = {"yes": "green", "LOST": "bold red", "dead": "bold red", "back": "yellow",
-                "-": "dim", "?": "dim"}
+_ALIVE_STYLE = {"yes": "green", "away": "yellow", "LOST": "bold red", "dead": "bold red",
+                "back": "yellow", "-": "dim", "?": "dim"}
 
 
 def clock(seconds: float | None) -> str:
@@ -96,6 +96,9 @@ def _live_robots(robots: list[dict[str, Any]]) -> Table:
     t.add_column("Q n", justify="right", min_width=3)
     t.add_column("Q max", justify="right")
     t.add_column("Q last", justify="right")
+    contact = any("contact" in r for r in robots)  # under visibility only
+    if contact:
+        t.add_column("contact", no_wrap=True)
     for r in robots:
         alive = r.get("alive") or "?"
         steps = f"{r.get('step', 0)}/{r['route_length']}" if r.get("route_length") else "-"
@@ -104,7 +107,8 @@ def _live_robots(robots: list[dict[str, Any]]) -> Table:
                        else ""),
                   r.get("room") or "-", steps, str(r.get("inspected", 0)), _num(r.get("cost")),
                   str(r["q_entries"]) if r.get("q_entries") is not None else "-",
-                  _num(r.get("q_max")), _num(r.get("q_last")))
+                  _num(r.get("q_max")), _num(r.get("q_last")),
+                  *([r.get("contact") or "-"] if contact else []))
     return t
 
 

@@ -83,10 +83,21 @@ class Envelope:
     signature: bytes = b""  # what followed them (empty: unsigned)
 
 
+#: Field metadata of an optional field added to a message later: left out of the body while
+#: it holds None (its default), so messages that do not use it keep their bytes (and the
+#: simulator's hashes), and a reader without it is not sent a field it does not know.
+OMIT_NONE = {"omit_none": True}
+
+
 def _body(msg: Message) -> dict[str, Any]:
     # Fields hold only builtin scalars, lists and dicts (`_checker` refuses anything else), so
     # a shallow copy is what msgpack needs: no recursive `asdict` deep copy per message.
-    return {name: getattr(msg, name) for name in _shape(type(msg)).order}
+    shape = _shape(type(msg))
+    body = {name: getattr(msg, name) for name in shape.order}
+    for name in shape.omit:
+        if body[name] is None:
+            del body[name]
+    return body
 
 
 def decode(payload: bytes | bytearray | memoryview, *,
@@ -193,6 +204,7 @@ class _Shape:
     names: frozenset[str]
     required: tuple[str, ...]
     checks: dict[str, typing.Callable[[Any], bool]]
+    omit: tuple[str, ...]  # left out while None (`OMIT_NONE`)
 
 
 _SHAPES: dict[type, _Shape] = {}
@@ -208,7 +220,8 @@ def _shape(cls: type) -> _Shape:
             names=frozenset(f.name for f in fs),
             required=tuple(f.name for f in fs
                            if f.default is MISSING and f.default_factory is MISSING),
-            checks={f.name: _checker(hints[f.name]) for f in fs})
+            checks={f.name: _checker(hints[f.name]) for f in fs},
+            omit=tuple(f.name for f in fs if f.metadata.get("omit_none")))
         _SHAPES[cls] = shape
     return shape
 

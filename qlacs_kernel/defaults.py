@@ -72,6 +72,10 @@ COMMS_RELAYS = 0
 #: What the cores make of visibility: carry (keep working out of contact, issue 15) or recall
 #: (the policy before it, as under full: a robot cut off is dead, recalled; the comparator).
 COMMS_POLICY = "carry"
+#: A result is "late" when it reaches base more than this after its robot inspected the room
+#: (under visibility, where results say when): longer than a re-send period, so it was held
+#: out of contact, not merely in transit.
+LATE_RESULT_S = 1.0
 #: Under visibility (`qlacs_kernel.overdue`): a robot out of contact is suspected only once it
 #: is overdue, OVERDUE_FACTOR times its plan's travel time after the plan, plus OVERDUE_MARGIN_S.
 OVERDUE_FACTOR = 2.0

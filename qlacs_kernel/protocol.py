@@ -18,6 +18,7 @@ from typing import Any
 from qlacs_kernel.codec import (  # noqa: F401  (the codec's names, used as protocol.X)
     MAX_LARGE_PAYLOAD,
     MAX_PAYLOAD,
+    OMIT_NONE,
     VERSION,
     Encoder,
     Envelope,
@@ -76,6 +77,10 @@ class RoomInspected(Message):
     untrusted: list[str] = field(default_factory=list)
     #: A re-inspection: the room awaited one when the robot decided to inspect it.
     recheck: bool = False
+    #: When the robot inspected the room, unix seconds on its clock (the mission's clock its
+    #: core is given), so base can tell how late the result reached it: sent under
+    #: ``--comms visibility`` only (left out of the message under full: `OMIT_NONE`).
+    inspected_at: float | None = field(default=None, metadata=OMIT_NONE)
 
 
 @message("robot.ignored")

@@ -55,11 +55,18 @@ class Contact:
     `Vetting`, whose methods it wraps: it shares the core's state)."""
 
     def __init__(self) -> None:
+        comms = parse_comms(self.s.comms)
         # Visibility with the carry policy; under full, or recall, the cores run as always.
-        self.carry = parse_comms(self.s.comms).carries
+        self.carry = comms.carries
+        self.radio = not comms.full  # results say when they were inspected (how late)
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
+
+    def stamp(self, now: float) -> float | None:
+        """The inspection time a result carries under visibility (unix s; None under full:
+        the field is left out, the message's bytes as they always were)."""
+        return self.out.wall0 + now if self.radio else None
 
     def heard_gone(self, rid: str, now: float) -> None:
         if not self.carry:

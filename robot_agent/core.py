@@ -337,7 +337,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=b.epoch, step=step,
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
                               readings=reading.values, q=q, t=self.t(),
-                              untrusted=list(reading.untrusted),
+                              untrusted=list(reading.untrusted), inspected_at=self.stamp(now),
                               recheck=b.trust.awaits(room))
         b.heard_inspection(msg)
         self.out.send(self.keys.robot_event(self.s.robot), msg, now)
