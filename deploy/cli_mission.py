@@ -216,6 +216,17 @@ def experiment(
     skip_unreachable: SkipUnreachable = False,
     timeout: Annotated[float, typer.Option(help="Seconds each mission may last.")
                        ] = defaults.MISSION_TIMEOUT_S,
+    comms: Annotated[str, typer.Option(
+        metavar="MODELS", help="Radio models to compare, comma-separated, e.g. full,"
+        "visibility:max=20,visibility:max=10 (each as `qlacs sim --comms`; docs/comms.md); "
+        "visibility needs --engine sim.")] = defaults.COMMS,
+    policy: Annotated[Optional[str], typer.Option(
+        metavar="POLICIES", help="carry,recall: run each visibility model that names no "
+        "policy under each (recall: today's policy before issue 15, the comparator).")] = None,
+    engine: Annotated[str, typer.Option(
+        help="processes: every mission as `qlacs run` starts it; sim: `qlacs sim`'s cores in "
+        "this process (simulated seconds; the only one that runs visibility yet).")
+                      ] = "processes",
     as_json: Annotated[bool, typer.Option("--json", help="Print runs.json on stdout.")
                        ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -237,7 +248,8 @@ def experiment(
             planners=exp.parse_planners(planner), mine=mine, faults=tuple(fault or ()),
             scenario=scenario, clock=clock, time_scale=time_scale, seed=seed,
             skip_unreachable=skip_unreachable, timeout_s=timeout,
-            command=("qlacs", *sys.argv[1:])))
+            command=("qlacs", *sys.argv[1:]), comms=exp.comms_axis(comms, policy),
+            engine=engine))
         stop = StopFlag().install()
         with exp.progress_bar(err_console, prepared.total, not quiet) as (step, note):
             result = exp.run(prepared, stop, step, note)
@@ -252,8 +264,8 @@ def experiment(
                    f"{out / 'report.md'}, {out / 'runs.csv'}, {out / 'runs.json'} and "
                    f"{len(result.data['plots'])} plot file(s) in {out / 'plots'}")
     for r in failed if quiet else []:  # without --quiet, each was shown as it happened
-        err_console.print(f"run {r['planner']}-{r['robots']}r-{r['run']} failed: "
-                          f"{r['problem']}", markup=False)
+        err_console.print(f"run {Path(r['run_dir']).name} failed: {r['problem']}",
+                          markup=False)
     if result.interrupted:
         err_console.print(f"interrupted after {len(rows)} of {prepared.total} runs: every "
                           f"process stopped; what the finished runs gathered is in {out}",

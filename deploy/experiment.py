@@ -27,15 +27,17 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from coordinator.replay import EVENTS_FILE, read_events
 from deploy import launcher
 from deploy.experiment_report import report_markdown, runs_csv
+from deploy.experiment_sim import comms_fields, comms_slug, simulated
 from deploy.spec import MissionSpec
 from qlacs_kernel import defaults, fault_specs
+from qlacs_kernel.comms import POLICIES, parse_comms, parse_comms_list
 from qlacs_kernel.entry import entry_of
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import PLANNERS, robot_ids
@@ -65,6 +67,11 @@ class Settings:
     skip_unreachable: bool = False
     timeout_s: float = defaults.MISSION_TIMEOUT_S
     command: tuple[str, ...] = ()
+    #: The radio models to compare (`comms_axis`: labels of `qlacs_kernel.comms`), and what
+    #: runs the missions: processes (`qlacs run`'s launcher) or sim (`qlacs sim`'s cores in
+    #: this process, `deploy.experiment_sim`: the one that runs visibility so far).
+    comms: tuple[str, ...] = (defaults.COMMS,)
+    engine: str = "processes"
 
 
 @dataclass
@@ -89,6 +96,28 @@ def parse_robots(text: str) -> tuple[int, ...]:
     return tuple(sizes)
 
 
+ENGINES = ("processes", "sim")
+
+
+def comms_axis(text: str, policies: str | None = None) -> tuple[str, ...]:
+    """The radio models of an experiment, as labels: ``--comms`` (a list,
+    `comms.parse_comms_list`) crossed with ``--policy carry,recall`` for each visibility
+    model that names no policy itself (full has none)."""
+    wanted = [x.strip() for x in policies.split(",")] if policies else None
+    for name in wanted or ():
+        if name not in POLICIES:
+            raise ConfigError(f"--policy {policies!r}: {name!r} is not a policy; use "
+                              f"{', '.join(POLICIES)} (comma-separated)")
+    labels: list[str] = []
+    for text_of, spec in parse_comms_list(text):
+        named = spec.full or "policy=" in text_of or wanted is None
+        for policy in [spec.policy] if named else wanted or ():
+            label = replace(spec, policy=policy).label
+            if label not in labels:
+                labels.append(label)
+    return tuple(labels)
+
+
 def parse_planners(text: str) -> tuple[str, ...]:
     names = [x.strip() for x in text.split(",")]
     for name in names:
@@ -110,13 +139,19 @@ class Prepared:
 
     @property
     def total(self) -> int:
-        return len(self.s.planners) * len(self.s.robots) * self.s.runs
+        return len(self.s.planners) * len(self.s.robots) * len(self.s.comms) * self.s.runs
 
 
 def prepare(s: Settings) -> Prepared:
     """Check everything a user can get wrong before any process starts (ConfigError)."""
     if s.runs < 1:
         raise ConfigError(f"--runs {s.runs}: at least 1 run is needed")
+    if s.engine not in ENGINES:
+        raise ConfigError(f"--engine {s.engine!r}: use {' or '.join(ENGINES)}")
+    radio = [c for c in s.comms if not parse_comms(c).full]
+    if radio and s.engine != "sim":
+        raise ConfigError(f"--comms {radio[0]}: real processes cannot run visibility yet; "
+                          "add --engine sim (the simulator runs the same cores)")
     MissionSpec(clock=s.clock, time_scale=s.time_scale, timeout_s=s.timeout_s)  # checks them
     if s.out.exists() and not s.out.is_dir():
         raise ConfigError(f"--out {s.out}: is a file, not a directory")
@@ -173,22 +208,28 @@ def _missions(p: Prepared, stop: StopFlag, step: Callable[[int, str], None],
     """Run the missions, appending a row each; whether a stop cut the experiment short."""
     s = p.s
     prefix = new_mission_id()
-    todo = [(pl, n, k) for pl in s.planners for n in s.robots for k in range(1, s.runs + 1)]
-    for done, (planner, n, k) in enumerate(todo):
+    todo = [(pl, n, c, k) for pl in s.planners for n in s.robots for c in s.comms
+            for k in range(1, s.runs + 1)]
+    for done, (planner, n, comms, k) in enumerate(todo):
         if stop.is_set():
             return True
-        step(done, f"{planner}, {n} robots, run {k}/{s.runs}")
+        axis = len(s.comms) > 1
+        step(done, f"{planner}, {n} robots{f', {comms}' if axis else ''}, run {k}/{s.runs}")
         seed = s.seed + k - 1
-        name = f"{planner}-{n}r-{k}"
+        name = f"{planner}-{n}r-{comms_slug(comms)}-{k}" if axis else f"{planner}-{n}r-{k}"
         lines: deque[str] = deque(maxlen=5)  # the mission's last progress lines
-        outcome = launcher.run(launcher.RunSettings(
-            mine=s.mine, robots=n, planner=planner, time_scale=s.time_scale, seed=seed,
-            mission=f"{prefix}-{name}", run_dir=s.out / "runs" / name,
-            skip_unreachable=s.skip_unreachable, timeout_s=s.timeout_s,
-            faults=p.faults[n, seed], clock=s.clock), lines.append, stop)
+        if s.engine == "sim":
+            outcome = simulated(p.mine, s, planner, n, comms, seed, p.faults[n, seed],
+                                f"{prefix}-{name}", s.out / "runs" / name)
+        else:
+            outcome = launcher.run(launcher.RunSettings(
+                mine=s.mine, robots=n, planner=planner, time_scale=s.time_scale, seed=seed,
+                mission=f"{prefix}-{name}", run_dir=s.out / "runs" / name,
+                skip_unreachable=s.skip_unreachable, timeout_s=s.timeout_s,
+                faults=p.faults[n, seed], clock=s.clock), lines.append, stop)
         if outcome.code == launcher.EXIT_INTERRUPTED:
             return True  # that mission is not finished: it is left out
-        row = run_row(planner, n, k, seed, outcome)
+        row = run_row(planner, n, k, seed, outcome) | comms_fields(comms, outcome.report)
         rows.append(row)
         if row["problem"]:
             note(f"run {name} failed: {row['problem']}"
@@ -206,7 +247,7 @@ def settings_json(s: Settings) -> dict[str, Any]:
     d.pop("command")
     return d | {"out": str(s.out), "scenario": str(s.scenario) if s.scenario else None,
                 "robots": list(s.robots), "planners": list(s.planners),
-                "faults": list(s.faults)}
+                "faults": list(s.faults), "comms": list(s.comms)}
 
 
 def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
@@ -275,6 +316,13 @@ def draw_plots(p: Prepared, rows: list[dict[str, Any]],
                for r in rows if r["makespan"] is not None]
     if scaling:
         draw("scaling", lambda: plots.scaling_figure(scaling, folder / "scaling"))
+    if len(p.s.comms) > 1 or p.s.comms != ("full",):
+        from deploy.plots_comms import comms_figure
+
+        radio = [{k: r.get(k) for k in ("comms_range", "policy", "complete", "makespan",
+                                        "results_at_base_s", "rooms_at_base")} for r in rows]
+        if radio:
+            draw("comms", lambda: comms_figure(radio, folder / "comms", title=p.mine.name))
     for (planner, n), (report, run_dir) in reports.items():
         stem = f"{planner}-{n}r"
         draw(f"mission-{stem}", lambda r=report, st=stem: plots.mission_figure(

@@ -23,7 +23,10 @@ MEASURED = "## Measured on this machine"
 FIELDS = ("planner", "robots", "run", "seed", "mission", "complete", "entry_decision",
           "makespan", "lower_bound",
           "mission_time_s", "wall_time_s", "learning_bytes", "peak_rss_mb", "inspected",
-          "duplicates", "missed", "failures", "deaths", "run_dir", "problem")
+          "duplicates", "missed", "failures", "deaths", "run_dir", "problem",
+          # The radio model (`deploy.experiment_sim.comms_fields`), after the columns of old.
+          "comms", "comms_range", "policy", "results_at_base_s", "rooms_at_base", "late_results",
+          "late_max_s", "out_of_contact_s")
 #: What the statistics tables summarise: (row field, label).
 STATS = (("makespan", "Makespan"), ("mission_time_s", "Time (s)"),
          ("learning_bytes", "Memory (bytes)"), ("duplicates", "Duplicates"))
@@ -37,7 +40,7 @@ def runs_csv(rows: list[dict[str, Any]]) -> str:
     head = [f for f in FIELDS if f != "inspected"]
     w.writerow(head + [f"inspected_{rid}" for rid in ids])
     for row in rows:
-        w.writerow(["" if row[f] is None else row[f] for f in head]
+        w.writerow(["" if row.get(f) is None else row[f] for f in head]
                    + [",".join(row["inspected"].get(rid, [])) for rid in ids])
     return buf.getvalue()
 
@@ -96,16 +99,17 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
         md += ["With faults, Memory (bytes) counts the robots that shut down (a dead robot "
                "never reports its learning state).", ""]
     done = len(rows)
-    total = len(s["planners"]) * len(s["robots"]) * s["runs"]
+    total = len(s["planners"]) * len(s["robots"]) * len(_comms(s)) * s["runs"]
     ok = sum(not r["problem"] for r in rows)
     md += [f"{ok} of {total} runs completed"
            + (f"; interrupted after {done} run(s)" if data["interrupted"] else "") + ".", ""]
     for n in s["robots"]:
         md += [f"## {n} robots", ""]
         ids = robot_ids(n)
-        for planner in s["planners"]:
-            mine_rows = [r for r in rows if r["robots"] == n and r["planner"] == planner]
-            md += [f"### {planner}", ""]
+        for planner, comms in [(pl, c) for pl in s["planners"] for c in _comms(s)]:
+            mine_rows = [r for r in rows if r["robots"] == n and r["planner"] == planner
+                         and r.get("comms", "full") == comms]
+            md += [f"### {planner}" + (f", comms {comms}" if len(_comms(s)) > 1 else ""), ""]
             if not mine_rows:
                 md += ["No run finished.", ""]
                 continue
@@ -130,6 +134,8 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
                 md += ["No run completed: no statistics.", ""]
             md += _figures(links, f"mission-{planner}-{n}r", f"{planner}, {n} robots")
             md += _figures(links, f"timeline-{planner}-{n}r", f"{planner}, {n} robots: faults")
+    if len(_comms(s)) > 1 or _comms(s) != ["full"]:
+        md += _radio_section(s, rows, links)
     md += ["## Planners side by side", ""]
     md += _table(["Robots", "Planner", "Runs completed", "Median makespan", "Median time (s)",
                   "Duplicates", "Missed", "Entry"], [
@@ -160,6 +166,42 @@ def report_markdown(data: dict[str, Any], mine_name: str, plots: list[Path], out
                   for r in rows])
     md += _figures(links, "scaling", "makespan, wall time and memory against team size")
     return "\n".join(md).rstrip("\n") + "\n"
+
+
+def _comms(s: dict[str, Any]) -> list[str]:
+    return list(s.get("comms") or ["full"])  # an experiment from before the comms axis: full
+
+
+def _radio_section(s: dict[str, Any], rows: list[dict[str, Any]], links: dict[str, str]
+                   ) -> list[str]:
+    """The radio models side by side: per team, planner and model (range, policy), runs
+    completed, median makespan, median seconds until every room's result is at base (where
+    a result counts), late results, deaths."""
+    md = ["## Radio models side by side", "",
+          "Makespan: of the complete runs. At base (s): from the plan until every room's "
+          "result was stored at base (simulated seconds; `-` when a room never got one); rooms "
+          "at base: how many rooms' results got there. Late: results that reached "
+          "base more than 1 s after their inspection, median count per run. Policy carry "
+          "keeps a robot out of contact working; recall is the policy before (a robot cut "
+          "off is dead, recalled).", ""]
+    md += _table(["Robots", "Planner", "Comms", "Range", "Policy", "Runs completed",
+                  "Median makespan", "Median at base (s)", "Max at base (s)",
+                  "Median rooms at base", "Median late", "Deaths"], [
+        [str(n), planner, comms.split(":")[0], num(sel[0].get("comms_range")) if sel else "-",
+         (sel[0].get("policy") or "-") if sel else "-",
+         f"{sum(not r['problem'] for r in sel)}/{len(sel)}",
+         num(_median([r["makespan"] for r in sel if r["complete"] and r["makespan"] is not None])),
+         num(_median(ab := [r["results_at_base_s"] for r in sel
+                            if r.get("results_at_base_s") is not None])),
+         num(max(ab) if ab else None),
+         num(_median([r["rooms_at_base"] for r in sel if r.get("rooms_at_base") is not None])),
+         num(_median([r["late_results"] for r in sel if r.get("late_results") is not None])),
+         num(sum(r["deaths"] or 0 for r in sel))]
+        for n in s["robots"] for planner in s["planners"] for comms in _comms(s)
+        for sel in [[r for r in rows if r["robots"] == n and r["planner"] == planner
+                     and r.get("comms", "full") == comms]]])
+    return md + _figures(links, "comms", "makespan and time until every result is at base "
+                         "against the radio range, per policy")
 
 
 def _decisions(rows: list[dict[str, Any]]) -> str:

@@ -202,3 +202,23 @@ def drop_relay(radios: Radios, fixed: Iterable[str], here: str, there: str, left
     fixed = list(fixed)
     return (radios.reaches_base(here, fixed) and not radios.reaches_base(there, fixed)
             and radios.hears(here, there))
+
+
+def parse_comms_list(text: str) -> list[tuple[str, CommsSpec]]:
+    """A comma-separated list of ``--comms`` texts, as an experiment's axis takes it:
+    ``full,visibility:max=20,visibility:max=10,policy=recall``. A part that starts with a
+    mode begins a new model; any other part is a setting of the model before it. Each
+    (its text, its spec); a bad part is a one-line CommsError naming it."""
+    items: list[str] = []
+    for part in (x.strip() for x in text.split(",")):
+        if part.partition(":")[0] in MODES or not items:
+            items.append(part)
+        else:
+            items[-1] += ("," if ":" in items[-1] else ":") + part
+    out = [(item, parse_comms(item)) for item in items]
+    seen: set[CommsSpec] = set()
+    for item, spec in out:
+        if spec in seen:
+            raise CommsError(text, f"{item!r} is given twice")
+        seen.add(spec)
+    return out
