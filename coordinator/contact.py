@@ -19,6 +19,7 @@ from typing import Any
 
 from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
@@ -38,6 +39,9 @@ class ContactLog:
     away: dict[str, float] = field(default_factory=dict)  # robot -> out of contact since
     total: dict[str, float] = field(default_factory=dict)  # robot -> closed spells, s
     overdue: set[str] = field(default_factory=set)  # counted dead for being overdue
+    #: Relays the robots said they dropped, in the order heard: robot, room, relays left,
+    #: when (seconds after the plan, by the robot's clock).
+    relays: list[dict[str, Any]] = field(default_factory=list)
 
     def gone(self, rid: str, now: float) -> None:
         self.away.setdefault(rid, now)
@@ -183,7 +187,20 @@ class Contact:
         t0 = m.plan_at or m.started
         return {"comms": parse_comms(self.s.comms).label,
                 "robots": {rid: self.contact.entry(rid, m.robots[rid].status, t0, self._wall())
-                           for rid in sorted(m.robots, key=natural_key)}}
+                           for rid in sorted(m.robots, key=natural_key)},
+                "relays": list(self.contact.relays)}
+
+    def heard_relay(self, msg: p.RelayDropped) -> None:
+        """A robot dropped a relay (`robot_agent.relays`, the robot's decision): listed once,
+        logged, in the event log."""
+        log = self.contact.relays
+        if any(x["robot"] == msg.robot and x["room"] == msg.room for x in log):
+            return  # heard again (the network duplicated it)
+        t0 = self.m.plan_at or self.m.started
+        log.append({"robot": msg.robot, "room": msg.room, "left": msg.left,
+                    "t_s": round(msg.at - t0, 3)})
+        self._log(fx.info, f"robot {msg.robot} dropped a relay in {msg.room} ({msg.left} left)")
+        self._event("relay", {"robot": msg.robot, "room": msg.room, "left": msg.left}, msg.t)
 
     def contact_extra(self) -> dict[str, Any]:
         """``{"contact": contact_view()}`` under visibility, {} under full (nothing added)."""

@@ -25,7 +25,7 @@ from qlacs_kernel.trust import Result
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
-          p.ResultRelay)
+          p.ResultRelay, p.RelayDropped)
 
 
 class RobotIntake(Claims):
@@ -152,6 +152,8 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, msg)
+        elif isinstance(msg, p.RelayDropped) and self._check_room(msg.room):
+            self.heard_relay(msg)  # `contact`: listed in the report
         if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, self.pending_end.pop(rid))  # is its end due now?
 

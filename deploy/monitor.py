@@ -33,7 +33,7 @@ from qlacs_kernel.keys import Keys, natural_key
 log = logging.getLogger(__name__)
 
 _EVENT_TYPES = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed,
-                p.ReplanCommit, p.ResultRelay)
+                p.ReplanCommit, p.ResultRelay, p.RelayDropped)
 
 
 def from_report(report: dict[str, Any]) -> dict[str, Any]:

@@ -64,4 +64,6 @@ def robot_row(w: Watch, rid: str, r: dict[str, Any], snap: dict[str, Any]) -> di
             "route_length": route,
             "inspected": len(set(r.get("inspected") or []) | w.heard.get(rid, set())),
             "cost": cost, "q_entries": entries, "q_max": qmax, "q_last": w.last_q.get(rid)
-            } | ({"contact": contact_cell(contact)} if snap.get("contact") else {})
+            } | ({"contact": contact_cell(contact, [x for x in snap["contact"].get("relays") or []
+                                                    if x.get("robot") == rid])}
+                 if snap.get("contact") else {})

@@ -23,15 +23,20 @@ def state_text(c: dict[str, Any]) -> str:
     return state
 
 
-def contact_cell(c: dict[str, Any] | None) -> str | None:
-    """The live view's `contact` cell: "ok", "away 12.3 s" (since, after the plan),
-    "overdue", "dead", "out" (shut down); None without contact (full)."""
+def contact_cell(c: dict[str, Any] | None, relays: list[dict[str, Any]] = ()
+                 ) -> str | None:  # type: ignore[assignment]
+    """The live view's `contact` cell: "ok", "away 12s" (out of contact since, seconds
+    after the plan), "overdue", "dead", "out" (shut down), then the relays it dropped
+    ("ok, relay 12"); None without contact (full)."""
     if not c:
         return None
     state = c.get("state")
     if state == "out of contact":
-        return f"away {c['since_s']:.0f}s" if c.get("since_s") is not None else "away"
-    return {"in contact": "ok", "shut down": "out"}.get(state or "", state or "?")
+        text = f"away {c['since_s']:.0f}s" if c.get("since_s") is not None else "away"
+    else:
+        text = {"in contact": "ok", "shut down": "out"}.get(state or "", state or "?")
+    rooms = [x["room"] for x in relays]
+    return text + (f", relay{'s' if len(rooms) > 1 else ''} {','.join(rooms)}" if rooms else "")
 
 
 def contact_lines(report: dict[str, Any]) -> list[str]:

@@ -42,6 +42,7 @@ def message(tag: str, *, large: bool = False):
     """Class decorator: freeze, slot and register a message type under `tag`."""
 
     def wrap(cls):
+        assert tag not in _REGISTRY, f"message tag {tag!r} is registered twice"
         cls = dataclass(frozen=True, slots=True, kw_only=True)(cls)
         cls.TAG = tag
         cls.LARGE = large

@@ -118,6 +118,20 @@ class RobotShutdown(Message):
     t: float | None = None
 
 
+@message("robot.relay-dropped")
+class RelayDropped(Message):
+    """A robot dropped one of its relay radios in `room`, where it stays for the mission
+    (``--comms visibility:relays=K``, `robot_agent.relays`): the other robots count it among
+    the fixed radios their own drops go by, the coordinator lists it in the report."""
+
+    robot: str
+    room: str
+    left: int  # relays it still carries
+    at: float  # unix seconds on the robot's clock
+    #: When, on the simulated clock (seconds since the plan); None on the wall clock.
+    t: float | None = None
+
+
 @message("robot.claimed")
 class RoomClaimed(Message):
     """A robot is about to inspect a room (sent before it reads the sensors). A room claimed by

@@ -36,6 +36,7 @@ from robot_agent.outbox import Outbox
 from robot_agent.qlearning import IGNORE, INSPECT
 from robot_agent.reading import Reading
 from robot_agent.recovery import Recovery
+from robot_agent.relays import Relays
 from robot_agent.state import DECIDE, DONE, FINAL, JOIN, MOVE, READ, TRAVEL, RobotSettings, Run
 from robot_agent.vetting import Vetting
 
@@ -46,7 +47,7 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
+class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting, Relays):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
@@ -95,10 +96,8 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         self.up: set[str] = set()  # robots whose token is up now
         self._told: tuple | None = None
         self._last_told = -1e18
-        Reading.__init__(self)
-        Recovery.__init__(self)
-        Contact.__init__(self)
-        Vetting.__init__(self)
+        for mixin in (Reading, Recovery, Contact, Vetting, Relays):  # their own state
+            mixin.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------
 
@@ -279,6 +278,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         if self.suspect_until:
             return False  # frozen on the way: find out before deciding anything here
         room, arrival = self.brain.route[step]
+        self.leaving(self.run.path[-1] if self.run.path else self.entrance, room, now)
         self.run.path.append(room)
         self.run.cost = arrival
         self._travel = None

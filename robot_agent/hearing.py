@@ -100,7 +100,7 @@ class Hearing:
                 raise ProtocolError("shape", f"unexpected key {key}")
             sender = chunks[1]
             p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
-                          p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+                          p.RoomClaimed, p.ReplanCommit, p.ResultRelay, p.RelayDropped))
             msg, refusal = self.vet(key, sender, msg, payload, now)
             if msg is None:
                 return
@@ -167,6 +167,8 @@ class Hearing:
             b.heard_progress(msg.robot, msg.step + 1)
         elif isinstance(msg, p.RobotShutdown):
             self.heard_end(msg)
+        elif isinstance(msg, p.RelayDropped):
+            self.heard_relay(msg)
         elif isinstance(msg, p.ReplanCommit):
             if msg.robot in b.done:  # done robots join no round: one of the two is a thief's
                 b.done.discard(msg.robot)

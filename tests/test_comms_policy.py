@@ -55,13 +55,15 @@ def test_recall_declares_a_robot_cut_off_dead_and_carry_does_not():
 
 def test_recall_is_the_radio_model_with_the_cores_of_full():
     """Under recall the radio still cuts (the log shows the components), and with every radio
-    in range a recall mission is the full one, put for put (carry's coordinator also
-    acknowledges every robot's results again every 2 s: more puts)."""
+    in range a recall mission is the full one, put for put: the same keys at the same
+    instants (the results' bodies differ by the inspection time they carry under
+    visibility); carry's coordinator also acknowledges every robot's results again every
+    2 s: more puts."""
     out = _run("visibility:max=5,policy=recall")
     assert [x for x in out.log if " radio " in x and "|" in x]
 
     def puts(o):
-        return [x for x in o.log if " put " in x]
+        return [x.rsplit(" ", 1)[0] for x in o.log if " put " in x]
 
     full = _run("full")
     assert puts(_run("visibility:max=100,policy=recall")) == puts(full)

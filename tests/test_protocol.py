@@ -31,7 +31,21 @@ SAMPLES = [
     p.Abort(reason="x"),
     p.Snapshot(mission="m", phase="running", state={"robots": [], "rooms": {}}),
     p.Report(report={"schema": "qlacs.report/1"}),
+    p.RoomInspected(robot="R3", room="A", epoch=2, step=1, cost=2.0, verdict="safe", reasons=[],
+                    readings={"ch4": 0.1}, q=50.0, inspected_at=1_800_000_012.5),
+    p.RelayDropped(robot="R2", room="G", left=1, at=1_800_000_003.25, t=3.25),
 ]
+
+
+def test_an_optional_field_added_later_is_left_out_while_none():
+    """`inspected_at` (sent under visibility only) is not in the body while None, so a
+    result under --comms full has the bytes it always had (the simulator's hashes)."""
+    msg = SAMPLES[1]
+    assert msg.inspected_at is None
+    body = msgpack.unpackb(p.Encoder("R1").encode(msg))["b"]
+    assert "inspected_at" not in body and "t" in body  # only the marked field is left out
+    stamped = msgpack.unpackb(p.Encoder("R3").encode(SAMPLES[-2]))["b"]
+    assert stamped["inspected_at"] == 1_800_000_012.5
 
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TAG)

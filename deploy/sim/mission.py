@@ -125,7 +125,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     if extra is not None:
         extra(world)
     if not spec.comms.full:
-        world.air = Air(world, Radios(mine, spec.comms.max_cost), spec.comms.relays)
+        world.air = Air(world, Radios(mine, spec.comms.max_cost))
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited

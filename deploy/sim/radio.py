@@ -6,8 +6,9 @@ Where a radio is: the coordinator's and any other process's (an attacker of a ``
 fault) at the base station, in the mine's outside; the sensors process has none (`UNWIRED`); a
 robot's in the room its core last reached (`run.path`, or its entrance before it moved), while
 its process is up or frozen (a killed robot's radio is gone, an exited one is at base or idle);
-relays where robots dropped them (`comms.drop_relay`, checked each time a robot reaches a new
-room). Components are computed again whenever one of these changes.
+relays where robots dropped them: the robot's core decides (`robot_agent.relays`, by
+`comms.drop_relay`'s rule) and announces it (`RelayDropped`), and the relay is there from that
+put on. Components are computed again whenever one of these changes.
 
 `network.Links.connected` then holds only within a component: a message is sent, and arrives,
 only while its two ends share one. Liveliness follows the rules of a cut (`deploy.sim.network`):
@@ -20,7 +21,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from qlacs_kernel.comms import BASE, Radios, drop_relay
+from qlacs_kernel import protocol as p
+from qlacs_kernel.comms import BASE, Radios
 
 #: Roles with no radio of their own, heard by everyone: the sensors process answers each robot
 #: with what its own instruments read in its room (ground truth, noise and that robot's sensor
@@ -34,21 +36,21 @@ if TYPE_CHECKING:
 class Air:
     """The radio state of one simulated mission; `place` after a node acted or changed state."""
 
-    def __init__(self, world: World, radios: Radios, relays: int) -> None:
+    def __init__(self, world: World, radios: Radios) -> None:
         self.world = world
         self.radios = radios
-        self.carried = relays
         self.at: dict[str, str] = {}  # robot -> the room its radio is in
-        self.left: dict[str, int] = {}  # robot -> relays it still carries
         self.relays: list[tuple[str, str, float]] = []  # (robot, room, time) dropped
+        self._dropped = False  # a relay dropped since the components were computed
+        world.observers.append(self._saw)
         self._apart: dict[tuple[str, str], float] = {}  # (watcher, owner) -> apart since
         self._away: dict[str, float] = {}  # robot -> out of contact with base since
         self.out_of_contact_s: dict[str, float] = {}  # robot -> time apart from base so far
         self._parts = ""
 
     def place(self, node: Node) -> None:
-        """Note where `node`'s radio is now; on a change, drop a relay if the rule says so,
-        and work out the components again."""
+        """Note where `node`'s radio is now; on a change (or a relay dropped), work out the
+        components again."""
         if node.role != "robot":
             return
         room = None
@@ -56,19 +58,26 @@ class Air:
             path = node.core.run.path
             room = path[-1] if path else node.core.entrance
         old = self.at.get(node.name)
-        if room == old:
+        if room == old and not self._dropped:
             return
         if room is None:
-            del self.at[node.name]
+            self.at.pop(node.name, None)
         else:
             self.at[node.name] = room
-            left = self.left.setdefault(node.name, self.carried)
-            fixed = [r for _, r, _ in self.relays]
-            if old is not None and drop_relay(self.radios, fixed, old, room, left):
-                self.left[node.name] = left - 1
-                self.relays.append((node.name, old, self.world.now))
-                self.world.record(f"{node.name} drops a relay in {old}")
+        self._dropped = False
         self._recompute()
+
+    def _saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
+        """A robot's own put announcing a relay it dropped: the relay is in that room now."""
+        w = self.world
+        if (what != "put" or b"robot.relay-dropped" not in payload or w.nodes[node].role != "robot"
+                or key != w.keys.robot_event(node)):
+            return
+        msg = p.decode(payload).msg
+        if isinstance(msg, p.RelayDropped) and msg.robot == node:
+            self.relays.append((node, msg.room, now))
+            self._dropped = True
+            w.record(f"{node} drops a relay in {msg.room}")
 
     def _recompute(self) -> None:
         w = self.world
