@@ -206,12 +206,13 @@ def drop_relay(radios: Radios, fixed: Iterable[str], here: str, there: str, left
 
 def parse_comms_list(text: str) -> list[tuple[str, CommsSpec]]:
     """A comma-separated list of ``--comms`` texts, as an experiment's axis takes it:
-    ``full,visibility:max=20,visibility:max=10,policy=recall``. A part that starts with a
-    mode begins a new model; any other part is a setting of the model before it. Each
-    (its text, its spec); a bad part is a one-line CommsError naming it."""
+    ``full,visibility:max=20,visibility:max=10,policy=recall``. A part that is a setting
+    (``key=value``, not starting with a mode) belongs to the model before it; any other part
+    begins a new model. Each (its text, its spec); a bad part is a one-line CommsError
+    naming it."""
     items: list[str] = []
     for part in (x.strip() for x in text.split(",")):
-        if part.partition(":")[0] in MODES or not items:
+        if part.partition(":")[0] in MODES or "=" not in part or not items:
             items.append(part)
         else:
             items[-1] += ("," if ":" in items[-1] else ":") + part
