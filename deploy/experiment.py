@@ -229,7 +229,7 @@ def _missions(p: Prepared, stop: StopFlag, step: Callable[[int, str], None],
                 faults=p.faults[n, seed], clock=s.clock), lines.append, stop)
         if outcome.code == launcher.EXIT_INTERRUPTED:
             return True  # that mission is not finished: it is left out
-        row = run_row(planner, n, k, seed, outcome) | comms_fields(comms, outcome.report)
+        row = run_row(planner, n, k, seed, outcome, comms)
         rows.append(row)
         if row["problem"]:
             note(f"run {name} failed: {row['problem']}"
@@ -250,9 +250,10 @@ def settings_json(s: Settings) -> dict[str, Any]:
                 "faults": list(s.faults), "comms": list(s.comms)}
 
 
-def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
-            ) -> dict[str, Any]:
-    """One run's row (`experiment_report.FIELDS`) from the launcher's outcome."""
+def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome,
+            comms: str = defaults.COMMS) -> dict[str, Any]:
+    """One run's row (`experiment_report.FIELDS`) from the launcher's outcome, with its radio
+    model's columns (`experiment_sim.comms_fields`)."""
     r = outcome.report or {}
     robots = r.get("robots") or []
     learning = [x["learning_bytes"] for x in robots if x.get("learning_bytes") is not None]
@@ -283,7 +284,7 @@ def run_row(planner: str, n: int, k: int, seed: int, outcome: launcher.Outcome
         "failures": len(r["failures"]) if "failures" in r else None,
         "deaths": sum(x.get("status") == "dead" for x in robots) if robots else None,
         "run_dir": str(outcome.run_dir), "problem": problem,
-    }
+    } | comms_fields(comms, outcome.report)
 
 
 def _iso(t: float) -> str:
