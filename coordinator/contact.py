@@ -1,7 +1,8 @@
 """Out of contact is not dead (issue 15): the coordinator's side under ``--comms visibility``
 (a mixin of `CoordinatorCore`, before `Plans` and its `RobotIntake`).
 
-Under ``--comms full`` nothing here acts. Under visibility a robot whose token vanished is
+Under ``--comms full``, and under visibility with ``policy=recall`` (the comparator: the
+policy before issue 15), nothing here acts. Under visibility a robot whose token vanished is
 "out of contact": still active (the mission waits for it, its results are taken when they
 come), and counted dead only once it is overdue (`qlacs_kernel.overdue`, from the plan every
 robot follows, so the robots and the coordinator reach the same time). The mission then ends
@@ -12,7 +13,13 @@ are acknowledged again, so that the robot back in contact learns what base holds
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from statistics import median
+from typing import Any
+
+from qlacs_kernel import defaults
 from qlacs_kernel import effects as fx
+from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import due_at, next_check, overdue
@@ -23,16 +30,80 @@ from qlacs_kernel.overdue import due_at, next_check, overdue
 REACK_S = 2.0
 
 
+@dataclass
+class ContactLog:
+    """What base saw of each robot's contact under visibility (either policy): when its
+    token vanished while it was active, when it came back, and who was counted overdue.
+    Pure: every time is passed in (unix seconds, the coordinator's clock)."""
+
+    away: dict[str, float] = field(default_factory=dict)  # robot -> out of contact since
+    total: dict[str, float] = field(default_factory=dict)  # robot -> closed spells, s
+    overdue: set[str] = field(default_factory=set)  # counted dead for being overdue
+    #: Relays the robots said they dropped, in the order heard: robot, room, relays left,
+    #: when (seconds after the plan, by the robot's clock).
+    relays: list[dict[str, Any]] = field(default_factory=list)
+
+    def gone(self, rid: str, now: float) -> None:
+        self.away.setdefault(rid, now)
+
+    def back(self, rid: str, now: float) -> None:
+        if rid in self.away:
+            self.total[rid] = self.total.get(rid, 0.0) + now - self.away.pop(rid)
+
+    def entry(self, rid: str, status: str, plan_at: float, now: float) -> dict[str, Any]:
+        """One robot's contact as the report and `qlacs status` give it: `state` (in contact,
+        out of contact, overdue, dead, shut down), `since_s` (out of contact since, seconds
+        after the plan) and `out_of_contact_s` (in all, the spell still open counted to
+        `now`)."""
+        since = self.away.get(rid)
+        state = ({"dead": "overdue" if rid in self.overdue else "dead",
+                  "shutdown": "shut down"}.get(status)
+                 or ("out of contact" if since is not None else "in contact"))
+        spent = self.total.get(rid, 0.0) + (now - since if since is not None else 0.0)
+        return {"state": state,
+                "since_s": round(since - plan_at, 3) if since is not None else None,
+                "out_of_contact_s": round(spent, 3)}
+
+
+def late_results(results: dict[str, list], late_s: float = defaults.LATE_RESULT_S
+                 ) -> dict[str, Any]:
+    """Results that reached base late: stored more than `late_s` after their robot inspected
+    the room (by its `inspected_at`, sent under visibility); in all and per robot, how many
+    and the median and largest delay (s)."""
+    delays: dict[str, list[float]] = {}
+    for recs in results.values():
+        for rec in recs:
+            if rec.inspected_at is not None and rec.at - rec.inspected_at > late_s:
+                delays.setdefault(rec.robot, []).append(rec.at - rec.inspected_at)
+
+    def stats(xs: list[float]) -> dict[str, Any]:
+        return {"count": len(xs), "median_s": round(median(xs), 3) if xs else None,
+                "max_s": round(max(xs), 3) if xs else None}
+
+    return {"threshold_s": late_s, **stats([x for xs in delays.values() for x in xs]),
+            "by_robot": {r: stats(delays[r]) for r in sorted(delays, key=natural_key)}}
+
+
 class Contact:
     """Contact handling of `CoordinatorCore` (a mixin: it shares the core's state)."""
 
     def _contact_init(self) -> None:
-        self.visibility = not parse_comms(self.s.comms).full
+        comms = parse_comms(self.s.comms)
+        # Visibility with the carry policy; under full, or recall, the cores run as always.
+        self.carry = comms.carries
+        self.radio = not comms.full  # either policy: base keeps its view of contact
+        self.contact = ContactLog()
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (wall)
         self._reacked = -1e18  # when every robot's results were last acknowledged again
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
-        if not self.visibility:
+        if self.radio:
+            v = self.m.robots.get(rid)
+            if alive:
+                self.contact.back(rid, self._wall())
+            elif v is not None and v.status == "active":
+                self.contact.gone(rid, self._wall())
+        if not self.carry:
             super()._robot_alive(rid, alive)
             return
         if alive:
@@ -76,7 +147,7 @@ class Contact:
     def check_overdue(self) -> None:
         """Count dead the robots out of contact that are overdue now; and every REACK_S,
         acknowledge every robot's stored results again."""
-        if not self.visibility:
+        if not self.carry:
             return
         now = self._wall()
         if now >= self._reacked + REACK_S:
@@ -91,16 +162,47 @@ class Contact:
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
+            self.contact.overdue.add(rid)
             self.mark_dead(rid, f"robot {rid} overdue (due back {now - due:.1f} s ago, last in "
                            f"{v.room} after {v.step} step(s)): marked dead")
 
     def overdue_wake(self) -> float | None:
         """The next time (core time) a robot out of contact may turn overdue, or every
         robot's results are acknowledged again."""
-        if not self.visibility:
+        if not self.carry:
             return None
         times = [next_check(due, since) - self.wall0 for rid, since in self.away_since.items()
                  if (due := self.due(rid)) is not None]
         # Not before a restart's grace is over (nothing is checked meanwhile).
         times.append(max(self._reacked - self.wall0 + REACK_S, self.recovering_until or 0.0))
         return min(times)
+
+    def contact_view(self) -> dict[str, Any]:
+        """Under visibility, base's view of contact for the report (`extra`, kept by the
+        "finished" event for `qlacs replay`) and the snapshot (`qlacs status`): the comms
+        model and per robot its `ContactLog.entry`; {} under full."""
+        if not self.radio:
+            return {}
+        m = self.m
+        t0 = m.plan_at or m.started
+        return {"comms": parse_comms(self.s.comms).label,
+                "robots": {rid: self.contact.entry(rid, m.robots[rid].status, t0, self._wall())
+                           for rid in sorted(m.robots, key=natural_key)},
+                "relays": list(self.contact.relays)}
+
+    def heard_relay(self, msg: p.RelayDropped) -> None:
+        """A robot dropped a relay (`robot_agent.relays`, the robot's decision): listed once,
+        logged, in the event log."""
+        log = self.contact.relays
+        if any(x["robot"] == msg.robot and x["room"] == msg.room for x in log):
+            return  # heard again (the network duplicated it)
+        t0 = self.m.plan_at or self.m.started
+        log.append({"robot": msg.robot, "room": msg.room, "left": msg.left,
+                    "t_s": round(msg.at - t0, 3)})
+        self._log(fx.info, f"robot {msg.robot} dropped a relay in {msg.room} ({msg.left} left)")
+        self._event("relay", {"robot": msg.robot, "room": msg.room, "left": msg.left}, msg.t)
+
+    def contact_extra(self) -> dict[str, Any]:
+        """``{"contact": contact_view()}`` under visibility, {} under full (nothing added)."""
+        view = self.contact_view()
+        return {"contact": view} if view else {}

@@ -25,7 +25,7 @@ from qlacs_kernel.trust import Result
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
-          p.ResultRelay)
+          p.ResultRelay, p.RelayDropped)
 
 
 class RobotIntake(Claims):
@@ -152,6 +152,8 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, msg)
+        elif isinstance(msg, p.RelayDropped) and self._check_room(msg.room):
+            self.heard_relay(msg)  # `contact`: listed in the report
         if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, self.pending_end.pop(rid))  # is its end due now?
 
@@ -234,7 +236,8 @@ class RobotIntake(Claims):
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
                 "step": msg.step, "at": self.m.results[msg.room][-1].at,
                 "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted),
-                "recheck": msg.recheck})
+                "recheck": msg.recheck}
+                | ({"inspected_at": msg.inspected_at} if msg.inspected_at is not None else {}))
             self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                       "step": msg.step, "epoch": msg.epoch,
                                       "verdict": msg.verdict, "relayed_by": relayed_by,

@@ -33,7 +33,7 @@ from qlacs_kernel.keys import Keys, natural_key
 log = logging.getLogger(__name__)
 
 _EVENT_TYPES = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed,
-                p.ReplanCommit, p.ResultRelay)
+                p.ReplanCommit, p.ResultRelay, p.RelayDropped)
 
 
 def from_report(report: dict[str, Any]) -> dict[str, Any]:
@@ -49,8 +49,8 @@ def from_report(report: dict[str, Any]) -> dict[str, Any]:
             "plan_epoch": report.get("plan_epochs") or 0, "aborted": report.get("aborted"),
             "planned_makespan": report.get("makespan"), "lower_bound": report.get("lower_bound"),
             "entry": entry_of(report),
-            "rejected": (report.get("rejected_messages") or {}).get("by_kind") or {}}
-
+            "rejected": (report.get("rejected_messages") or {}).get("by_kind") or {},
+            "contact": report.get("contact")}  # under visibility (None: full, or older)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,8 +1,9 @@
 """Out of contact is not dead (issue 15): how a robot's core treats vanished tokens under
 ``--comms visibility`` (a mixin of `RobotCore`, before the mixins whose methods it wraps).
 
-Under ``--comms full`` nothing here acts: every method hands over to the one it overrides.
-Under visibility:
+Under ``--comms full``, and under visibility with ``policy=recall`` (the policy before issue
+15, kept as the experiments' comparator), nothing here acts: every method hands over to the
+one it overrides. Under visibility (``policy=carry``, the default):
 
 - A robot whose token vanished is out of contact, not dead: no round is opened for it, we keep
   following our plan. It is counted dead (`Recovery.heard_gone`, and so re-planned by the
@@ -140,13 +141,21 @@ class Contact:
     `Vetting`, whose methods it wraps: it shares the core's state)."""
 
     def __init__(self) -> None:
-        self.visibility = not parse_comms(self.s.comms).full
+        comms = parse_comms(self.s.comms)
+        # Visibility with the carry policy; under full, or recall, the cores run as always.
+        self.carry = comms.carries
+        self.radio = not comms.full  # results say when they were inspected (how late)
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
-        self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
+        self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
+
+    def stamp(self, now: float) -> float | None:
+        """The inspection time a result carries under visibility (unix s; None under full:
+        the field is left out, the message's bytes as they always were)."""
+        return self.out.wall0 + now if self.radio else None
 
     def heard_gone(self, rid: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().heard_gone(rid, now)
             return
         if rid not in self.away_since and rid not in self.brain.dead:
@@ -156,7 +165,7 @@ class Contact:
                       "only once overdue)")
 
     def enter_cut_off(self, why: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().enter_cut_off(why, now)
             return
         self.info(f"{why}: out of contact, carrying on with the plan")
@@ -165,10 +174,10 @@ class Contact:
         """A silent sensor is a sensor fault here, whoever answers: the sensors are the
         robot's own instruments, read anywhere (`deploy.sim.radio.UNWIRED`). (Found by the
         simulator: a robot out of contact with a slow sensor retried it for ever, "cut off".)"""
-        super().contact_for_reading(answered or self.visibility, now)
+        super().contact_for_reading(answered or self.carry, now)
 
     def housekeeping(self, now: float) -> None:
-        if self.visibility:
+        if self.carry:
             self._overdue(now)
         super().housekeeping(now)
 
@@ -180,7 +189,7 @@ class Contact:
         simulator: T max=20 run 82, a sensor round opened in a contact of 0.2 s and stood its
         robot still for 200 s, until everyone counted everyone overdue.)"""
         b = self.brain
-        if self.visibility and not b.declared_dead():
+        if self.carry and not b.declared_dead():
             away = [r for r in b.participants() if r != self.s.robot and r not in self.up]
             if b.round is None and away:
                 return
@@ -223,7 +232,7 @@ class Contact:
         only the robots we counted overdue ourselves, and those the plan leaves out. (Found by
         the simulator: a stolen identity's commit named its robot dead, out of contact, and
         was believed at once.)"""
-        if not self.visibility:
+        if not self.carry:
             return super().seen_dead()
         return self.overdue_seen | self.brain.plan_dead
 
