@@ -7,11 +7,15 @@ from typing import Annotated, Optional
 
 import typer
 
+from qlacs_kernel import defaults
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import PLANNERS
 from qlacs_kernel.io.bus import DEFAULT_LEASE_MS
 from qlacs_kernel.io.cli_options import (
+    Client,
     Clock,
+    Comms,
     Connect,
     LeaseMs,
     Listen,
@@ -45,11 +49,16 @@ def command(
     timeout: Annotated[float, typer.Option(help="Seconds the mission may last.")] = 3600.0,
     time_budget: Annotated[Optional[float], typer.Option(
         help="Seconds the planner may search (default: until it converges).")] = None,
+    time_scale: Annotated[float, typer.Option(
+        help="The robots' seconds per unit of edge cost (under --comms visibility, when a robot "
+        "out of contact is overdue).")] = defaults.TIME_SCALE,
     connect: Connect = None,
     listen: Listen = None,
     lease_ms: LeaseMs = DEFAULT_LEASE_MS,
     zenoh_config: ZenohConfig = None,
     clock: Clock = "wall",
+    comms: Comms = defaults.COMMS,
+    client: Client = False,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
@@ -66,12 +75,16 @@ def command(
 
         if planner not in PLANNERS:
             raise ConfigError(f"--planner {planner!r}: use one of {', '.join(PLANNERS)}")
+        if time_scale < 0:
+            raise ConfigError(f"--time-scale {time_scale}: must be 0 or more")
+        parse_comms(comms)  # a bad one: one line, exit 2
         settings = CoordinatorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable),
             robots=robots, planner=planner, seed=seed, report=report, store=store,
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config, secure=secure,
-                             name="coordinator"), clock=clock)
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config,
+                             mode="client" if client else "peer", secure=secure,
+                             name="coordinator"), clock=clock, comms=comms, time_scale=time_scale)
         return run(settings)
 
     exit_with(body)

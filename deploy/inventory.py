@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from deploy.spec import MissionSpec, SpecError
+from qlacs_kernel import defaults
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.keys import check_id
 
@@ -134,6 +136,10 @@ def load_inventory(path: Path) -> Inventory:
         raise ConfigError(f"inventory {where}: {err.text(err.field)}") from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"inventory {where}: [mission]: {exc}") from None
+    if inv.spec.comms != defaults.COMMS and not parse_comms(inv.spec.comms).full:
+        raise ConfigError(f"inventory {where}: comms {inv.spec.comms!r}: not built for qlacs "
+                          "launch (real hosts would need radios between them); qlacs run "
+                          "--comms applies it on one machine, in network namespaces")
     if not 1 <= inv.rendezvous_port <= 65535:
         raise ConfigError(f"inventory {where}: rendezvous_port {inv.rendezvous_port}")
     return inv

@@ -85,7 +85,8 @@ class MissionSpec:
     force: bool = False
     #: The processes' log level: 0 or 1 INFO, 2 DEBUG (`-v`, `-vv`).
     verbose: int = 0
-    #: The radio model (`qlacs_kernel.comms`): only full for real processes so far.
+    #: The radio model (`qlacs_kernel.comms`): visibility runs each radio in a network
+    #: namespace of this machine (`deploy.radio_run`), so `qlacs launch` refuses it.
     comms: str = defaults.COMMS
 
     def __post_init__(self) -> None:
@@ -118,10 +119,13 @@ class MissionSpec:
             comms = parse_comms(self.comms)
         except CommsError as err:
             raise SpecError("comms", repr(self.comms), err.why) from None
-        if not comms.full:
-            raise SpecError("comms", repr(self.comms), "not built yet for real processes "
-                            "(it needs each robot in its own network namespace); qlacs sim "
-                            "--comms applies it on the simulated network")
+        if comms.relays > 0:
+            raise SpecError("comms", repr(self.comms), "relays are not built for real "
+                            "processes (qlacs sim --comms applies them on the simulated network)")
+        if not comms.full and (self.clock == "sim" or self.secure is not None):
+            what = "--clock sim" if self.clock == "sim" else "--secure"
+            raise SpecError("comms", repr(self.comms), f"not built with {what} for real "
+                            "processes (docs/comms.md)")
 
     def check_mine(self, mine: Mine) -> dict[str, str]:
         """The checks that need the mine loaded here (`qlacs run` and `qlacs experiment` load
@@ -178,8 +182,13 @@ class Placement:
     connect: tuple[str, ...]
     #: Its --listen endpoint (None: the default, a free loopback port).
     listen: str | None = None
-    #: Robots: join as a Zenoh client of the rendezvous (routed topology).
+    #: Join as a Zenoh client of the rendezvous (robots: the routed topology; under --comms
+    #: visibility the coordinator and the sensors, which then route nothing).
     client: bool = False
+    #: Robots under --comms visibility: a Zenoh router, so that messages hop over it.
+    router: bool = False
+    #: Sensors under --comms visibility: the one robot whose instruments they stand for.
+    serves: str | None = None
     #: Robots: the robot's id and its start room (None: the coordinator assigns an exit).
     robot: str | None = None
     entrance: str | None = None
@@ -203,18 +212,22 @@ def role_args(spec: MissionSpec, role: str, where: Placement) -> tuple[str, list
               *secure, *debug]
     mine = ["--mine", spec.mine] + (["--skip-unreachable"] if spec.skip_unreachable else [])
     join = ["--join-timeout", str(spec.join_timeout_s)]
+    comms = [] if spec.comms == defaults.COMMS else ["--comms", spec.comms]
+    client = ["--client"] if where.client else []
     if role == "coordinator":
         args = [*common, *mine, "--robots", str(spec.robots), "--planner", spec.planner,
                 "--seed", str(spec.seed), "--report", where.report, "--timeout",
-                str(spec.timeout_s), *join]
+                str(spec.timeout_s), *join, *client, *comms,
+                *(["--time-scale", str(spec.time_scale)] if comms else [])]
     elif role == "sensors":
-        args = [*common, *mine, "--seed", str(spec.seed), *sensor_args(spec.faults)]
+        args = [*common, *mine, "--seed", str(spec.seed), *sensor_args(spec.faults), *client,
+                *(["--robot", where.serves] if where.serves else [])]
     elif role == "robot":
         if where.robot is None:
             raise ValueError("a robot's placement needs its id")
-        args = [*common, *(["--client"] if where.client else []), "--id", where.robot,
+        args = [*common, *client, *(["--router"] if where.router else []), "--id", where.robot,
                 *(["--entrance", where.entrance] if where.entrance else []),
-                "--time-scale", str(spec.time_scale), *join]
+                "--time-scale", str(spec.time_scale), *join, *comms]
     else:
         raise ValueError(f"role {role!r}: use one of {', '.join(MODULES)}")
     return MODULES[role], args

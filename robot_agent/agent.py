@@ -10,6 +10,7 @@ import socket
 import time
 from dataclasses import dataclass, replace
 
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.security import AccessWatch
@@ -41,6 +42,7 @@ def run(settings: AgentSettings) -> int:
     check_id(c.robot, "robot id")
     if c.time_scale < 0:
         raise ConfigError(f"--time-scale {c.time_scale}: must be 0 or more")
+    parse_comms(c.comms)  # a bad one: one line, exit 2
     if c.clock not in CLOCKS:
         raise ConfigError(f"--clock {c.clock!r}: use one of {', '.join(CLOCKS)}")
     stop = StopFlag().install()

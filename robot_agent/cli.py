@@ -7,13 +7,16 @@ from typing import Annotated, Optional
 import typer
 
 from qlacs_kernel import defaults
+from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.cli_options import (
     Client,
     Clock,
+    Comms,
     Connect,
     LeaseMs,
     Listen,
     Mission,
+    Router,
     Secure,
     Verbose,
     ZenohConfig,
@@ -41,7 +44,9 @@ def command(
     lease_ms: LeaseMs = defaults.LEASE_MS,
     zenoh_config: ZenohConfig = None,
     client: Client = False,
+    router: Router = False,
     clock: Clock = defaults.CLOCK,
+    comms: Comms = defaults.COMMS,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
@@ -55,13 +60,20 @@ def command(
         settings = AgentSettings(
             core=RobotSettings(robot=robot, mission=mission, entrance=entrance,
                                time_scale=time_scale, sensor_timeout_s=sensor_timeout,
-                               join_timeout_s=join_timeout, clock=clock),
+                               join_timeout_s=join_timeout, clock=clock,
+                               comms=comms),
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
-                             mode="client" if client else "peer", secure=secure,
+                             mode=_mode(client, router), secure=secure,
                              name=robot))
         return run(settings)
 
     exit_with(body)
+
+
+def _mode(client: bool, router: bool) -> str:
+    if client and router:
+        raise ConfigError("--client and --router: choose one (a client routes nothing)")
+    return "client" if client else "router" if router else "peer"
 
 
 def main() -> None:

@@ -78,6 +78,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Duties, Vetting):
         self.ahead_of: dict[str, int] = {}  # robot -> the newer plan epoch it said it follows
         self._states: dict[str, p.RobotState] = {}  # robot -> the last state it announced
         self.coordinator_up = self.sensors_up = False  # their liveliness tokens are there
+        self.sensors_ids: set[str] = set()  # the sensors processes whose token is there
         self._interrupted = False
         self.quiet = False  # the event changed nothing a decision reads (`Hearing`): no step
         self._last_state = self._last_resend = self._last_relay = -1e18

@@ -56,8 +56,9 @@ class Hearing:
         if len(chunks) != 3 or chunks[0] != "alive":
             return
         role, rid = chunks[1], chunks[2]
-        if role == "sensors":
-            self.sensors_up = alive
+        if role == "sensors":  # one process, or (visibility) one beside each robot
+            (self.sensors_ids.add if alive else self.sensors_ids.discard)(rid)
+            self.sensors_up = bool(self.sensors_ids)
         elif role == "coordinator":
             self.coordinator_up = alive
             if alive:  # a (re)started coordinator: send it what it may not have, now

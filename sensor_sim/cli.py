@@ -9,6 +9,7 @@ import typer
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.cli_options import (
+    Client,
     Clock,
     Connect,
     LeaseMs,
@@ -25,6 +26,7 @@ from qlacs_kernel.io.cli_options import (
     setup_logging,
     single_command_main,
 )
+from qlacs_kernel.keys import check_id
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import MODES, parse_sensor_fault
 
@@ -47,6 +49,11 @@ def command(
     zenoh_config: ZenohConfig = None,
     fault: Faults = None,
     clock: Clock = defaults.CLOCK,
+    client: Client = False,
+    robot: Annotated[Optional[str], typer.Option(
+        "--robot", help="Stand for this robot's own instruments only: beside it, in its "
+        "network namespace (`qlacs run --comms visibility`), its queryable declared complete "
+        "so that the robot's queries come here and never cross the radio.")] = None,
     secure: Secure = None,
     verbose: Verbose = 1,
 ) -> None:
@@ -66,9 +73,10 @@ def command(
 
         settings = SensorSettings(
             mission=mission, mine=load_mine(mine, skip_unreachable=skip_unreachable), seed=seed,
-            bus=bus_settings(connect, listen, lease_ms, zenoh_config, secure=secure,
+            bus=bus_settings(connect, listen, lease_ms, zenoh_config,
+                             mode="client" if client else "peer", secure=secure,
                              name="sensors"), faults=faults,
-            clock=clock)
+            clock=clock, robot=check_id(robot, "robot id") if robot else None)
         return run(settings)
 
     exit_with(body)

@@ -34,9 +34,15 @@ class SensorSettings:
     #: sim: faults that change with time (a drift) follow the simulated time each robot
     #: sends with its query (`?t=`), so that the same seed reads the same on any machine.
     clock: str = "wall"
+    #: Stand for this robot's instruments alone (`qlacs run --comms visibility`: one sensors
+    #: process beside each robot, a client of it): its token is ``alive/sensors/<robot>`` and
+    #: its queryable complete, so the robot's queries go to it, the nearest, and no other.
+    robot: str | None = None
 
     def __post_init__(self) -> None:
         check_rooms(self.faults, self.mine.rooms)
+        if self.robot is not None:
+            object.__setattr__(self, "ident", self.robot)
 
 
 def core(settings: SensorSettings, gate: CapGate | None = None) -> SensorsCore:
@@ -57,7 +63,8 @@ def run(settings: SensorSettings) -> int:
     code = 1
     try:
         gate = CapGate()
-        code = Shell(session, stop, logger=log, gate=gate).run(core(settings, gate))
+        code = Shell(session, stop, logger=log, gate=gate,
+                     complete=settings.robot is not None).run(core(settings, gate))
     finally:
         close_or_exit(session, code)
     return code

@@ -93,11 +93,15 @@ def test_relays_are_dropped_where_going_on_would_cut_the_robot_off():
     assert drop_relay(Radios(MINE, 2.0), [], "D", "A", left=1)
 
 
-def test_mission_spec_refuses_visibility_for_real_processes_in_one_line():
+def test_mission_spec_takes_visibility_and_refuses_what_real_processes_lack_in_one_line():
     assert MissionSpec(comms="full").comms == "full"
-    with pytest.raises(SpecError) as err:
-        MissionSpec(comms="visibility:max=10")
-    assert str(err.value).startswith("--comms 'visibility:max=10': not built yet")
+    assert MissionSpec(comms="visibility:max=10").comms == "visibility:max=10"
+    for comms, clock, says in (
+            ("visibility:max=10,relays=2", "wall", "relays are not built for real processes"),
+            ("visibility", "sim", "not built with --clock sim for real processes")):
+        with pytest.raises(SpecError) as err:
+            MissionSpec(comms=comms, clock=clock)
+        assert str(err.value).startswith(f"--comms {comms!r}: {says}")
     with pytest.raises(SpecError) as err:
         MissionSpec(comms="wifi")
     assert str(err.value) == ("--comms 'wifi': unknown mode 'wifi' (use full, or "
@@ -138,4 +142,4 @@ def test_an_inventory_takes_comms_and_refuses_visibility(tmp_path):
     assert inventory("full").spec.comms == "full"
     with pytest.raises(ConfigError) as err:
         inventory("visibility:max=20")
-    assert "comms 'visibility:max=20': not built yet for real processes" in str(err.value)
+    assert "comms 'visibility:max=20': not built for qlacs launch" in str(err.value)

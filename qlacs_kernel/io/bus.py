@@ -260,13 +260,15 @@ class Inbox:
         self._pump(self._session.declare_subscriber(key, self._channel()), convert)
 
     def serve(self, key: str, channel: str,
-              answer: Callable[[], bytes | None] | None = None) -> None:
+              answer: Callable[[], bytes | None] | None = None, complete: bool = False) -> None:
         """Declare a queryable whose queries arrive in this inbox, to be answered by the loop;
         or, given `answer` (what to reply now, None for nothing), answered at once by its
         thread: a loop that is busy (a put held up by a cut link) then still answers, and
-        others can tell a busy process from an unreachable one."""
+        others can tell a busy process from an unreachable one. `complete`: it answers for
+        every key of `key`, so a query (Zenoh's default target, best matching) goes to the
+        nearest complete one alone (a robot's own sensors, not another robot's)."""
         if answer is None:
-            self._pump(self._session.declare_queryable(key, self._channel()),
+            self._pump(self._session.declare_queryable(key, self._channel(), complete=complete),
                        lambda query: Delivery(channel, str(query.key_expr), b"", True, query))
             return
 

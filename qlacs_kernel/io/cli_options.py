@@ -44,12 +44,16 @@ SkipUnreachable = Annotated[bool, typer.Option(
 Client = Annotated[bool, typer.Option(
     "--client", help="Join as a Zenoh client of the rendezvous (routed topology, for large "
     "fleets) instead of a peer that meshes with the others.", envvar="QLACS_CLIENT")]
+Router = Annotated[bool, typer.Option(
+    "--router", help="Join as a Zenoh router: it forwards the messages of others, so that "
+    "they hop over it (`qlacs run --comms visibility` makes robots routers: docs/comms.md).",
+    envvar="QLACS_ROUTER")]
 Clock = Annotated[str, typer.Option(
     help="wall: robots travel in real time (--time-scale seconds per unit of cost); sim: on "
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
 Comms = Annotated[str, typer.Option(
-    metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
+    "--comms", metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
     "the DARPA SubT model, radios hear each other within a path cost of C (default 10) and "
     "messages hop over any chain of radios; each robot drops up to K relays (default 0). "
     "docs/comms.md.")]

@@ -55,8 +55,9 @@ class Shell:
 
     def __init__(self, session: zenoh.Session, stop: StopFlag, *, store: Any = None,
                  logger: logging.Logger = log, now: Callable[[], float] = time.monotonic,
-                 gate: CapGate | None = None) -> None:
+                 gate: CapGate | None = None, complete: bool = False) -> None:
         self.session = session
+        self.complete = complete  # declare the core's offers complete (`Inbox.serve`)
         self.stop = stop
         self.inbox = Inbox(session, stop, gate)
         self.store = store
@@ -156,7 +157,7 @@ class Shell:
             if a.fixed:
                 self.inbox.serve(a.key, "fixed", answer=lambda k=a.key: self._fixed.get(k))
             else:
-                self.inbox.serve(a.key, "ask")
+                self.inbox.serve(a.key, "ask", complete=self.complete)
         elif isinstance(a, fx.Declare):
             if a.key not in self._tokens:
                 self._tokens[a.key] = self.session.liveliness().declare_token(a.key)
