@@ -53,7 +53,7 @@ Clock = Annotated[str, typer.Option(
     "the mission's simulated clock, which `qlacs run` serves (the same seed gives the same "
     "run on any machine).")]
 Comms = Annotated[str, typer.Option(
-    "--comms", metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
+    metavar="MODEL", help="full: every process hears every other; visibility[:max=C,relays=K]: "
     "the DARPA SubT model, radios hear each other within a path cost of C (default 10) and "
     "messages hop over any chain of radios; each robot drops up to K relays (default 0). "
     "docs/comms.md.")]
