@@ -9,7 +9,6 @@ Children run in their own process groups and log to files in the run directory.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -24,6 +23,13 @@ from pathlib import Path
 
 from deploy import injector as fault_injector
 from deploy.progress import Progress
+from deploy.run_report import (
+    add_rejections,
+    interrupted_report,
+    log_tail,
+    mission_code,
+    read_report,
+)
 from deploy.simclock import ClockServer
 from deploy.spec import MissionSpec, Placement, SpecError, role_args
 from qlacs_kernel import entry
@@ -308,7 +314,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         if session is not None:
             close_session(session, 0.5 if stop.is_set() else 3.0)
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
-    outcome.report = _read_report(report_path)
+    outcome.report = read_report(report_path)
     if outcome.report is not None and outcome.report.get("mission") != mission:
         # Another mission's, left in a reused run directory: not ours to show (it was shown,
         # and a coordinator that refused that directory's store ended the run with exit 0).
@@ -324,7 +330,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         }
         if identity is not None:
             outcome.report["launcher"]["secure"] = {"directory": str(identity.directory)}
-        _add_rejections(outcome.report, "rendezvous", {**AccessWatch.counts(), **gate.counts()})
+        add_rejections(outcome.report, "rendezvous", {**AccessWatch.counts(), **gate.counts()})
         write_json(report_path, outcome.report)
     if outcome.problem is None and outcome.report is None:
         outcome.problem = f"the coordinator wrote no report (see {launcher.logs}/coordinator.log)"
@@ -332,63 +338,5 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     return outcome
 
 
-def interrupted_report(report: dict | None, mission: str, mine: str) -> dict:
-    """What a mission stopped by Ctrl-C gathered: the coordinator's report (it writes one as
-    it stops: aborted, `complete: false`; or the finished one, if it had finished), or,
-    stopped before it could, an empty one (`complete: false`); `interrupted: true`."""
-    out = dict(report) if report is not None else {
-        "schema": "qlacs.report/1", "mission": mission, "mine": mine, "complete": False,
-        "robots": [], "rooms": {}, "missed": [], "duplicates": [], "failures": [],
-        "aborted": "interrupted before the coordinator wrote a report"}
-    out["interrupted"] = True  # `complete` as the coordinator wrote it: false unless it was
-    return out
-
-
-def mission_code(problem: str | None, report: dict | None) -> int:
-    """The exit code of a mission run or launch: 130 interrupted, 1 a problem (the mission
-    did not end with a report), else the code of its entry decision (`qlacs_kernel.entry`:
-    4 do not enter, 3 aborted, 1 rooms not inspected, 5 inconclusive, 0 clear)."""
-    if problem == "interrupted":
-        return EXIT_INTERRUPTED
-    code = entry.exit_code(entry.entry_of(report)) if report is not None else None
-    if problem is not None and code != entry.EXIT_DO_NOT_ENTER:  # a known hazard still says so
-        return entry.EXIT_NOT_INSPECTED
-    return entry.EXIT_NOT_INSPECTED if code is None else code
-
-
-def _add_rejections(report: dict, process: str, counts: dict[str, int]) -> None:
-    """Count what `process` rejected into the report's totals (the rendezvous is this one,
-    which the coordinator cannot ask)."""
-    if not counts:
-        return
-    bad = report.setdefault("rejected_messages", {"total": 0, "by_kind": {}, "by_process": {}})
-    bad.setdefault("by_process", {})[process] = dict(counts)
-    kinds = bad.setdefault("by_kind", {})
-    for kind, n in counts.items():
-        kinds[kind] = kinds.get(kind, 0) + n
-    bad["total"] = sum(kinds.values())
-
-
-def log_tail(path: Path) -> str:
-    """The last line a process wrote to its log (what it said before it stopped)."""
-    lines = path.read_text(errors="replace").strip().splitlines()
-    return lines[-1] if lines else "no output"
-
-
 def _last_line(child: Child) -> str:
     return f"{log_tail(child.log_path)} (log {child.log_path})"
-
-
-def parse_report(raw: str | bytes | None) -> dict | None:
-    """A report's JSON, or None if there is none or it is not JSON."""
-    try:
-        return json.loads(raw) if raw else None
-    except ValueError:
-        return None
-
-
-def _read_report(path: Path) -> dict | None:
-    try:
-        return parse_report(path.read_bytes())
-    except OSError:
-        return None

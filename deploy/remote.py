@@ -34,16 +34,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from deploy.inventory import Host, Inventory, load_inventory
-from deploy.launcher import (
-    COORDINATOR_DONE,
-    INTERRUPT_GRACE_S,
-    interrupted_report,
-    log_tail,
-    mission_code,
-    parse_report,
-)
+from deploy.launcher import COORDINATOR_DONE, INTERRUPT_GRACE_S
 from deploy.progress import Progress
 from deploy.router import READY
+from deploy.run_report import interrupted_report, log_tail, mission_code, parse_report
 from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel import defaults
 from qlacs_kernel import protocol as p

@@ -1,0 +1,117 @@
+"""The ``ip`` and ``nft`` calls behind `deploy.radio_net`'s layout: make the namespaces, the
+bridge and its ports, load the bridge filter, replace its set of cut port pairs, and delete
+everything again. Each call is one short command; what they do is decided in `radio_net`.
+
+The filter (nftables, bridge family, in the bridge's namespace): a set of (ingress port,
+egress port) pairs and one rule dropping every frame whose pair is in it, ARP included, so a
+cut pair cannot even find each other. A new cut set replaces the old one in one transaction.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+from collections.abc import Iterable
+
+from deploy.radio_net import NetPlan
+from qlacs_kernel.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+TABLE = "qlacs"  # the nft table (bridge family) in the bridge's namespace
+_RULES = f"""table bridge {TABLE} {{
+  set cut {{
+    type ifname . ifname
+  }}
+  chain radio {{
+    type filter hook forward priority 0; policy accept;
+    meta iifname . meta oifname @cut drop
+  }}
+}}
+"""
+
+
+def missing() -> str | None:
+    """What `qlacs run --comms visibility` needs and this machine lacks, or None."""
+    if os.geteuid() != 0:
+        return "root (it makes network namespaces and a bridge filter)"
+    for tool, package in (("ip", "iproute2"), ("nft", "nftables")):
+        if shutil.which(tool) is None:
+            return f"the {tool} command (apt-get install {package})"
+    return None
+
+
+def _run(*argv: str, stdin: str | None = None) -> None:
+    done = subprocess.run(argv, input=stdin, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise ConfigError(f"{' '.join(argv[:6])}: {done.stderr.strip() or 'failed'}")
+
+
+class RadioNamespaces:
+    """The namespaces of one `NetPlan`, made by `build` and all deleted by `close` (also
+    after a failed build: it deletes what it made)."""
+
+    def __init__(self, plan: NetPlan) -> None:
+        self.plan = plan
+        self._made: list[str] = []
+        self.cut: frozenset[tuple[str, str]] = frozenset()
+
+    def build(self) -> None:
+        p = self.plan
+        try:
+            self._netns(p.switch)
+            _run("ip", "-n", p.switch, "link", "add", "br0", "type", "bridge")
+            _run("ip", "-n", p.switch, "link", "set", "br0", "up")
+            for radio in p.radios:
+                self._netns(radio.netns)
+                _run("ip", "link", "add", radio.port, "type", "veth", "peer", "name", "eth0",
+                     "netns", radio.netns)
+                _run("ip", "link", "set", radio.port, "netns", p.switch)
+                _run("ip", "-n", p.switch, "link", "set", radio.port, "master", "br0", "up")
+                _run("ip", "-n", radio.netns, "addr", "add", f"{radio.address}/24", "dev", "eth0")
+                _run("ip", "-n", radio.netns, "link", "set", "eth0", "up")
+                _run("ip", "-n", radio.netns, "link", "set", "lo", "up")
+            _run("ip", "netns", "exec", p.switch, "nft", "-f", "-", stdin=_RULES)
+        except BaseException:
+            self.close()
+            raise
+
+    def _netns(self, name: str) -> None:
+        _run("ip", "netns", "add", name)
+        self._made.append(name)
+
+    def prefix(self, netns: str) -> list[str]:
+        """The command prefix that runs a program in namespace `netns`."""
+        return ["ip", "netns", "exec", netns]
+
+    def apply(self, cut: Iterable[tuple[str, str]]) -> int:
+        """Make `cut` the set of dropped port pairs; returns how many pairs changed."""
+        new = frozenset(cut)
+        changed = len(new ^ self.cut)
+        if not changed:
+            return 0
+        body = f"flush set bridge {TABLE} cut\n"
+        if new:
+            pairs = ", ".join(f'"{a}" . "{b}"' for a, b in sorted(new))
+            body += f"add element bridge {TABLE} cut {{ {pairs} }}\n"
+        _run("ip", "netns", "exec", self.plan.switch, "nft", "-f", "-", stdin=body)
+        self.cut = new
+        return changed
+
+    def pids(self) -> list[int]:
+        """Processes still running in any of these namespaces."""
+        found: list[int] = []
+        for ns in self._made:
+            out = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+            found += [int(x) for x in out.stdout.split()]
+        return found
+
+    def close(self) -> None:
+        """Delete every namespace made (their veth ports and the filter go with them)."""
+        for ns in reversed(self._made):
+            done = subprocess.run(["ip", "netns", "del", ns], capture_output=True, text=True)
+            if done.returncode != 0:
+                log.warning("ip netns del %s: %s", ns, done.stderr.strip())
+        self._made.clear()
