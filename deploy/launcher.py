@@ -23,6 +23,7 @@ from pathlib import Path
 
 from deploy import injector as fault_injector
 from deploy.progress import Progress
+from deploy.radio_run import RadioRun, radio_line
 from deploy.run_report import (
     add_rejections,
     interrupted_report,
@@ -33,6 +34,7 @@ from deploy.run_report import (
 from deploy.simclock import ClockServer
 from deploy.spec import MissionSpec, Placement, SpecError, role_args
 from qlacs_kernel import entry
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
@@ -80,6 +82,10 @@ class RunSettings(MissionSpec):
         super().check()
         if self.topology not in TOPOLOGIES:
             raise SpecError("topology", repr(self.topology), f"use one of {', '.join(TOPOLOGIES)}")
+        if not parse_comms(self.comms).full and (self.listen or self.topology == "routed"):
+            raise SpecError("comms", repr(self.comms), "--listen and --topology routed do not "
+                            "apply: the rendezvous is the base station's router, in its "
+                            "namespace, and every robot a router (docs/comms.md)")
 
     def routed(self) -> bool:
         return self.topology == "routed" or (self.topology == "auto"
@@ -123,14 +129,15 @@ class Launcher:
         self.children: dict[str, Child] = {}
 
     def start(self, name: str, module: str, args: list[str], log_name: str | None = None,
-              nice: int = 0) -> Child:
+              nice: int = 0, netns: list[str] | tuple[str, ...] = ()) -> Child:
         """Start `python -m module args`, its output in the log; `nice` > 0 runs it at a lower
-        CPU priority (with the `nice` command, so that every thread it starts inherits it)."""
+        CPU priority (with the `nice` command, so that every thread it starts inherits it);
+        `netns`: the command prefix that runs it in a network namespace (`deploy.radio_run`)."""
         log_path = self.logs / f"{log_name or name}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1", **{LAUNCHER_PID_ENV: str(os.getpid())})
         prefix = ["nice", "-n", str(nice)] if nice > 0 and shutil.which("nice") else []
         with open(log_path, "ab") as out:
-            proc = subprocess.Popen([*prefix, sys.executable, "-m", module, *args],
+            proc = subprocess.Popen([*netns, *prefix, sys.executable, "-m", module, *args],
                                     stdin=subprocess.DEVNULL,
                                     stdout=out, stderr=subprocess.STDOUT, env=env,
                                     start_new_session=True)
@@ -193,7 +200,6 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
     mission = s.mission
     run_dir = s.run_dir or Path("qlacs-runs") / mission
     report_path = s.report or run_dir / "report.json"
-    endpoint = s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}"
     identity = None
     if s.secure is not None:
         # The routed topology's rendezvous forwards everyone's messages to its clients, so it
@@ -209,22 +215,40 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         s = replace(s, secure=identity.directory)
     launcher = Launcher(run_dir)
     lease_ms = s.lease()
-    procs = commands(s, endpoint, report_path, entrances)
+    # Under --comms visibility every radio is a network namespace (made here, deleted in the
+    # `finally` below), and the rendezvous is the base station's router in its own.
+    radio = None if parse_comms(s.comms).full else RadioRun(s, mine, entrances)
+    endpoint = radio.endpoint if radio is not None else (
+        s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}")
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
                       endpoint=endpoint, mission=mission, wall_time_s=0.0)
     progress = session = injector = clock = None
     gate = CapGate()  # the caps of this process's own subscriptions (qlacs_kernel.caps)
-    restarts: dict[str, int] = {"coordinator": 0, "sensors": 0}
+    restarts: dict[str, int] = {}
+    radio_summary: dict | None = None
+
+    def start(name: str, module: str, args: list[str], **kw) -> Child:
+        where = radio.prefix(name.split("#")[0]) if radio is not None else ()
+        return launcher.start(name, module, args, netns=where, **kw)
+
     try:
-        # The rendezvous is this process's own session, in router mode: one process fewer
-        # to start (a Python process takes about a second here), and it lives exactly as
-        # long as the run it belongs to.
-        session = open_session(BusSettings(mode="router", listen=(endpoint,),
-                                           lease_ms=lease_ms, identity=identity))
+        procs = (radio.commands(report_path) if radio is not None
+                 else commands(s, endpoint, report_path, entrances))
+        if radio is not None:
+            start("rendezvous", *radio.base_router())
+            session = radio.open_bus(lease_ms, stop.is_set)
+        else:
+            # The rendezvous is this process's own session, in router mode: one process
+            # fewer to start (a Python process takes about a second here), and it lives
+            # exactly as long as the run it belongs to.
+            session = open_session(BusSettings(mode="router", listen=(endpoint,),
+                                               lease_ms=lease_ms, identity=identity))
         emit(f"mission {mission}: rendezvous {endpoint}, {s.robots} robot(s) on {mine.name}, "
              f"run directory {run_dir}")
         keys = Keys(mission)
-        roles = {role: procs.pop(role) for role in ("coordinator", "sensors")}
+        roles = {role: procs.pop(role) for role in list(procs)
+                 if role == "coordinator" or role.startswith("sensors")}
+        restarts.update({role: 0 for role in roles})
         current: dict[str, Child] = {}
 
         def pid_of(target: str) -> int | None:
@@ -232,6 +256,7 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             return child.proc.pid if child is not None and child.proc.poll() is None else None
 
         progress = Progress(keys, session, emit, gate=gate)
+        progress.visibility = radio is not None
         progress.auth = auth = process_auth(mission, identity, boot_nonce())
         injector = fault_injector.FaultInjector(
             list(s.faults), pid_of=pid_of, keys=keys, emit=progress.say, auth=auth,
@@ -244,11 +269,11 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             progress.on_plan = lambda: injector.start(time.monotonic())
             progress.on_inspected = injector.inspected
         for role, (module, args) in roles.items():
-            current[role] = launcher.start(role, module, args)
+            current[role] = start(role, module, args)
         for rid, (module, args) in procs.items():
             if stop.is_set():
                 break  # Ctrl-C while starting a big fleet: start no more
-            launcher.start(rid, module, args, nice=ROBOT_NICE)
+            start(rid, module, args, nice=ROBOT_NICE)
         deadline = time.monotonic() + s.join_timeout_s + s.timeout_s + 30.0
         reported: set[str] = set()
         while True:
@@ -264,10 +289,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                     outcome.problem = ("the coordinator process refused to start: "
                                        f"{_last_line(current['coordinator'])}")
                 break
-            for role in ("coordinator", "sensors"):
+            for role in roles:
                 child = current[role]
                 code = child.proc.poll()
-                if code is None or (role == "sensors" and code == 0):
+                if code is None or (role.startswith("sensors") and code == 0):
                     continue  # running, or the sensors ended with the mission (its report)
                 if code == 2:  # it refused its arguments: starting it again cannot help
                     outcome.problem = f"the {role} process refused to start: {_last_line(child)}"
@@ -282,11 +307,14 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                      + ("; it recovers the mission from its store" if role == "coordinator"
                         else ""))
                 module, args = roles[role]
-                current[role] = launcher.start(f"{role}#{restarts[role] + 1}", module, args,
+                current[role] = start(f"{role}#{restarts[role] + 1}", module, args,
                                                log_name=role)
             if outcome.problem:
                 break
             progress.pump(0.1)
+            if radio is not None:
+                radio.tick(time.monotonic(), progress.say, ended=lambda rid: (
+                    (c := launcher.children.get(rid)) is not None and c.proc.poll() is not None))
             injector.tick(None if clock is not None else time.monotonic())
             killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
             for name, child in launcher.children.items():
@@ -313,6 +341,10 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             progress.close()
         if session is not None:
             close_session(session, 0.5 if stop.is_set() else 3.0)
+        if radio is not None:
+            radio_summary = radio.summary(time.monotonic())
+            radio.close()
+            emit(radio_line(radio_summary))
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)
     outcome.report = read_report(report_path)
     if outcome.report is not None and outcome.report.get("mission") != mission:
@@ -330,6 +362,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
         }
         if identity is not None:
             outcome.report["launcher"]["secure"] = {"directory": str(identity.directory)}
+        if radio_summary is not None:
+            outcome.report["radio"] = radio_summary
         add_rejections(outcome.report, "rendezvous", {**AccessWatch.counts(), **gate.counts()})
         write_json(report_path, outcome.report)
     if outcome.problem is None and outcome.report is None:

@@ -57,6 +57,10 @@ class Lines:
         self.t0: float | None = None  # wall: the time 0 of the stamps
         self.clock = None  # the simulated clock's server, whose time the lines show
         self.lost = LostRule()
+        #: Under --comms visibility a vanished token is a robot out of contact, not LOST
+        #: (the coordinator counts it dead only once it is overdue: docs/comms.md).
+        self.visibility = False
+        self.away: set[str] = set()
         self.seen_alive: set[str] = set()
         self.inspected: dict[str, set[str]] = {}  # robot -> rooms heard inspected
         self.shown: dict[str, set[str]] = {}  # robot -> rooms whose line is out
@@ -140,6 +144,10 @@ class Lines:
         if up and rid not in self.seen_alive:
             self.seen_alive.add(rid)
             self.say(f"{rid} is up")
+        elif self.visibility:
+            if up == (rid in self.away) and rid not in self.shutdown:
+                (self.away.discard if up else self.away.add)(rid)
+                self.say(f"{rid} {'back in' if up else 'out of'} contact with base")
         elif up:
             if self.lost.back(rid):
                 self.say(f"{rid} is reachable again")

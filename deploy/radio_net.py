@@ -9,7 +9,8 @@ sensors process that stands for its instruments) on one port each. Addresses are
 /24 that exists only inside these namespaces, so no address of the machine is ever a target.
 Who hears whom is `qlacs_kernel.comms.Radios.components`: two ports are cut (both directions
 dropped at the bridge) exactly when their radios are in different mesh components, so a chain
-of robots in range carries the traffic, each robot's router forwarding for the others.
+of robots in range carries the traffic, each robot's router forwarding for the others; and
+each namespace's guard resets its own TCP towards the radios it cannot reach (`unreachable`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.keys import natural_key
 
+#: Each radio namespace's one interface, its port on the bridge (the radio).
+RADIO_IF = "eth0"
 #: The port every router listens on inside its own namespace (each has its own port space).
 ROUTER_PORT = 7447
 #: A /24 holds the base station and this many robots (.1 is the base, .2 and on the robots).
@@ -111,6 +114,21 @@ def cut_ports(plan: NetPlan, labels: Mapping[str, str]) -> frozenset[tuple[str, 
             if labels[x] != labels[y]:
                 cut |= {(ports[x], ports[y]), (ports[y], ports[x])}
     return frozenset(cut)
+
+
+def unreachable(plan: NetPlan, labels: Mapping[str, str]) -> dict[str, frozenset[str]]:
+    """Per radio namespace, the addresses it cannot reach now (in another component): its
+    guard resets TCP to them at once, so both ends of a cut notice it, and closing a link
+    never waits on data the radio swallowed (Zenoh sets a 10 s TCP linger: a router closing
+    a cut link blocked one of its threads, and with it its other links, for seconds)."""
+    radios = {r.name: r for r in plan.radios}
+    out = {}
+    for name, radio in radios.items():
+        here = labels.get(name)
+        out[radio.netns] = frozenset(
+            other.address for n, other in radios.items()
+            if here is not None and n in labels and labels[n] != here)
+    return out
 
 
 def parts(labels: Mapping[str, str]) -> str:

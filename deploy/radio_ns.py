@@ -5,6 +5,8 @@ everything again. Each call is one short command; what they do is decided in `ra
 The filter (nftables, bridge family, in the bridge's namespace): a set of (ingress port,
 egress port) pairs and one rule dropping every frame whose pair is in it, ARP included, so a
 cut pair cannot even find each other. A new cut set replaces the old one in one transaction.
+And in each radio's namespace a guard (inet family): TCP towards the addresses it cannot
+reach now is reset at once, locally (`radio_net.unreachable` says why).
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ import logging
 import os
 import shutil
 import subprocess
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
-from deploy.radio_net import NetPlan
+from deploy.radio_net import RADIO_IF, NetPlan
 from qlacs_kernel.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -28,6 +30,19 @@ _RULES = f"""table bridge {TABLE} {{
   chain radio {{
     type filter hook forward priority 0; policy accept;
     meta iifname . meta oifname @cut drop
+  }}
+}}
+"""
+
+
+#: Each radio namespace's guard (inet family): TCP to an address in `cut` is reset here.
+_GUARD = f"""table inet {TABLE} {{
+  set cut {{
+    type ipv4_addr
+  }}
+  chain out {{
+    type filter hook output priority 0; policy accept;
+    ip daddr @cut meta l4proto tcp reject with tcp reset
   }}
 }}
 """
@@ -57,6 +72,7 @@ class RadioNamespaces:
         self.plan = plan
         self._made: list[str] = []
         self.cut: frozenset[tuple[str, str]] = frozenset()
+        self.guards: dict[str, frozenset[str]] = {}  # netns -> addresses it resets
 
     def build(self) -> None:
         p = self.plan
@@ -66,13 +82,14 @@ class RadioNamespaces:
             _run("ip", "-n", p.switch, "link", "set", "br0", "up")
             for radio in p.radios:
                 self._netns(radio.netns)
-                _run("ip", "link", "add", radio.port, "type", "veth", "peer", "name", "eth0",
+                _run("ip", "link", "add", radio.port, "type", "veth", "peer", "name", RADIO_IF,
                      "netns", radio.netns)
                 _run("ip", "link", "set", radio.port, "netns", p.switch)
                 _run("ip", "-n", p.switch, "link", "set", radio.port, "master", "br0", "up")
-                _run("ip", "-n", radio.netns, "addr", "add", f"{radio.address}/24", "dev", "eth0")
-                _run("ip", "-n", radio.netns, "link", "set", "eth0", "up")
+                _run("ip", "-n", radio.netns, "addr", "add", f"{radio.address}/24", "dev", RADIO_IF)
+                _run("ip", "-n", radio.netns, "link", "set", RADIO_IF, "up")
                 _run("ip", "-n", radio.netns, "link", "set", "lo", "up")
+                _run("ip", "netns", "exec", radio.netns, "nft", "-f", "-", stdin=_GUARD)
             _run("ip", "netns", "exec", p.switch, "nft", "-f", "-", stdin=_RULES)
         except BaseException:
             self.close()
@@ -86,19 +103,29 @@ class RadioNamespaces:
         """The command prefix that runs a program in namespace `netns`."""
         return ["ip", "netns", "exec", netns]
 
-    def apply(self, cut: Iterable[tuple[str, str]]) -> int:
-        """Make `cut` the set of dropped port pairs; returns how many pairs changed."""
+    def apply(self, cut: Iterable[tuple[str, str]],
+              guards: Mapping[str, frozenset[str]]) -> int:
+        """Make `cut` the set of dropped (ingress, egress) pairs, both directions of a link
+        each, and `guards` (netns -> addresses) what each namespace resets; the bridge
+        first, then the guards. Returns how many links changed (broken or healed)."""
         new = frozenset(cut)
-        changed = len(new ^ self.cut)
-        if not changed:
-            return 0
-        body = f"flush set bridge {TABLE} cut\n"
-        if new:
+        changed = len({frozenset(pair) for pair in new ^ self.cut})
+        if changed:
             pairs = ", ".join(f'"{a}" . "{b}"' for a, b in sorted(new))
-            body += f"add element bridge {TABLE} cut {{ {pairs} }}\n"
-        _run("ip", "netns", "exec", self.plan.switch, "nft", "-f", "-", stdin=body)
-        self.cut = new
+            self._set(self.plan.switch, "bridge", pairs)
+            self.cut = new
+        for netns, addresses in guards.items():
+            if addresses != self.guards.get(netns, frozenset()):
+                self._set(netns, "inet", ", ".join(sorted(addresses)))
+                self.guards[netns] = addresses
         return changed
+
+    def _set(self, netns: str, family: str, elements: str) -> None:
+        """Replace the `cut` set of the table of `family` in `netns`, in one transaction."""
+        body = f"flush set {family} {TABLE} cut\n"
+        if elements:
+            body += f"add element {family} {TABLE} cut {{ {elements} }}\n"
+        _run("ip", "netns", "exec", netns, "nft", "-f", "-", stdin=body)
 
     def pids(self) -> list[int]:
         """Processes still running in any of these namespaces."""

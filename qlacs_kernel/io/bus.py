@@ -76,14 +76,17 @@ class BusSettings:
             # cable: no reset, the queue fills) waits this long before Zenoh closes the link.
             # The default 5 s held every survivor's re-plan commit 10 s after a robot's host
             # was cut; a link silent for a lease is dead anyway.
-            ("transport/link/tx/queue/congestion_control/block/wait_before_close",
-             self.lease_ms * 1000),
+            (BLOCK_WAIT, self.lease_ms * 1000),
             # Zenoh drops a put on a key of small messages beyond twice what the decoder takes
             # before Python sees it. It does not say so (no log, no counter Python can read),
             # so below that the shell's caps (`shell.CapGate`) drop, and count, what is too large.
             ("low_pass_filter", [{"id": "small-keys", "flows": ["ingress"], "messages": ["put"],
                                   "key_exprs": SMALL_KEYS, "size_limit": 2 * MAX_PAYLOAD}]),
         ]
+        if self.config_file and _given(conf, BLOCK_WAIT):
+            # The file's wins (under --comms visibility a router forwarding to a link the
+            # radio just cut must not stall every other link it serves: `deploy.radio_run`).
+            settings = [(k, v) for k, v in settings if k != BLOCK_WAIT]
         if self.connect:
             settings.append(("connect/endpoints", list(self.connect)))
         elif self.mode == "router":
@@ -105,6 +108,15 @@ class BusSettings:
                 raise ConfigError(f"zenoh setting {key}={value!r} refused: "
                                   f"{zenoh_message(exc)}") from None
         return conf
+
+
+#: How long a put with congestion control BLOCK waits for a stuck link before Zenoh closes it.
+BLOCK_WAIT = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+
+
+def _given(conf: zenoh.Config, key: str) -> bool:
+    """Whether `conf` (read from a file) sets `key` to other than Zenoh's default."""
+    return conf.get_json(key) != zenoh.Config().get_json(key)
 
 
 #: The largest message Zenoh takes in from a link: twice what the decoder accepts.
