@@ -343,6 +343,9 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             close_session(session, 0.5 if stop.is_set() else 3.0)
         if radio is not None:
             radio_summary = radio.summary(time.monotonic())
+            if progress is not None:  # what base heard: the time each robot's token was gone
+                radio_summary["unheard_at_base_s"] = {
+                    r: round(progress.away_s.get(r, 0.0), 3) for r in radio.plan.robots}
             radio.close()
             emit(radio_line(radio_summary))
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)

@@ -60,7 +60,8 @@ class Lines:
         #: Under --comms visibility a vanished token is a robot out of contact, not LOST
         #: (the coordinator counts it dead only once it is overdue: docs/comms.md).
         self.visibility = False
-        self.away: set[str] = set()
+        self.away: dict[str, float] = {}  # robot -> token gone since (progress time)
+        self.away_s: dict[str, float] = {}  # robot -> time its token was gone, so far
         self.seen_alive: set[str] = set()
         self.inspected: dict[str, set[str]] = {}  # robot -> rooms heard inspected
         self.shown: dict[str, set[str]] = {}  # robot -> rooms whose line is out
@@ -146,7 +147,10 @@ class Lines:
             self.say(f"{rid} is up")
         elif self.visibility:
             if up == (rid in self.away) and rid not in self.shutdown:
-                (self.away.discard if up else self.away.add)(rid)
+                if up:
+                    self.away_s[rid] = self.away_s.get(rid, 0.0) + self.now - self.away.pop(rid)
+                else:
+                    self.away[rid] = self.now
                 self.say(f"{rid} {'back in' if up else 'out of'} contact with base")
         elif up:
             if self.lost.back(rid):

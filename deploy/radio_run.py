@@ -238,9 +238,13 @@ class RadioRun:
 
 def radio_line(summary: dict) -> str:
     """The summary's radio line: link changes, and each robot's time out of contact."""
-    away = ", ".join(f"{r} {s:g} s" for r, s in summary["out_of_contact_s"].items())
-    return (f"Radio ({summary['mode']}, namespaces): the filter broke or healed "
-            f"{summary['link_changes']} link(s); out of contact with base: {away or 'none'}.")
+    def times(key: str) -> str:
+        return ", ".join(f"{r} {s:.1f} s" for r, s in summary.get(key, {}).items()) or "-"
+
+    return (f"Radio ({summary['mode']}, in network namespaces): the filter broke or healed "
+            f"{summary['link_changes']} link(s); out of contact with base "
+            f"{times('out_of_contact_s')} (base did not hear them for "
+            f"{times('unheard_at_base_s')}).")
 
 
 def _kill(pid: int) -> None:

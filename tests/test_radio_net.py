@@ -1,0 +1,150 @@
+"""`qlacs run --comms visibility` with real processes (issue 15, "Where it runs"): the pure
+rules of the radio network (`deploy.radio_net`: which bridge port pairs are cut for given
+robot positions), its refusals, and the must-show mission in network namespaces."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+from conftest import SUBT, needs_shared
+from netns import available
+
+from deploy import radio_ns
+from deploy.radio_net import (
+    ContactClock,
+    components,
+    cut_ports,
+    parts,
+    plan_net,
+    unreachable,
+)
+from deploy.radio_run import RadioRun
+from deploy.spec import MissionSpec
+from qlacs_kernel.comms import BASE, Radios
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.mine_io import load_mine
+
+MINE = load_mine("2ee")  # from H: F, C 1; B, D, E, G 2; A 4 (A hears B and D within 2)
+ROBOTS = ["R1", "R2", "R3"]
+
+
+def _plan():
+    return plan_net("ab12", (150, 7), ROBOTS, "/tmp/qlacs-radio-x")
+
+
+def test_layout_names_every_namespace_port_address_and_who_dials_whom():
+    plan = _plan()
+    assert plan.switch == "qab12sw"
+    assert [(r.name, r.netns, r.port, r.address) for r in plan.radios] == [
+        (BASE, "qab12b", "qab12pb", "10.150.7.1"), ("R1", "qab121", "qab12p1", "10.150.7.2"),
+        ("R2", "qab122", "qab12p2", "10.150.7.3"), ("R3", "qab123", "qab12p3", "10.150.7.4")]
+    assert plan.robots["R2"].endpoint == "tcp/10.150.7.3:7447"
+    assert plan.robots["R2"].local == "unixsock-stream//tmp/qlacs-radio-x/R2.sock"
+    # Each pair dialled once, by the later robot; everyone dials the base station.
+    assert plan.connects("R1") == ("tcp/10.150.7.1:7447",)
+    assert plan.connects("R3") == ("tcp/10.150.7.1:7447", "tcp/10.150.7.2:7447",
+                                   "tcp/10.150.7.3:7447")
+
+
+@pytest.mark.parametrize("at, cut, line", [
+    # All at the exits: everyone hears everyone (F and C cost 1 from H, 2 apart).
+    ({"R1": "F", "R2": "C", "R3": "F"}, set(), "base+R1+R2+R3"),
+    # R2 in A: 4 from H, 3 from F; nobody within 2 of it.
+    ({"R1": "F", "R2": "A", "R3": "F"}, {("pb", "p2"), ("p1", "p2"), ("p3", "p2")},
+     "R2 | base+R1+R3"),
+    # R3 in B (2 from H) bridges base and R2 in A (B-A 2): a chain of robots in range.
+    ({"R1": "F", "R2": "A", "R3": "B"}, set(), "base+R1+R2+R3"),
+    # R1 in G (2 from H) and R2 in E (G-F-E 2): together in range of base; R3 in A alone.
+    ({"R1": "G", "R2": "E", "R3": "A"}, {("pb", "p3"), ("p1", "p3"), ("p2", "p3")},
+     "R3 | base+R1+R2"),
+])
+def test_cut_port_pairs_follow_the_components_of_the_robots_rooms(at, cut, line):
+    plan, radios = _plan(), Radios(MINE, 2.0)
+    labels = components(radios, at)
+    both = {(f"qab12{a}", f"qab12{b}") for a, b in cut} | {
+        (f"qab12{b}", f"qab12{a}") for a, b in cut}
+    assert cut_ports(plan, labels) == both
+    assert parts(labels) == line
+    reach = unreachable(plan, labels)
+    for a, b in cut:  # each end of a cut resets TCP towards the other, and nothing else
+        ns = {r.port: r for r in plan.radios}
+        assert ns[f"qab12{b}"].address in reach[ns[f"qab12{a}"].netns]
+    assert sum(len(x) for x in reach.values()) == len(both)
+
+
+def test_a_robot_off_the_air_is_cut_from_nobody():
+    plan, radios = _plan(), Radios(MINE, 2.0)
+    labels = components(radios, {"R1": "F", "R3": "A"})  # R2 exited
+    assert ("qab12p2", "qab12pb") not in cut_ports(plan, labels)
+    assert cut_ports(plan, labels) == {("qab12p3", "qab12pb"), ("qab12pb", "qab12p3"),
+                                      ("qab12p1", "qab12p3"), ("qab12p3", "qab12p1")}
+    assert unreachable(plan, labels)["qab122"] == frozenset()
+
+
+def test_contact_clock_counts_each_robots_time_apart_from_base():
+    radios, clock = Radios(MINE, 2.0), ContactClock()
+    clock.update(components(radios, {"R1": "F", "R2": "F"}), 0.0)
+    clock.update(components(radios, {"R1": "A", "R2": "F"}), 1.0)
+    assert clock.away() == ["R1"]
+    clock.update(components(radios, {"R1": "B", "R2": "F"}), 3.5)
+    clock.update(components(radios, {"R1": "A", "R2": "F"}), 4.0)
+    assert clock.finish(["R1", "R2"], 5.0) == {"R1": 3.5, "R2": 0.0}
+
+
+def test_bad_layouts_are_one_line_errors():
+    with pytest.raises(ConfigError, match="at most 250 robots"):
+        plan_net("ab12", (150, 7), [f"R{i}" for i in range(251)], "/tmp/x")
+    with pytest.raises(ConfigError, match="too long for a unix socket"):
+        plan_net("ab12", (150, 7), ROBOTS, "/tmp/" + "d" * 120)
+    with pytest.raises(ConfigError, match="radio tag"):
+        plan_net("a-b", (150, 7), ROBOTS, "/tmp/x")
+
+
+def test_without_root_it_says_in_one_line_what_it_needs(monkeypatch):
+    monkeypatch.setattr(radio_ns.os, "geteuid", lambda: 1000)
+    spec = MissionSpec(comms="visibility:max=10", robots=3).with_mission()
+    with pytest.raises(ConfigError) as err:
+        RadioRun(spec, MINE, {"R1": "F", "R2": "C", "R3": "F"})
+    assert str(err.value) == ("--comms visibility:max=10 with real processes needs root (it "
+                              "makes network namespaces and a bridge filter)")
+    monkeypatch.setattr(radio_ns.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(radio_ns.shutil, "which", lambda tool: None if tool == "nft" else "/x")
+    assert radio_ns.missing() == "the nft command (apt-get install nftables)"
+
+
+def _namespaces() -> set[str]:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip()}
+
+
+@pytest.mark.processes
+@needs_shared
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(qlacs):
+    """The must-show: the SubT tunnel, 4 robots, radios of range 10 (a robot hears base only
+    in the first rooms), each robot's process in its own namespace, links breaking and
+    healing under the bridge filter as the robots move."""
+    before = _namespaces()
+    run = qlacs.run("--comms", "visibility:max=10", "--robots", "4", "--time-scale", "0.05",
+                    "--mine", str(SUBT / "tunnel_circuit_practice_01.dot"), listen=False,
+                    timeout=180)
+    assert run.report is not None, run.stderr[-2000:]
+    r = run.report
+    assert run.code == 0, run.stderr[-2000:]
+    assert r["complete"] and not r["missed"] and not r["duplicates"]
+    # Every room's result is at base: the coordinator's store has each, by one robot.
+    assert all(len(room["inspected_by"]) == 1 for room in r["rooms"].values())
+    assert len(r["rooms"]) == 252
+    assert [x["status"] for x in r["robots"]] == ["shutdown"] * 4
+    assert not r["failures"] and not any(x["recalled"] for x in r["robots"])
+    radio = r["radio"]
+    assert radio["link_changes"] > 0
+    assert set(radio["out_of_contact_s"]) == {"R1", "R2", "R3", "R4"}
+    assert all(t > 0 for t in radio["out_of_contact_s"].values())  # the plan goes far
+    assert all(t > 0 for t in radio["unheard_at_base_s"].values())
+    assert r["launcher"]["exit_codes"] == {name: 0 for name in r["launcher"]["exit_codes"]}
+    # Nothing of it is left: every namespace it made is gone.
+    assert not set(radio["namespaces"]) & _namespaces()
+    assert _namespaces() <= before
