@@ -4,10 +4,17 @@ robot positions), its refusals, and the must-show mission in network namespaces.
 
 from __future__ import annotations
 
+import json
+import queue
 import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
 
 import pytest
-from conftest import SUBT, needs_shared
+from conftest import SUBT, needs_shared, stop_group
 from netns import available
 
 from deploy import radio_ns
@@ -19,7 +26,7 @@ from deploy.radio_net import (
     plan_net,
     unreachable,
 )
-from deploy.radio_run import RadioRun
+from deploy.radio_run import ZENOH, RadioRun
 from deploy.spec import MissionSpec
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
@@ -148,3 +155,94 @@ def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(
     # Nothing of it is left: every namespace it made is gone.
     assert not set(radio["namespaces"]) & _namespaces()
     assert _namespaces() <= before
+
+
+_TOKEN = """
+import sys, time, zenoh, json
+c = zenoh.Config.from_file(sys.argv[1])
+for k, v in (("mode", "client"), ("connect/endpoints", [sys.argv[2]]),
+             ("scouting/multicast/enabled", False)):
+    c.insert_json5(k, json.dumps(v))
+with zenoh.open(c) as s:
+    if sys.argv[3] == "declare":
+        token = s.liveliness().declare_token("qlacs/hop/alive/robot/R2")
+        time.sleep(120)
+    else:
+        sub = s.liveliness().declare_subscriber("qlacs/hop/alive/**", history=True)
+        for sample in sub:
+            print(str(sample.kind).split(".")[-1], flush=True)
+"""
+
+
+@pytest.mark.processes
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_a_robot_out_of_base_range_is_heard_through_a_robot_in_range_of_both(tmp_path):
+    """Messages hop over robots: the real filter and the real Zenoh configuration, three
+    routers (base, R1, R2) as a mission runs them. R2 out of base's range but in R1's: its
+    token is at base; R1 out of R2's range too: it vanishes at base; healed: it is back."""
+    plan = plan_net(uuid.uuid4().hex[:6], (151, 9), ["R1", "R2"], str(tmp_path))
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text(json.dumps(ZENOH))
+    ns = radio_ns.RadioNamespaces(plan)
+    procs: list[subprocess.Popen] = []
+    lines: queue.Queue[str] = queue.Queue()
+
+    def start(netns: str | None, *argv: str, watch: bool = False) -> None:
+        prefix = ns.prefix(netns) if netns else []
+        with open(tmp_path / f"{len(procs)}.log", "wb") as log:
+            proc = subprocess.Popen([*prefix, sys.executable, *argv], stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE if watch else log, stderr=log,
+                                    text=True, start_new_session=True)
+        procs.append(proc)
+        if watch:
+            threading.Thread(target=lambda: [lines.put(x.strip()) for x in proc.stdout],
+                             daemon=True).start()
+
+    def expect(kind: str, within: float) -> float:
+        t0 = time.monotonic()
+        while True:
+            left = within - (time.monotonic() - t0)
+            assert left > 0, f"no {kind} at base within {within} s"
+            try:
+                if lines.get(timeout=left) == kind:
+                    return time.monotonic() - t0
+            except queue.Empty:
+                pass
+
+    def apply(labels: dict[str, str]) -> None:
+        ns.apply(cut_ports(plan, labels), unreachable(plan, labels))
+
+    try:
+        ns.build()
+        base, r1, r2 = plan.base, plan.robots["R1"], plan.robots["R2"]
+        for radio, connect in ((base, ()), (r1, plan.connects("R1")), (r2, plan.connects("R2"))):
+            start(radio.netns, "-m", "deploy", "router", "--listen", radio.endpoint,
+                  "--listen", radio.local, *(x for c in connect for x in ("--connect", c)),
+                  "--zenoh-config", str(cfg))
+        # Base's radio hears R1's, R1's hears R2's, base's does not hear R2's.
+        apply({BASE: "a", "R1": "a", "R2": "a"})
+        for radio in (base, r2):
+            deadline = time.monotonic() + 20
+            while not Path(radio.socket).exists():
+                assert time.monotonic() < deadline, f"{radio.name} router did not listen"
+                time.sleep(0.05)
+        start(r2.netns, "-c", _TOKEN, str(cfg), r2.local, "declare")
+        start(None, "-c", _TOKEN, str(cfg), base.local, "watch", watch=True)
+        expect("PUT", 20)
+        # Only a chain: base -x- R2, both in range of R1 (the bridge drops base<->R2 frames).
+        ns.apply({(base.port, r2.port), (r2.port, base.port)}, {})
+        time.sleep(3)  # three leases: what must not happen (the token going) has had time
+        assert lines.empty(), "R2's token vanished at base although R1 was in range of both"
+        apply({BASE: "a", "R1": "a", "R2": "b"})  # R2 alone now
+        vanished = expect("DELETE", 5)
+        apply({BASE: "a", "R1": "a", "R2": "a"})
+        back = expect("PUT", 10)
+        assert vanished < 2.0 and back < 5.0, (vanished, back)
+    finally:
+        for proc in procs:
+            stop_group(proc, grace_s=3)
+            if proc.stdout is not None:
+                proc.stdout.close()
+        ns.close()
+    assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
