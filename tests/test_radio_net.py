@@ -27,7 +27,7 @@ from deploy.radio_net import (
     unreachable,
 )
 from deploy.radio_run import ZENOH, RadioRun
-from deploy.spec import MissionSpec
+from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
@@ -118,6 +118,35 @@ def test_without_root_it_says_in_one_line_what_it_needs(monkeypatch):
     monkeypatch.setattr(radio_ns.os, "geteuid", lambda: 0)
     monkeypatch.setattr(radio_ns.shutil, "which", lambda tool: None if tool == "nft" else "/x")
     assert radio_ns.missing() == "the nft command (apt-get install nftables)"
+
+
+def test_the_processes_args_under_visibility_and_unchanged_under_full():
+    vis = MissionSpec(comms="visibility:max=10", robots=2, time_scale=0.5).with_mission()
+    _, robot = role_args(vis, "robot", Placement(connect=("tcp/10.1.1.1:7447",), router=True,
+                                                 robot="R1", entrance="F"))
+    assert "--router" in robot and robot[robot.index("--comms") + 1] == "visibility:max=10"
+    _, coord = role_args(vis, "coordinator", Placement(connect=("x",), client=True))
+    assert "--client" in coord and coord[coord.index("--time-scale") + 1] == "0.5"
+    _, sensors = role_args(vis, "sensors", Placement(connect=("x",), client=True, serves="R1"))
+    assert sensors[-3:] == ["--client", "--robot", "R1"]
+    full = MissionSpec(robots=2).with_mission()
+    for role, where in (("robot", Placement(connect=("x",), robot="R1")),
+                        ("coordinator", Placement(connect=("x",))),
+                        ("sensors", Placement(connect=("x",)))):
+        _, args = role_args(full, role, where)
+        assert not {"--comms", "--router", "--client", "--robot"} & set(args)
+        assert role != "coordinator" or "--time-scale" not in args
+
+
+def test_the_radio_file_sets_how_long_a_blocked_put_waits_and_wins(tmp_path):
+    from qlacs_kernel.io.bus import BLOCK_WAIT, BusSettings
+
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text(json.dumps(ZENOH))
+    assert json.loads(BusSettings(lease_ms=1000).zenoh_config().get_json(BLOCK_WAIT)) == 1_000_000
+    radio = BusSettings(lease_ms=1000, config_file=str(cfg)).zenoh_config()
+    assert json.loads(radio.get_json(BLOCK_WAIT)) == 20_000
+    assert json.loads(radio.get_json("scouting/gossip/enabled")) is False
 
 
 def _namespaces() -> set[str]:
