@@ -213,11 +213,16 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
                               f"{', '.join(missing)} (make them with: qlacs certs init "
                               f"{s.secure} --robots {s.robots})")
         s = replace(s, secure=identity.directory)
-    launcher = Launcher(run_dir)
-    lease_ms = s.lease()
     # Under --comms visibility every radio is a network namespace (made here, deleted in the
     # `finally` below), and the rendezvous is the base station's router in its own.
     radio = None if parse_comms(s.comms).full else RadioRun(s, mine, entrances)
+    try:
+        launcher = Launcher(run_dir)
+    except BaseException:
+        if radio is not None:
+            radio.close()
+        raise
+    lease_ms = s.lease()
     endpoint = radio.endpoint if radio is not None else (
         s.listen or f"{'tls' if s.secure else 'tcp'}/127.0.0.1:{free_port()}")
     outcome = Outcome(code=1, report=None, report_path=report_path, run_dir=run_dir,
