@@ -158,6 +158,11 @@ class Lines:
         else:
             self.lost.vanished(rid, self.now)
 
+    def unheard(self, robots: list[str], now: float) -> dict[str, float]:
+        """Under visibility, per robot the time its token was gone (until `now` if it is)."""
+        return {r: round(self.away_s.get(r, 0.0) + (now - self.away[r] if r in self.away
+                                                    else 0.0), 3) for r in robots}
+
     def _plan(self, plan: p.Plan) -> None:
         if plan.epoch <= self.epoch:
             return
