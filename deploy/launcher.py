@@ -348,9 +348,6 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             close_session(session, 0.5 if stop.is_set() else 3.0)
         if radio is not None:
             radio_summary = radio.summary(time.monotonic())
-            if progress is not None:  # what base heard: the time each robot's token was gone
-                radio_summary["unheard_at_base_s"] = progress.unheard(list(radio.plan.robots),
-                                                                      time.monotonic())
             radio.close()
             emit(radio_line(radio_summary))
     outcome.wall_time_s = round(time.monotonic() - t_start, 3)

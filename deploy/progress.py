@@ -61,7 +61,6 @@ class Lines:
         #: (the coordinator counts it dead only once it is overdue: docs/comms.md).
         self.visibility = False
         self.away: dict[str, float] = {}  # robot -> token gone since (progress time)
-        self.away_s: dict[str, float] = {}  # robot -> time its token was gone, so far
         self.seen_alive: set[str] = set()
         self.inspected: dict[str, set[str]] = {}  # robot -> rooms heard inspected
         self.shown: dict[str, set[str]] = {}  # robot -> rooms whose line is out
@@ -148,7 +147,7 @@ class Lines:
         elif self.visibility:
             if up == (rid in self.away) and rid not in self.shutdown:
                 if up:
-                    self.away_s[rid] = self.away_s.get(rid, 0.0) + self.now - self.away.pop(rid)
+                    del self.away[rid]
                 else:
                     self.away[rid] = self.now
                 self.say(f"{rid} {'back in' if up else 'out of'} contact with base")
@@ -157,11 +156,6 @@ class Lines:
                 self.say(f"{rid} is reachable again")
         else:
             self.lost.vanished(rid, self.now)
-
-    def unheard(self, robots: list[str], now: float) -> dict[str, float]:
-        """Under visibility, per robot the time its token was gone (until `now` if it is)."""
-        return {r: round(self.away_s.get(r, 0.0) + (now - self.away[r] if r in self.away
-                                                    else 0.0), 3) for r in robots}
 
     def _plan(self, plan: p.Plan) -> None:
         if plan.epoch <= self.epoch:

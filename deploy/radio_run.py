@@ -237,14 +237,12 @@ class RadioRun:
 
 
 def radio_line(summary: dict) -> str:
-    """The summary's radio line: link changes, and each robot's time out of contact."""
-    def times(key: str) -> str:
-        return ", ".join(f"{r} {s:.1f} s" for r, s in summary.get(key, {}).items()) or "-"
-
+    """The summary's radio line: link changes, and each robot's time out of contact by the
+    radio (base's own view, its tokens gone, is the coordinator's: the report's `contact`)."""
+    times = ", ".join(f"{r} {s:.1f} s" for r, s in summary.get("out_of_contact_s", {}).items())
     return (f"Radio ({summary['mode']}, in network namespaces): the filter broke or healed "
-            f"{summary['link_changes']} link(s); out of contact with base "
-            f"{times('out_of_contact_s')} (base did not hear them for "
-            f"{times('unheard_at_base_s')}).")
+            f"{summary['link_changes']} link(s); out of contact with base by the radio "
+            f"{times or '-'}.")
 
 
 def _kill(pid: int) -> None:

@@ -179,7 +179,10 @@ def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(
     assert radio["link_changes"] > 0
     assert set(radio["out_of_contact_s"]) == {"R1", "R2", "R3", "R4"}
     assert all(t > 0 for t in radio["out_of_contact_s"].values())  # the plan goes far
-    assert all(t > 0 for t in radio["unheard_at_base_s"].values())
+    # Base's own view (the coordinator's): each robot out of contact a while, none overdue.
+    contact = r["contact"]["robots"]
+    assert all(contact[x]["out_of_contact_s"] > 0 for x in ("R1", "R2", "R3", "R4"))
+    assert {contact[x]["state"] for x in contact} == {"shut down"}
     assert r["launcher"]["exit_codes"] == {name: 0 for name in r["launcher"]["exit_codes"]}
     # Nothing of it is left: every namespace it made is gone.
     assert not set(radio["namespaces"]) & _namespaces()
