@@ -26,7 +26,7 @@ from qlacs_kernel.trust import Result
 
 #: What may come on a robot's event key.
 EVENTS = (p.RoomInspected, p.RoomIgnored, p.RobotShutdown, p.RoomClaimed, p.ReplanCommit,
-          p.ResultRelay)
+          p.ResultRelay, p.RelayDropped)
 
 
 class RobotIntake(Claims):
@@ -44,7 +44,7 @@ class RobotIntake(Claims):
     _ignored: set[tuple[str, str]]  # (robot, room) ignores in the event log
     _lost: set[str]  # robots whose death is in the event log
     _epochs: dict[str, int]  # robot -> newest plan epoch it said it follows
-    visibility: bool  # --comms visibility (`coordinator.contact`)
+    carry: bool  # --comms visibility, carry policy (`coordinator.contact`)
     progress_seen: Progress  # what the coordinator saw of each robot's work (`contact`)
 
     def _wall(self) -> float:
@@ -129,7 +129,7 @@ class RobotIntake(Claims):
             # Under visibility results travel robot to robot toward base (store and forward,
             # `robot_agent.forward`): a relay for a robot out of contact is the rule, and the
             # signatures below are what makes it its robot's word.
-            if not self.visibility and not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of],
+            if not self.carry and not self.deaths_seen(rid, f"relay:{msg.of}", [msg.of],
                                                             msg):
                 return  # not for a robot seen dead (yet): held, then refused
             # Each is checked as if its own robot had sent it, signed by that robot for its
@@ -160,6 +160,8 @@ class RobotIntake(Claims):
             self._fetch_wanted = True
         elif isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, msg)
+        elif isinstance(msg, p.RelayDropped) and self._check_room(msg.room):
+            self.heard_relay(msg)  # `contact`: listed in the report
         if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, self.pending_end.pop(rid))  # is its end due now?
 
@@ -232,7 +234,7 @@ class RobotIntake(Claims):
             self.changed_after_report |= self.code is not None
             via = "" if not relayed_by else f" (relayed by {relayed_by}: " + (
                 f"{rid} died before it was stored)" if rid in self.believed_dead() or not (
-                    self.visibility) else f"{rid} out of contact)")
+                    self.carry) else f"{rid} out of contact)")
             self._log(fx.info, f"{rid} inspected {msg.room} at cost {msg.cost:g}: "
                       f"{msg.verdict}{via}")
             for kind, s in self.m.trust.suspect.get(rid, {}).items():
@@ -243,7 +245,8 @@ class RobotIntake(Claims):
                 "readings": dict(msg.readings), "cost": msg.cost, "epoch": msg.epoch,
                 "step": msg.step, "at": self.m.results[msg.room][-1].at,
                 "relayed_by": relayed_by, "t": msg.t, "untrusted": list(msg.untrusted),
-                "recheck": msg.recheck})
+                "recheck": msg.recheck}
+                | ({"inspected_at": msg.inspected_at} if msg.inspected_at is not None else {}))
             self._event("inspected", {"robot": rid, "room": msg.room, "cost": msg.cost,
                                       "step": msg.step, "epoch": msg.epoch,
                                       "verdict": msg.verdict, "relayed_by": relayed_by,

@@ -1,9 +1,10 @@
 """Out of contact is not dead (issue 15): how a robot's core treats vanished tokens under
 ``--comms visibility`` (a mixin of `RobotCore`, before the mixins whose methods it wraps).
 
-Under ``--comms full`` nothing here acts but the stuck rule (below): every other method
-hands over to the one it overrides.
-Under visibility:
+Under ``--comms full``, and under visibility with ``policy=recall`` (the policy before issue
+15, kept as the experiments' comparator), nothing here acts but the stuck rule (below): every
+other method hands over to the one it overrides. Under visibility (``policy=carry``, the
+default):
 
 - A robot whose token vanished is out of contact, not dead: no round is opened for it, we keep
   following our plan. It is counted dead (`Recovery.heard_gone`, and so re-planned by the
@@ -36,7 +37,8 @@ from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
-from robot_agent.brain import _HEARD, PASS, Brain
+from robot_agent.brain import _HEARD, PASS, Brain, Visit
+from robot_agent.qlearning import SHUTDOWN
 
 
 @dataclass
@@ -44,9 +46,94 @@ class ContactBrain(Brain):
     """A `Brain` that does not wait for robots out of contact (`away`) to decide first."""
 
     away: set[str] = field(default_factory=set)
+    #: Robot -> visits decided by its word for all of them (its states, its end, a commit),
+    #: and the single visits whose own message we heard: under visibility a message put while
+    #: we were apart is never delivered, and a later one must not stand for it.
+    whole: dict[str, int] = field(default_factory=dict)
+    heard_visits: set[tuple[str, int]] = field(default_factory=set)
+
+    def heard_progress(self, robot: str, step: int, visit: bool = False) -> None:
+        super().heard_progress(robot, step)
+        if visit:
+            self.heard_visits.add((robot, step - 1))
+        elif step > self.whole.get(robot, 0):
+            self.whole[robot] = step
+        c = self.commits.get(robot)
+        if c is not None and self._walked_past(c):
+            del self.commits[robot]  # it left that round and went on: see `Contact.rounds`
+
+    def heard_commit(self, c: p.ReplanCommit, at: float) -> None:
+        if not self._walked_past(c):  # else a commit of a round it dropped, late
+            super().heard_commit(c, at)
+
+    def _walked_past(self, c: p.ReplanCommit) -> bool:
+        """Its robot decided the visit it promised to stand at (a commit at the end of a
+        route, at the outside, cannot be walked past)."""
+        return (c.base_epoch == self.epoch and self.progress.get(c.robot, 0) > c.step
+                and c.step < len(self.routes.get(c.robot, ())) - 1)
+
+    def heard_q(self, robot: str, room: str, q: float, inspected: bool) -> None:
+        """`Brain.heard_q`; and a live robot's word that it inspected a room whose result
+        died with another robot clears it: that robot holds the result and carries it home.
+        (Found by the simulator: T max=20 run 57, R3's result for a room re-planned after a
+        death was put while R2 was apart; R3's state said it was inspected, the room stayed
+        lost for R2, and R2 inspected it again.)"""
+        if inspected and room in self.lost and robot != self.robot and robot not in self.dead:
+            self.lost.discard(room)
+        super().heard_q(robot, room, q, inspected)
+
+    def heard_round(self, commits: dict[str, p.ReplanCommit]) -> None:
+        """`Brain.heard_round`; and a room no commit lists inspected is planned again by the
+        round (`round_routes`) and is to be inspected whatever Q-values we heard: no one in
+        the round holds it inspected, and a Q-value may be another robot's ignore on the
+        word of a robot since dead. (Found by the simulator: T max=10 run 97, R4 ignored 193
+        that R1 had inspected out of contact, R1 died with the result, and R3, which never
+        heard R1, took R4's ignore for an inspection and ignored 193 in turn.)"""
+        super().heard_round(commits)
+        listed = set().union(*(c.inspected for c in commits.values()))
+        for room in self.rooms:
+            if room not in listed and room not in self.results:
+                self.inspected_by.pop(room, None)
+                self.lost.add(room)
+
+    def _orphans(self) -> list[str]:
+        """`Brain._orphans`, and the rooms to inspect again (`lost`) that no healthy robot
+        still has ahead: out of contact a healthy robot may have passed one on a Q-value
+        that turned out false (found by the simulator: T max=20 run 82, rooms no commit held
+        inspected were left to no one, and the robots at the outside shut down)."""
+        out = super()._orphans()
+        if self.epoch == 0 or not self.lost:
+            return out
+        healthy, have = self._healthy_set(), set(out)
+        return out + [room for room in sorted(self.lost - have, key=natural_key)
+                      if not any(v.robot in healthy and self.progress.get(v.robot, 0) <= v.step
+                                 for v in self._visits.get(room, ()))]
+
+    def blockers(self, step: int) -> list[Visit]:
+        """`Brain.blockers`, and the visits another robot's later event says it is past but
+        whose own decision never reached us. (Found by the simulator: T max=20 run 45, R4's
+        result for 344 was put as R2 and R4 parted; back in range, R4's next result came
+        before its state, and R2 took 344 for undecided by no one and inspected it again.)"""
+        out = super().blockers(step)
+        room, cost = self.route[step]
+        mine = Visit(self.robot, step, room, cost).key()
+        seen = {id(v) for v in out}
+        out += [v for v in self._visits.get(room, ()) if id(v) not in seen
+                and v.robot != self.robot and v.robot not in self.dead and v.key() < mine
+                and self.whole.get(v.robot, 0) <= v.step
+                and (v.robot, v.step) not in self.heard_visits]
+        return out
 
     def next_action(self, step: int) -> str | None:
+        """`Brain.next_action`, passing visits only robots out of contact block; and at the
+        outside we do not shut down while a robot of the plan is out of contact: if it never
+        comes back, its rooms are re-planned once it is overdue, and someone must be left to
+        take them. (Found by the simulator: a generated tunnel, max=10, run 136: R1 was
+        killed out there, the others finished and shut down before it was overdue, and its
+        rooms were missed.) The wait ends when it is back, done, or overdue."""
         action = super().next_action(step)
+        if action == SHUTDOWN and self.away & set(self.participants()):
+            return None
         if action is None and self.away and self.round is None and step < len(self.route):
             blockers = self.blockers(step)
             if blockers and all(v.robot in self.away for v in blockers):
@@ -59,15 +146,23 @@ class Contact:
     `Vetting`, whose methods it wraps: it shares the core's state)."""
 
     def __init__(self) -> None:
-        self.visibility = not parse_comms(self.s.comms).full
+        comms = parse_comms(self.s.comms)
+        # Visibility with the carry policy; under full, or recall, the cores run as always.
+        self.carry = comms.carries
+        self.radio = not comms.full  # results say when they were inspected (how late)
         self.away_since: dict[str, float] = {}  # robot -> when its token vanished (now)
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.progress_seen = Progress()  # when each robot's progress last changed (our time)
         self._dues: tuple[object, dict[str, float | None]] = (None, {})  # (plan, robot -> due)
-        self.brain = (ContactBrain if self.visibility else Brain)(self.s.robot, outside="H")
+        self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
+
+    def stamp(self, now: float) -> float | None:
+        """The inspection time a result carries under visibility (unix s; None under full:
+        the field is left out, the message's bytes as they always were)."""
+        return self.out.wall0 + now if self.radio else None
 
     def heard_gone(self, rid: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().heard_gone(rid, now)
             return
         if rid not in self.away_since and rid not in self.brain.dead:
@@ -77,7 +172,7 @@ class Contact:
                       "only once overdue)")
 
     def enter_cut_off(self, why: str, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super().enter_cut_off(why, now)
             return
         self.info(f"{why}: out of contact, carrying on with the plan")
@@ -93,19 +188,31 @@ class Contact:
         """A silent sensor is a sensor fault here, whoever answers: the sensors are the
         robot's own instruments, read anywhere (`deploy.sim.radio.UNWIRED`). (Found by the
         simulator: a robot out of contact with a slow sensor retried it for ever, "cut off".)"""
-        super().contact_for_reading(answered or self.visibility, now)
+        super().contact_for_reading(answered or self.carry, now)
 
     def housekeeping(self, now: float) -> None:
-        if self.visibility:
+        if self.carry:
             self._overdue(now)
         self._stuck(now)
         super().housekeeping(now)
 
     def rounds(self, now: float) -> None:
+        """No round opens while a participant is out of contact (it would wait for it, and
+        everyone in it would stand still), and an open round whose participant went out of
+        contact before its commit came is dropped: we carry on with the plan, and our commit
+        is walked past, so nobody plans from it (`ContactBrain.heard_progress`). (Found by the
+        simulator: T max=20 run 82, a sensor round opened in a contact of 0.2 s and stood its
+        robot still for 200 s, until everyone counted everyone overdue.)"""
         b = self.brain
-        if self.visibility and b.round is None and not b.declared_dead() and any(
-                r != self.s.robot and r not in self.up for r in b.participants()):
-            return  # a participant is out of contact: the round would wait for it
+        if self.carry and not b.declared_dead():
+            away = [r for r in b.participants() if r != self.s.robot and r not in self.up]
+            if b.round is None and away:
+                return
+            if b.round is not None and any(r not in b.commits for r in away):
+                b.cancel_round()
+                self.info(f"robot(s) {','.join(away)} out of contact before the re-plan "
+                          "round closed: round dropped, carrying on with the plan")
+                return
         super().rounds(now)
 
     def due(self, rid: str) -> float | None:
@@ -168,7 +275,7 @@ class Contact:
         only the robots we counted overdue ourselves, and those the plan leaves out. (Found by
         the simulator: a stolen identity's commit named its robot dead, out of contact, and
         was believed at once.)"""
-        if not self.visibility:
+        if not self.carry:
             return super().seen_dead() | self.overdue_seen  # (stuck robots: `_stuck`)
         return self.overdue_seen | self.brain.plan_dead
 

@@ -38,6 +38,7 @@ from robot_agent.outbox import Outbox
 from robot_agent.qlearning import IGNORE, INSPECT
 from robot_agent.reading import Reading
 from robot_agent.recovery import Recovery
+from robot_agent.relays import Relays
 from robot_agent.state import DECIDE, DONE, FINAL, JOIN, MOVE, READ, TRAVEL, RobotSettings, Run
 from robot_agent.vetting import Vetting
 
@@ -48,7 +49,7 @@ JOIN_CALM_AFTER_S = 2.0  # for this long; after that
 JOIN_CALM_S = 1.0  # this often
 
 
-class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, Vetting):
+class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, Vetting, Relays):
     """One robot. `handle` every event with the time now; `wake_at` says when to look in."""
 
     def __init__(self, s: RobotSettings, *, wall0: float = 0.0, pid: int = 0, host: str = "",
@@ -79,6 +80,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
         self.ahead_of: dict[str, int] = {}  # robot -> the newer plan epoch it said it follows
         self._states: dict[str, p.RobotState] = {}  # robot -> the last state it announced
         self.coordinator_up = self.sensors_up = False  # their liveliness tokens are there
+        self.sensors_ids: set[str] = set()  # the sensors processes whose token is there
         self._interrupted = False
         self.quiet = False  # the event changed nothing a decision reads (`Hearing`): no step
         self._last_state = self._last_resend = self._last_relay = -1e18
@@ -96,12 +98,9 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
         self.up: set[str] = set()  # robots whose token is up now
         self._told: tuple | None = None
         self._last_told = -1e18
-        Reading.__init__(self)
-        Recovery.__init__(self)
-        Contact.__init__(self)
-        Forward.__init__(self)
+        for mixin in (Reading, Recovery, Contact, Forward, Vetting, Relays):  # their own state
+            mixin.__init__(self)
         Durable.__init__(self, stored)  # `stored`: what its durable store held, on restart
-        Vetting.__init__(self)
 
     # -- the effects protocol --------------------------------------------------------------
 
@@ -283,6 +282,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
         if self.suspect_until:
             return False  # frozen on the way: find out before deciding anything here
         room, arrival = self.brain.route[step]
+        self.leaving(self.run.path[-1] if self.run.path else self.entrance, room, now)
         self.run.path.append(room)
         self.run.cost = arrival
         self._travel = None
@@ -341,7 +341,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
         msg = p.RoomInspected(robot=self.s.robot, room=room, epoch=b.epoch, step=step,
                               cost=cost, verdict=verdict.verdict, reasons=list(verdict.reasons),
                               readings=reading.values, q=q, t=self.t(),
-                              untrusted=list(reading.untrusted),
+                              untrusted=list(reading.untrusted), inspected_at=self.stamp(now),
                               recheck=b.trust.awaits(room))
         b.heard_inspection(msg)
         self.out.send(self.keys.robot_event(self.s.robot), msg, now)

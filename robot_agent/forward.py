@@ -1,14 +1,14 @@
-"""Store and forward, robot to robot (issue 15): under ``--comms visibility`` a robot carries
-the results of others toward base (a mixin of `RobotCore`, before `Duties`, whose `_relay`
-it wraps).
+"""Store and forward, robot to robot (issue 15): under ``--comms visibility`` (the carry
+policy) a robot carries the results of others toward base (a mixin of `RobotCore`, before
+`Duties`, whose `_relay` it wraps).
 
-Under ``--comms full`` nothing here acts (every process hears every other: a live robot's own
-re-sends reach the store, and only dead robots' results are relayed, as before). Under
-visibility:
+Under ``--comms full``, and visibility with ``policy=recall``, nothing here acts (every
+process hears every other: a live robot's own re-sends reach the store, and only dead
+robots' results are relayed, as before). Under the carry policy:
 
 - What we hear we keep. Every result another robot sends, its re-sends included, is held
   (`RobotCore.held`, as it always was) until the store acknowledges it; so is every result
-  a relay carries to us (`carry`): the relay's inner messages are the original robot's,
+  a relay carries to us (`take_relay`): the relay's inner messages are the original robot's,
   signed by it for its own key, and are checked as such (`Auth.check`) and against its plan
   (`claims.on_walk`), never re-signed. A forwarder cannot speak for anyone: it can only pass
   on, or not, what they said.
@@ -39,13 +39,13 @@ class Forward:
 
     def met(self, rid: str) -> None:
         """`rid`'s token came up: out there, a meeting; hand on what we carry at once."""
-        if self.visibility:
+        if self.carry:
             self._meeting = True
             self._last_relay = -1e18
 
-    def carry(self, msg: p.ResultRelay, now: float) -> None:
+    def take_relay(self, msg: p.ResultRelay, now: float) -> None:
         """Keep (and learn) the results a relay brings, each checked as its own robot's."""
-        if not self.visibility or msg.of == self.s.robot:
+        if not self.carry or msg.of == self.s.robot:
             return  # our own results we keep ourselves
         home = self.keys.robot_event(msg.of)
         for one in msg.results:
@@ -64,7 +64,7 @@ class Forward:
                 self.reject(err, home)
 
     def _relay(self, now: float) -> None:
-        if not self.visibility:
+        if not self.carry:
             super()._relay(now)
             return
         self._last_relay = now
@@ -79,7 +79,7 @@ class Forward:
 
     def relay_wake(self) -> float | None:
         """When the next relay is due, if any (under visibility: while base hears us)."""
-        if not self.visibility:
+        if not self.carry:
             return None
         if self.coordinator_up and any(
                 rooms and rid not in self.up for rid, rooms in self.held.items()):

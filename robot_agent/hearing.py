@@ -56,8 +56,9 @@ class Hearing:
         if len(chunks) != 3 or chunks[0] != "alive":
             return
         role, rid = chunks[1], chunks[2]
-        if role == "sensors":
-            self.sensors_up = alive
+        if role == "sensors":  # one process, or (visibility) one beside each robot
+            (self.sensors_ids.add if alive else self.sensors_ids.discard)(rid)
+            self.sensors_up = bool(self.sensors_ids)
         elif role == "coordinator":
             self.coordinator_up = alive
             if alive:  # a (re)started coordinator: send it what it may not have, now
@@ -102,14 +103,14 @@ class Hearing:
             sender = chunks[1]
             self.progress_seen.heard_from(sender, now)  # alive and stuck? (`contact`)
             p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
-                          p.RoomClaimed, p.ReplanCommit, p.ResultRelay))
+                          p.RoomClaimed, p.ReplanCommit, p.ResultRelay, p.RelayDropped))
             msg, refusal = self.vet(key, sender, msg, payload, now)
             if msg is None:
                 return
             if isinstance(msg, p.RoomInspected):
                 self.held.setdefault(sender, {})[msg.room] = bytes(payload)
             elif isinstance(msg, p.ResultRelay):
-                self.carry(msg, now)  # store and forward (`forward`)
+                self.take_relay(msg, now)  # store and forward (`forward`)
             elif isinstance(msg, p.RobotState):
                 # A state the robot announced before, word for word (it re-announces every
                 # state period): learning it again changes nothing, so no step follows.
@@ -135,7 +136,7 @@ class Hearing:
                     held.pop(room, None)
                 # What we hold for others matters to no decision before our own end.
                 self.quiet = self.phase != FINAL and not disputed
-                if self.visibility and self.merge_ack(msg):
+                if self.carry and self.merge_ack(msg):
                     self.quiet = False  # what the base holds, heard on contact (`contact`)
                 return
             for room in msg.rooms + msg.refused:  # stored, or refused for good
@@ -165,12 +166,14 @@ class Hearing:
             b.heard_inspection(msg)
             b.heard_result(msg.room)
             b.heard_q(msg.robot, msg.room, msg.q, inspected=True)
-            b.heard_progress(msg.robot, msg.step + 1)
+            b.heard_progress(msg.robot, msg.step + 1, visit=True)
         elif isinstance(msg, p.RoomIgnored):
             b.heard_q(msg.robot, msg.room, msg.q, inspected=False)
-            b.heard_progress(msg.robot, msg.step + 1)
+            b.heard_progress(msg.robot, msg.step + 1, visit=True)
         elif isinstance(msg, p.RobotShutdown):
             self.heard_end(msg)
+        elif isinstance(msg, p.RelayDropped):
+            self.heard_relay(msg)
         elif isinstance(msg, p.ReplanCommit):
             if msg.robot in b.done:  # done robots join no round: one of the two is a thief's
                 b.done.discard(msg.robot)

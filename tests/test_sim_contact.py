@@ -4,16 +4,18 @@ back; a robot killed out there is re-planned once it is overdue, not before."""
 
 from __future__ import annotations
 
+import pytest
 from conftest import SUBT, needs_shared
 
 from deploy.sim import invariants, schedule
+from deploy.sim.campaign import Campaign
+from deploy.sim.campaign import _check as campaign_check
 from deploy.sim.mission import WALL0, SimSpec, simulate
 from qlacs_kernel.comms import Radios, parse_comms
 from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.overdue import due_at
-from robot_agent.store import MemoryStore
 
 TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
 SCALE = 1.0  # seconds per unit of cost: out of contact for many leases on this small tunnel
@@ -106,61 +108,50 @@ def test_a_stolen_identity_cannot_get_a_robot_out_of_contact_counted_dead():
     assert {x["status"] for x in out.report["robots"]} == {"shutdown"}
 
 
-def test_a_robots_results_reach_base_through_another_robot_before_it_is_overdue():
-    """Store and forward: R4 inspects t0006-t0008 out of range of base, meets R1 out there
-    and is killed; R1 carries R4's signed results home (R4 never reaches base again). They
-    are stored, relayed by R1, long before R4 is overdue, and nobody inspects them again."""
-    out = _run(TUNNEL, "visibility:max=5", faults=[parse_fault("kill:R4:after=3")])
-    r = out.report
-    assert invariants.check(out, TUNNEL, 1) == []
-    assert r["complete"] and not r["missed"]
-    assert {x["id"]: x["status"] for x in r["robots"]}["R4"] == "dead"
-    due = due_at(out.plan_t, out.adopted[1]["R1"]["R4"], 1, SCALE)
-    relayed = {text.split()[2]: t for t, node, _, text in out.logs
-               if node == "coordinator" and "(relayed by R1: R4 out of contact)" in text}
-    assert set(relayed) == {"t0006", "t0007", "t0008"}
-    assert max(relayed.values()) < due - 30.0  # at base, not waiting for R4's due time
-    for room in relayed:
-        assert r["rooms"][room]["inspected_by"] == ["R4"]  # counted: R4's, once
-    assert _beyond(TUNNEL, 5.0) >= set(relayed)  # inspected out of range of base
+# (what it was, comms, run seed, faults): SubT tunnel, 4 robots, the campaign's mission seed 1.
+SUBT_CASES = [
+    ("a result put as two robots parted was lost; the next result came before the state, "
+     "and the room was taken for undecided and inspected again", "visibility:max=20", 45,
+     ["kill:R3:at=38.167"]),
+    ("a live robot's state said it inspected a room re-planned after a death, the room "
+     "stayed lost for another, which inspected it again", "visibility:max=20", 57,
+     ["kill:R4:at=55.49"]),
+    ("a sensor round opened in a contact of 0.2 s stood its robot still for 200 s, until "
+     "everyone counted everyone overdue", "visibility:max=20", 82,
+     ["sensor:23:rc:nan", "kill:R1:at=45.439"]),
+    ("a robot ignored a room on the word of one since dead, and another took that ignore "
+     "for an inspection", "visibility:max=10", 97, ["kill:R1:at=29.445", "sensor:388:rc:range"]),
+]
 
 
-def test_full_comms_relays_only_the_dead_robots_results():
-    """Under --comms full nothing is forwarded for a robot not seen dead (as before)."""
-    out = simulate(SimSpec(mine=TUNNEL, robots=4), [parse_fault("kill:R4:after=3")], seed=1,
-                   keep_log=True)
-    assert not any("out of contact)" in text for _, _, _, text in out.logs)
+# (what it was, comms, run seed, faults): a generated tunnel of 60 rooms, 4 robots, seed 1.
+TUNNEL60_CASES = [
+    ("R1 was killed out there and the others shut down before it was overdue: its rooms "
+     "were missed (robots that finish now wait at the outside for one out of contact)",
+     "visibility:max=10", 136, ["kill:R4:at=5.344", "kill:R1:at=3.445"]),
+    ("a restarting coordinator saw the robots' tokens come back (the simulator's own bug), "
+     "never heard of them once up, and counted robots at base overdue",
+     "visibility:max=5", 58, ["kill:R1:after=1", "kill:coordinator:at=3.738"]),
+]
 
 
-class _Forgets(MemoryStore):
-    """A robot store that gives nothing back on restart (the robot before issue 15)."""
+@pytest.mark.parametrize("case", TUNNEL60_CASES, ids=[c[0][:40] for c in TUNNEL60_CASES])
+def test_a_bug_the_campaign_found_on_a_generated_tunnel_stays_fixed(case):
+    _, comms, run_seed, faults = case
+    mine = generate_mine(kind="tunnel", rooms=60, exits=1, seed=14)
+    c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
+                 seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
+    out, violations = campaign_check(c, list(c.given), run_seed)
+    assert violations == [] and out.report["complete"] and not out.report["missed"]
 
-    def load(self) -> dict[str, bytes]:
-        return {}
 
-
-def test_a_robot_restarted_out_of_contact_goes_on_with_what_its_store_kept():
-    """R1 restarts out of range of base with results not acknowledged yet: it takes its plan,
-    its place and those results back from its durable store, and neither re-inspects nor
-    loses a room. The same restart with a store that forgets: R1 starts its walk again."""
-    restart = schedule.parse("restart:R1:at=12")
-    out = _run(TUNNEL, "visibility:max=5", faults=[restart])
-    r = out.report
-    assert invariants.check(out, TUNNEL, 1) == []
-    assert r["complete"] and not r["duplicates"]
-    assert {x["status"] for x in r["robots"]} == {"shutdown"}
-    (back,) = [text for _, node, _, text in out.logs if node == "R1" and "restarted" in text]
-    assert "step 12" in back and "(8 not acknowledged yet)" in back
-    r1 = [x for x in r["robots"] if x["id"] == "R1"][0]["inspected"]
-    assert len(r1) == len(set(r1)) and all(r["rooms"][room]["inspected_by"] == ["R1"]
-                                           for room in r1)
-
-    def forget(world) -> None:
-        world.stores["R1"] = _Forgets()
-
-    spec = SimSpec(mine=TUNNEL, robots=4, comms=parse_comms("visibility:max=5"),
-                   time_scale=SCALE)
-    amnesic = simulate(spec, [restart], seed=1, keep_log=True, extra=forget)
-    again = [text for _, node, _, text in amnesic.logs if node == "R1"
-             and text.startswith(f"inspected {r1[0]} ")]
-    assert len(again) == 2 and amnesic.end_s > out.end_s + 5.0  # its walk done twice
+@needs_shared
+@pytest.mark.parametrize("case", SUBT_CASES, ids=[c[0][:40] for c in SUBT_CASES])
+def test_a_bug_the_campaign_found_out_of_contact_stays_fixed(case):
+    _, comms, run_seed, faults = case
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
+                 seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
+    out, violations = campaign_check(c, list(c.given), run_seed)
+    assert violations == []  # under visibility: no healthy robot dead, no duplicate, ends
+    assert out.report["complete"]

@@ -153,10 +153,7 @@ class Lifecycle:
     def _see(self, watcher: str, key: str, alive: bool) -> None:
         w = self.nodes[watcher]
         if w.state in ("crashed", "exited", "down", "restarting"):
-            # Not while it is down to restart either: noted as seen, a token that came up
-            # meanwhile was never shown to the restarted process (found by the campaign: a
-            # restarted coordinator counted two robots at base out of contact, then overdue).
-            return
+            return  # (restarting: found by the campaign, a token seen then was never told)
         if alive and not self._holders.get(key):
             return  # withdrawn meanwhile
         if not any(intersects(expr, key) for expr in w.watches):

@@ -1,0 +1,280 @@
+"""`qlacs run --comms visibility` with real processes (issue 15, "Where it runs"): the pure
+rules of the radio network (`deploy.radio_net`: which bridge port pairs are cut for given
+robot positions), its refusals, and the must-show mission in network namespaces."""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from conftest import SUBT, needs_shared, stop_group
+from netns import available
+
+from deploy import radio_ns
+from deploy.radio_net import (
+    ContactClock,
+    components,
+    cut_ports,
+    parts,
+    plan_net,
+    unreachable,
+)
+from deploy.radio_run import ZENOH, RadioRun
+from deploy.spec import MissionSpec, Placement, role_args
+from qlacs_kernel.comms import BASE, Radios
+from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.mine_io import load_mine
+
+MINE = load_mine("2ee")  # from H: F, C 1; B, D, E, G 2; A 4 (A hears B and D within 2)
+ROBOTS = ["R1", "R2", "R3"]
+
+
+def _plan():
+    return plan_net("ab12", (150, 7), ROBOTS, "/tmp/qlacs-radio-x")
+
+
+def test_layout_names_every_namespace_port_address_and_who_dials_whom():
+    plan = _plan()
+    assert plan.switch == "qab12sw"
+    assert [(r.name, r.netns, r.port, r.address) for r in plan.radios] == [
+        (BASE, "qab12b", "qab12pb", "10.150.7.1"), ("R1", "qab121", "qab12p1", "10.150.7.2"),
+        ("R2", "qab122", "qab12p2", "10.150.7.3"), ("R3", "qab123", "qab12p3", "10.150.7.4")]
+    assert plan.robots["R2"].endpoint == "tcp/10.150.7.3:7447"
+    assert plan.robots["R2"].local == "unixsock-stream//tmp/qlacs-radio-x/R2.sock"
+    # Each pair dialled once, by the later robot; everyone dials the base station.
+    assert plan.connects("R1") == ("tcp/10.150.7.1:7447",)
+    assert plan.connects("R3") == ("tcp/10.150.7.1:7447", "tcp/10.150.7.2:7447",
+                                   "tcp/10.150.7.3:7447")
+
+
+@pytest.mark.parametrize("at, cut, line", [
+    # All at the exits: everyone hears everyone (F and C cost 1 from H, 2 apart).
+    ({"R1": "F", "R2": "C", "R3": "F"}, set(), "base+R1+R2+R3"),
+    # R2 in A: 4 from H, 3 from F; nobody within 2 of it.
+    ({"R1": "F", "R2": "A", "R3": "F"}, {("pb", "p2"), ("p1", "p2"), ("p3", "p2")},
+     "R2 | base+R1+R3"),
+    # R3 in B (2 from H) bridges base and R2 in A (B-A 2): a chain of robots in range.
+    ({"R1": "F", "R2": "A", "R3": "B"}, set(), "base+R1+R2+R3"),
+    # R1 in G (2 from H) and R2 in E (G-F-E 2): together in range of base; R3 in A alone.
+    ({"R1": "G", "R2": "E", "R3": "A"}, {("pb", "p3"), ("p1", "p3"), ("p2", "p3")},
+     "R3 | base+R1+R2"),
+])
+def test_cut_port_pairs_follow_the_components_of_the_robots_rooms(at, cut, line):
+    plan, radios = _plan(), Radios(MINE, 2.0)
+    labels = components(radios, at)
+    both = {(f"qab12{a}", f"qab12{b}") for a, b in cut} | {
+        (f"qab12{b}", f"qab12{a}") for a, b in cut}
+    assert cut_ports(plan, labels) == both
+    assert parts(labels) == line
+    reach = unreachable(plan, labels)
+    for a, b in cut:  # each end of a cut resets TCP towards the other, and nothing else
+        ns = {r.port: r for r in plan.radios}
+        assert ns[f"qab12{b}"].address in reach[ns[f"qab12{a}"].netns]
+    assert sum(len(x) for x in reach.values()) == len(both)
+
+
+def test_a_robot_off_the_air_is_cut_from_nobody():
+    plan, radios = _plan(), Radios(MINE, 2.0)
+    labels = components(radios, {"R1": "F", "R3": "A"})  # R2 exited
+    assert ("qab12p2", "qab12pb") not in cut_ports(plan, labels)
+    assert cut_ports(plan, labels) == {("qab12p3", "qab12pb"), ("qab12pb", "qab12p3"),
+                                      ("qab12p1", "qab12p3"), ("qab12p3", "qab12p1")}
+    assert unreachable(plan, labels)["qab122"] == frozenset()
+
+
+def test_contact_clock_counts_each_robots_time_apart_from_base():
+    radios, clock = Radios(MINE, 2.0), ContactClock()
+    clock.update(components(radios, {"R1": "F", "R2": "F"}), 0.0)
+    clock.update(components(radios, {"R1": "A", "R2": "F"}), 1.0)
+    assert clock.away() == ["R1"]
+    clock.update(components(radios, {"R1": "B", "R2": "F"}), 3.5)
+    clock.update(components(radios, {"R1": "A", "R2": "F"}), 4.0)
+    assert clock.finish(["R1", "R2"], 5.0) == {"R1": 3.5, "R2": 0.0}
+
+
+def test_bad_layouts_are_one_line_errors():
+    with pytest.raises(ConfigError, match="at most 250 robots"):
+        plan_net("ab12", (150, 7), [f"R{i}" for i in range(251)], "/tmp/x")
+    with pytest.raises(ConfigError, match="too long for a unix socket"):
+        plan_net("ab12", (150, 7), ROBOTS, "/tmp/" + "d" * 120)
+    with pytest.raises(ConfigError, match="radio tag"):
+        plan_net("a-b", (150, 7), ROBOTS, "/tmp/x")
+
+
+def test_without_root_it_says_in_one_line_what_it_needs(monkeypatch):
+    monkeypatch.setattr(radio_ns.os, "geteuid", lambda: 1000)
+    spec = MissionSpec(comms="visibility:max=10", robots=3).with_mission()
+    with pytest.raises(ConfigError) as err:
+        RadioRun(spec, MINE, {"R1": "F", "R2": "C", "R3": "F"})
+    assert str(err.value) == ("--comms visibility:max=10 with real processes needs root (it "
+                              "makes network namespaces and a bridge filter)")
+    monkeypatch.setattr(radio_ns.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(radio_ns.shutil, "which", lambda tool: None if tool == "nft" else "/x")
+    assert radio_ns.missing() == "the nft command (apt-get install nftables)"
+
+
+def test_the_processes_args_under_visibility_and_unchanged_under_full():
+    vis = MissionSpec(comms="visibility:max=10", robots=2, time_scale=0.5).with_mission()
+    _, robot = role_args(vis, "robot", Placement(connect=("tcp/10.1.1.1:7447",), router=True,
+                                                 robot="R1", entrance="F"))
+    assert "--router" in robot and robot[robot.index("--comms") + 1] == "visibility:max=10"
+    _, coord = role_args(vis, "coordinator", Placement(connect=("x",), client=True))
+    assert "--client" in coord and coord[coord.index("--time-scale") + 1] == "0.5"
+    _, sensors = role_args(vis, "sensors", Placement(connect=("x",), client=True, serves="R1"))
+    assert sensors[-3:] == ["--client", "--robot", "R1"]
+    full = MissionSpec(robots=2).with_mission()
+    for role, where in (("robot", Placement(connect=("x",), robot="R1")),
+                        ("coordinator", Placement(connect=("x",))),
+                        ("sensors", Placement(connect=("x",)))):
+        _, args = role_args(full, role, where)
+        assert not {"--comms", "--router", "--client", "--robot"} & set(args)
+        assert role != "coordinator" or "--time-scale" not in args
+
+
+def test_the_radio_file_sets_how_long_a_blocked_put_waits_and_wins(tmp_path):
+    from qlacs_kernel.io.bus import BLOCK_WAIT, BusSettings
+
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text(json.dumps(ZENOH))
+    assert json.loads(BusSettings(lease_ms=1000).zenoh_config().get_json(BLOCK_WAIT)) == 1_000_000
+    radio = BusSettings(lease_ms=1000, config_file=str(cfg)).zenoh_config()
+    assert json.loads(radio.get_json(BLOCK_WAIT)) == 20_000
+    assert json.loads(radio.get_json("scouting/gossip/enabled")) is False
+
+
+def _namespaces() -> set[str]:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip()}
+
+
+@pytest.mark.processes
+@needs_shared
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(qlacs):
+    """The must-show: the SubT tunnel, 4 robots, radios of range 10 (a robot hears base only
+    in the first rooms), each robot's process in its own namespace, links breaking and
+    healing under the bridge filter as the robots move."""
+    before = _namespaces()
+    run = qlacs.run("--comms", "visibility:max=10", "--robots", "4", "--time-scale", "0.05",
+                    "--mine", str(SUBT / "tunnel_circuit_practice_01.dot"), listen=False,
+                    timeout=180)
+    assert run.report is not None, run.stderr[-2000:]
+    r = run.report
+    assert run.code == 0, run.stderr[-2000:]
+    assert r["complete"] and not r["missed"] and not r["duplicates"]
+    # Every room's result is at base: the coordinator's store has each, by one robot.
+    assert all(len(room["inspected_by"]) == 1 for room in r["rooms"].values())
+    assert len(r["rooms"]) == 252
+    assert [x["status"] for x in r["robots"]] == ["shutdown"] * 4
+    assert not r["failures"] and not any(x["recalled"] for x in r["robots"])
+    radio = r["radio"]
+    assert radio["link_changes"] > 0
+    assert set(radio["out_of_contact_s"]) == {"R1", "R2", "R3", "R4"}
+    assert all(t > 0 for t in radio["out_of_contact_s"].values())  # the plan goes far
+    # Base's own view (the coordinator's): each robot out of contact a while, none overdue.
+    contact = r["contact"]["robots"]
+    assert all(contact[x]["out_of_contact_s"] > 0 for x in ("R1", "R2", "R3", "R4"))
+    assert {contact[x]["state"] for x in contact} == {"shut down"}
+    assert r["launcher"]["exit_codes"] == {name: 0 for name in r["launcher"]["exit_codes"]}
+    # Nothing of it is left: every namespace it made is gone.
+    assert not set(radio["namespaces"]) & _namespaces()
+    assert _namespaces() <= before
+
+
+_TOKEN = """
+import sys, time, zenoh, json
+c = zenoh.Config.from_file(sys.argv[1])
+for k, v in (("mode", "client"), ("connect/endpoints", [sys.argv[2]]),
+             ("scouting/multicast/enabled", False)):
+    c.insert_json5(k, json.dumps(v))
+with zenoh.open(c) as s:
+    if sys.argv[3] == "declare":
+        token = s.liveliness().declare_token("qlacs/hop/alive/robot/R2")
+        time.sleep(120)
+    else:
+        sub = s.liveliness().declare_subscriber("qlacs/hop/alive/**", history=True)
+        for sample in sub:
+            print(str(sample.kind).split(".")[-1], flush=True)
+"""
+
+
+@pytest.mark.processes
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_a_robot_out_of_base_range_is_heard_through_a_robot_in_range_of_both(tmp_path):
+    """Messages hop over robots: the real filter and the real Zenoh configuration, three
+    routers (base, R1, R2) as a mission runs them. R2 out of base's range but in R1's: its
+    token is at base; R1 out of R2's range too: it vanishes at base; healed: it is back."""
+    plan = plan_net(uuid.uuid4().hex[:6], (151, 9), ["R1", "R2"], str(tmp_path))
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text(json.dumps(ZENOH))
+    ns = radio_ns.RadioNamespaces(plan)
+    procs: list[subprocess.Popen] = []
+    lines: queue.Queue[str] = queue.Queue()
+
+    def start(netns: str | None, *argv: str, watch: bool = False) -> None:
+        prefix = ns.prefix(netns) if netns else []
+        with open(tmp_path / f"{len(procs)}.log", "wb") as log:
+            proc = subprocess.Popen([*prefix, sys.executable, *argv], stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE if watch else log, stderr=log,
+                                    text=True, start_new_session=True)
+        procs.append(proc)
+        if watch:
+            threading.Thread(target=lambda: [lines.put(x.strip()) for x in proc.stdout],
+                             daemon=True).start()
+
+    def expect(kind: str, within: float) -> float:
+        t0 = time.monotonic()
+        while True:
+            left = within - (time.monotonic() - t0)
+            assert left > 0, f"no {kind} at base within {within} s"
+            try:
+                if lines.get(timeout=left) == kind:
+                    return time.monotonic() - t0
+            except queue.Empty:
+                pass
+
+    def apply(labels: dict[str, str]) -> None:
+        ns.apply(cut_ports(plan, labels), unreachable(plan, labels))
+
+    try:
+        ns.build()
+        base, r1, r2 = plan.base, plan.robots["R1"], plan.robots["R2"]
+        for radio, connect in ((base, ()), (r1, plan.connects("R1")), (r2, plan.connects("R2"))):
+            start(radio.netns, "-m", "deploy", "router", "--listen", radio.endpoint,
+                  "--listen", radio.local, *(x for c in connect for x in ("--connect", c)),
+                  "--zenoh-config", str(cfg))
+        # Base's radio hears R1's, R1's hears R2's, base's does not hear R2's.
+        apply({BASE: "a", "R1": "a", "R2": "a"})
+        for radio in (base, r2):
+            deadline = time.monotonic() + 20
+            while not Path(radio.socket).exists():
+                assert time.monotonic() < deadline, f"{radio.name} router did not listen"
+                time.sleep(0.05)
+        start(r2.netns, "-c", _TOKEN, str(cfg), r2.local, "declare")
+        start(None, "-c", _TOKEN, str(cfg), base.local, "watch", watch=True)
+        expect("PUT", 20)
+        # Only a chain: base -x- R2, both in range of R1 (the bridge drops base<->R2 frames).
+        ns.apply({(base.port, r2.port), (r2.port, base.port)}, {})
+        time.sleep(3)  # three leases: what must not happen (the token going) has had time
+        assert lines.empty(), "R2's token vanished at base although R1 was in range of both"
+        apply({BASE: "a", "R1": "a", "R2": "b"})  # R2 alone now
+        vanished = expect("DELETE", 5)
+        apply({BASE: "a", "R1": "a", "R2": "a"})
+        back = expect("PUT", 10)
+        assert vanished < 2.0 and back < 5.0, (vanished, back)
+    finally:
+        for proc in procs:
+            stop_group(proc, grace_s=3)
+            if proc.stdout is not None:
+                proc.stdout.close()
+        ns.close()
+    assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
