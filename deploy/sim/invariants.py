@@ -1,6 +1,7 @@
 """What must hold after every simulated mission, whatever the fault schedule (issue 7):
 
-- coverage: every room inspected, if a robot lived to the end and no cut was left open;
+- coverage: every room inspected, if a robot lived to the end with its sensors trusted and no
+  cut was left open;
 - never a false "safe": a room's verdict is never better than its own readings; one reported
   safe has every reading trusted, and its ground truth is below every warning level; it rests
   on no inspection the report marks untrusted, nor on a robot the report calls sensor_suspect
@@ -69,7 +70,12 @@ def check(out: Outcome, mine: Mine, seed: int, lossy: bool = False) -> list[Viol
     left = [n for n, c in out.codes.items() if c is None and n not in _killed(out)]
     if out.ended and left:
         v.append(Violation("it ends", f"{', '.join(left)} never exited"))
-    survivors = [x["id"] for x in r["robots"] if x["status"] != "dead"]
+    # Survivors whose sensors are still trusted: a room's result from a suspect sensor is
+    # no clearance, and when a room's own fault turned every robot that read it suspect
+    # (found under visibility, T max=10 run 91: the healthy two were sent to re-inspect the
+    # faulty rooms and turned suspect in turn), nobody is left who may clear the rest.
+    survivors = [x["id"] for x in r["robots"] if x["status"] != "dead"
+                 and not x.get("sensor_suspect")]
     open_cut = any(f.action == "cut" and not f.duration for f in out.faults)
     if survivors and not open_cut and r["missed"]:
         v.append(Violation("coverage", f"rooms {','.join(r['missed'])} missed although "
