@@ -106,8 +106,14 @@ def _too_long(out, c: Campaign) -> list[invariants.Violation]:
         return []
     spans = sum((f.duration or 0.0) for f in out.faults)
     bound = 3 * r["planned_makespan"] * c.spec.time_scale + spans + 60.0
-    if not c.spec.comms.full:  # a robot out of contact is waited for until it is overdue
-        bound += overdue.due_at(0.0, [("", r["planned_makespan"])], 1, c.spec.time_scale)
+    if not c.spec.comms.full:
+        # A robot out of contact is waited for until it is overdue, and each robot the
+        # schedule kills out there is found only then: the re-planned work, up to a plan's
+        # length again, starts at that robot's due time. (Found: a generated tunnel, max=5,
+        # run 771, a kill and a robot's slow sensor took 148.6 s against a bound of 143.1.)
+        kills = len({f.target for f in out.faults if f.action == "kill"})
+        bound += (1 + kills) * overdue.due_at(0.0, [("", r["planned_makespan"])], 1,
+                                              c.spec.time_scale)
     took = out.end_s - out.plan_t
     if took > bound:
         return [invariants.Violation("it ends", f"took {took:.1f} s after the plan, bound "
