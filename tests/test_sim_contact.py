@@ -6,30 +6,19 @@ from __future__ import annotations
 
 import pytest
 from conftest import SUBT, needs_shared
+from tunnel_sim import SCALE, TUNNEL
+from tunnel_sim import beyond as _beyond
+from tunnel_sim import run as _run
 
 from deploy.sim import invariants, schedule
 from deploy.sim.campaign import Campaign
 from deploy.sim.campaign import _check as campaign_check
 from deploy.sim.mission import WALL0, SimSpec, simulate
-from qlacs_kernel.comms import Radios, parse_comms
+from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.overdue import due_at
-
-TUNNEL = generate_mine(kind="tunnel", rooms=30, exits=1, seed=3)  # 15.8 deep from the outside
-SCALE = 1.0  # seconds per unit of cost: out of contact for many leases on this small tunnel
-
-
-def _run(mine, comms: str, robots: int = 4, seed: int = 1, faults=(), scale: float = SCALE):
-    spec = SimSpec(mine=mine, robots=robots, comms=parse_comms(comms), time_scale=scale)
-    return simulate(spec, list(faults), seed=seed, keep_log=True)
-
-
-def _beyond(mine, cost: float) -> set[str]:
-    """Rooms out of range of the base station."""
-    radios = Radios(mine, cost)
-    return {room for room in mine.rooms if not radios.reaches_base(room, [])}
 
 
 def _out_there_and_back(mine, comms: str, cost: float, scale: float = SCALE) -> None:
