@@ -77,6 +77,9 @@ COMMS_POLICY = "carry"
 #: out of contact, not merely in transit.
 LATE_RESULT_S = 1.0
 #: Under visibility (`qlacs_kernel.overdue`): a robot out of contact is suspected only once it
-#: is overdue, OVERDUE_FACTOR times its plan's travel time after the plan, plus OVERDUE_MARGIN_S.
+#: is overdue, OVERDUE_FACTOR times its plan's travel time after the plan, plus the time its
+#: rooms' readings may take if every attempt times out (READ_ALLOWANCE_S per room), plus
+#: OVERDUE_MARGIN_S.
 OVERDUE_FACTOR = 2.0
 OVERDUE_MARGIN_S = 60.0
+READ_ALLOWANCE_S = SENSOR_TIMEOUT_S * SENSOR_ATTEMPTS

@@ -7,11 +7,13 @@ nothing: a robot out of contact is suspected only when its plan says it should b
 plan is public, so every robot and the coordinator compute the same time from it:
 
     due = plan.made_at + FACTOR x (cost of its walk from where the plan starts it) x time scale
-          + MARGIN
+          + READ_ALLOWANCE x (rooms on that walk) + MARGIN
 
 that is, when its planned walk would have brought it back to the outside (the base station,
-always in contact), with slack for what the plan does not count: sensor readings, waits for
-another robot's earlier visit of a room, a re-plan round. A robot is overdue when it is out of
+always in contact), with slack for what the plan does not count: sensor readings (each room's
+as long as they take when every attempt times out: a robot with a failing sensor is slow, not
+dead; found by the campaigns, where such robots were counted overdue), waits for another
+robot's earlier visit of a room, a re-plan round. A robot is overdue when it is out of
 contact now, `due` has passed, and it has not been heard from for a MARGIN either (one heard
 late in its walk is alive). Only then are its unreported rooms re-planned, by the rounds that
 re-plan a dead robot's rooms.
@@ -44,12 +46,20 @@ def walk_time(walk: Sequence[Sequence], epoch: int, time_scale: float) -> float:
     return max(float(walk[-1][1]) - start, 0.0) * time_scale
 
 
+def walk_rooms(walk: Sequence[Sequence], epoch: int) -> int:
+    """The rooms a walk may read (each once): the whole of it in the first plan; after its
+    first visit (the commit point, where the robot stands) in a re-plan."""
+    return len({str(x[0]) for x in walk[(0 if epoch <= 1 else 1):]})
+
+
 def due_at(made_at: float, walk: Sequence[Sequence], epoch: int, time_scale: float, *,
            factor: float = defaults.OVERDUE_FACTOR,
-           margin_s: float = defaults.OVERDUE_MARGIN_S) -> float:
+           margin_s: float = defaults.OVERDUE_MARGIN_S,
+           read_s: float = defaults.READ_ALLOWANCE_S) -> float:
     """When a robot that follows `walk` (its route in the plan of `epoch`, made at `made_at`)
     should be back in contact at the latest."""
-    return made_at + factor * walk_time(walk, epoch, time_scale) + margin_s
+    return (made_at + factor * walk_time(walk, epoch, time_scale)
+            + read_s * walk_rooms(walk, epoch) + margin_s)
 
 
 def overdue(due: float, last_heard: float, in_contact: bool, now: float, *,

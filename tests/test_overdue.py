@@ -17,11 +17,16 @@ def test_the_first_plan_counts_the_whole_walk_a_re_plan_from_its_commit_point():
     assert walk_time([("H", 7.0)], 3, 0.1) == 0.0
 
 
-def test_due_is_the_plan_time_plus_the_factor_times_the_walk_plus_the_margin():
+def test_due_is_the_plan_time_plus_the_factor_times_the_walk_plus_readings_and_margin():
+    rooms = len({room for room, _ in WALK})
     assert due_at(100.0, WALK, 1, 0.5) == pytest.approx(
-        100.0 + defaults.OVERDUE_FACTOR * 6.0 + defaults.OVERDUE_MARGIN_S)
-    assert due_at(100.0, WALK, 1, 0.5, factor=1.0, margin_s=0.0) == 106.0
-    assert due_at(0.0, WALK, 2, 1.0, factor=3.0, margin_s=4.0) == 34.0
+        100.0 + defaults.OVERDUE_FACTOR * 6.0 + defaults.READ_ALLOWANCE_S * rooms
+        + defaults.OVERDUE_MARGIN_S)
+    assert due_at(100.0, WALK, 1, 0.5, factor=1.0, margin_s=0.0, read_s=0.0) == 106.0
+    assert due_at(0.0, WALK, 2, 1.0, factor=3.0, margin_s=4.0, read_s=0.0) == 34.0
+    # In a re-plan, the commit point is where the robot stands: its rooms after it only.
+    assert due_at(0.0, WALK, 2, 1.0, factor=0.0, margin_s=0.0, read_s=1.0) == len(
+        {room for room, _ in WALK[1:]})
 
 
 @pytest.mark.parametrize(("in_contact", "now", "last", "expected"), [

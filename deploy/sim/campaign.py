@@ -112,8 +112,8 @@ def _too_long(out, c: Campaign) -> list[invariants.Violation]:
         # length again, starts at that robot's due time. (Found: a generated tunnel, max=5,
         # run 771, a kill and a robot's slow sensor took 148.6 s against a bound of 143.1.)
         kills = len({f.target for f in out.faults if f.action == "kill"})
-        bound += (1 + kills) * overdue.due_at(0.0, [("", r["planned_makespan"])], 1,
-                                              c.spec.time_scale)
+        walk = [(room, r["planned_makespan"]) for room in c.spec.mine.rooms]  # at most
+        bound += (1 + kills) * overdue.due_at(0.0, walk, 1, c.spec.time_scale)
     took = out.end_s - out.plan_t
     if took > bound:
         return [invariants.Violation("it ends", f"took {took:.1f} s after the plan, bound "
