@@ -73,7 +73,8 @@ def test_only_idle_robots_left_means_no_time_to_move_to():
 # What is measured on the machine and may differ between two runs of the same seed: wall-clock
 # times and dates, process ids and memory, ports and paths.
 _MEASURED = {"mission", "startup_s", "wall_time_s", "started_at", "finished_at",
-             "planning_time_s", "coordinator_pid", "coordinator_rss_bytes", "store", "launcher"}
+             "planning_time_s", "coordinator_pid", "coordinator_rss_bytes", "store", "launcher",
+             "results_at_base_s"}  # (the last from the store's wall times, as `at` below)
 _ROBOT_MEASURED = {"pid", "rss_bytes", "died_at", "host"}
 _FAILURE_TIMES = {"killed_at", "robots_detected_at", "detected_at", "detection_latency_s",
                   "replan_s", "replanned_at"}
