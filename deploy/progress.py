@@ -60,7 +60,7 @@ class Lines:
         #: Under --comms visibility a vanished token is a robot out of contact, not LOST
         #: (the coordinator counts it dead only once it is overdue: docs/comms.md).
         self.visibility = False
-        self.away: dict[str, float] = {}  # robot -> token gone since (progress time)
+        self.away: set[str] = set()  # robots whose token is gone (out of contact with base)
         self.seen_alive: set[str] = set()
         self.inspected: dict[str, set[str]] = {}  # robot -> rooms heard inspected
         self.shown: dict[str, set[str]] = {}  # robot -> rooms whose line is out
@@ -147,9 +147,9 @@ class Lines:
         elif self.visibility:
             if up == (rid in self.away) and rid not in self.shutdown:
                 if up:
-                    del self.away[rid]
+                    self.away.discard(rid)
                 else:
-                    self.away[rid] = self.now
+                    self.away.add(rid)
                 self.say(f"{rid} {'back in' if up else 'out of'} contact with base")
         elif up:
             if self.lost.back(rid):
