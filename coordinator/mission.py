@@ -11,10 +11,10 @@ last set it, and stamps what happens (a result kept, a death noticed, the report
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 from coordinator import verdicts
+from coordinator.records import ACTIVE, DEAD, SHUTDOWN, Inspection, RobotView
 from coordinator.report import mission_report
 from coordinator.routes import MissionPlan
 from qlacs_kernel import protocol as p
@@ -22,47 +22,11 @@ from qlacs_kernel.keys import natural_key
 from qlacs_kernel.mine import Mine
 from qlacs_kernel.trust import Trust
 
-ACTIVE, DEAD, SHUTDOWN = "active", "dead", "shutdown"
 #: Seconds a robot resumed from an injected pause has for its token to come back (Zenoh: up
 #: to 0.65 s after a heal) before a mission that waits only for it may end without it.
 RETURN_GRACE_S = 2.0
 #: The longest a paused robot is waited for if no resume is heard (its operator died with it).
 PAUSE_WAIT_S = 60.0
-
-
-@dataclass
-class RobotView:
-    id: str
-    pid: int = 0
-    entrance: str | None = None
-    host: str = ""
-    status: str = ACTIVE
-    activity: str = "joining"
-    room: str | None = None
-    step: int = 0
-    cost: float = 0.0
-    inspected: list[str] = field(default_factory=list)
-    ignored: list[str] = field(default_factory=list)
-    q_values: dict[str, dict[str, float]] = field(default_factory=dict)
-    final: p.RobotShutdown | None = None
-    died_at: float | None = None  # when the coordinator learnt it died
-    recalled: bool = False  # declared dead, came back, handed over what it held
-
-
-@dataclass
-class Inspection:
-    robot: str
-    verdict: str
-    reasons: list[str]
-    readings: dict[str, float | None]
-    cost: float
-    epoch: int
-    at: float
-    t: float | None = None  # on the simulated clock: when, in simulated seconds
-    step: int = 0  # the visit of the robot's route
-    untrusted: list[str] = field(default_factory=list)  # kinds the robot did not trust
-    recheck: bool = False  # a re-inspection of a room whose result was not trusted
-    inspected_at: float | None = None  # unix s, the robot's clock (visibility): how late
 
 
 class Mission:
@@ -111,15 +75,24 @@ class Mission:
         if view.status == DEAD:
             return  # a dead robot is never revived under its id
         view.pid, view.entrance, view.host = msg.pid, msg.entrance, msg.host
-        view.activity, view.room = msg.status, msg.room
-        if msg.step >= view.step:
-            view.step, view.cost = msg.step, msg.cost
+        view.activity = msg.status
+        if msg.step >= view.step:  # not older than what its decisions said (below)
+            view.step, view.cost, view.room, view.q_values = msg.step, msg.cost, msg.room, msg.q
         view.inspected = _grow(view.inspected, msg.inspected)
         view.ignored = _grow(view.ignored, msg.ignored)
-        view.q_values = msg.q
+
+    def _decided(self, msg: p.RoomInspected | p.RoomIgnored, action: str) -> None:
+        """A decision says where its robot was, as its next state will: states and decisions
+        are separate subscriptions, and a robot killed in between sends no state after it."""
+        view = self.robot(msg.robot)
+        if msg.step + 1 > view.step:
+            view.step, view.cost, view.room = msg.step + 1, msg.cost, msg.room
+            view.q_values = {**view.q_values, msg.room: {
+                **view.q_values.get(msg.room, {}), action: msg.q}}
 
     def on_inspected(self, msg: p.RoomInspected) -> bool:
         """Store a result; False if it was already stored (a re-send)."""
+        self._decided(msg, "inspect")
         return self.add_result(msg.room, Inspection(
             msg.robot, msg.verdict, list(msg.reasons), dict(msg.readings), msg.cost, msg.epoch,
             self.wall, msg.t, msg.step, list(msg.untrusted), msg.recheck, msg.inspected_at))
@@ -139,6 +112,7 @@ class Mission:
 
     def on_ignored(self, msg: p.RoomIgnored) -> None:
         """A room ignored; passing again through a room it inspected itself is not listed."""
+        self._decided(msg, "ignore")
         view = self.robot(msg.robot)
         if msg.room not in view.inspected:
             view.ignored = _grow(view.ignored, [msg.room])
@@ -256,11 +230,9 @@ class Mission:
 
     def finished(self, alive: set[str] = frozenset()) -> bool:  # type: ignore[assignment]
         """Every planned robot has shut down (and the store holds every result it reported)
-        or died; a robot declared dead whose token is back (it was frozen or cut off) is
-        waited for until it hands over what it holds, and so is one paused by an injected
-        fault, until RETURN_GRACE_S after its resume (PAUSE_WAIT_S at most): it comes back,
-        learns it was declared dead and hands over, so its fate is `recalled`, in the report
-        as in its log (ending before, the report said `dead`, `recalled: false`)."""
+        or died; one declared dead whose token is back (frozen, cut off) is waited for until
+        it hands over what it holds, and so is one paused by an injected fault, until
+        RETURN_GRACE_S after its resume (PAUSE_WAIT_S at most): its fate is `recalled`."""
         if self.plan is None:
             return False
         return all(self.settled(r, r in alive) for r in self.plan.robots)

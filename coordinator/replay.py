@@ -13,7 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from coordinator.mission import Inspection, Mission
+from coordinator.mission import Mission
+from coordinator.records import Inspection
 from coordinator.routes import plan_from_message
 from coordinator.store import STORE_FILE, MissionStore
 from qlacs_kernel import protocol as p

@@ -16,7 +16,8 @@ from qlacs_kernel.hazards import INCONCLUSIVE, UNSAFE, VERDICTS, WARNING
 from qlacs_kernel.keys import natural_key
 
 if TYPE_CHECKING:
-    from coordinator.mission import Mission, RobotView
+    from coordinator.mission import Mission
+    from coordinator.records import RobotView
 
 REPORT_SCHEMA = "qlacs.report/1"
 

@@ -21,7 +21,7 @@ from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, UNSAFE, VERDICTS, WARNING
 from qlacs_kernel.trust import SENSOR_NAMES, Result, Trust
 
 if TYPE_CHECKING:
-    from coordinator.mission import Inspection
+    from coordinator.records import Inspection
 
 _WORST = {v: i for i, v in enumerate(VERDICTS)}  # safe < warning < unsafe < inconclusive
 

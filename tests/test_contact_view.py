@@ -12,7 +12,7 @@ from rich.console import Console
 
 from coordinator import replay
 from coordinator.contact import ContactLog, late_results
-from coordinator.mission import Inspection
+from coordinator.records import Inspection
 from deploy import monitor
 from deploy.render import summary
 from deploy.render_live import live_view

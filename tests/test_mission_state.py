@@ -84,3 +84,23 @@ def test_a_robot_that_shut_down_is_never_a_failure():
     assert m.failure_entries() == []
     report = m.report({})
     assert report["failures"] == [] and report["robots"][0]["status"] == "shutdown"
+
+
+def test_a_robot_is_where_its_newest_word_puts_it_decision_or_state_whichever_came_first():
+    """States and decisions are separate subscriptions: a robot killed just after a decision
+    sends no state saying so (CI: the report put a robot killed after inspecting B at C)."""
+    m = _mission()
+    m.on_inspected(p.RoomInspected(robot="R2", room="B", epoch=1, step=1, cost=1.0,
+                                   verdict="safe", reasons=[], readings={}, q=50.0))
+    m.on_state(p.RobotState(robot="R2", pid=10, entrance="C", status="moving", epoch=1,
+                            room="C", step=1, cost=0.0, inspected=["C"], ignored=[],
+                            q={"C": {"inspect": 50.0}}))  # older, arriving later
+    v = m.robots["R2"]
+    assert (v.room, v.step, v.cost) == ("B", 2, 1.0)
+    assert v.q_values == {"B": {"inspect": 50.0}}  # the older state's table did not replace it
+    m.on_state(p.RobotState(robot="R2", pid=10, entrance="C", status="moving", epoch=1,
+                            room="A", step=2, cost=2.0, inspected=["C", "B"], ignored=[],
+                            q={"C": {"inspect": 50.0}, "B": {"inspect": 50.0}}))
+    assert (v.room, v.step, v.q_values["C"]) == ("A", 2, {"inspect": 50.0})  # newer: taken
+    m.on_ignored(p.RoomIgnored(robot="R2", room="B", epoch=1, step=1, cost=1.0, q=100.0))
+    assert (v.room, v.step) == ("A", 2)  # a late decision does not move it back

@@ -3,7 +3,7 @@ decide a room, as the coordinator and every robot keep them (issue 14 section 2)
 
 from __future__ import annotations
 
-from coordinator.mission import Inspection
+from coordinator.records import Inspection
 from coordinator.verdicts import duplicates, result_of, room_view, suspect_entry
 from qlacs_kernel.entry import DO_NOT_ENTER, NOT_CLEARED, decide
 from qlacs_kernel.hazards import disagree
