@@ -48,6 +48,7 @@ class Claims:
         self._deferred: list[tuple[str, p.Message]] = []  # claims, ignores of epochs to come
         self.unreported_since: float | None = None  # every robot gone, an account unbacked
         self.pending_end: dict[str, p.RobotShutdown] = {}  # shutdowns ahead of their robots
+        self.end_due: dict[str, float] = {}  # robot -> when a held end's walk was seen done
         self.decided: dict[str, int] = {}  # robot -> one past its last result or ignore heard
 
     def retake_deferred(self) -> None:

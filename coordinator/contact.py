@@ -115,7 +115,8 @@ class Contact:
             super()._robot_alive(rid, alive)
             return
         if alive:
-            self.away_since.pop(rid, None)
+            if self.away_since.pop(rid, None) is not None:
+                self.progress_seen.forget(rid)  # its work meanwhile we could not see
             super()._robot_alive(rid, alive)
             # Back in contact (or new): tell it what base holds, every robot's stored results
             # and who is done (a robot out of contact missed the others' shutdowns).

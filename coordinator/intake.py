@@ -19,6 +19,7 @@ from qlacs_kernel import claims
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
+from qlacs_kernel.defaults import CLAIM_HOLD_S
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import Keys, natural_key
 from qlacs_kernel.overdue import Progress
@@ -163,7 +164,7 @@ class RobotIntake(Claims):
         elif isinstance(msg, p.RelayDropped) and self._check_room(msg.room):
             self.heard_relay(msg)  # `contact`: listed in the report
         if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
-            self._shutdown(rid, self.pending_end.pop(rid))  # is its end due now?
+            self._shutdown(rid, self.pending_end.pop(rid), held=True)  # is its end due now?
 
     def _state(self, rid: str, msg: p.RobotState) -> None:
         new = rid not in self.m.robots
@@ -180,7 +181,7 @@ class RobotIntake(Claims):
             # held a mission 300 s, until that robot gave up (found by the simulator).
             self._fetch_wanted = True
 
-    def _shutdown(self, rid: str, msg: p.RobotShutdown) -> None:
+    def _shutdown(self, rid: str, msg: p.RobotShutdown, held: bool = False) -> None:
         view, walk = self.m.robots.get(rid), self.m.planned_walk(rid) or ()
         if view is not None and view.status != "dead" and not claims.walk_done(
                 walk, max(view.step, self.decided.get(rid, 0)), self.s.mine.outside):
@@ -188,6 +189,14 @@ class RobotIntake(Claims):
             # (`claims.walk_done`; an honest robot's come with it, before or after): a thief's,
             # while the robot is silent, had the mission end without it (found by the
             # simulator). As the robots do (`robot_agent.vetting.heard_end`).
+            self.pending_end[rid] = msg
+            return
+        if held and view is not None and view.status != "dead" and self._wall() < (
+                self.end_due.setdefault(rid, self._wall()) + CLAIM_HOLD_S):
+            # One that came ahead of its walk's end waits CLAIM_HOLD_S more: the robot's own
+            # end (sent again until acknowledged) comes directly, and its results with it. A
+            # thief's, believed the instant the robot's last state came from out of contact,
+            # ended the mission before those results (G60 max=5 run 444: 12 rooms missed).
             self.pending_end[rid] = msg
             return
         first = self.m.robots.get(rid) is None or self.m.robots[rid].final is None
@@ -216,6 +225,28 @@ class RobotIntake(Claims):
                 self._log(fx.info, f"robot {rid} shut down via {msg.exit} after cost "
                           f"{msg.cost:g} (inspected {rooms})")
         self._acks.add(rid)
+
+    def contest_ends(self, plan: p.Plan) -> None:
+        """A survivors' plan that gives a robot held shut down work beyond what its end
+        covers (its account's cost short of the route's): it took part in the round, so that
+        end was not its own but a thief's, believed once its walk was done. It is active again
+        and waited for, and its next end is believed as any (`_shutdown`). (Found by the
+        simulator: G60 max=5 run 413, the mission ended while it did a dead robot's rooms.)"""
+        for rid, route in sorted(plan.routes.items()):
+            v = self.m.robots.get(rid)
+            if v is None or v.final is None or v.status != "shutdown" or not route or (
+                    v.final.cost >= float(route[-1][1]) - 1e-6):
+                continue
+            self._reject(ProtocolError(claims.NOT_PLANNED, f"{rid}'s shutdown after cost "
+                                       f"{v.final.cost:g}: plan epoch {plan.epoch} gives it "
+                                       f"work to cost {route[-1][1]:g}"),
+                         self.keys.robot_event(rid))
+            self._log(fx.warning, f"robot {rid}'s shutdown is contested by plan epoch "
+                      f"{plan.epoch}: waiting for it")
+            v.final, v.status, v.activity = None, "active", "contested"
+            self.end_due.pop(rid, None)
+            self._save_robot(rid)
+            self._robot_alive(rid, rid in self.robot_tokens)
 
     def _result(self, msg: p.RoomInspected, relayed_by: str | None = None) -> None:
         rid = msg.robot

@@ -168,6 +168,7 @@ class Plans(RobotIntake):
         self._persist("save_plan", plan.epoch, payload, {"by": plan.by, "dead": plan.dead,
                                                          "at": plan.made_at})
         self._event("plan", _plan_event(plan), plan.t)
+        self.contest_ends(plan)
         for rid in plan.dead:
             self._event_lost(rid, plan.t)
             self._save_robot(rid)

@@ -140,9 +140,11 @@ class RadioRun:
         module, args = role_args(self.spec, "coordinator", here)
         procs = {"coordinator": (module, [*args, *cfg])}
         for rid, radio in self.plan.robots.items():
+            # Out of contact, what a robot holds lives in its durable store (a file beside
+            # the report: it survives a restart of the robot's process).
             module, args = role_args(self.spec, "robot", Placement(
                 connect=self.plan.connects(rid), listen=radio.endpoint, router=True, robot=rid,
-                entrance=self.at[rid]))
+                entrance=self.at[rid], store=str(report.with_name(f"{rid}.store.db"))))
             procs[rid] = (module, [*args, "--listen", radio.local, *cfg])
             module, args = role_args(self.spec, "sensors", Placement(
                 connect=(radio.local,), client=True, serves=rid))

@@ -192,6 +192,8 @@ class Placement:
     #: Robots: the robot's id and its start room (None: the coordinator assigns an exit).
     robot: str | None = None
     entrance: str | None = None
+    #: Robots: the file of its durable store (None: kept in memory).
+    store: str | None = None
     #: Coordinator: where it writes the report, on its host.
     report: str = "report.json"
 
@@ -227,6 +229,7 @@ def role_args(spec: MissionSpec, role: str, where: Placement) -> tuple[str, list
             raise ValueError("a robot's placement needs its id")
         args = [*common, *client, *(["--router"] if where.router else []), "--id", where.robot,
                 *(["--entrance", where.entrance] if where.entrance else []),
+                *(["--store", where.store] if where.store else []),
                 "--time-scale", str(spec.time_scale), *join, *comms]
     else:
         raise ValueError(f"role {role!r}: use one of {', '.join(MODULES)}")

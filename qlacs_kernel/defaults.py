@@ -83,3 +83,7 @@ LATE_RESULT_S = 1.0
 OVERDUE_FACTOR = 2.0
 OVERDUE_MARGIN_S = 60.0
 READ_ALLOWANCE_S = SENSOR_TIMEOUT_S * SENSOR_ATTEMPTS
+#: Under visibility: a robot counts one due back at base overdue only once it has heard base
+#: (the coordinator's token) this long: the tokens of the robots there reach it one by one
+#: (Zenoh: up to 0.65 s after a heal).
+CONTACT_GRACE_S = 2.0

@@ -100,6 +100,14 @@ class Progress:
         if last is None or last[0] != step:
             self.seen[robot] = (step, now)
 
+    def forget(self, robot: str) -> None:
+        """`robot` is back in contact after a time we could not hear it: what we saw of its
+        work is stale (it may have worked unheard), so it is seen afresh from the next look.
+        (Found by the simulator: T max=10 run 985, a robot waiting at the outside was
+        counted stuck "since t=1.2 s" by one coming back from deep in the mine.)"""
+        self.seen.pop(robot, None)
+        self.heard.pop(robot, None)
+
     def since(self, robot: str, walk_done: bool) -> float | None:
         """When `robot` last showed a sign of work (None: never seen): its progress changed
         or, once its walk is done (in reserve, or on its way out to shut down: no decision is

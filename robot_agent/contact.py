@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from qlacs_kernel import protocol as p
 from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
+from qlacs_kernel.defaults import CONTACT_GRACE_S
 from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
 from robot_agent.brain import _HEARD, PASS, Brain, Visit
@@ -154,6 +155,7 @@ class Contact:
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.progress_seen = Progress()  # when each robot's progress last changed (our time)
         self._dues: tuple[object, dict[str, float | None]] = (None, {})  # (plan, robot -> due)
+        self.base_since: float | None = None  # since when we hear base (the coordinator)
         self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
 
     def stamp(self, now: float) -> float | None:
@@ -231,9 +233,13 @@ class Contact:
                 del self.away_since[rid]  # back in contact, or its fate is known
                 if rid in self.up:
                     self.gone.discard(rid)  # its token is back: a claim of its death is news
+                    self.progress_seen.forget(rid)  # its work meanwhile we could not see
                 continue
             due = self.due(rid)
-            if due is not None and overdue(due, since, False, now):
+            # Due back at base: only one that hears base, for long enough to have heard who
+            # is there, can tell it is not. (Found by the simulator: T max=10 run 985, a robot
+            # deep in the mine counted one waiting at the outside overdue.)
+            if due is not None and self.hears_base(now) and overdue(due, since, False, now):
                 del self.away_since[rid]
                 self.warn(f"robot {rid} overdue (due back at t={due:.1f} s, out of contact "
                           f"since t={since:.1f} s): counting it dead, its rooms re-planned")
@@ -289,13 +295,21 @@ class Contact:
             b.lost.discard(room)
             b.inspected_by.setdefault(room, msg.robot)
             b.shared_q[room] = max(b.shared_q.get(room, 0.0), _HEARD)
-        done = msg.final and msg.robot not in b.done
+        # Not from base's word while we hear the robot itself: its own end says (found by the
+        # simulator: G60 max=5 run 10, base still held a thief's end of a robot in reserve that
+        # the plan had just given more work; the others left its new rooms to no one).
+        done = msg.final and msg.robot not in b.done and msg.robot not in self.up
         if done:
             b.heard_done(msg.robot, msg.rooms)
         return bool(news) or done
 
+    def hears_base(self, now: float) -> bool:
+        return self.base_since is not None and now >= self.base_since + CONTACT_GRACE_S
+
     def recovery_wakes(self) -> list[float]:
         out = super().recovery_wakes()
+        if self.away_since and self.base_since is not None:
+            out.append(self.base_since + CONTACT_GRACE_S)
         for rid, since in self.away_since.items():
             due = self.due(rid)
             if due is not None:

@@ -61,6 +61,8 @@ class Hearing:
             self.sensors_up = bool(self.sensors_ids)
         elif role == "coordinator":
             self.coordinator_up = alive
+            self.base_since = (self.base_since if self.base_since is not None else now
+                               ) if alive else None
             if alive:  # a (re)started coordinator: send it what it may not have, now
                 self._last_resend = self._last_relay = -1e18
         elif role == "robot" and alive:

@@ -93,6 +93,7 @@ class Recovery:
                            "disabled")
         self.plan, self.plan_payload = plan, payload
         self.learn_walks(routes)
+        self.contest_ends(routes, plan.epoch)
         self.out.actions.append(fx.Serve(self.keys.robot_plan(self.s.robot), payload))
         b.outside = plan.outside
         b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
@@ -102,9 +103,8 @@ class Recovery:
             # that missed a cut-off robot's results saw its rooms planned for nobody and
             # opened a round at once).
             b.heard_round(commits_of(plan))
-        # Say so at once: the others (and the coordinator) fetch a plan they see someone
-        # follow, and the robot that computed it may freeze or die the next moment (found by
-        # the simulator: a plan only two robots had was lost with them).
+        # Say so at once: the others (and the coordinator) fetch a plan they see someone follow,
+        # and its maker may die the next moment (simulator: a plan two robots had was lost).
         self.publish_state(now)
         mine = routes.get(self.s.robot)
         if mine is not None:

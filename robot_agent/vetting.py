@@ -46,6 +46,7 @@ class Vetting:
         self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
         self.pending_end: dict[str, p.RobotShutdown] = {}  # robot -> its end, not believed yet
+        self.end_cost: dict[str, float] = {}  # robot -> the cost its end (believed) says
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -57,6 +58,20 @@ class Vetting:
             known = self.walks.setdefault(r, [])
             if not known or known[-1] != w:
                 known.append(w)
+
+    def contest_ends(self, routes: dict, epoch: int) -> None:
+        """A plan that gives a robot we hold done work beyond what its end covers (the end's
+        cost short of its route's): it took part in the round, so that end was a thief's,
+        believed once its walk was done; it is not done (as `coordinator.intake.contest_ends`).
+        (Found by the simulator: G60 max=5 run 10, survivors re-planned its new rooms without
+        it, and it computed another plan.)"""
+        b = self.brain
+        for rid in sorted(b.done & set(routes), key=natural_key):
+            if routes[rid] and self.end_cost.get(rid, float("inf")) < float(
+                    routes[rid][-1][1]) - 1e-6:
+                b.done.discard(rid)
+                self.warn(f"robot {rid}'s end is contested by plan epoch {epoch}, which gives "
+                          "it more work: not done")
 
     # -- messages of other robots -----------------------------------------------------------
 
@@ -114,6 +129,7 @@ class Vetting:
             self.pending_end[rid] = msg
             return
         self.pending_end.pop(rid, None)
+        self.end_cost[rid] = msg.cost
         b.heard_progress(rid, len(b.routes.get(rid, ())))
         b.heard_done(rid, msg.inspected, recalled=recalled)
 

@@ -229,8 +229,10 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
 
 def test_a_shutdown_ahead_of_its_robot_is_believed_only_once_its_states_catch_up(tmp_path):
     """R2's shutdown while R2's own states put it at step 1 (its thief's, R2 frozen or
-    killed): the coordinator does not count R2 out, so R2's death is a death; an honest end
-    is taken when its last state comes (before or after it)."""
+    killed): the coordinator does not count R2 out, so R2's death is a death. An honest end
+    that came ahead of its last state is taken when it comes again (a robot sends its end
+    until acknowledged), or CLAIM_HOLD_S after that state, never at the instant the state
+    comes: a thief's was, before its robot's results (G60 max=5 run 444)."""
     d = planned(tmp_path)
     d.state("R2", "C", epoch=1, status="moving", step=1)
     d.send("R2", _shutdown("R2", []))
@@ -241,7 +243,19 @@ def test_a_shutdown_ahead_of_its_robot_is_believed_only_once_its_states_catch_up
     honest.send("R2", _shutdown("R2", []))
     assert honest.core.m.robots["R2"].final is None
     honest.at_end("R2")
+    assert honest.core.m.robots["R2"].status == "active"  # held a while yet
+    honest.send("R2", _shutdown("R2", []))  # its end again: believed
     assert honest.core.m.robots["R2"].status == "shutdown"
+    later = planned(tmp_path / "later")
+    later.send("R2", _shutdown("R2", []), at=1.0)
+    later.at_end("R2")
+    assert later.core.m.robots["R2"].status == "active"
+    later.feed(fx.Liveliness(K.alive("robot", "R2"), True), at=1.0 + CLAIM_HOLD_S / 2)
+    later.at_end("R2")
+    assert later.core.m.robots["R2"].status == "active"
+    later.feed(fx.Liveliness(K.alive("robot", "R2"), True), at=1.0 + CLAIM_HOLD_S)
+    later.at_end("R2")
+    assert later.core.m.robots["R2"].status == "shutdown"
 
 
 def test_a_shutdown_listing_another_robots_room_makes_no_robot_skip_it():

@@ -31,6 +31,7 @@ from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.mine_io import load_mine
+from robot_agent.store import RobotStore
 
 MINE = load_mine("2ee")  # from H: F, C 1; B, D, E, G 2; A 4 (A hears B and D within 2)
 ROBOTS = ["R1", "R2", "R3"]
@@ -184,6 +185,12 @@ def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(
     assert all(contact[x]["out_of_contact_s"] > 0 for x in ("R1", "R2", "R3", "R4"))
     assert {contact[x]["state"] for x in contact} == {"shut down"}
     assert r["launcher"]["exit_codes"] == {name: 0 for name in r["launcher"]["exit_codes"]}
+    # Each robot kept what it held in its durable store, a file beside the report: its plan
+    # and progress, and none of its own results unacknowledged (every one is at base).
+    for rid in ("R1", "R2", "R3", "R4"):
+        kept = RobotStore.open(run.run_dir / f"{rid}.store.db").load()
+        assert {"plan", "progress"} <= set(kept), rid
+        assert not [k for k in kept if k.startswith("own/")], rid
     # Nothing of it is left: every namespace it made is gone.
     assert not set(radio["namespaces"]) & _namespaces()
     assert _namespaces() <= before

@@ -110,6 +110,10 @@ SUBT_CASES = [
      ["sensor:23:rc:nan", "kill:R1:at=45.439"]),
     ("a robot ignored a room on the word of one since dead, and another took that ignore "
      "for an inspection", "visibility:max=10", 97, ["kill:R1:at=29.445", "sensor:388:rc:range"]),
+    ("a robot deep in the mine counted one waiting at the outside overdue, another one back "
+     "counted it stuck since it last saw it, and the re-plan without it lost 94 rooms",
+     "visibility:max=10", 985, ["cut:R1:at=27.406,for=7.278", "kill:R3:after=2",
+                                "robot-sensor:R1:tg:low:factor=0.08"]),
 ]
 
 
@@ -121,6 +125,16 @@ TUNNEL60_CASES = [
     ("a restarting coordinator saw the robots' tokens come back (the simulator's own bug), "
      "never heard of them once up, and counted robots at base overdue",
      "visibility:max=5", 58, ["kill:R1:after=1", "kill:coordinator:at=3.738"]),
+    # A stolen identity's end, believed while its robot waited at the outside: the re-plan
+    # then gave that robot a dead one's rooms, and base ended the mission without them.
+    ("a thief's end outlived the plan that gave its robot more work",
+     "visibility:max=5", 413, ["kill:R4:after=1", "byzantine:R1:at=5.484"]),
+    ("a thief's end, held until its robot's walk was done, was believed the instant the "
+     "robot's last state came, before its results: 12 rooms missed",
+     "visibility:max=5", 444, ["byzantine:R4:at=1.781", "pause:R4:at=2.59,for=1.329"]),
+    ("base's final ack of a robot (a thief's end) made the others drop it from the plan "
+     "that had just given it more work: two plans for epoch 3",
+     "visibility:max=5", 10, ["byzantine:R1:at=2.857", "kill:R3:after=1"]),
 ]
 
 

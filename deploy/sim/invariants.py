@@ -22,7 +22,8 @@
 - never a forged verdict (issue 17): every inspection the report holds is one its robot's own
   process sent, with those readings (a stolen identity's forgeries never reach it);
 - never a healthy robot dead: a robot the report counts dead was killed, frozen or cut off by
-  the schedule, never declared dead by a forgery.
+  the schedule, never declared dead by a forgery; under visibility, neither does a robot's
+  own re-plan commit name one dead.
 
 Under ``--comms visibility`` (issue 15) the radio's own cuts are never an excuse, and neither
 is a cut of the schedule, since out of contact is ordinary: a robot the report counts dead was
@@ -168,6 +169,12 @@ def _forged(r: dict, out: Outcome) -> list[Violation]:
             v.append(Violation("never a healthy robot dead", f"{x['id']} is dead"
                                f"{' (recalled)' if x.get('recalled') else ''}, and no fault "
                                "hit it"))
+    if out.comms:  # out of contact is ordinary: no robot counts a healthy one dead either
+        for rid, named in sorted(out.declared.items()):
+            if healthy := sorted(named - hit):
+                v.append(Violation("never a healthy robot dead", f"{rid}'s re-plan commit "
+                                   f"named {','.join(healthy)} dead, and no fault hit "
+                                   f"{'them' if len(healthy) > 1 else 'it'}"))
     return v
 
 

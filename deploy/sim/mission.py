@@ -93,6 +93,7 @@ class Outcome:
     plan_t: float | None
     logs: list[tuple[float, str, int, str]]
     comms: dict = field(default_factory=dict)  # under visibility: relays, time out of contact
+    declared: dict[str, set[str]] = field(default_factory=dict)  # robot -> whom it named dead
 
 
 def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: bool = False,
@@ -145,7 +146,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     return Outcome(seed=seed, faults=list(faults), report=report, codes=codes,
                    end_s=world.now, ended=ended, digest=world.digest, log=world.log,
                    acked=watch.acked, adopted=watch.adopted, inspections=watch.inspections,
-                   honest=watch.honest,
+                   honest=watch.honest, declared=watch.declared,
                    problems=world.problems, plan_t=watch.plan_t, logs=world.logs,
                    comms=world.air.finish() if world.air is not None else {})
 
@@ -184,6 +185,7 @@ class _Watch:
         self.adopted: dict[int, dict[str, dict]] = {}
         self.inspections: dict[str, list[str]] = {}
         self.honest: dict[tuple[str, str], dict] = {}
+        self.declared: dict[str, set[str]] = {}  # robot -> robots its own commits named dead
         self.enc = world.auth("operator", 1).encoder("operator")
 
     def saw(self, what: str, node: str, key: str, payload: bytes, now: float) -> None:
@@ -207,6 +209,8 @@ class _Watch:
             msg = decode(payload)
             if isinstance(msg, p.RoomInspected):
                 self.honest[(node, msg.room)] = dict(msg.readings)  # the robot's own process
+            elif isinstance(msg, p.ReplanCommit):
+                self.declared.setdefault(node, set()).update(msg.dead)
             if isinstance(msg, p.RoomInspected) and msg.room not in self.inspections.get(
                     node, []):
                 rooms = self.inspections.setdefault(node, [])
