@@ -73,6 +73,12 @@ class RobotIntake(Claims):
     def _robot_alive(self, rid: str, alive: bool) -> None:
         if alive:
             self.robot_tokens.add(rid)
+            v = self.m.robots.get(rid)
+            if v is not None and v.status == "dead" and self.plan_payload is not None:
+                # Counted dead, its token back (cut off, frozen): base's plan again, which
+                # counts it dead, so that it is recalled and hands over what it holds (found
+                # by the simulator, T run 72: its side of a cut had re-planned without us).
+                self._out.append(fx.Put(self.keys.plan, self.plan_payload))
             return  # a robot counts as joined once its state arrives
         self.robot_tokens.discard(rid)
         v = self.m.robots.get(rid)

@@ -29,7 +29,9 @@ class Hearing:
                     # The coordinator's plan key is the coordinator's; a robot's plan is
                     # followed once it is what its commits give (`vetting`), ours too: what
                     # answers on our key besides us is our stolen identity.
-                    if ev.key == self.keys.plan or self.check_served(plan, now):
+                    if ev.key == self.keys.plan:
+                        self.base_plan(plan, ev.payload, now)
+                    elif self.check_served(plan, now):
                         self.adopt(plan, ev.payload, now)
                     self.served(ev.tag, ev.key, plan.epoch)
                 except ProtocolError as err:
@@ -50,6 +52,22 @@ class Hearing:
             self.resumed(ev.gap_s, now)
         elif isinstance(ev, fx.Interrupt):
             self._interrupted = True
+
+    def base_plan(self, plan: p.Plan, payload: bytes, now: float) -> None:
+        """The coordinator's plan (its key: no robot may publish there). One that counts us
+        dead, of any epoch, is base's word that we are dead to the mission (base never revives
+        a robot), however our side of a partition re-planned: we are recalled
+        (`Brain.declared_dead`) and hand over what we hold. (Found by the simulator, T run 72
+        under full: two robots cut off together re-planned without the third, it without them;
+        each refused the other's commits naming it dead, base sided with the third and refused
+        a room only the two had inspected.)"""
+        b = self.brain
+        if self.s.robot in plan.dead and self.s.robot not in b.plan_dead and (
+                plan.epoch <= b.epoch):
+            b.plan_dead.add(self.s.robot)
+            self.warn(f"base follows plan epoch {plan.epoch} (by {plan.by}), which counts this "
+                      "robot dead")
+        self.adopt(plan, payload, now)
 
     def _liveliness(self, key: str, alive: bool, now: float) -> None:
         chunks = self.keys.chunks(key)
@@ -123,7 +141,7 @@ class Hearing:
             if refusal is not None:
                 raise refusal
         elif head == "plan":
-            self.adopt(p.expect_type(msg, p.Plan), payload, now)
+            self.base_plan(p.expect_type(msg, p.Plan), payload, now)
         elif head == "fault":
             self.warn(self.out.fault(p.expect_type(msg, p.Fault), now))
         elif head == "ack":

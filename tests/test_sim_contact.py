@@ -114,6 +114,10 @@ SUBT_CASES = [
      "counted it stuck since it last saw it, and the re-plan without it lost 94 rooms",
      "visibility:max=10", 985, ["cut:R1:at=27.406,for=7.278", "kill:R3:after=2",
                                 "robot-sensor:R1:tg:low:factor=0.08"]),
+    ("under full: two robots cut off together re-planned without the third, it without them; "
+     "base sided with the third and refused a room only the two had inspected (they never "
+     "heard base's plan, which counts them dead: they were not recalled)", "full", 72,
+     ["kill:R3:after=3", "cut:R1+R4:at=34.313,for=7.849"]),
 ]
 
 
