@@ -1,15 +1,17 @@
 """Who hears whom underground: the `--comms` model of a mission. Pure (no I/O, no clock).
 
 ``--comms full`` (the default): every process hears every other, as the fleet has always
-assumed. ``--comms visibility[:max=C,relays=K,policy=P]``: the DARPA SubT simulator's
+assumed. ``--comms visibility[:max=C,relays=K,fading=F,policy=P]``: the DARPA SubT simulator's
 visibility model (osrf/subt at 083c6a8acb0c25aa1a35e34517e628cd3b52ae77):
 
 - ``subt_ign/src/VisibilityRfModel.cc``, ``VisibilityModel::ComputeReceivedPower``: the
   received power is minus infinity (no link at all) when the visibility cost between the two
-  radios is above ``commsCostMax``; at or below it the link exists (with a fading that grows
-  with the cost, not modelled here). ``subt_ign/launch/competition.ign`` and
-  ``cloudsim_sim.ign`` set ``comms_cost_max`` to 10 (the header's default is 15), hence
-  `defaults.COMMS_COST_MAX`.
+  radios is above ``commsCostMax``; at or below it the link exists, with a log-normal fading
+  that grows with the range and the cost: off by default, ``fading=on`` (or ``fading=M``, the
+  metres a unit of the mine's coordinates stands for) loses each message with SubT's
+  probability (`qlacs_kernel.fading`; in `qlacs sim` only, `deploy.sim.radio`).
+  ``subt_ign/launch/competition.ign`` and ``cloudsim_sim.ign`` set ``comms_cost_max`` to 10
+  (the header's default is 15), hence `defaults.COMMS_COST_MAX`.
 - ``subt_ign/src/VisibilityTable.cc``: the cost between two tiles is Dijkstra's over the
   visibility graph, whose edge costs are exactly the labels of the worlds' ``.dot`` files
   (`qlacs_kernel.mine_io` loads them as door costs; for other mines the door cost stands in).
@@ -25,7 +27,7 @@ Radios: every robot (in the room it last reached), the base station at the mine'
 (the portal: the coordinator's uplink; a SubT world's base station is its outside, `mine_io`),
 and relays robots drop. The sensors process has none: it stands for each robot's own
 instruments (`deploy.sim.radio`). A robot carries K relays and drops one by
-`drop_relay`'s rule. Not modelled: SubT's log-normal fading and range loss.
+`drop_relay`'s rule. SubT's log-normal fading: behind ``fading=``, above.
 
 The policy says what the cores make of the model: ``carry`` (the default, issue 15) keeps a
 robot out of contact working and suspects it only once overdue (`qlacs_kernel.overdue`);
@@ -36,6 +38,7 @@ cores then run exactly as under ``full`` while the radio model still applies.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -47,7 +50,7 @@ FULL, VISIBILITY = "full", "visibility"
 MODES = (FULL, VISIBILITY)
 CARRY, RECALL = "carry", "recall"
 POLICIES = (CARRY, RECALL)
-_SETTINGS = "max=C, relays=K, policy=carry|recall"
+_SETTINGS = "max=C, relays=K, fading=on|off|M, policy=carry|recall"
 #: The name of the base station's radio among the radios `Radios.components` is given.
 BASE = "base"
 
@@ -62,12 +65,13 @@ class CommsError(ConfigError):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CommsSpec:
-    """A parsed ``--comms``: the mode, and for visibility the cost limit, relays per robot and
-    the policy of the cores."""
+    """A parsed ``--comms``: the mode, and for visibility the cost limit, relays per robot, the
+    fading (metres per unit of the mine's coordinates; 0: off) and the policy of the cores."""
 
     mode: str = defaults.COMMS
     max_cost: float = defaults.COMMS_COST_MAX
     relays: int = defaults.COMMS_RELAYS
+    fading: float = 0.0
     policy: str = defaults.COMMS_POLICY
 
     @property
@@ -82,17 +86,20 @@ class CommsSpec:
 
     @property
     def label(self) -> str:
-        """The text that parses back to this spec (for replay commands); the policy only when
-        it is not the default (the label's text before policies existed is unchanged)."""
+        """The text that parses back to this spec (for replay commands); the fading and the
+        policy only when not the default (the label's text before them is unchanged)."""
         if self.full:
             return FULL
+        fade = "" if not self.fading else (",fading=on" if self.fading == defaults.FADING_METRES
+                                           else f",fading={self.fading!r}")
         tail = "" if self.policy == defaults.COMMS_POLICY else f",policy={self.policy}"
-        return f"{VISIBILITY}:max={self.max_cost:g},relays={self.relays}{tail}"
+        return f"{VISIBILITY}:max={self.max_cost:g},relays={self.relays}{fade}{tail}"
 
 
 def parse_comms(text: str | None) -> CommsSpec:
-    """``full`` (or nothing) or ``visibility[:max=C,relays=K,policy=carry|recall]``; anything
-    else is a one-line CommsError (a ConfigError) naming the problem."""
+    """``full`` (or nothing) or ``visibility[:max=C,relays=K,fading=on|off|M,policy=P]``
+    (P: carry or recall); anything else is a one-line CommsError (a ConfigError) naming the
+    problem."""
     raw = (text if text is not None else defaults.COMMS).strip()
     mode, _, tail = raw.partition(":")
     what = raw
@@ -105,17 +112,20 @@ def parse_comms(text: str | None) -> CommsSpec:
     values: dict[str, float | int | str] = {}
     for part in tail.split(",") if tail else ():
         key, eq, value = (x.strip() for x in part.partition("="))
-        if key not in ("max", "relays", "policy"):
+        if key not in ("max", "relays", "fading", "policy"):
             raise CommsError(what, f"unknown setting {part.strip()!r} (use {_SETTINGS})")
         if not eq:
             raise CommsError(what, f"{key} needs a value, e.g. {key}="
-                              + {"max": "10", "relays": "2", "policy": RECALL}[key])
+                              + {"max": "10", "relays": "2", "fading": "on",
+                                 "policy": RECALL}[key])
         if key in values:
             raise CommsError(what, f"{key} is given twice")
-        values[key] = _policy(what, value) if key == "policy" else _number(what, key, value)
+        values[key] = (_policy(what, value) if key == "policy" else _fading(what, value)
+                       if key == "fading" else _number(what, key, value))
     return CommsSpec(mode=VISIBILITY,
                      max_cost=float(values.get("max", defaults.COMMS_COST_MAX)),
                      relays=int(values.get("relays", defaults.COMMS_RELAYS)),
+                     fading=float(values.get("fading", 0.0)),
                      policy=str(values.get("policy", defaults.COMMS_POLICY)))
 
 
@@ -124,6 +134,20 @@ def _policy(what: str, value: str) -> str:
         raise CommsError(what, f"policy {value!r} is not one (use carry: keep working out of "
                           "contact, or recall: stop when cut off and be recalled)")
     return value
+
+
+def _fading(what: str, value: str) -> float:
+    """``on`` (`defaults.FADING_METRES` a unit), ``off`` (0), or the metres per unit."""
+    if value in ("on", "off"):
+        return defaults.FADING_METRES if value == "on" else 0.0
+    try:
+        metres = float(value)
+    except ValueError:
+        metres = math.nan
+    if not 0 < metres < math.inf:
+        raise CommsError(what, f"fading needs on, off, or the metres one unit of the mine's "
+                          f"coordinates stands for (more than 0), got {value!r}")
+    return metres
 
 
 def _number(what: str, key: str, value: str) -> float | int:

@@ -69,6 +69,11 @@ DEFERRED_MAX = 256
 COMMS = "full"
 COMMS_COST_MAX = 10.0
 COMMS_RELAYS = 0
+#: ``--comms visibility:...,fading=on``: the metres one unit of a mine's coordinates stands for
+#: in SubT's fading (`qlacs_kernel.fading`): a SubT tile's pitch, 20 m (osrf/subt
+#: ``subt_gazebo/worlds/tile_tsv.py``, ``--scale_x``/``--scale_y`` default 20), as a generated
+#: mine's neighbouring rooms are about one unit apart.
+FADING_METRES = 20.0
 #: What the cores make of visibility: carry (keep working out of contact, issue 15) or recall
 #: (the policy before it, as under full: a robot cut off is dead, recalled; the comparator).
 COMMS_POLICY = "carry"
