@@ -146,3 +146,5 @@ def _show(s: dict, results: list) -> None:
     out.write(f"{s['runs']} run(s) on {s['mine']} with {s['robots']} robot(s), faults "
               f"{s['faults']}: {s['violations']} violation(s), {s['complete']} complete; "
               f"{s['wall_time_s']:.2f} s; campaign hash {s['campaign_hash'][:16]}\n")
+    if "faded" in s:
+        out.write(f"fading dropped {s['faded']} deliveries\n")

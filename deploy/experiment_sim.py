@@ -27,11 +27,13 @@ if TYPE_CHECKING:
 
 
 def comms_slug(label: str) -> str:
-    """A radio model in a run's name: ``full``, ``vis10``, ``vis10-recall``, ``vis10-r2``."""
+    """A radio model in a run's name: ``full``, ``vis10``, ``vis10-recall``, ``vis10-r2``,
+    ``vis10-f20`` (fading, metres per unit)."""
     spec = parse_comms(label)
     if spec.full:
         return "full"
     return (f"vis{spec.max_cost:g}" + (f"-r{spec.relays}" if spec.relays else "")
+            + (f"-f{spec.fading:g}" if spec.fading else "")
             + ("" if spec.carries else f"-{spec.policy}"))
 
 

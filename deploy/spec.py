@@ -119,6 +119,9 @@ class MissionSpec:
             comms = parse_comms(self.comms)
         except CommsError as err:
             raise SpecError("comms", repr(self.comms), err.why) from None
+        if comms.fading:
+            raise SpecError("comms", repr(self.comms), "fading is not built for real "
+                            "processes (qlacs sim --comms applies it on the simulated network)")
         if comms.relays > 0:
             raise SpecError("comms", repr(self.comms), "relays are not built for real "
                             "processes (qlacs sim --comms applies them on the simulated network)")

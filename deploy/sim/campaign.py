@@ -63,6 +63,7 @@ class RunResult:
     makespan: float | None
     shrunk: list[str] | None = None
     entry: str | None = None  # the report's entry decision (clear, do-not-enter, not-cleared)
+    faded: int = 0  # deliveries SubT's fading dropped (--comms visibility:...,fading=)
 
 
 def _check(c: Campaign, faults: list[FaultSpec], seed: int):
@@ -76,7 +77,7 @@ def _check(c: Campaign, faults: list[FaultSpec], seed: int):
             "no core raises", f"{type(exc).__name__}: {exc} at {Path(where.filename).name}:"
             f"{where.lineno}")]
     net = c.spec.profile
-    lossy = bool(net.loss or net.dup or net.reorder)
+    lossy = bool(net.loss or net.dup or net.reorder or c.spec.comms.fading)  # fading: loss
     return out, invariants.check(out, c.spec.mine, c.spec.seed, lossy) + _too_long(out, c)
 
 
@@ -92,7 +93,8 @@ def run_one(c: Campaign, seed: int) -> RunResult:
                        faults=[f.label for f in faults], end_s=round(out.end_s, 6),
                        complete=bool(out.report and out.report["complete"]),
                        makespan=out.report["makespan"] if out.report else None,
-                       entry=out.report.get("entry_decision") if out.report else None)
+                       entry=out.report.get("entry_decision") if out.report else None,
+                       faded=out.comms.get("faded", 0))
     if found:
         result.shrunk = [f.label for f in shrink(c, seed, faults, found[0].invariant)]
     return result
@@ -155,6 +157,7 @@ def run(c: Campaign) -> Iterator[RunResult]:
 
 def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
     bad = [r for r in results if r.violations]
+    fading = {"faded": sum(r.faded for r in results)} if c.spec.comms.fading else {}
     return {
         "schema": "qlacs.sim/1",
         "mine": c.spec.mine.name,
@@ -173,6 +176,7 @@ def summary(c: Campaign, results: list[RunResult], wall_s: float) -> dict:
         "workers": c.workers,
         "engine": c.engine,
         "cpus": os.cpu_count(),
+        **fading,
     }
 
 

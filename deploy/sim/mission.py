@@ -18,7 +18,7 @@ from deploy.sim.byzantine import Attacker
 from deploy.sim.network import Profile
 from deploy.sim.radio import Air
 from deploy.sim.world import STOP_AFTER_S, World, decode
-from qlacs_kernel import defaults
+from qlacs_kernel import defaults, fading
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
@@ -55,6 +55,10 @@ class SimSpec:
     mission_timeout_s: float = defaults.MISSION_TIMEOUT_S
     profile: Profile = field(default_factory=Profile)
     comms: CommsSpec = CommsSpec()  # full, or SubT's visibility model (`deploy.sim.radio`)
+
+    def __post_init__(self) -> None:
+        if self.comms.fading:
+            fading.check_mine(self.mine)  # a range needs coordinates: one line if none
 
 
 class SimStore(MissionStore):
@@ -128,7 +132,7 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
     if extra is not None:
         extra(world)
     if not spec.comms.full:
-        world.air = Air(world, Radios(mine, spec.comms.max_cost))
+        world.air = Air(world, Radios(mine, spec.comms.max_cost), spec.comms.fading)
     watch = _Watch(world, faults)
     world.observers.append(watch.saw)
     world.on_exit = watch.exited

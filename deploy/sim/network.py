@@ -8,6 +8,8 @@ gets lost, with the liveliness rules Zenoh applies. Pure: one seeded `random.Ran
 - Partitions cut every link between a set of nodes and the rest until they heal.
 - Under ``--comms visibility`` a node hears another only while their radios share a mesh
   component (`deploy.sim.radio`); its breaks and heals follow the liveliness rules of a cut.
+  With ``fading=`` on, each message is also lost with SubT's fading probability for its size
+  and its link (`fade`, `qlacs_kernel.fading`): one more uniform draw, counted in `faded`.
 - Liveliness (see ../shared/ZENOH.md): a crashed process's tokens vanish for the others after
   a latency (its TCP links reset); a frozen or cut-off one's after its lease, at 76-95 % of it
   as measured. The side of a cut without the coordinator notices late, each token after a lease
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import random
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from qlacs_kernel.errors import ConfigError
@@ -83,6 +86,10 @@ class Links:
         self.extra_loss = 0.0  # a loss burst from the fault schedule
         #: Under ``--comms visibility`` (`deploy.sim.radio`): node -> its mesh component.
         self.radio: dict[str, str] | None = None
+        #: Under ``fading=`` (`deploy.sim.radio.Air.fade`): (src, dst, bytes) -> the chance a
+        #: message is lost on that link; None: no fading, and no draw.
+        self.fade: Callable[[str, str, int], float] | None = None
+        self.faded = 0  # deliveries the fading dropped
 
     def connected(self, a: str, b: str) -> bool:
         radio = self.radio
@@ -97,8 +104,9 @@ class Links:
         tail = 10.0 if r < 0.01 else 1.0
         return self.p.latency_s + self.p.jitter_s * tail * self.rng.random()
 
-    def deliveries(self, src: str, dst: str, now: float) -> list[float]:
-        """When a message sent now from src reaches dst: [] lost, two times duplicated."""
+    def deliveries(self, src: str, dst: str, now: float, size: int = 0) -> list[float]:
+        """When a message of `size` bytes sent now from src reaches dst: [] lost, two times
+        duplicated."""
         if src == dst:
             return [now]
         if not self.connected(src, dst):
@@ -106,6 +114,11 @@ class Links:
         loss = self.p.loss + self.extra_loss
         if loss and self.rng.random() < loss:
             return []
+        if self.fade is not None:
+            fade = self.fade(src, dst, size)
+            if fade and self.rng.random() < fade:
+                self.faded += 1
+                return []
         times = []
         for _ in range(2 if self.p.dup and self.rng.random() < self.p.dup else 1):
             t = now + self.latency()

@@ -15,6 +15,17 @@ only while its two ends share one. Liveliness follows the rules of a cut (`deplo
 when two processes fall apart, each sees the other's tokens vanish after a lease notice (the
 side without the base station up to `cut_lag_s` later), unless contact came back meanwhile;
 back in contact, the tokens reappear after a relink delay.
+
+With ``fading=`` on (`qlacs_kernel.fading`), `fade` gives `network.Links` the chance that one
+message from a node to another in its component is lost. Per (sender, receiver) pair, once per
+message and receiver: the simulator joins radios into components but does not route a message
+over one chain of them, so there is no hop-by-hop path to apply a drop to; SubT's own model
+does the same (``ComputeReceivedPower`` is one power per pair, over the route of the smallest
+biggest hop: its cost, its longest hop as the range, the radios crossed: `Fading.link`).
+Processes at base share the base station's radio (no fading between them); the sensors have
+no radio. Fading drops messages (puts) only, as ``--net loss`` does: not liveliness tokens,
+whose declarations ride Zenoh's reliable transport (a lost packet is sent again by it, and a
+link that fades for a lease closes: a cut, which the components model), nor query replies.
 """
 
 from __future__ import annotations
@@ -23,6 +34,7 @@ from typing import TYPE_CHECKING
 
 from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import BASE, Radios
+from qlacs_kernel.fading import Fading
 
 #: Roles with no radio of their own, heard by everyone: the sensors process answers each robot
 #: with what its own instruments read in its room (ground truth, noise and that robot's sensor
@@ -36,9 +48,14 @@ if TYPE_CHECKING:
 class Air:
     """The radio state of one simulated mission; `place` after a node acted or changed state."""
 
-    def __init__(self, world: World, radios: Radios) -> None:
+    def __init__(self, world: World, radios: Radios, fading: float = 0.0) -> None:
         self.world = world
         self.radios = radios
+        self._fading = Fading(radios, fading) if fading else None
+        self._rooms: dict[str, str] = {}  # radio -> its room, as the components were computed
+        self._links: dict[tuple[str, str], tuple[float, float, int]] = {}  # of those rooms
+        if self._fading is not None:
+            world.links.fade = self.fade
         self.at: dict[str, str] = {}  # robot -> the room its radio is in
         self.relays: list[tuple[str, str, float]] = []  # (robot, room, time) dropped
         self._dropped = False  # a relay dropped since the components were computed
@@ -85,6 +102,7 @@ class Air:
                   **{f"relay{k}": room for k, (_, room, _) in enumerate(self.relays)},
                   **self.at}
         comps = self.radios.components(radios)
+        self._rooms, self._links = radios, {}
         labels = {n.name: comps[n.name] if n.role == "robot" else comps[BASE]
                   for n in w.nodes.values()
                   if n.role not in UNWIRED and (n.role != "robot" or n.name in self.at)}
@@ -122,12 +140,35 @@ class Air:
                 since = self._away.pop(rid)
                 self.out_of_contact_s[rid] = self.out_of_contact_s.get(rid, 0.0) + now - since
 
+    def fade(self, src: str, dst: str, size: int) -> float:
+        """The chance a `size`-byte message from node `src` to node `dst` (in one component)
+        is lost to SubT's fading."""
+        a, b = self._radio(src), self._radio(dst)
+        if a is None or b is None or a == b:
+            return 0.0
+        link = self._links.get((a, b))
+        if link is None:
+            link = self._links[(a, b)] = self._fading.link(self._rooms, a, b)
+        return self._fading.drop_link(link, size)
+
+    def _radio(self, name: str) -> str | None:
+        node = self.world.nodes[name]
+        if node.role in UNWIRED:
+            return None
+        if node.role != "robot":
+            return BASE
+        return name if name in self.at else None
+
     def finish(self) -> dict:
-        """What the radios did in the mission (for the outcome)."""
+        """What the radios did in the mission (for the outcome); under fading, how many
+        deliveries it dropped."""
         self._contact({}, None)
-        return {"relays": [list(x) for x in self.relays],
-                "out_of_contact_s": {r: round(t, 6) for r, t in
-                                     sorted(self.out_of_contact_s.items())}}
+        out = {"relays": [list(x) for x in self.relays],
+               "out_of_contact_s": {r: round(t, 6) for r, t in
+                                    sorted(self.out_of_contact_s.items())}}
+        if self._fading is not None:
+            out["faded"] = self.world.links.faded
+        return out
 
     def _vanish(self, pair: tuple[str, str], since: float) -> None:
         if self._apart.get(pair) != since:

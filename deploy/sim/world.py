@@ -282,7 +282,7 @@ class World(Lifecycle):
         for dst in self.nodes.values():
             if dst.state not in ("up", "frozen") or not self._subscribed(dst, key):
                 continue
-            for t in self.links.deliveries(node.name, dst.name, self.now):
+            for t in self.links.deliveries(node.name, dst.name, self.now, len(payload)):
                 self.at(t, self._arrive, dst.name, event, node.name)
 
     def _subscribed(self, node: Node, key: str) -> bool:
