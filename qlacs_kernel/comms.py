@@ -39,7 +39,7 @@ cores then run exactly as under ``full`` while the radio model still applies.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 from qlacs_kernel import defaults
@@ -180,10 +180,12 @@ class Radios:
         """Whether radios in rooms `a` and `b` hear each other directly."""
         return self._closure.cost(a, b) <= self.max_cost
 
-    def components(self, radios: Mapping[str, str]) -> dict[str, str]:
+    def components(self, radios: Mapping[str, str],
+                   holds: Callable[[str, str], bool] | None = None) -> dict[str, str]:
         """Radio name -> the label of its mesh component (the first of its radios in the
         order given): two radios share a label when a chain of radios, each hop in range,
-        joins them. `radios` maps each radio's name to its room."""
+        joins them. `radios` maps each radio's name to its room; `holds(room, room)`, when
+        given, must also allow a hop (SubT's fading: `qlacs_kernel.fading.Fading.holds`)."""
         names = list(radios)
         index = self._closure.index
         at = [index[radios[n]] for n in names]
@@ -198,7 +200,8 @@ class Radios:
 
         for i in range(len(names)):
             for j in range(i + 1, len(names)):
-                if dist[at[i], at[j]] <= self.max_cost:
+                if dist[at[i], at[j]] <= self.max_cost and (
+                        holds is None or holds(radios[names[i]], radios[names[j]])):
                     a, b = root(i), root(j)
                     if a != b:
                         parent[max(a, b)] = min(a, b)  # the first radio names the component

@@ -143,18 +143,30 @@ class Fading:
         (xa, ya), (xb, yb) = self.xy[a], self.xy[b]
         return self.metres * math.hypot(xa - xb, ya - yb)
 
+    def holds(self, a: str, b: str) -> bool:
+        """Whether a link between radios in rooms `a` and `b` stays up under the fading: in
+        range (`Radios.hears`) and its mean received power at or above the noise floor. Below
+        it a byte is lost more often than erfc(1) = 16 %: a message of a few hundred bytes
+        all but never passes, nor do most keep-alives of a few bytes, so Zenoh's link
+        would miss its lease and close (a cut, as `deploy.sim.radio` models one), not stay
+        up with its tokens while everything sent on it is lost."""
+        if not self.radios.hears(a, b):
+            return False
+        return received_dbm(self.distance_m(a, b), self.radios.cost(a, b)) >= NOISE_FLOOR_DBM
+
     def link(self, rooms: Mapping[str, str], a: str, b: str) -> tuple[float, float, int]:
         """(range in metres, cost, radios crossed) of the route SubT's table would take from
         radio `a` to radio `b` (`rooms`: each radio's room): the route of the smallest biggest
         hop cost, and of those the fewest hops (``PopulateVisibilityInfoHelper``: the direct
-        link wins a tie); its range is its longest hop. Raises ValueError when none is in
-        range."""
+        link wins a tie), over hops that `holds`; its range is its longest hop. Raises
+        ValueError when there is none."""
         names = list(rooms)
         cost = self.radios.cost
         limit = self.radios.max_cost
-        hop = {(u, v): cost(rooms[u], rooms[v]) for u in names for v in names if u != v}
+        hop = {(u, v): cost(rooms[u], rooms[v]) for u in names for v in names
+               if u != v and self.holds(rooms[u], rooms[v])}
         for bound in sorted({c for c in hop.values() if c <= limit}):
-            path = _fewest_hops(names, a, b, lambda u, v, t=bound: hop[(u, v)] <= t)
+            path = _fewest_hops(names, a, b, lambda u, v, t=bound: hop.get((u, v), t + 1) <= t)
             if path is not None:
                 steps = list(zip(path, path[1:]))
                 return (max(self.distance_m(rooms[u], rooms[v]) for u, v in steps),

@@ -98,6 +98,7 @@ def test_mission_spec_takes_visibility_and_refuses_what_real_processes_lack_in_o
     assert MissionSpec(comms="visibility:max=10").comms == "visibility:max=10"
     for comms, clock, says in (
             ("visibility:max=10,relays=2", "wall", "relays are not built for real processes"),
+            ("visibility:fading=on", "wall", "fading is not built for real processes"),
             ("visibility", "sim", "not built with --clock sim for real processes")):
         with pytest.raises(SpecError) as err:
             MissionSpec(comms=comms, clock=clock)
@@ -105,7 +106,8 @@ def test_mission_spec_takes_visibility_and_refuses_what_real_processes_lack_in_o
     with pytest.raises(SpecError) as err:
         MissionSpec(comms="wifi")
     assert str(err.value) == ("--comms 'wifi': unknown mode 'wifi' (use full, or "
-                              "visibility[:max=C, relays=K, policy=carry|recall])")
+                              "visibility[:max=C, relays=K, fading=on|off|M, "
+                              "policy=carry|recall])")
 
 
 @needs_shared

@@ -23,9 +23,11 @@ over one chain of them, so there is no hop-by-hop path to apply a drop to; SubT'
 does the same (``ComputeReceivedPower`` is one power per pair, over the route of the smallest
 biggest hop: its cost, its longest hop as the range, the radios crossed: `Fading.link`).
 Processes at base share the base station's radio (no fading between them); the sensors have
-no radio. Fading drops messages (puts) only, as ``--net loss`` does: not liveliness tokens,
-whose declarations ride Zenoh's reliable transport (a lost packet is sent again by it, and a
-link that fades for a lease closes: a cut, which the components model), nor query replies.
+no radio. A hop whose mean power is below the noise floor is no link at all (`Fading.holds`):
+the components leave it out, so such a link breaks as a cut does, tokens and all. Fading
+drops messages (puts) only, as ``--net loss`` does: not liveliness tokens, whose declarations
+ride Zenoh's reliable transport (a lost packet is sent again by it, and a link too faded to
+carry its keep-alives closes: the cut above), nor query replies.
 """
 
 from __future__ import annotations
@@ -101,7 +103,8 @@ class Air:
         radios = {BASE: self.radios.base_room,
                   **{f"relay{k}": room for k, (_, room, _) in enumerate(self.relays)},
                   **self.at}
-        comps = self.radios.components(radios)
+        comps = self.radios.components(
+            radios, None if self._fading is None else self._fading.holds)
         self._rooms, self._links = radios, {}
         labels = {n.name: comps[n.name] if n.role == "robot" else comps[BASE]
                   for n in w.nodes.values()
@@ -152,12 +155,11 @@ class Air:
         return self._fading.drop_link(link, size)
 
     def _radio(self, name: str) -> str | None:
-        node = self.world.nodes[name]
-        if node.role in UNWIRED:
+        """The radio a node speaks through, as the components were computed (a node that was
+        not there then, as an attacker started since, is on no radio: `Links.connected`)."""
+        if name not in (self.world.links.radio or {}):
             return None
-        if node.role != "robot":
-            return BASE
-        return name if name in self.at else None
+        return name if self.world.nodes[name].role == "robot" else BASE
 
     def finish(self) -> dict:
         """What the radios did in the mission (for the outcome); under fading, how many
