@@ -117,13 +117,22 @@ class KeyedHash:
         return hashlib.blake2b(data, key=self.secret, digest_size=16).digest()
 
 
+_CHECKED_LIMIT = 50_000  # answers a `HashKeyring` remembers at most
+
+
 class HashKeyring:
     """The simulator's keyring: holds every identity's secret (the simulated world does), and
-    only answers whether a signature is right; a node gets its own `KeyedHash` only."""
+    only answers whether a signature is right; a node gets its own `KeyedHash` only.
+
+    In a simulated world every receiver of a put checks the same signed bytes: each distinct
+    (identity, bytes, signature) is hashed once and its answer remembered (the answer is a
+    pure function of them and of the secret, so remembering it changes nothing but the cost).
+    The real shells check with their certificates (`qlacs_kernel.io.signing`), every time."""
 
     def __init__(self, seed: int | str) -> None:
         self._seed = str(seed)
         self._secrets: dict[str, bytes] = {}
+        self._checked: dict[tuple[str, bytes, bytes], bool] = {}
 
     def secret(self, identity: str) -> bytes:
         s = self._secrets.get(identity)
@@ -140,7 +149,13 @@ class HashKeyring:
         return True
 
     def verify(self, identity: str, data: bytes, signature: bytes) -> bool:
-        return KeyedHash(identity, self.secret(identity)).sign(data) == signature
+        seen = (identity, data, signature)
+        ok = self._checked.get(seen)
+        if ok is None:
+            if len(self._checked) >= _CHECKED_LIMIT:  # a put's receivers check it together
+                self._checked.clear()
+            ok = self._checked[seen] = self.signer(identity).sign(data) == signature
+        return ok
 
 
 @dataclass(slots=True)
