@@ -49,13 +49,17 @@ class Outbox:
 
     def flush_due(self, now: float) -> None:
         """Send the delayed messages whose time has come."""
+        if not self.delayed:  # (asked after every event; a delay fault is rare)
+            return
         due = [x for x in self.delayed if x[0] <= now]
         if due:
             self.delayed = [x for x in self.delayed if x[0] > now]
             self.actions += [fx.Put(key, payload) for _, key, payload in due]
 
     def next_due(self) -> float | None:
-        return min((x[0] for x in self.delayed), default=None)
+        if not self.delayed:
+            return None
+        return min(x[0] for x in self.delayed)
 
     def fault(self, f: p.Fault, now: float) -> str:
         """An injected fault aimed at us; returns the log line saying what it does."""

@@ -111,9 +111,9 @@ class World(Lifecycle):
     def run(self, until: float) -> bool:
         """Run events until none is left or virtual time passes `until`; True if it ended
         by itself."""
-        q = self._queue
-        while q and not self.stopped():
-            t, _, fn, args = heapq.heappop(q)
+        q, pop = self._queue, heapq.heappop
+        while q and self.running:  # (`stopped`, asked once per event)
+            t, _, fn, args = pop(q)
             if t > until:
                 self.now = until
                 return False
@@ -175,16 +175,17 @@ class World(Lifecycle):
     # -- actions ----------------------------------------------------------------------------
 
     def _act(self, node: Node, actions: list) -> None:
-        writes = [a for a in actions if isinstance(a, fx.Persist)]
-        if writes:
-            store = self.stores[node.name]
-            with store.batch():
-                for w in writes:
-                    getattr(store, w.op)(*w.args)
-        for a in actions:
-            if node.state != "up":
-                break  # crashed or exited by an earlier action
-            self._do(node, a)
+        if actions:  # (most events, about 60 %, ask for nothing: echoes, quiet states)
+            writes = [a for a in actions if isinstance(a, fx.Persist)]
+            if writes:
+                store = self.stores[node.name]
+                with store.batch():
+                    for w in writes:
+                        getattr(store, w.op)(*w.args)
+            for a in actions:
+                if node.state != "up":
+                    break  # crashed or exited by an earlier action
+                self._do(node, a)
         if node.state == "up":
             self._schedule_wake(node)
         if self.air is not None:
