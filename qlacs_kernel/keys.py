@@ -26,7 +26,7 @@ import functools
 import re
 import secrets
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from qlacs_kernel.errors import ConfigError
 
@@ -56,13 +56,19 @@ class Keys:
     """All keys of one mission."""
 
     mission: str
+    #: ``qlacs/<mission>`` and it with a slash: every key starts with it (built once, not
+    #: once per key: the cores build keys, and split them, after every event).
+    _prefix: str = field(init=False, repr=False, compare=False)
+    _head: str = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_id(self.mission, "mission id")
+        object.__setattr__(self, "_prefix", f"{ROOT}/{self.mission}")
+        object.__setattr__(self, "_head", f"{ROOT}/{self.mission}/")
 
     @property
     def prefix(self) -> str:
-        return f"{ROOT}/{self.mission}"
+        return self._prefix
 
     def alive(self, role: str, ident: str) -> str:
         return f"{self.prefix}/alive/{role}/{ident}"
@@ -141,7 +147,7 @@ class Keys:
 
     def chunks(self, key: str) -> list[str]:
         """The chunks of `key` after the mission prefix (``robot/R1/state`` -> 3 chunks)."""
-        head = self.prefix + "/"
+        head = self._head
         if not key.startswith(head):
             return []
         return key[len(head):].split("/")
