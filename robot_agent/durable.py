@@ -36,7 +36,7 @@ class Durable:
         self._kept: set[str] = set()  # the own/ and held/ records written
         self._kept_mark: tuple | None = None  # what the progress record was written for
         self._seen_own: tuple = ()  # what `keep` last looked at: our results, by identity,
-        self._seen_held: dict[str, set[str]] = {}  # and the rooms we carried, per robot
+        self._seen_held: dict[str, dict[str, bytes]] = {}  # and a copy of what we carried
         self._kept_plan: bytes | None = None
         self._codec = codec.Encoder(self.s.robot)  # records only: unsigned, its own sequence
 
@@ -62,14 +62,15 @@ class Durable:
             self._kept_mark = mark
             self._put(PROGRESS, msgpack.packb((r.path, r.step, r.cost, r.inspected, r.ignored,
                                                self.entrance, self.brain.table.q)))
-        # Our results by identity; others' by room only: their re-sends are new envelopes of
-        # the same result. Compared first at C speed: most steps change neither.
+        # Our results by identity; what we carry as it was when last looked at (the same
+        # payloads compare by identity). Compared first at C speed: most steps change
+        # neither. (Others' re-sends are new envelopes of the same result: a new payload for
+        # a room we carried already is looked at below, and writes nothing.)
         ids = tuple(map(id, r.unacked.values()))
-        if ids == self._seen_own and len(self.held) == len(self._seen_held) and all(
-                rooms.keys() == self._seen_held.get(rid) for rid, rooms in self.held.items()):
+        if ids == self._seen_own and self.held == self._seen_held:
             return
         self._seen_own = ids
-        self._seen_held = {rid: set(rooms) for rid, rooms in self.held.items()}
+        self._seen_held = {rid: dict(rooms) for rid, rooms in self.held.items()}
         own = {f"{OWN}{msg.step}/{room}": msg for room, msg in r.unacked.items()}
         want = set(own)
         want.update(f"{HELD}{rid}/{room}" for rid, rooms in self.held.items() for room in rooms)
