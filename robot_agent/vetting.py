@@ -46,6 +46,8 @@ class Vetting:
         self._claimed: dict[str, dict[str, int]] = {}  # fetch tag -> claims when it was sent
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
         self.pending_end: dict[str, p.RobotShutdown] = {}  # robot -> its end, not believed yet
+        #: (robot, walks known, step) -> what its walks say of a state at that step (`_walked`)
+        self._walked_at: dict[tuple[str, int, int], tuple[set[str], int, set[str]]] = {}
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -133,9 +135,7 @@ class Vetting:
         b = self.brain
         if sender in b.dead:
             return None, None
-        on = claims.rooms_on(walks)
-        longest = max((len(w) for w in walks), default=0)
-        done = {w[i][0] for w in walks for i in range(min(msg.step, len(w)))}
+        on, longest, done = self._walked(sender, walks, msg.step)
         names = set(msg.inspected) | set(msg.q) | set(msg.untrusted) | set(msg.rechecked)
         if names <= done and msg.step <= longest:
             return msg, None
@@ -149,6 +149,18 @@ class Vetting:
             return kept, None  # ahead of its events, or of a plan we do not hold yet
         return kept, ProtocolError(claims.NOT_PLANNED, f"state of {sender} speaks for rooms "
                                    f"{','.join(sorted(off))}, which no plan gives it")
+
+    def _walked(self, sender: str, walks: list, step: int) -> tuple[set[str], int, set[str]]:
+        """The rooms on `sender`'s walks, its longest walk's length, and the rooms of its
+        visits before `step`: the same for each of its states until a walk is added (walks
+        only grow, `learn_walks`), so worked out once per (walks known, step)."""
+        key = (sender, len(walks), step)
+        got = self._walked_at.get(key)
+        if got is None:
+            got = self._walked_at[key] = (
+                claims.rooms_on(walks), max((len(w) for w in walks), default=0),
+                {w[i][0] for w in walks for i in range(min(step, len(w)))})
+        return got
 
     def learned(self, sender: str, msg: p.Message, payload: bytes) -> None:
         """After `msg` was learnt: keep a commit's bytes for the plan that will carry it."""
