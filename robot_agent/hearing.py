@@ -159,9 +159,10 @@ class Hearing:
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:
                 self.claimed_epoch(msg.robot, msg.epoch, now)
+            inspected = set(msg.inspected)  # (not a list scan per room)
             for room, acts in msg.q.items():
                 if acts:
-                    b.heard_q(msg.robot, room, max(acts.values()), inspected=room in msg.inspected)
+                    b.heard_q(msg.robot, room, max(acts.values()), inspected=room in inspected)
         elif isinstance(msg, p.RoomInspected):
             b.heard_inspection(msg)
             b.heard_result(msg.room)
