@@ -5,7 +5,8 @@ published, or right after a robot's N-th inspection."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,15 @@ class SimStore(MissionStore):
 
     def write_report(self, report: dict[str, Any], path: Path | None) -> None:
         self.reports.append(report)
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """A batch without a transaction of its own: in memory there is nothing to sync, the
+        world applies a batch's writes together between two events (a simulated crash falls
+        between batches, never inside one), and a write that raises ends the simulated
+        mission (`campaign._check`), so nothing reads what a rollback would have undone.
+        (BEGIN and COMMIT were two of every five SQLite statements of a simulated mission.)"""
+        yield
 
 
 @dataclass
