@@ -192,8 +192,15 @@ class World(Lifecycle):
             self.air.place(node)  # it may have moved, exited or crashed
 
     def _do(self, node: Node, a: Any) -> None:
+        # The commonest first (store writes, puts, log lines: 70 % of a mission's actions).
+        if isinstance(a, fx.Persist):
+            return  # written before the others (`_act`)
         if isinstance(a, fx.Put):
             self._put(node, a.key, a.payload)
+        elif isinstance(a, fx.Log):
+            self.logs.append((self.now, node.name, a.level, a.text))
+            if self.log_text:
+                self.log.append(f"{self.now!r} {node.name} log {a.text}")
         elif isinstance(a, fx.Query):
             self._query(node, a)
         elif isinstance(a, fx.Answer):
@@ -231,10 +238,6 @@ class World(Lifecycle):
                 self._holders[a.key] -= 1
                 for w in self.nodes.values():
                     self.at(self.now + self.links.latency(), self._see, w.name, a.key, False)
-        elif isinstance(a, fx.Log):
-            self.logs.append((self.now, node.name, a.level, a.text))
-            if self.log_text:
-                self.log.append(f"{self.now!r} {node.name} log {a.text}")
         elif isinstance(a, fx.Exit):
             node.state, node.code = "exited", a.code
             self.running -= 1
