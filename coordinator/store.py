@@ -265,5 +265,9 @@ def describe_error(err: sqlite3.Error) -> str:
     return f"cannot be used: {err}"
 
 
+#: What `json.dumps(data, separators=(",", ":"))` would build for each row: built once.
+_ENCODER = json.JSONEncoder(separators=(",", ":"))
+
+
 def _json(data: Any) -> str:
-    return json.dumps(data, separators=(",", ":"))
+    return _ENCODER.encode(data)
