@@ -75,10 +75,9 @@ class Recovery:
     @property
     def ahead(self) -> bool:
         """Whether a robot we count alive follows a newer plan than ours."""
-        if not self.ahead_of:  # (asked several times after every event; seldom not empty)
-            return False
-        b = self.brain
-        return any(e > b.epoch and r not in b.dead for r, e in self.ahead_of.items())
+        b = self.brain  # (asked several times after every event: seldom anything to look at)
+        return bool(self.ahead_of) and any(e > b.epoch and r not in b.dead
+                                           for r, e in self.ahead_of.items())
 
     # -- plans ------------------------------------------------------------------------------
 
