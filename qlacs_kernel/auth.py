@@ -24,7 +24,6 @@ answers served again and again by design: their signature is checked, their fres
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -114,6 +113,8 @@ class KeyedHash:
     secret: bytes
 
     def sign(self, data: bytes) -> bytes:
+        import hashlib  # see `HashKeyring.secret`
+
         return hashlib.blake2b(data, key=self.secret, digest_size=16).digest()
 
 
@@ -128,6 +129,10 @@ class HashKeyring:
     def secret(self, identity: str) -> bytes:
         s = self._secrets.get(identity)
         if s is None:
+            # Imported here, not at the top: hashlib loads OpenSSL's libcrypto, 3.6 MB of every
+            # process that imports this module (issue 16); only the simulator signs this way.
+            import hashlib
+
             s = hashlib.blake2b(f"qlacs sim key {self._seed} {identity}".encode(),
                                 digest_size=32).digest()
             self._secrets[identity] = s

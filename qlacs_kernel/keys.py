@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import re
-import secrets
 import time
 from dataclasses import dataclass
 
@@ -48,6 +47,9 @@ def check_id(value: str, what: str) -> str:
 
 def new_mission_id() -> str:
     """A fresh mission id: date, time and a random suffix, so two runs never meet."""
+    import secrets  # here: it loads hashlib and OpenSSL's libcrypto (3.6 MB), which a robot,
+    # given its mission id, does not otherwise need
+
     return time.strftime("m-%Y%m%d-%H%M%S-", time.gmtime()) + secrets.token_hex(3)
 
 

@@ -7,12 +7,15 @@ the file would be) and a robot's without ``--store``."""
 
 from __future__ import annotations
 
-import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from qlacs_kernel.errors import ConfigError
+
+if TYPE_CHECKING:  # sqlite3 is imported by `open`: a robot without --store never loads it
+    import sqlite3  # (its module and library are about 1 MB of a robot process's memory)
 
 _SCHEMA = "CREATE TABLE IF NOT EXISTS records (name TEXT PRIMARY KEY, value BLOB NOT NULL)"
 
@@ -28,6 +31,8 @@ class RobotStore:
     @classmethod
     def open(cls, path: str | Path) -> RobotStore:
         """The store in file `path` (made if missing); a one-line ConfigError if unusable."""
+        import sqlite3
+
         db = None
         try:
             db = sqlite3.connect(path, isolation_level=None)
