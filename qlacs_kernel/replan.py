@@ -99,6 +99,8 @@ def replan(mine: Mine, starts: Mapping[str, tuple[str, float]], remaining: Seque
     problem = PlanningProblem(dist=dist, goal=closure.index[mine.outside],
                               starts=tuple(range(n, n + k)),
                               required=tuple(closure.index[r] for r in rooms))
+    del dist  # the problem keeps its own copy: two (n+k)^2 tables through the planning were
+    # 8 MB more of every re-planning robot's peak memory on a 1,000-room mine (issue 16)
     initial = None
     if current is not None:
         initial = [[closure.index[x] for x in current.get(r, ()) if x in todo] for r in robots]

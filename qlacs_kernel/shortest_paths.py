@@ -68,7 +68,9 @@ def shortest_paths(nodes: tuple[str, ...],
         links[order[a]].append((order[b], cost))
         links[order[b]].append((order[a], cost))
     dist = np.empty((n, n), dtype=np.float64)
-    next_hop = np.empty((n, n), dtype=np.int64)
+    # int32: a node index fits, and the table is half the size of int64's (4 MB less of a
+    # re-planning robot's memory on a 1,000-room mine; issue 16)
+    next_hop = np.empty((n, n), dtype=np.int32)
     for target in range(n):
         dist[:, target], next_hop[:, target] = _dijkstra(links, target)
     dist = np.minimum(dist, dist.T)  # exact already for integer costs; guards float rounding
