@@ -18,7 +18,6 @@ bounds the true value; `classify` calls a reading whose margin straddles a thres
 from __future__ import annotations
 
 import math
-import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -251,8 +250,20 @@ def _assess_one(spec: Reading, samples: object, ref: object) -> Assessed:
     ref_value, ref_problem = _reference(spec, ref)
     if problem or ref_problem:
         return Assessed(None, problem=f"{spec.label}: {problem or ref_problem}")
-    value = statistics.median(values)
+    value = _median(values)
     return Assessed(value, _margin(spec, value, abs(ref_value - spec.reference)))
+
+
+def _median(values: Sequence[float]) -> float:
+    """statistics.median, which loads fractions and decimal into every robot (half a MB of
+    its memory, issue 16): the middle value, or the mean of the two middle ones."""
+    data = sorted(values)
+    n = len(data)
+    if n == 0:
+        raise ValueError("no median of no values")
+    if n % 2:
+        return data[n // 2]
+    return (data[n // 2 - 1] + data[n // 2]) / 2
 
 
 def _margin(spec: Reading, value: float, ref_error: float) -> float:
