@@ -25,12 +25,6 @@ from robot_agent.store import MemoryStore, RobotStore
 
 log = logging.getLogger(__name__)
 
-#: A robot's Zenoh runtime: one receive thread instead of Zenoh's two. `ZENOH_RUNTIME` (RON)
-#: is read when Zenoh first starts a runtime (eclipse-zenoh/zenoh, commons/zenoh-runtime); a
-#: robot has few links (one, to the rendezvous, in a large fleet) on cores the fleet shares;
-#: with two, its median peak was 2-3 MB higher in a 500-room mission (issue 16, BENCHMARKS.md).
-ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
-
 __all__ = ["AgentSettings", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_NOT_IN_PLAN",
            "EXIT_ABORTED"]
 
@@ -58,7 +52,6 @@ def run(settings: AgentSettings) -> int:
     store = RobotStore.open(settings.store) if settings.store else MemoryStore()
     stored = store.load()  # what it kept before a restart (nothing at a first start)
     stop = StopFlag().install()
-    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # unless the operator set one
     session = open_session(settings.bus)
     code = EXIT_FAILED
     try:
