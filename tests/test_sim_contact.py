@@ -142,23 +142,25 @@ TUNNEL60_CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", TUNNEL60_CASES, ids=[c[0][:40] for c in TUNNEL60_CASES])
-def test_a_bug_the_campaign_found_on_a_generated_tunnel_stays_fixed(case):
+def _replayed(mine, case) -> dict:
+    """The campaign's run `case` (what it was, comms, run seed, faults) on `mine`, 4 robots,
+    mission seed 1, checked as the campaign checks it: no violation (under visibility: no
+    healthy robot dead, no duplicate, it ends); its report."""
     _, comms, run_seed, faults = case
-    mine = generate_mine(kind="tunnel", rooms=60, exits=1, seed=14)
     c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
                  seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
     out, violations = campaign_check(c, list(c.given), run_seed)
-    assert violations == [] and out.report["complete"] and not out.report["missed"]
+    assert violations == []
+    return out.report
+
+
+@pytest.mark.parametrize("case", TUNNEL60_CASES, ids=[c[0][:40] for c in TUNNEL60_CASES])
+def test_a_bug_the_campaign_found_on_a_generated_tunnel_stays_fixed(case):
+    report = _replayed(generate_mine(kind="tunnel", rooms=60, exits=1, seed=14), case)
+    assert report["complete"] and not report["missed"]
 
 
 @needs_shared
 @pytest.mark.parametrize("case", SUBT_CASES, ids=[c[0][:40] for c in SUBT_CASES])
 def test_a_bug_the_campaign_found_out_of_contact_stays_fixed(case):
-    _, comms, run_seed, faults = case
-    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
-    c = Campaign(spec=SimSpec(mine=mine, robots=4, seed=1, comms=parse_comms(comms)), runs=1,
-                 seed=run_seed, faults="given", given=tuple(schedule.parse(f) for f in faults))
-    out, violations = campaign_check(c, list(c.given), run_seed)
-    assert violations == []  # under visibility: no healthy robot dead, no duplicate, ends
-    assert out.report["complete"]
+    assert _replayed(load_mine(SUBT / "tunnel_circuit_practice_01.dot"), case)["complete"]
