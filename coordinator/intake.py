@@ -240,8 +240,8 @@ class RobotIntake(Claims):
         simulator: G60 max=5 run 413, the mission ended while it did a dead robot's rooms.)"""
         for rid, route in sorted(plan.routes.items()):
             v = self.m.robots.get(rid)
-            if v is None or v.final is None or v.status != "shutdown" or not route or (
-                    v.final.cost >= float(route[-1][1]) - 1e-6):
+            if v is None or v.final is None or v.status != "shutdown" or not claims.end_short(
+                    v.final.cost, route):
                 continue
             self._reject(ProtocolError(claims.NOT_PLANNED, f"{rid}'s shutdown after cost "
                                        f"{v.final.cost:g}: plan epoch {plan.epoch} gives it "

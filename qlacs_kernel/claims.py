@@ -71,6 +71,13 @@ def walk_done(walk: Walk, progress: int, outside: str) -> bool:
     return progress >= end
 
 
+def end_short(end_cost: float, walk: Walk) -> bool:
+    """Whether a robot's end (its account's cost) stops short of `walk`, its route in a newer
+    plan: that plan gives it more work, so the end was not its own (`contest_ends`, in the
+    coordinator and in the robots)."""
+    return bool(walk) and end_cost < float(walk[-1][1]) - 1e-6
+
+
 def check_visit(robot: str, room: str, step: int, walks: Iterable[Walk], what: str) -> None:
     """A robot's word about `room` at `step` (`what`: its result, ignore, claim)."""
     if not on_walk(walks, room, step):

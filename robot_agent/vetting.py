@@ -69,8 +69,7 @@ class Vetting:
         it, and it computed another plan.)"""
         b = self.brain
         for rid in sorted(b.done & set(routes), key=natural_key):
-            if routes[rid] and self.end_cost.get(rid, float("inf")) < float(
-                    routes[rid][-1][1]) - 1e-6:
+            if claims.end_short(self.end_cost.get(rid, float("inf")), routes[rid]):
                 b.done.discard(rid)
                 self.warn(f"robot {rid}'s end is contested by plan epoch {epoch}, which gives "
                           "it more work: not done")
