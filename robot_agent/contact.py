@@ -298,7 +298,8 @@ class Contact:
         # Not from base's word while we hear the robot itself: its own end says (found by the
         # simulator: G60 max=5 run 10, base still held a thief's end of a robot in reserve that
         # the plan had just given more work; the others left its new rooms to no one).
-        done = msg.final and msg.robot not in b.done and msg.robot not in self.up
+        done = (msg.final and msg.robot not in b.done and msg.robot not in self.up
+                and not self.in_round(msg.robot))
         if done:
             b.heard_done(msg.robot, msg.rooms)
         return bool(news) or done

@@ -125,14 +125,24 @@ class Vetting:
         b, rid = self.brain, msg.robot
         recalled = msg.status == "recalled" and rid in b.dead
         back = rid in b.dead and rid in self.up
-        if not (recalled or back or claims.walk_done(b.routes.get(rid, ()), b.progress.get(
-                rid, 0), b.outside)):
+        if (self.in_round(rid) and not recalled) or not (
+                recalled or back or claims.walk_done(b.routes.get(rid, ()), b.progress.get(
+                    rid, 0), b.outside)):
             self.pending_end[rid] = msg
             return
         self.pending_end.pop(rid, None)
         self.end_cost[rid] = msg.cost
         b.heard_progress(rid, len(b.routes.get(rid, ())))
         b.heard_done(rid, msg.inspected, recalled=recalled)
+
+    def in_round(self, rid: str) -> bool:
+        """`rid` committed to a round on our plan: it is not done, whoever says so (its end
+        waits for the round's plan), or two members of one round count different participants
+        and two leaders compute two plans of one epoch. (Found by the simulator: SubT tunnel,
+        max=10, run 502: base, holding a thief's end of R1, acknowledged R1 final just after
+        R1's commit; R2 took that for R1's end and led a round without it.)"""
+        c = self.brain.commits.get(rid)
+        return c is not None and c.base_epoch == self.brain.epoch
 
     def _defer(self, key: str, payload: bytes) -> tuple[None, None]:
         """Learn nothing of it yet: taken in again once a newer plan is in (at most

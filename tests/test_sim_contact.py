@@ -118,6 +118,10 @@ SUBT_CASES = [
      "base sided with the third and refused a room only the two had inspected (they never "
      "heard base's plan, which counts them dead: they were not recalled)", "full", 72,
      ["kill:R3:after=3", "cut:R1+R4:at=34.313,for=7.849"]),
+    ("base's final ack of a robot (a thief's end) came just after that robot's commit to a "
+     "sensor round: another took it for done and led the round without it, two plans for "
+     "epoch 3", "visibility:max=10", 502,
+     ["byzantine:R1:at=3.836", "robot-sensor:R1:rc:low:factor=0.867", "sensor:4:rc:stuck"]),
 ]
 
 
