@@ -92,8 +92,7 @@ def sim(
                        time_scale=time_scale, time_budget_s=time_budget,
                        profile=Profile.parse(net), comms=parse_comms(comms))
         c = camp.Campaign(spec=spec, runs=runs, seed=first, faults=mode, given=given,
-                          workers=workers, engine=engine, scheduler=scheduler,
-                          horizon_s=_horizon(spec))
+                          workers=workers, engine=engine, scheduler=scheduler)
         results, wall_s = camp.timed(c)
     except QlacsError as err:
         raise fail(err) from None
@@ -114,18 +113,6 @@ def sim(
     else:
         _show(s, results)
     raise typer.Exit(1 if s["violations"] else 0)
-
-
-def _horizon(spec: SimSpec) -> float:
-    """Random faults fall within the mission's planned length, and a little after. (The
-    memoised planner: the coordinator's core of the first run gets this very plan.)"""
-    from deploy.sim import memo
-    from qlacs_kernel.fleet import resolve_entrances
-
-    ids = robot_ids(spec.robots)
-    plan = memo.plan(spec.mine, resolve_entrances(spec.mine, ids, spec.entrances), spec.planner,
-                     spec.seed, time_budget_s=spec.time_budget_s)
-    return plan.makespan * spec.time_scale + 2.0
 
 
 def _show(s: dict, results: list) -> None:

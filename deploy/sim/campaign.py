@@ -18,6 +18,7 @@ import time
 import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from deploy.sim import engines, invariants
@@ -42,14 +43,32 @@ class Campaign:
     workers: int = 1
     engine: str = "local"  # local (this process, or --workers processes) | dask
     scheduler: str | None = None  # the Dask scheduler's address, for the dask engine
-    horizon_s: float = 10.0  # random faults fall in the first this many seconds after the plan
+    #: Random faults fall in the first this many seconds after the plan; None: the mission's
+    #: planned length and a little after (`horizon`).
+    horizon_s: float | None = None
 
     def schedule(self, seed: int) -> list[FaultSpec]:
         base = list(self.given)
         if self.faults == "random":
             base += random_schedule(seed, robot_ids(self.spec.robots), list(self.spec.mine.rooms),
-                                    self.horizon_s)
+                                    self.horizon)
         return base
+
+    @cached_property
+    def horizon(self) -> float:
+        return self.horizon_s if self.horizon_s is not None else horizon(self.spec)
+
+
+def horizon(spec: SimSpec) -> float:
+    """The planned mission's length in simulated seconds, and 2 s more. (The memoised
+    planner: the coordinator's core of the first run gets this very plan.)"""
+    from deploy.sim import memo
+    from qlacs_kernel.fleet import resolve_entrances
+
+    ids = robot_ids(spec.robots)
+    plan = memo.plan(spec.mine, resolve_entrances(spec.mine, ids, spec.entrances), spec.planner,
+                     spec.seed, time_budget_s=spec.time_budget_s)
+    return plan.makespan * spec.time_scale + 2.0
 
 
 @dataclass
