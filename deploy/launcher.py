@@ -319,7 +319,8 @@ def run(s: RunSettings, emit: Callable[[str], None], stop: StopFlag) -> Outcome:
             progress.pump(0.1)
             if radio is not None:
                 radio.tick(time.monotonic(), progress.say, ended=lambda rid: (
-                    (c := launcher.children.get(rid)) is not None and c.proc.poll() is not None))
+                    (c := launcher.children.get(rid)) is not None and c.proc.poll() is not None),
+                    start=start)
             injector.tick(None if clock is not None else time.monotonic())
             killed = {f["target"] for f in injector.fired if f["action"] == "kill"}
             for name, child in launcher.children.items():

@@ -16,7 +16,7 @@ each namespace's guard resets its own TCP towards the radios it cannot reach (`u
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
@@ -28,6 +28,8 @@ RADIO_IF = "eth0"
 ROUTER_PORT = 7447
 #: A /24 holds the base station and this many robots (.1 is the base, .2 and on the robots).
 MAX_ROBOTS = 250
+#: At most this many relays a robot (a namespace suffix, as a bridge port's name, is short).
+MAX_RELAYS = 9
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,10 +61,25 @@ class NetPlan:
     switch: str  # the bridge's namespace
     base: Radio
     robots: dict[str, Radio]
+    #: The relay radios robots may drop (`--comms visibility:relays=K`): K per robot, named
+    #: ``R1.relay1``..; each a router of its own in its own namespace, started at the drop.
+    relays: dict[str, Radio] = field(default_factory=dict)
 
     @property
     def radios(self) -> list[Radio]:
-        return [self.base, *self.robots.values()]
+        return [self.base, *self.robots.values(), *self.relays.values()]
+
+    def relays_of(self, rid: str) -> list[str]:
+        """Robot `rid`'s relays, in the order it drops them."""
+        return [name for name in self.relays if name.split(".")[0] == rid]
+
+    def relay_connects(self, name: str) -> tuple[str, ...]:
+        """Whom relay `name`'s router dials: the base station, every robot, and every relay
+        before it (the robots do not dial relays: each pair once, dialled again as the robots'
+        are whenever the link comes back)."""
+        order = list(self.relays)
+        return (self.base.endpoint, *(r.endpoint for r in self.robots.values()),
+                *(self.relays[x].endpoint for x in order[:order.index(name)]))
 
     def connects(self, rid: str) -> tuple[str, ...]:
         """Whom robot `rid`'s router dials: the base station and every robot before it (each
@@ -72,15 +89,24 @@ class NetPlan:
                                       for r in order[:order.index(rid)]))
 
 
-def plan_net(tag: str, net: tuple[int, int], robots: list[str], socket_dir: str) -> NetPlan:
-    """The layout for `robots` under name `tag` (a few letters, unique on this machine) in
-    the private network 10.`net[0]`.`net[1]`.0/24; unix sockets in `socket_dir` (short:
-    a socket path is at most 107 bytes)."""
+def dropped_relay(plan: NetPlan, rid: str, left: int) -> str | None:
+    """The relay robot `rid` puts on the air by a drop that leaves it `left` (its first
+    drop leaves K - 1: its first relay); None for a count it cannot have."""
+    mine = plan.relays_of(rid)
+    return mine[len(mine) - 1 - left] if 0 <= left < len(mine) else None
+
+
+def plan_net(tag: str, net: tuple[int, int], robots: list[str], socket_dir: str,
+             relays: int = 0) -> NetPlan:
+    """The layout for `robots`, each carrying `relays` relay radios, under name `tag` (a
+    few letters, unique on this machine) in the private network 10.`net[0]`.`net[1]`.0/24;
+    unix sockets in `socket_dir` (short: a socket path is at most 107 bytes)."""
     if not tag.isalnum() or len(tag) > 6:
         raise ConfigError(f"radio tag {tag!r}: use at most 6 letters or digits")
-    if len(robots) > MAX_ROBOTS:
+    if len(robots) * (1 + relays) > MAX_ROBOTS or relays > MAX_RELAYS:
         raise ConfigError(f"--comms visibility with real processes: at most {MAX_ROBOTS} "
-                          f"robots (one private /24), not {len(robots)}")
+                          f"robots and relays (one private /24) and {MAX_RELAYS} relays a "
+                          f"robot, not {len(robots)} robot(s) with {relays} relay(s) each")
     a, b = net
     if not (0 <= a <= 255 and 0 <= b <= 255):
         raise ConfigError(f"radio network 10.{a}.{b}.0/24 is not an address")
@@ -92,8 +118,12 @@ def plan_net(tag: str, net: tuple[int, int], robots: list[str], socket_dir: str)
         return Radio(name=name, netns=f"q{tag}{suffix}", port=f"q{tag}p{suffix}",
                      address=f"10.{a}.{b}.{i + 1}", socket=f"{socket_dir}/{name}.sock")
 
+    n = len(robots)
     return NetPlan(tag=tag, switch=f"q{tag}sw", base=radio(BASE, 0, "b"),
-                   robots={rid: radio(rid, i + 1, str(i + 1)) for i, rid in enumerate(robots)})
+                   robots={rid: radio(rid, i + 1, str(i + 1)) for i, rid in enumerate(robots)},
+                   relays={f"{rid}.relay{k + 1}": radio(f"{rid}.relay{k + 1}",
+                                                        n + 1 + i * relays + k, f"{i + 1}r{k + 1}")
+                           for i, rid in enumerate(robots) for k in range(relays)})
 
 
 def components(radios: Radios, at: Mapping[str, str]) -> dict[str, str]:
@@ -104,9 +134,10 @@ def components(radios: Radios, at: Mapping[str, str]) -> dict[str, str]:
 
 def cut_ports(plan: NetPlan, labels: Mapping[str, str]) -> frozenset[tuple[str, str]]:
     """The (ingress, egress) bridge port pairs to drop: both directions between every two
-    radios of `labels` (from `components`) in different components. A robot not in `labels`
-    (not yet placed, or exited) is cut from nobody: nothing of it is on the air."""
-    ports = {BASE: plan.base.port, **{r: x.port for r, x in plan.robots.items()}}
+    radios of `labels` (from `components`) in different components. A radio not in `labels`
+    (a robot not yet placed or exited, a relay not dropped) is cut from nobody: nothing of it
+    is on the air."""
+    ports = {r.name: r.port for r in plan.radios}
     names = [n for n in ports if n in labels]
     cut = set()
     for i, x in enumerate(names):

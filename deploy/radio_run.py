@@ -36,6 +36,7 @@ from deploy.radio_net import (
     ContactClock,
     components,
     cut_ports,
+    dropped_relay,
     parts,
     plan_net,
     unreachable,
@@ -99,11 +100,12 @@ class RadioRun:
         self.dir = Path(tempfile.mkdtemp(prefix="qlacs-radio-"))  # short: unix socket paths
         rng = random.SystemRandom()
         self.plan = plan_net(uuid.uuid4().hex[:6], (rng.randint(150, 199), rng.randint(0, 255)),
-                             list(entrances), str(self.dir))
+                             list(entrances), str(self.dir), relays=comms.relays)
         self.config = self.dir / "zenoh.json5"
         self.config.write_text(json.dumps(ZENOH))
         self.ns = RadioNamespaces(self.plan)
-        self.at = dict(entrances)  # robot -> the room its radio is in (on the air)
+        self.at = dict(entrances)  # radio (robot, relay) -> the room it is in (on the air)
+        self.dropped: list[tuple[str, str]] = []  # (relay, room), as the robots dropped them
         self.clock = ContactClock()
         self.changes = 0  # radio pairs whose link the filter broke or healed
         self.parts = ""
@@ -123,7 +125,7 @@ class RadioRun:
     def prefix(self, name: str) -> list[str]:
         """How process `name` is started: in its radio's namespace."""
         rid = name.removeprefix("sensors-")
-        radio = self.plan.robots.get(rid, self.plan.base)
+        radio = self.plan.robots.get(rid) or self.plan.relays.get(rid) or self.plan.base
         return self.ns.prefix(radio.netns)
 
     def base_router(self) -> tuple[str, list[str]]:
@@ -168,10 +170,18 @@ class RadioRun:
 
     # -- following the robots ----------------------------------------------------------------
 
-    def tick(self, now: float, say: Callable[[str], None],
-             ended: Callable[[str], bool]) -> None:
-        """Take the robots' new positions (a robot whose process `ended` is off the air), and
-        on a change apply the new cut set."""
+    def relay_router(self, name: str) -> tuple[str, list[str]]:
+        """How relay `name`'s router is started (in its namespace: `prefix`): it dials every
+        other radio (`NetPlan.relay_connects`), and forwards for all, as a robot's does."""
+        module, args = role_args(self.spec, "rendezvous", Placement(
+            connect=self.plan.relay_connects(name), listen=self.plan.relays[name].endpoint))
+        return module, [*args, "--zenoh-config", str(self.config)]
+
+    def tick(self, now: float, say: Callable[[str], None], ended: Callable[[str], bool],
+             start: Callable[[str, str, list[str]], object] | None = None) -> None:
+        """Take the robots' new positions (a radio whose process `ended` is off the air) and
+        the relays they dropped (each relay's router `start`ed), and on a change apply the new
+        cut set."""
         moved = False
         for rid in [r for r in self.at if ended(r)]:
             del self.at[rid]
@@ -180,12 +190,13 @@ class RadioRun:
             if rid not in self._watch and Path(radio.socket).exists():
                 self._open_watch(rid, radio.local)
             if rid in self._watch:
-                moved |= self._drain(rid, self._watch[rid][1])
+                moved |= self._drain(rid, self._watch[rid][1], now, say, start)
         labels = components(self.radios, self.at)
         if moved or not self.parts:
             self.changes += self.ns.apply(cut_ports(self.plan, labels),
                                           unreachable(self.plan, labels))
-            self.clock.update(labels, now)
+            self.clock.update({r: x for r, x in labels.items() if r not in self.plan.relays},
+                              now)
         line = parts(labels)
         if line != self.parts:
             self.parts = line
@@ -198,12 +209,19 @@ class RadioRun:
             log.debug("watch %s: %s", rid, err)
             return
         inbox = Inbox(session)
-        inbox.subscribe(Keys(str(self.spec.mission)).robot_state(rid), "state")
+        keys = Keys(str(self.spec.mission))
+        inbox.subscribe(keys.robot_state(rid), "state")
+        if self.plan.relays_of(rid):
+            inbox.subscribe(keys.robot_event(rid), "event")  # its relay drops
         self._watch[rid] = (session, inbox)
 
-    def _drain(self, rid: str, inbox: Inbox) -> bool:
+    def _drain(self, rid: str, inbox: Inbox, now: float, say: Callable[[str], None],
+               start: Callable[[str, str, list[str]], object] | None) -> bool:
         moved = False
         for d in inbox.drain():
+            if d.channel == "event":
+                moved |= self._relay(rid, d.payload, say, start)
+                continue
             try:
                 msg = codec.decode(d.payload, expect=p.RobotState, sender=rid).msg
             except ProtocolError as err:
@@ -218,10 +236,31 @@ class RadioRun:
                     self.at[rid] = room
         return moved
 
+    def _relay(self, rid: str, payload: bytes, say: Callable[[str], None],
+               start: Callable[[str, str, list[str]], object] | None) -> bool:
+        """One of `rid`'s events: if it announces a relay dropped, that relay is on the air
+        in its room from now, its router started. Whether the radios moved."""
+        try:
+            msg = codec.decode(payload, sender=rid).msg
+        except ProtocolError as err:
+            log.warning("radio: %s's event refused: %s", rid, err)
+            return False
+        name = dropped_relay(self.plan, rid, msg.left) if isinstance(
+            msg, p.RelayDropped) else None
+        if name is None or any(name == x for x, _ in self.dropped):
+            return False  # not a drop, or the same announcement again
+        if start is not None:
+            start(name, *self.relay_router(name))
+        self.at[name] = msg.room
+        self.dropped.append((name, msg.room))
+        say(f"radio: {rid} dropped relay {name} in {msg.room}")
+        return True
+
     def summary(self, now: float) -> dict:
         """The radio's part of the report."""
         return {"mode": parse_comms(self.spec.comms).label, "link_changes": self.changes,
                 "out_of_contact_s": self.clock.finish(list(self.plan.robots), now),
+                "relays": [{"relay": name, "room": room} for name, room in self.dropped],
                 "namespaces": [self.plan.switch, *(r.netns for r in self.plan.radios)]}
 
     def close(self) -> list[int]:
@@ -242,9 +281,10 @@ def radio_line(summary: dict) -> str:
     """The summary's radio line: link changes, and each robot's time out of contact by the
     radio (base's own view, its tokens gone, is the coordinator's: the report's `contact`)."""
     times = ", ".join(f"{r} {s:.1f} s" for r, s in summary.get("out_of_contact_s", {}).items())
+    relays = ", ".join(f"{x['relay']} in {x['room']}" for x in summary.get("relays", ()))
     return (f"Radio ({summary['mode']}, in network namespaces): the filter broke or healed "
             f"{summary['link_changes']} link(s); out of contact with base by the radio "
-            f"{times or '-'}.")
+            f"{times or '-'}" + (f"; relays on the air: {relays}." if relays else "."))
 
 
 def _kill(pid: int) -> None:

@@ -122,9 +122,6 @@ class MissionSpec:
         if comms.fading:
             raise SpecError("comms", repr(self.comms), "fading is not built for real "
                             "processes (qlacs sim --comms applies it on the simulated network)")
-        if comms.relays > 0:
-            raise SpecError("comms", repr(self.comms), "relays are not built for real "
-                            "processes (qlacs sim --comms applies them on the simulated network)")
         if not comms.full and (self.clock == "sim" or self.secure is not None):
             what = "--clock sim" if self.clock == "sim" else "--secure"
             raise SpecError("comms", repr(self.comms), f"not built with {what} for real "

@@ -96,8 +96,8 @@ def test_relays_are_dropped_where_going_on_would_cut_the_robot_off():
 def test_mission_spec_takes_visibility_and_refuses_what_real_processes_lack_in_one_line():
     assert MissionSpec(comms="full").comms == "full"
     assert MissionSpec(comms="visibility:max=10").comms == "visibility:max=10"
+    assert MissionSpec(comms="visibility:relays=2").comms == "visibility:relays=2"
     for comms, clock, says in (
-            ("visibility:max=10,relays=2", "wall", "relays are not built for real processes"),
             ("visibility:fading=on", "wall", "fading is not built for real processes"),
             ("visibility", "sim", "not built with --clock sim for real processes")):
         with pytest.raises(SpecError) as err:

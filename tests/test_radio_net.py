@@ -22,11 +22,12 @@ from deploy.radio_net import (
     ContactClock,
     components,
     cut_ports,
+    dropped_relay,
     parts,
     plan_net,
     unreachable,
 )
-from deploy.radio_run import ZENOH, RadioRun
+from deploy.radio_run import ZENOH, RadioRun, radio_line
 from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
@@ -53,6 +54,42 @@ def test_layout_names_every_namespace_port_address_and_who_dials_whom():
     assert plan.connects("R1") == ("tcp/10.150.7.1:7447",)
     assert plan.connects("R3") == ("tcp/10.150.7.1:7447", "tcp/10.150.7.2:7447",
                                    "tcp/10.150.7.3:7447")
+
+
+def test_relays_each_have_a_namespace_port_and_address_and_dial_everyone_before_them():
+    plan = plan_net("ab12", (150, 7), ["R1", "R2"], "/tmp/qlacs-radio-x", relays=2)
+    assert [(r.name, r.netns, r.port, r.address) for r in plan.radios][3:] == [
+        ("R1.relay1", "qab121r1", "qab12p1r1", "10.150.7.4"),
+        ("R1.relay2", "qab121r2", "qab12p1r2", "10.150.7.5"),
+        ("R2.relay1", "qab122r1", "qab12p2r1", "10.150.7.6"),
+        ("R2.relay2", "qab122r2", "qab12p2r2", "10.150.7.7")]
+    assert len({r.address for r in plan.radios}) == 7
+    assert plan.relays_of("R2") == ["R2.relay1", "R2.relay2"]
+    # A relay dials base, every robot and the relays before it; robots never dial a relay.
+    assert plan.relay_connects("R1.relay2") == ("tcp/10.150.7.1:7447", "tcp/10.150.7.2:7447",
+                                                "tcp/10.150.7.3:7447", "tcp/10.150.7.4:7447")
+    assert plan.connects("R2") == ("tcp/10.150.7.1:7447", "tcp/10.150.7.2:7447")
+    # A robot's first drop leaves it K - 1: its first relay; then its second.
+    assert dropped_relay(plan, "R2", 1) == "R2.relay1"
+    assert dropped_relay(plan, "R2", 0) == "R2.relay2"
+    assert dropped_relay(plan, "R2", 2) is None and dropped_relay(plan, "R9", 0) is None
+    with pytest.raises(ConfigError, match="at most 250 robots and relays"):
+        plan_net("ab12", (150, 7), [f"R{i}" for i in range(1, 64)], "/tmp/x", relays=3)
+
+
+def test_a_dropped_relay_joins_the_mesh_and_bridges_a_robot_beyond_base_range():
+    plan = plan_net("ab12", (150, 7), ROBOTS, "/tmp/qlacs-radio-x", relays=1)
+    radios = Radios(MINE, 2.0)
+    alone = components(radios, {"R1": "F", "R2": "A", "R3": "F"})
+    assert parts(alone) == "R2 | base+R1+R3"
+    # R2's relay in B (2 from H, B-A 2): R2 in A is back in base's component; the relays not
+    # dropped are off the air, cut from nobody.
+    labels = components(radios, {"R1": "F", "R2": "A", "R3": "F", "R2.relay1": "B"})
+    assert parts(labels) == "base+R1+R2+R2.relay1+R3"
+    assert cut_ports(plan, labels) == frozenset()
+    labels = components(radios, {"R1": "F", "R2": "A", "R3": "F", "R1.relay1": "C"})
+    assert ("qab12p1r1", "qab12p2") in cut_ports(plan, labels)
+    assert not any("p3r1" in a or "p3r1" in b for a, b in cut_ports(plan, labels))
 
 
 @pytest.mark.parametrize("at, cut, line", [
@@ -196,6 +233,27 @@ def test_subt_tunnel_in_namespaces_max10_four_robots_completes_with_nobody_dead(
     assert _namespaces() <= before
 
 
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_relays_the_robots_drop_go_on_the_air_as_routers_in_their_rooms(qlacs):
+    """`relays=1` with real processes: each relay a robot announces is put on the air by the
+    launcher in the room the robot said (a router in the relay's own namespace, reaped with
+    the rest); the launcher's view of the drops and the coordinator's agree."""
+    run = qlacs.run("--comms", "visibility:max=2,relays=1", "--robots", "2", "--time-scale",
+                    "0.2", "--mine", "2ee", listen=False, timeout=120)
+    assert run.report is not None and run.code == 0, run.stderr[-2000:]
+    r = run.report
+    assert r["complete"] and not r["duplicates"] and len(r["rooms"]) == 7
+    said = [(x["robot"], x["room"]) for x in r["contact"]["relays"]]
+    assert said == [("R2", "B")]  # as the simulator has it: `qlacs sim` of this mission
+    assert [(x["relay"].split(".")[0], x["room"]) for x in r["radio"]["relays"]] == said
+    assert "radio: R2 dropped relay R2.relay1 in B" in run.stderr + run.stdout
+    assert radio_line(r["radio"]).endswith("; relays on the air: R2.relay1 in B.")
+    codes = r["launcher"]["exit_codes"]
+    assert codes["R2.relay1"] == 0 and "R1.relay1" not in codes  # R1 dropped none
+    assert not set(r["radio"]["namespaces"]) & _namespaces()  # every namespace it made
+
+
 _TOKEN = """
 import sys, time, zenoh, json
 c = zenoh.Config.from_file(sys.argv[1])
@@ -216,11 +274,15 @@ with zenoh.open(c) as s:
 @pytest.mark.processes
 @pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
                     reason=str(why))
-def test_a_robot_out_of_base_range_is_heard_through_a_robot_in_range_of_both(tmp_path):
-    """Messages hop over robots: the real filter and the real Zenoh configuration, three
-    routers (base, R1, R2) as a mission runs them. R2 out of base's range but in R1's: its
-    token is at base; R1 out of R2's range too: it vanishes at base; healed: it is back."""
-    plan = plan_net(uuid.uuid4().hex[:6], (151, 9), ["R1", "R2"], str(tmp_path))
+@pytest.mark.parametrize("hop", ["robot", "relay"])
+def test_a_robot_out_of_base_range_is_heard_through_a_radio_in_range_of_both(tmp_path, hop):
+    """Messages hop over robots and relays: the real filter and the real Zenoh configuration,
+    three routers (base, the hop, R2) as a mission runs them. R2 out of base's range but in
+    the hop's: its token is at base; the hop out of R2's range too: it vanishes at base;
+    healed: it is back. The hop is robot R1's router, or R2's relay's (`RadioRun.relay_router`:
+    it dials the others, nobody dials it)."""
+    plan = plan_net(uuid.uuid4().hex[:6], (151, 9), ["R1", "R2"] if hop == "robot" else ["R2"],
+                    str(tmp_path), relays=0 if hop == "robot" else 1)
     cfg = tmp_path / "zenoh.json5"
     cfg.write_text(json.dumps(ZENOH))
     ns = radio_ns.RadioNamespaces(plan)
@@ -254,13 +316,24 @@ def test_a_robot_out_of_base_range_is_heard_through_a_robot_in_range_of_both(tmp
 
     try:
         ns.build()
-        base, r1, r2 = plan.base, plan.robots["R1"], plan.robots["R2"]
-        for radio, connect in ((base, ()), (r1, plan.connects("R1")), (r2, plan.connects("R2"))):
+        base, r2 = plan.base, plan.robots["R2"]
+        r1 = plan.robots["R1"] if hop == "robot" else plan.relays["R2.relay1"]
+        for radio, connect in ((base, ()), (r2, plan.connects("R2"))):
             start(radio.netns, "-m", "deploy", "router", "--listen", radio.endpoint,
                   "--listen", radio.local, *(x for c in connect for x in ("--connect", c)),
                   "--zenoh-config", str(cfg))
-        # Base's radio hears R1's, R1's hears R2's, base's does not hear R2's.
-        apply({BASE: "a", "R1": "a", "R2": "a"})
+        if hop == "robot":
+            start(r1.netns, "-m", "deploy", "router", "--listen", r1.endpoint, "--listen",
+                  r1.local, *(x for c in plan.connects("R1") for x in ("--connect", c)),
+                  "--zenoh-config", str(cfg))
+        else:
+            run = RadioRun.__new__(RadioRun)  # its relay_router only: the spec, plan, file
+            run.spec, run.plan, run.config = MissionSpec().with_mission(), plan, cfg
+            module, args = run.relay_router(r1.name)
+            assert args[args.index("--listen") + 1] == r1.endpoint
+            start(r1.netns, "-m", module, *args)
+        # Base's radio hears the hop's, the hop's hears R2's, base's does not hear R2's.
+        apply({BASE: "a", r1.name: "a", "R2": "a"})
         for radio in (base, r2):
             deadline = time.monotonic() + 20
             while not Path(radio.socket).exists():
@@ -272,10 +345,10 @@ def test_a_robot_out_of_base_range_is_heard_through_a_robot_in_range_of_both(tmp
         # Only a chain: base -x- R2, both in range of R1 (the bridge drops base<->R2 frames).
         ns.apply({(base.port, r2.port), (r2.port, base.port)}, {})
         time.sleep(3)  # three leases: what must not happen (the token going) has had time
-        assert lines.empty(), "R2's token vanished at base although R1 was in range of both"
-        apply({BASE: "a", "R1": "a", "R2": "b"})  # R2 alone now
+        assert lines.empty(), f"R2's token vanished at base although {r1.name} was in range"
+        apply({BASE: "a", r1.name: "a", "R2": "b"})  # R2 alone now
         vanished = expect("DELETE", 5)
-        apply({BASE: "a", "R1": "a", "R2": "a"})
+        apply({BASE: "a", r1.name: "a", "R2": "a"})
         back = expect("PUT", 10)
         assert vanished < 2.0 and back < 5.0, (vanished, back)
     finally:
