@@ -522,3 +522,37 @@ def test_300_node_grid_with_4_robots() -> None:
     # and the four robots share the work
     assert max(r.costs) - min(r.costs) < 0.1 * r.makespan
     assert elapsed < 30.0  # typically 3-6 s on 2 cores
+
+
+def test_the_polish_skips_only_donors_it_would_score_to_nothing(monkeypatch) -> None:
+    """`localsearch._Quiet` skips donors whose routes and receivers did not change since they
+    had no move: the search makes the very same moves as scoring every donor every time."""
+    from coordinator.routes import mission_problem
+    from qlacs_kernel.mine_gen import generate_mine
+    from qlacs_kernel.planning import localsearch as ls
+    from qlacs_kernel.planning.lns import neighbour_lists
+    from qlacs_kernel.planning.problem import reduce_problem
+
+    mine = generate_mine("grid", 300, 2, 3)
+    _, problem = mission_problem(mine, {f"R{i}": mine.exits[i % 2] for i in range(24)})
+    red = reduce_problem(problem)
+    rng = np.random.default_rng(5)
+    visits = rng.permutation(np.flatnonzero(red.pool))
+    paths = [np.array([s, *visits[k::24], red.goal], dtype=np.intp)
+             for k, s in enumerate(red.starts)]
+    knn = neighbour_lists(red.D, red.pool, 10)[:, :8]
+    scored = 0
+    real = ls._moves
+
+    def counted(*args):
+        nonlocal scored
+        scored += 1
+        return real(*args)
+
+    monkeypatch.setattr(ls, "_moves", counted)
+    fast = ls.local_search(red.D, paths, 1e-9, polish=True, knn=knn)
+    fast_scored, scored = scored, 0
+    monkeypatch.setattr(ls._Quiet, "known", lambda self, a, sig: False)
+    slow = ls.local_search(red.D, paths, 1e-9, polish=True, knn=knn)
+    assert [p.tolist() for p in fast] == [p.tolist() for p in slow]
+    assert fast_scored < 0.8 * scored  # and it did skip many (here 1,232 of 1,920)

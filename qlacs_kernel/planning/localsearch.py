@@ -75,9 +75,34 @@ def _moves(D: np.ndarray, pa: np.ndarray, ca: float, oth: Others, eps: float,
     return granular_moves(D, pa, ca, oth, eps, near.knn)
 
 
+class _Quiet:
+    """Donors known to have no improving move, each with what that depended on: its route's
+    version and its receivers' (a move's score depends only on the donor's route and the
+    receivers' routes). A donor whose signature is unchanged is skipped: the same moves would
+    be scored to the same nothing, so the search makes the very same moves, only without
+    scoring again the routes a move did not touch (the polish of a 64-route plan spent 90 %
+    of its time so; issue 16)."""
+
+    def __init__(self, m: int) -> None:
+        self.version = [0] * m  # bumped whenever a route changes
+        self._none: dict[int, tuple] = {}  # donor -> signature when it had no move
+
+    def touch(self, r: int) -> None:
+        self.version[r] += 1
+
+    def signature(self, a: int, ids: list[int]) -> tuple:
+        return (self.version[a], tuple(ids), tuple(self.version[b] for b in ids))
+
+    def known(self, a: int, sig: tuple) -> bool:
+        return self._none.get(a) == sig
+
+    def note(self, a: int, sig: tuple) -> None:
+        self._none[a] = sig
+
+
 def _best_move(
     D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, polish: bool,
-    near: _Near | None = None,
+    near: _Near | None = None, quiet: _Quiet | None = None,
 ) -> tuple[int, int, int, tuple] | None:
     """The move to make next, as (donor, receiver, position in receiver, move), or None.
 
@@ -85,7 +110,8 @@ def _best_move(
     lists, every other route near it). With polish, when no critical route can improve, the
     other routes are tried as donors too, longest first, each against the routes no longer
     than itself (the pair criterion needs the donor to be the longer one); this lowers the
-    shorter routes once the makespan is stuck.
+    shorter routes once the makespan is stuck. `quiet` skips donors whose moves were scored
+    to nothing and whose routes and receivers have not changed since.
     """
     m = len(paths)
     top = float(costs.max())
@@ -94,23 +120,30 @@ def _best_move(
     best: tuple[float, float, int, int, int, tuple] | None = None
     if near is not None:
         near.refresh(paths)
-    for a in critical:
-        ids = _receivers(a, paths, m, near, [b for b in range(m) if b != a])
+
+    def score(a: int, ids: list[int]) -> None:
+        nonlocal best
+        sig = quiet.signature(a, ids) if quiet is not None else None
+        if sig is not None and quiet.known(a, sig):
+            return
         oth = Others(D, paths, costs, ids)
+        found = False
         for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
+            found = True
             if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
                 b, y = oth.locate(x)
                 best = (hi, lo, a, b, y, mv)
+        if not found and sig is not None:
+            quiet.note(a, sig)
+
+    for a in critical:
+        score(a, _receivers(a, paths, m, near, [b for b in range(m) if b != a]))
     if best is None and polish:
         for a in order[len(critical) :]:
             ok = [b for b in range(m) if b != a and costs[b] <= costs[a] + eps]
             if not ok:
                 continue
-            oth = Others(D, paths, costs, _receivers(a, paths, m, near, ok))
-            for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
-                if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
-                    b, y = oth.locate(x)
-                    best = (hi, lo, a, b, y, mv)
+            score(a, _receivers(a, paths, m, near, ok))
             if best is not None:
                 break
     return None if best is None else best[2:]
@@ -152,17 +185,20 @@ def local_search(
     costs = np.array([path_cost(D, p) for p in paths])
     cap = 50 * (sum(len(p) for p in paths) + m)
     moves = 0
+    quiet = _Quiet(m)
     while moves < cap:
         touched: set[int] = set()
         while moves < cap:
             if stop is not None and stop():
                 return paths
-            found = _best_move(D, paths, costs, eps, polish, near)
+            found = _best_move(D, paths, costs, eps, polish, near, quiet)
             if found is None:
                 break
             a, b, y, mv = found
             paths[a], paths[b] = apply_move(paths[a], paths[b], mv, y)
             costs[a], costs[b] = path_cost(D, paths[a]), path_cost(D, paths[b])
+            quiet.touch(a)
+            quiet.touch(b)
             touched.update((a, b))
             moves += 1
         changed = False
@@ -171,6 +207,7 @@ def local_search(
             c = path_cost(D, q)
             if c < costs[r] - eps:
                 paths[r], costs[r], changed = q, c, True
+                quiet.touch(r)
         if not changed:
             break
     return paths
