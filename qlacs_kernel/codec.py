@@ -17,6 +17,7 @@ import time
 import types
 import typing
 from dataclasses import MISSING, dataclass, field, fields
+from itertools import chain
 from typing import Any, ClassVar, Union
 
 import msgpack
@@ -230,6 +231,12 @@ def _shape(cls: type) -> _Shape:
 # The checks see what msgpack decoded: builtin values of exactly these types (never a
 # subclass), so an exact type test says it, and costs a third of `isinstance` pairs.
 _NUMS = frozenset({int, float})
+_STRS = frozenset({str})
+_DICTS = frozenset({dict})
+
+
+def _is_str_num_dict(v: Any) -> bool:
+    return type(v) is dict and set(map(type, v)) <= _STRS and set(map(type, v.values())) <= _NUMS
 
 
 def _is_int(v: Any) -> bool:
@@ -271,20 +278,28 @@ def _checker(hint: Any) -> typing.Callable[[Any], bool]:
             return lambda v: v is None or one(v)
         alts = tuple(_checker(h) for h in args)
         return lambda v: any(c(v) for c in alts)
+    # Lists and dicts of scalars: the set of their items' exact types, built in C
+    # (`set(map(type, v))`), against the types allowed: the same test as one `type(x) is`
+    # per item, without a Python-level step per item (a state's Q table is most of a decode).
     if origin is list:
         item = _checker(args[0])
         if item is _is_str:
-            return lambda v: type(v) is list and all(type(x) is str for x in v)
+            return lambda v: type(v) is list and set(map(type, v)) <= _STRS
         if item is _is_num:
-            return lambda v: type(v) is list and all(type(x) in _NUMS for x in v)
+            return lambda v: type(v) is list and set(map(type, v)) <= _NUMS
         return lambda v: type(v) is list and all(map(item, v))
     if origin is dict:
         key, item = _checker(args[0]), _checker(args[1])
         if key is _is_str and item is _is_num:
-            return lambda v: (type(v) is dict and all(type(k) is str for k in v)
-                              and all(type(x) in _NUMS for x in v.values()))
+            return _is_str_num_dict
+        if key is _is_str and item is _is_str_num_dict:  # a Q table: room -> action -> value
+            return lambda v: (type(v) is dict and set(map(type, v)) <= _STRS
+                              and set(map(type, v.values())) <= _DICTS
+                              and set(map(type, chain.from_iterable(v.values()))) <= _STRS
+                              and set(map(type, chain.from_iterable(
+                                  map(dict.values, v.values())))) <= _NUMS)
         if key is _is_str:
-            return lambda v: (type(v) is dict and all(type(k) is str for k in v)
+            return lambda v: (type(v) is dict and set(map(type, v)) <= _STRS
                               and all(map(item, v.values())))
         return lambda v: (type(v) is dict and all(map(key, v))
                           and all(map(item, v.values())))

@@ -97,6 +97,12 @@ def _state(**over):
     {"q": {"F": {"inspect": "50"}}},  # an inner value of the wrong type
     {"q": {"F": [50.0]}},  # an inner map that is a list
     {"q": {1: {"inspect": 50.0}}},  # a key that is not a string
+    {"q": {"F": {1: 50.0}}},  # an inner key that is not a string
+    {"q": {"F": {"inspect": True}}},  # a bool is not a number
+    {"q": {"F": "ab"}},  # an inner map that is a string (whose items are strings)
+    {"q": {"F": None}},
+    {"q": {"F": {"inspect": 50.0}, "G": {"ignore": [1.0]}}},  # one bad value of many
+    {"ignored": ["F", True]},
     {"inspected": ["F", 2]},  # one bad item in a list
     {"step": True},  # a bool is not an int
     {"step": 1.5},  # nor is a float
