@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.fading import Fading
 from qlacs_kernel.keys import natural_key
 
 #: Each radio namespace's one interface, its port on the bridge (the radio).
@@ -30,6 +31,8 @@ ROUTER_PORT = 7447
 MAX_ROBOTS = 250
 #: At most this many relays a robot (a namespace suffix, as a bridge port's name, is short).
 MAX_RELAYS = 9
+#: A radio pair whose frames fade less often than this has no fading rule on the bridge.
+MIN_LOSS = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,10 +129,34 @@ def plan_net(tag: str, net: tuple[int, int], robots: list[str], socket_dir: str,
                            for i, rid in enumerate(robots) for k in range(relays)})
 
 
-def components(radios: Radios, at: Mapping[str, str]) -> dict[str, str]:
+def components(radios: Radios, at: Mapping[str, str], fading: Fading | None = None
+               ) -> dict[str, str]:
     """Radio name -> its mesh component's label, for the base station and the robots in
-    rooms `at` (robot -> the room it last reached)."""
-    return radios.components({BASE: radios.base_room, **at})
+    rooms `at` (robot -> the room it last reached); under `fading`, over the hops that hold."""
+    return radios.components({BASE: radios.base_room, **at},
+                             None if fading is None else fading.holds)
+
+
+def fade_losses(plan: NetPlan, fading: Fading, at: Mapping[str, str],
+                labels: Mapping[str, str], small: int, full: int
+                ) -> dict[tuple[str, str], tuple[float, float]]:
+    """SubT's fading on the bridge: per (ingress, egress) port pair of two radios in one
+    component, the chance a frame of `small` and of `full` bytes is lost between them, as
+    the simulator's radio takes it per message (`Fading.drop`: the route of the smallest
+    biggest hop between the two). Pairs that lose less than `MIN_LOSS` are left out."""
+    rooms = {BASE: fading.radios.base_room, **at}
+    ports = {r.name: r.port for r in plan.radios}
+    names = [n for n in ports if n in labels and n in rooms]
+    out = {}
+    for a in names:
+        for b in names:
+            if a == b or labels[a] != labels[b]:
+                continue
+            link = fading.link(rooms, a, b)
+            p = (fading.drop_link(link, small), fading.drop_link(link, full))
+            if max(p) >= MIN_LOSS:
+                out[(ports[a], ports[b])] = p
+    return out
 
 
 def cut_ports(plan: NetPlan, labels: Mapping[str, str]) -> frozenset[tuple[str, str]]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import subprocess
 from collections.abc import Iterable, Mapping
@@ -23,6 +24,8 @@ from qlacs_kernel.errors import ConfigError
 log = logging.getLogger(__name__)
 
 TABLE = "qlacs"  # the nft table (bridge family) in the bridge's namespace
+SMALL_FRAME = 256  # bytes: frames up to this size fade as small ones (acks, keep-alives)
+FADE_SCALE = 1_000_000  # a frame's chance of loss, in parts of this
 _RULES = f"""table bridge {TABLE} {{
   set cut {{
     type ifname . ifname
@@ -30,6 +33,10 @@ _RULES = f"""table bridge {TABLE} {{
   chain radio {{
     type filter hook forward priority 0; policy accept;
     meta iifname . meta oifname @cut drop
+  }}
+  counter faded {{ }}
+  chain fade {{
+    type filter hook forward priority 1; policy accept;
   }}
 }}
 """
@@ -73,6 +80,7 @@ class RadioNamespaces:
         self._made: list[str] = []
         self.cut: frozenset[tuple[str, str]] = frozenset()
         self.guards: dict[str, frozenset[str]] = {}  # netns -> addresses it resets
+        self.losses: dict[tuple[str, str], tuple[float, float]] = {}  # the fading's rules
 
     def build(self) -> None:
         p = self.plan
@@ -119,6 +127,34 @@ class RadioNamespaces:
                 self._set(netns, "inet", ", ".join(sorted(addresses)))
                 self.guards[netns] = addresses
         return changed
+
+    def fade(self, losses: Mapping[tuple[str, str], tuple[float, float]]) -> None:
+        """Make `losses` ((ingress, egress) port pair -> chance a small frame, and a full
+        one, is dropped: `radio_net.fade_losses`) the fading chain's rules, in one
+        transaction: a uniform draw per frame (nft's `numgen random`) against the pair's
+        chance for its size."""
+        losses = dict(losses)
+        if losses == self.losses:
+            return
+        body = f"flush chain bridge {TABLE} fade\n"
+        for (a, b), (small, full) in sorted(losses.items()):
+            for size, p in ((f"meta length <= {SMALL_FRAME}", small),
+                            (f"meta length > {SMALL_FRAME}", full)):
+                n = round(p * FADE_SCALE)
+                if n > 0:
+                    body += (f'add rule bridge {TABLE} fade meta iifname "{a}" meta oifname '
+                             f'"{b}" {size} numgen random mod {FADE_SCALE} < {n} '
+                             'counter name "faded" drop\n')
+        _run("ip", "netns", "exec", self.plan.switch, "nft", "-f", "-", stdin=body)
+        self.losses = losses
+
+    def faded(self) -> int:
+        """Frames the fading chain dropped so far (its named counter: it outlives the rules
+        each move replaces)."""
+        out = subprocess.run(["ip", "netns", "exec", self.plan.switch, "nft", "list", "counter",
+                              "bridge", TABLE, "faded"], capture_output=True, text=True)
+        got = re.search(r"packets (\d+)", out.stdout)
+        return int(got.group(1)) if got else 0
 
     def _set(self, netns: str, family: str, elements: str) -> None:
         """Replace the `cut` set of the table of `family` in `netns`, in one transaction."""

@@ -37,16 +37,18 @@ from deploy.radio_net import (
     components,
     cut_ports,
     dropped_relay,
+    fade_losses,
     parts,
     plan_net,
     unreachable,
 )
-from deploy.radio_ns import RadioNamespaces, missing
+from deploy.radio_ns import SMALL_FRAME, RadioNamespaces, missing
 from deploy.spec import MissionSpec, Placement, role_args
 from qlacs_kernel import codec
 from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import Radios, parse_comms
 from qlacs_kernel.errors import ConfigError, ProtocolError
+from qlacs_kernel.fading import Fading
 from qlacs_kernel.io.bus import BusSettings, Inbox, close_session, open_session
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine import Mine
@@ -85,6 +87,7 @@ ZENOH = {"scouting": {"gossip": {"enabled": False}},
              "subjects": [{"id": "radio", "link_protocols": ["tcp"]}],
              "policies": [{"rules": ["sensors-off-air"], "subjects": ["radio"]}]}}
 BASE_UP_S = 20.0  # how long the base router may take to listen
+FULL_FRAME = 1514  # bytes: a full Ethernet frame on a radio's veth (MTU 1500)
 
 
 class RadioRun:
@@ -97,6 +100,8 @@ class RadioRun:
         comms = parse_comms(s.comms)
         self.spec = s
         self.radios = Radios(mine, comms.max_cost)
+        # SubT's fading (`fading=`): a mine without coordinates is refused here, in one line.
+        self.fading = Fading(self.radios, comms.fading) if comms.fading else None
         self.dir = Path(tempfile.mkdtemp(prefix="qlacs-radio-"))  # short: unix socket paths
         rng = random.SystemRandom()
         self.plan = plan_net(uuid.uuid4().hex[:6], (rng.randint(150, 199), rng.randint(0, 255)),
@@ -191,10 +196,13 @@ class RadioRun:
                 self._open_watch(rid, radio.local)
             if rid in self._watch:
                 moved |= self._drain(rid, self._watch[rid][1], now, say, start)
-        labels = components(self.radios, self.at)
+        labels = components(self.radios, self.at, self.fading)
         if moved or not self.parts:
             self.changes += self.ns.apply(cut_ports(self.plan, labels),
                                           unreachable(self.plan, labels))
+            if self.fading is not None:
+                self.ns.fade(fade_losses(self.plan, self.fading, self.at, labels,
+                                         SMALL_FRAME, FULL_FRAME))
             self.clock.update({r: x for r, x in labels.items() if r not in self.plan.relays},
                               now)
         line = parts(labels)
@@ -258,7 +266,9 @@ class RadioRun:
 
     def summary(self, now: float) -> dict:
         """The radio's part of the report."""
+        faded = {} if self.fading is None else {"faded_frames": self.ns.faded()}
         return {"mode": parse_comms(self.spec.comms).label, "link_changes": self.changes,
+                **faded,
                 "out_of_contact_s": self.clock.finish(list(self.plan.robots), now),
                 "relays": [{"relay": name, "room": room} for name, room in self.dropped],
                 "namespaces": [self.plan.switch, *(r.netns for r in self.plan.radios)]}

@@ -119,9 +119,6 @@ class MissionSpec:
             comms = parse_comms(self.comms)
         except CommsError as err:
             raise SpecError("comms", repr(self.comms), err.why) from None
-        if comms.fading:
-            raise SpecError("comms", repr(self.comms), "fading is not built for real "
-                            "processes (qlacs sim --comms applies it on the simulated network)")
         if not comms.full and (self.clock == "sim" or self.secure is not None):
             what = "--clock sim" if self.clock == "sim" else "--secure"
             raise SpecError("comms", repr(self.comms), f"not built with {what} for real "
@@ -130,7 +127,12 @@ class MissionSpec:
     def check_mine(self, mine: Mine) -> dict[str, str]:
         """The checks that need the mine loaded here (`qlacs run` and `qlacs experiment` load
         it; a launch's may be on the coordinator's host only): every sensor fault's room is
-        one of the mine's, and so is every entrance. Returns each robot's start room."""
+        one of the mine's, and so is every entrance; a fading radio needs the mine's
+        coordinates. Returns each robot's start room."""
+        if parse_comms(self.comms).fading:
+            from qlacs_kernel.fading import check_mine
+
+            check_mine(mine)
         for spec in self.faults:
             room = spec.params.get("room") if spec.action == "sensor" else None
             if room not in (None, "*") and room not in mine.rooms:

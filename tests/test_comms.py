@@ -97,9 +97,9 @@ def test_mission_spec_takes_visibility_and_refuses_what_real_processes_lack_in_o
     assert MissionSpec(comms="full").comms == "full"
     assert MissionSpec(comms="visibility:max=10").comms == "visibility:max=10"
     assert MissionSpec(comms="visibility:relays=2").comms == "visibility:relays=2"
+    assert MissionSpec(comms="visibility:fading=on").comms == "visibility:fading=on"
     for comms, clock, says in (
-            ("visibility:fading=on", "wall", "fading is not built for real processes"),
-            ("visibility", "sim", "not built with --clock sim for real processes")):
+            ("visibility", "sim", "not built with --clock sim for real processes"),):
         with pytest.raises(SpecError) as err:
             MissionSpec(comms=comms, clock=clock)
         assert str(err.value).startswith(f"--comms {comms!r}: {says}")

@@ -23,14 +23,18 @@ from deploy.radio_net import (
     components,
     cut_ports,
     dropped_relay,
+    fade_losses,
     parts,
     plan_net,
     unreachable,
 )
 from deploy.radio_run import ZENOH, RadioRun, radio_line
 from deploy.spec import MissionSpec, Placement, role_args
+from qlacs_kernel import defaults
 from qlacs_kernel.comms import BASE, Radios
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.fading import Fading
+from qlacs_kernel.mine_gen import generate, generate_mine
 from qlacs_kernel.mine_io import load_mine
 from robot_agent.store import RobotStore
 
@@ -254,6 +258,24 @@ def test_relays_the_robots_drop_go_on_the_air_as_routers_in_their_rooms(qlacs):
     assert not set(r["radio"]["namespaces"]) & _namespaces()  # every namespace it made
 
 
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_a_mission_under_fading_completes_and_the_bridge_says_what_it_dropped(qlacs, tmp_path):
+    """`fading=on` with real processes: the bridge loses each pair's frames by SubT's model as
+    the robots move (a generated tunnel: rooms have coordinates); Zenoh's transport sends
+    them again, and the mission completes, every room once."""
+    mine = tmp_path / "t30.json"
+    mine.write_text(json.dumps(generate("tunnel", 30, 1, 3)))
+    run = qlacs.run("--comms", "visibility:max=10,fading=on", "--robots", "3", "--time-scale",
+                    "0.1", "--mine", str(mine), listen=False, timeout=120)
+    assert run.report is not None and run.code == 0, run.stderr[-2000:]
+    r = run.report
+    assert r["complete"] and not r["missed"] and not r["duplicates"]
+    assert r["radio"]["mode"] == "visibility:max=10,relays=0,fading=on"
+    assert r["radio"]["faded_frames"] > 0  # this walk takes the robots where links fade
+    assert not set(r["radio"]["namespaces"]) & _namespaces()
+
+
 _TOKEN = """
 import sys, time, zenoh, json
 c = zenoh.Config.from_file(sys.argv[1])
@@ -356,5 +378,89 @@ def test_a_robot_out_of_base_range_is_heard_through_a_radio_in_range_of_both(tmp
             stop_group(proc, grace_s=3)
             if proc.stdout is not None:
                 proc.stdout.close()
+        ns.close()
+    assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
+
+
+def test_fading_on_the_bridge_is_the_simulators_chance_per_pair_of_radios():
+    """`fade_losses`: per ordered port pair in one component, `Fading.drop` of a small and a
+    full frame (the simulator's per-message rule over the same route); none across a cut."""
+    mine = generate_mine("tunnel", 30, 1, 3)
+    radios = Radios(mine, 10.0)
+    fading = Fading(radios, defaults.FADING_METRES)
+    plan = plan_net("ab12", (150, 7), ROBOTS, "/tmp/qlacs-radio-x")
+    at = {"R1": "t0004", "R2": "t0012", "R3": "t0005"}
+    labels = components(radios, at, fading)
+    losses = fade_losses(plan, fading, at, labels, 128, 1514)
+    rooms = {BASE: radios.base_room, **at}
+    ports = {r.name: r.port for r in plan.radios}
+    assert losses, "some pair of these radios fades"
+    for (a, b), (small, full) in losses.items():
+        x, y = (n for port in (a, b) for n, q in ports.items() if q == port)
+        assert labels[x] == labels[y]
+        assert (small, full) == (fading.drop(rooms, x, y, 128), fading.drop(rooms, x, y, 1514))
+        assert 0 < small < full <= 1 and losses[(b, a)] == (small, full)
+    assert not [k for k in cut_ports(plan, labels) if k in losses]
+    # A mine without coordinates (a SubT .dot map) cannot fade: one line.
+    with pytest.raises(ConfigError, match="no coordinates"):
+        Fading(Radios(load_mine(SUBT / "tunnel_circuit_practice_01.dot"), 10.0), 1.0)
+
+
+_UDP = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+if sys.argv[1] == "recv":
+    # Room for every datagram (as root: SO_RCVBUFFORCE), so only the bridge loses any even
+    # when this process is slow to read them.
+    s.setsockopt(socket.SOL_SOCKET, 33, 1 << 23)
+    s.bind((sys.argv[2], 9999)); s.settimeout(5.0); got = {"s": 0, "l": 0}
+    print("ready", flush=True)
+    try:
+        while True:
+            got[s.recv(2000)[:1].decode()] += 1
+    except socket.timeout:
+        print(got["s"], got["l"], flush=True)
+else:
+    for i in range(int(sys.argv[3])):
+        s.sendto(b"s" * 64, (sys.argv[2], 9999)); s.sendto(b"l" * 1200, (sys.argv[2], 9999))
+        time.sleep(0.001)
+"""
+
+
+@pytest.mark.processes
+@pytest.mark.skipif((why := available() or radio_ns.missing()) is not None,
+                    reason=str(why))
+def test_the_bridge_drops_each_pairs_frames_by_their_size_and_its_chance(tmp_path):
+    """The fading chain in the bridge's namespace: UDP from base to a robot's radio loses
+    about the share set for small frames and for full ones, none once it is cleared, and its
+    counters say how many it dropped."""
+    plan = plan_net(uuid.uuid4().hex[:6], (152, 3), ["R1"], str(tmp_path))
+    ns = radio_ns.RadioNamespaces(plan)
+    base, r1 = plan.base, plan.robots["R1"]
+
+    def send_and_count(n: int) -> tuple[int, int]:
+        recv = subprocess.Popen([*ns.prefix(r1.netns), sys.executable, "-c", _UDP, "recv",
+                                 r1.address], stdout=subprocess.PIPE, text=True,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            assert recv.stdout.readline().strip() == "ready"
+            subprocess.run([*ns.prefix(base.netns), sys.executable, "-c", _UDP, "send",
+                            r1.address, str(n)], check=True, timeout=60)
+            small, full = map(int, recv.stdout.readline().split())
+        finally:
+            stop_group(recv, grace_s=3)
+            recv.stdout.close()
+        return small, full
+
+    try:
+        ns.build()
+        ns.fade({(base.port, r1.port): (0.2, 0.8)})
+        small, full = send_and_count(500)
+        assert 330 <= small <= 470 and 50 <= full <= 150, (small, full)  # 400 and 100 expected
+        lost = 1000 - small - full  # and a few ARP frames, which fade too
+        assert lost <= ns.faded() <= lost + 20, (lost, ns.faded())
+        ns.fade({})
+        assert send_and_count(200) == (200, 200)
+    finally:
         ns.close()
     assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
