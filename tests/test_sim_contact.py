@@ -127,6 +127,10 @@ SUBT_CASES = [
 
 # (what it was, comms, run seed, faults): a generated tunnel of 60 rooms, 4 robots, seed 1.
 TUNNEL60_CASES = [
+    ("a thief that knew only the plans since its theft claimed a room of the first plan at a "
+     "step its robot never reached there (the simulator's attacker now knows every plan its "
+     "robot followed: that lie is the residual risk, docs/security.md)",
+     "visibility:max=5", 502, ["byzantine:R1:at=2.539", "sensor:t0001:rc:stuck"]),
     ("R1 was killed out there and the others shut down before it was overdue: its rooms "
      "were missed (robots that finish now wait at the outside for one out of contact)",
      "visibility:max=10", 136, ["kill:R4:at=5.344", "kill:R1:at=3.445"]),

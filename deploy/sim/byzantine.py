@@ -42,12 +42,18 @@ CAPTURED = 64  # captured payloads kept per key
 class Attacker:
     """The stolen identity's core (`start`, `handle`, `wake_at`, as every simulated node)."""
 
-    def __init__(self, mission: str, robot: str, seed: int, auth: Auth) -> None:
+    def __init__(self, mission: str, robot: str, seed: int, auth: Auth,
+                 walks: list[list] | None = None) -> None:
         self.keys, self.me = Keys(mission), robot
         self.rng = random.Random(f"byzantine:{seed}:{robot}")
         self.enc = auth.encoder(robot)  # signs as the robot: the stolen key, and only it
         self.plan: p.Plan | None = None
-        self.walks: list[list] = []  # our routes in every plan heard: never lied about
+        # Our routes in every plan: never lied about. Those its robot followed before the
+        # theft come with it (the thief holds the robot's host): a thief that knew only the
+        # plans heard since claimed a room of the first plan at a step its robot never
+        # reached there, which the checks take as the robot's word (G60 max=5 run 502;
+        # docs/security.md, residual risks).
+        self.walks: list[list] = list(walks or [])
         self.gone: set[str] = set()
         self.captured: dict[str, list[bytes]] = {}  # key -> payloads heard on it
         self.results: dict[str, list[bytes]] = {}  # robot -> its RoomInspected payloads

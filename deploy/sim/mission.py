@@ -265,8 +265,10 @@ class _Watch:
         elif f.action == "byzantine":
             name = f"{f.target}~stolen"  # a second process with the robot's identity
             if name not in w.nodes and not w.stopping:  # (not once the mission is over)
+                walks = [by[f.target][f.target] for _, by in sorted(self.adopted.items())
+                         if f.target in by and f.target in by[f.target]]
                 node = w.add(name, "attacker",
-                             lambda auth: Attacker(MISSION, f.target, w.seed, auth))
+                             lambda auth: Attacker(MISSION, f.target, w.seed, auth, walks))
                 node.identity = f.target
                 w.start(name)
         elif f.action == "loss":
