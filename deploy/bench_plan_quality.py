@@ -80,6 +80,7 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seeds: list[int]
     """
     from qlacs_kernel.mine_io import load_mine
     from qlacs_kernel.planning import lower_bound
+    from qlacs_kernel.planning.bounds import pigeonhole_bound
     from qlacs_kernel.planning.graph_bound import graph_bound
 
     todo = [(name, m) for name in chosen for m in robots]
@@ -88,15 +89,17 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seeds: list[int]
         mine = load_mine(maps / f"{name}.dot", skip_unreachable=True)
         say(f"[{k}/{len(todo)}] subt {name} ({len(mine.rooms)} rooms), {m} robots")
         problem = mine_problem(mine, m)
-        # The certified bound: the better of the closure's and the mine graph's (issue 16).
-        closure = lower_bound(problem)
+        # The certified bound: the best of the closure's, the pigeonhole's and the mine
+        # graph's (issue 16).
+        closure, pigeon = lower_bound(problem), pigeonhole_bound(problem)
         starts = [mine.closure().nodes[i] for i in problem.starts]
         graph = graph_bound([mine.outside, *mine.rooms], mine.edges, starts, mine.outside,
                             mine.rooms)
-        bound = max(closure, graph)
+        bound = max(closure, pigeon, graph)
         rows.append({"set": "subt", "name": name, "size": len(mine.rooms), "robots": m,
                      "reference": "lower_bound", "reference_value": bound,
-                     "closure_bound": closure, "graph_bound": graph,
+                     "closure_bound": closure, "pigeonhole_bound": pigeon,
+                     "graph_bound": graph,
                      "unreachable": list(mine.unreachable),
                      **compare(problem, bound, seeds, budget, others, bound=bound)})
     return rows

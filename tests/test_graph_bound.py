@@ -1,17 +1,21 @@
-"""`qlacs_kernel.planning.graph_bound` (issue 16): never above the optimal min-max makespan
-(brute force on small random mines, trees and loops), exact on a star, and stronger than the
-closure's bound on SubT's tunnels."""
+"""The plan-quality bench's certified bounds (issue 16), `graph_bound.graph_bound` and
+`bounds.pigeonhole_bound`: never above the optimal min-max makespan (brute force on small
+random mines, trees and loops), exact on a star, and stronger than `lower_bound` where each
+is meant to be."""
 
 from __future__ import annotations
 
 import itertools
 import random
 
+import numpy as np
 import pytest
 from conftest import SUBT, needs_shared
 
 from qlacs_kernel.fleet import resolve_entrances, robot_ids
 from qlacs_kernel.mine_io import load_mine
+from qlacs_kernel.planning import PlanningProblem
+from qlacs_kernel.planning.bounds import pigeonhole_bound
 from qlacs_kernel.planning.graph_bound import graph_bound
 
 
@@ -63,8 +67,15 @@ def test_never_above_the_optimum_on_small_mines(seed):
     nodes, edges, rooms = _mine(rng, rng.randint(3, 6), loops=rng.choice([0, 0, 1, 2]))
     m = rng.randint(1, 3)
     starts = [rng.choice(["r0", *rng.sample(rooms, 1)]) for _ in range(m)]
-    bound = graph_bound(nodes, edges, starts, "H", rooms)
-    assert bound <= _optimum(nodes, edges, starts, "H", rooms) + 1e-9
+    best = _optimum(nodes, edges, starts, "H", rooms)
+    assert graph_bound(nodes, edges, starts, "H", rooms) <= best + 1e-9
+    # And the pigeonhole bound over the closure (`bounds.pigeonhole_bound`).
+    d = _all_pairs(nodes, edges)
+    index = {n: i for i, n in enumerate(nodes)}
+    problem = PlanningProblem(dist=np.array([[d[a][b] for b in nodes] for a in nodes]),
+                              goal=index["H"], starts=tuple(index[x] for x in starts),
+                              required=tuple(index[r] for r in rooms))
+    assert pigeonhole_bound(problem) <= best + 1e-9
 
 
 def test_exact_on_a_star_of_equal_arms():
@@ -102,3 +113,13 @@ def test_stronger_than_the_closure_bound_on_subt_tunnels():
                           mine.rooms)
         assert got == want
         assert got > lower_bound(mission_problem(mine, ent)[1])
+
+
+@needs_shared
+def test_the_pigeonhole_bound_is_stronger_on_a_cave_for_two_robots():
+    from coordinator.routes import mission_problem
+    from qlacs_kernel.planning import lower_bound
+
+    mine = load_mine(SUBT / "cave_circuit_practice_03.dot", skip_unreachable=True)
+    problem = mission_problem(mine, resolve_entrances(mine, robot_ids(2)))[1]
+    assert pigeonhole_bound(problem) == 549.0 > lower_bound(problem) == 461.0

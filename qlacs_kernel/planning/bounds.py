@@ -63,6 +63,36 @@ def lower_bound(problem: PlanningProblem) -> float:
     return float(max(a, b, c))
 
 
+def pigeonhole_bound(problem: PlanningProblem) -> float:
+    """Another bound, from m + 1 rooms far apart: some robot visits two of them (m robots,
+    m + 1 rooms), so it walks at least from a start to one, to the other, and out. For a set S
+    that is at least min over pairs {i, j} of S of the cheapest such walk, min_k d[s_k, i] +
+    d[i, j] + d[j, goal] either way round; S is built greedily (from each room in turn, the
+    room whose cheapest pair with those taken is dearest), and the best S kept. Any S gives a
+    valid bound. Not part of `lower_bound` (the planner stops on that one, and plans carry
+    it); the plan-quality bench certifies with the best of both and `graph_bound`."""
+    m = len(problem.starts)
+    req = np.array(problem.required, dtype=np.intp)
+    if len(req) < m + 1:
+        return 0.0
+    D, g = problem.dist, problem.goal
+    first = D[np.ix_(np.array(problem.starts, dtype=np.intp), req)].min(axis=0)
+    walk = first[:, None] + D[np.ix_(req, req)] + D[req, g][None, :]
+    pair = np.minimum(walk, walk.T)
+    np.fill_diagonal(pair, np.inf)
+    best = 0.0
+    for seed in range(len(req)):
+        taken, cheapest = [seed], pair[seed].copy()
+        for _ in range(m):
+            cand = cheapest.copy()
+            cand[taken] = -np.inf
+            nxt = int(np.argmax(cand))
+            taken.append(nxt)
+            cheapest = np.minimum(cheapest, pair[nxt])
+        best = max(best, float(pair[np.ix_(taken, taken)].min()))
+    return best
+
+
 def validate_plan(
     problem: PlanningProblem, result: PlanResult, *, full_coverage: bool = False
 ) -> list[str]:
