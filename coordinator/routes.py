@@ -15,6 +15,7 @@ from qlacs_kernel.mine import Mine
 from qlacs_kernel.planning import (
     PlanningProblem,
     PlanResult,
+    lower_bound,
     plan_minmax,
     plan_paper,
     validate_plan,
@@ -88,8 +89,22 @@ def plan_from_message(msg: p.Plan) -> MissionPlan:
         lower_bound=msg.lower_bound, planning_time_s=msg.planning_time_s)
 
 
+def certified_bounds(mine: Mine, entrances: dict[str, str]) -> dict[str, float]:
+    """Three lower bounds on the makespan of any plan for the robots at `entrances`: the
+    closure's (`lower_bound`, the one plans carry and the planner stops on), the pigeonhole's
+    and the mine graph's (issue 16); the best of them is the certified one."""
+    from qlacs_kernel.planning.bounds import pigeonhole_bound
+    from qlacs_kernel.planning.graph_bound import graph_bound
+
+    robots, problem = mission_problem(mine, entrances)
+    return {"closure": lower_bound(problem), "pigeonhole": pigeonhole_bound(problem),
+            "graph": graph_bound([mine.outside, *mine.rooms], mine.edges,
+                                 [entrances[r] for r in robots], mine.outside, mine.rooms)}
+
+
 def plan_json(mine: Mine, plan: MissionPlan) -> dict:
-    """The plan as `qlacs plan --json` prints it."""
+    """The plan as `qlacs plan --json` prints it: `certified_bound`, the best of
+    `certified_bounds`, beside the plan's own `lower_bound`."""
     return {
         "schema": "qlacs.plan/1",
         "mine": mine.name,
@@ -102,6 +117,7 @@ def plan_json(mine: Mine, plan: MissionPlan) -> dict:
         "costs": plan.costs,
         "makespan": plan.makespan,
         "lower_bound": plan.lower_bound,
+        "certified_bound": max(certified_bounds(mine, plan.entrances).values()),
         "planning_time_s": plan.planning_time_s,
         "unreachable": list(mine.unreachable),
     }

@@ -78,10 +78,11 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seeds: list[int]
     Maps are loaded with skip_unreachable: two of them hold an isolated tile that no robot
     can reach; it is left out and listed in the row.
     """
+    if not chosen:
+        return []
+    from coordinator.routes import certified_bounds
+    from qlacs_kernel.fleet import resolve_entrances, robot_ids
     from qlacs_kernel.mine_io import load_mine
-    from qlacs_kernel.planning import lower_bound
-    from qlacs_kernel.planning.bounds import pigeonhole_bound
-    from qlacs_kernel.planning.graph_bound import graph_bound
 
     todo = [(name, m) for name in chosen for m in robots]
     rows = []
@@ -91,15 +92,11 @@ def subt_rows(maps: Path, chosen: list[str], robots: list[int], seeds: list[int]
         problem = mine_problem(mine, m)
         # The certified bound: the best of the closure's, the pigeonhole's and the mine
         # graph's (issue 16).
-        closure, pigeon = lower_bound(problem), pigeonhole_bound(problem)
-        starts = [mine.closure().nodes[i] for i in problem.starts]
-        graph = graph_bound([mine.outside, *mine.rooms], mine.edges, starts, mine.outside,
-                            mine.rooms)
-        bound = max(closure, pigeon, graph)
+        three = certified_bounds(mine, resolve_entrances(mine, robot_ids(m)))
+        bound = max(three.values())
         rows.append({"set": "subt", "name": name, "size": len(mine.rooms), "robots": m,
                      "reference": "lower_bound", "reference_value": bound,
-                     "closure_bound": closure, "pigeonhole_bound": pigeon,
-                     "graph_bound": graph,
+                     **{f"{kind}_bound": value for kind, value in three.items()},
                      "unreachable": list(mine.unreachable),
                      **compare(problem, bound, seeds, budget, others, bound=bound)})
     return rows

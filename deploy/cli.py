@@ -68,8 +68,9 @@ def plan(
     for rid in ids:
         out.print(f"  {rid} from {data['entrances'][rid]}: {'-'.join(data['routes'][rid])}  "
                   f"(cost {data['costs'][rid]:g})", soft_wrap=True)
-    gap = data["makespan"] / data["lower_bound"] - 1 if data["lower_bound"] else 0
-    out.print(f"makespan {data['makespan']:g}, lower bound {data['lower_bound']:g}"
+    bound = data["certified_bound"]  # the best of three bounds, at least the plan's own
+    gap = data["makespan"] / bound - 1 if bound else 0
+    out.print(f"makespan {data['makespan']:g}, lower bound {bound:g}"
               f"{' (optimal)' if gap < 1e-9 else f' ({gap * 100:.1f}% above)'}; planned in "
               f"{data['planning_time_s']:.3f} s")
     if m.unreachable:

@@ -123,3 +123,17 @@ def test_the_pigeonhole_bound_is_stronger_on_a_cave_for_two_robots():
     mine = load_mine(SUBT / "cave_circuit_practice_03.dot", skip_unreachable=True)
     problem = mission_problem(mine, resolve_entrances(mine, robot_ids(2)))[1]
     assert pigeonhole_bound(problem) == 549.0 > lower_bound(problem) == 461.0
+
+
+@needs_shared
+def test_qlacs_plan_states_the_certified_bound(qlacs):
+    """`qlacs plan` gives its gap against the best of the three bounds (the plan's own
+    `lower_bound` beside it in the JSON)."""
+    import json
+
+    mine = str(SUBT / "tunnel_circuit_practice_01.dot")
+    data = json.loads(qlacs.call("plan", "--mine", mine, "--robots", "4", "--time-budget",
+                                 "0.5", "--json").stdout)
+    assert data["certified_bound"] == 471.0 and data["lower_bound"] == 352.25
+    text = qlacs.call("plan", "--mine", mine, "--robots", "4", "--time-budget", "0.5").stdout
+    assert "lower bound 471 (" in text and "% above)" in text  # (a budget: its makespan)
