@@ -125,9 +125,9 @@ class Vetting:
         b, rid = self.brain, msg.robot
         recalled = msg.status == "recalled" and rid in b.dead
         back = rid in b.dead and rid in self.up
-        if (self.in_round(rid) and not recalled) or not (
-                recalled or back or claims.walk_done(b.routes.get(rid, ()), b.progress.get(
-                    rid, 0), b.outside)):
+        believed = recalled or not self.in_round(rid) and (back or claims.walk_done(
+            b.routes.get(rid, ()), b.progress.get(rid, 0), b.outside))
+        if not believed:
             self.pending_end[rid] = msg
             return
         self.pending_end.pop(rid, None)

@@ -44,7 +44,7 @@ class Campaign:
     engine: str = "local"  # local (this process, or --workers processes) | dask
     scheduler: str | None = None  # the Dask scheduler's address, for the dask engine
     #: Random faults fall in the first this many seconds after the plan; None: the mission's
-    #: planned length and a little after (`horizon`).
+    #: planned length and a little after (`mission_horizon`).
     horizon_s: float | None = None
 
     def schedule(self, seed: int) -> list[FaultSpec]:
@@ -56,10 +56,10 @@ class Campaign:
 
     @cached_property
     def horizon(self) -> float:
-        return self.horizon_s if self.horizon_s is not None else horizon(self.spec)
+        return self.horizon_s if self.horizon_s is not None else mission_horizon(self.spec)
 
 
-def horizon(spec: SimSpec) -> float:
+def mission_horizon(spec: SimSpec) -> float:
     """The planned mission's length in simulated seconds, and 2 s more. (The memoised
     planner: the coordinator's core of the first run gets this very plan.)"""
     from deploy.sim import memo
