@@ -26,7 +26,8 @@ from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
+from qlacs_kernel.overdue import (Progress, Promise, away_due, due_at, next_check, overdue,
+                                  promise_of, stuck)
 
 #: How often, under visibility, the coordinator acknowledges every robot's stored results
 #: again (a robot that was out of contact for less than a lease saw no token go, yet may
@@ -103,6 +104,7 @@ class Contact:
         self.stuck: set[str] = set()  # robots counted dead alive but stuck: not waited for
         self._walks: tuple[object, dict] = (None, {})  # plans seen -> robot -> (walk, due)
         self._stuck_wake: float | None = None  # when `check_stuck` should look again
+        self.promises: dict[str, Promise | None] = {}  # robot -> its word (`heard_ahead`)
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
         if self.radio:
@@ -142,16 +144,29 @@ class Contact:
             if rid in self.m.robots and rid not in self.robot_tokens:
                 self._robot_alive(rid, False)
 
-    def due(self, rid: str) -> float | None:
+    def due(self, rid: str) -> tuple[float | None, int]:
         """When `rid` should be back in contact at the latest (wall), from the newest plan
-        that has a route for it."""
+        that has a route for it, and that plan's epoch."""
         m = self.m
         for plan in reversed(m.plans):
             if rid in plan.routes:
-                return due_at(plan.made_at, plan.routes[rid], plan.epoch, self.s.time_scale)
+                return (due_at(plan.made_at, plan.routes[rid], plan.epoch, self.s.time_scale),
+                        plan.epoch)
         if m.plan is None or m.plan_at is None or rid not in m.plan.walks:
-            return None
-        return due_at(m.plan_at, m.plan.walks[rid], 1, self.s.time_scale)
+            return None, 0
+        return due_at(m.plan_at, m.plan.walks[rid], 1, self.s.time_scale), 1
+
+    def away_due(self, rid: str) -> float | None:
+        """When `rid`, out of contact, should be back at the latest: its plan's due time, or
+        earlier by its last word (`qlacs_kernel.overdue.away_due`), as the robots count."""
+        due, epoch = self.due(rid)
+        return away_due(due, self.promises.get(rid), self.away_since[rid], epoch,
+                        self.s.time_scale)
+
+    def heard_ahead(self, msg: p.RobotState) -> None:
+        """Note what a robot's state says of its next contact, and when we heard it."""
+        if self.carry:
+            self.promises[msg.robot] = promise_of(msg.next_contact, self._wall(), msg.epoch)
 
     def check_overdue(self) -> None:
         """Count dead the robots out of contact that are overdue now; and every REACK_S,
@@ -167,7 +182,7 @@ class Contact:
             if v is None or v.status != "active" or rid in self.robot_tokens:
                 del self.away_since[rid]
                 continue
-            due = self.due(rid)
+            due = self.away_due(rid)
             if due is None or not overdue(due, self.away_since[rid], False, now):
                 continue
             del self.away_since[rid]
@@ -180,7 +195,7 @@ class Contact:
         whose token is up and that have not shut down; note when one may turn so next."""
         m, now, key = self.m, self._wall(), (len(self.m.plans), self.m.plan_at)
         if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
-            self._walks = (key, {rid: (walk, self.due(rid)) for rid in m.plan.robots
+            self._walks = (key, {rid: (walk, self.due(rid)[0]) for rid in m.plan.robots
                                  if (walk := m.planned_walk(rid))} if m.plan else {})
         wakes = []
         for rid, (walk, due) in self._walks[1].items():  # (the plan's order)
@@ -215,7 +230,7 @@ class Contact:
         if not self.carry:
             return None
         times = [next_check(due, since) - self.wall0 for rid, since in self.away_since.items()
-                 if (due := self.due(rid)) is not None]
+                 if (due := self.away_due(rid)) is not None]
         # Not before a restart's grace is over (nothing is checked meanwhile).
         times.append(max(self._reacked - self.wall0 + REACK_S, self.recovering_until or 0.0))
         return min(times)

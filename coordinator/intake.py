@@ -175,6 +175,7 @@ class RobotIntake(Claims):
     def _state(self, rid: str, msg: p.RobotState) -> None:
         new = rid not in self.m.robots
         self.m.on_state(msg)
+        self.heard_ahead(msg)  # its next contact, by its word (`contact`)
         if new:
             self._log(fx.info, f"robot {rid} joined (pid {msg.pid}, host {msg.host or '?'}, "
                       f"entrance {msg.entrance or 'any'})")

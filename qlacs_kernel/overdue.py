@@ -31,7 +31,8 @@ message's latency, and a claim of the death is believed by whoever reached it it
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from qlacs_kernel import defaults
@@ -60,6 +61,70 @@ def due_at(made_at: float, walk: Sequence[Sequence], epoch: int, time_scale: flo
     should be back in contact at the latest."""
     return (made_at + factor * walk_time(walk, epoch, time_scale)
             + read_s * walk_rooms(walk, epoch) + margin_s)
+
+
+def next_contact(walk: Sequence[Sequence], step: int, reach: Callable[[str], bool],
+                 window_cost: float) -> tuple[float, int] | None:
+    """What a robot that has decided `step` visits of `walk` says of its next contact: the
+    travel (cost) and the rooms it may read before it is back in contact at the latest, were
+    it to lose contact anywhere within `window_cost` of travel from where it stands.
+    `reach(room)`: a radio there is in contact with base through the fixed radios. None: no
+    walk. (If every room of the window is in reach, contact is lost only by a death: the
+    window's end is the answer.)"""
+    n = len(walk)
+    if n == 0:
+        return None
+    here = min(max(step - 1, 0), n - 1)
+    start = float(walk[here][1])
+    last = here  # the last room within the window, and the one it may be on its way to
+    while last + 1 < n and float(walk[last + 1][1]) - start <= window_cost:
+        last += 1
+    last = min(last + 1, n - 1)
+    ok = [reach(str(walk[i][0])) for i in range(here, n)]
+    back = last
+    for i in range(here, last + 1):
+        if not ok[i - here]:
+            j = next((k for k in range(i + 1, n) if ok[k - here]), n - 1)
+            back = max(back, j)
+            if back == n - 1:
+                break
+    rooms = len({str(x[0]) for x in walk[min(step, back):back + 1]})
+    return max(float(walk[back][1]) - start, 0.0), rooms
+
+
+def promised(heard_at: float, cost: float, rooms: int, time_scale: float, *,
+             factor: float = defaults.OVERDUE_FACTOR,
+             margin_s: float = defaults.OVERDUE_MARGIN_S,
+             read_s: float = defaults.READ_ALLOWANCE_S) -> float:
+    """When a robot heard at `heard_at` saying `next_contact` (cost, rooms) should be back in
+    contact at the latest: as `due_at`, from then."""
+    return heard_at + factor * cost * time_scale + read_s * rooms + margin_s
+
+
+#: A robot's word on its next contact as an observer keeps it: when heard, travel, rooms,
+#: and the epoch of the plan it followed then.
+Promise = tuple[float, float, int, int]
+
+
+def promise_of(words: Sequence[float] | None, heard_at: float, epoch: int) -> Promise | None:
+    """A state's `next_contact` as an observer keeps it; None if it has none, or not two
+    finite numbers of 0 or more (then the plan's due time alone holds)."""
+    if words is None or len(words) != 2 or not all(0 <= float(x) < math.inf for x in words):
+        return None
+    return heard_at, float(words[0]), int(words[1]), epoch
+
+
+def away_due(due: float | None, promise: Promise | None, away_since: float, epoch: int,
+             time_scale: float, *, window_s: float = defaults.PROMISE_WINDOW_S
+             ) -> float | None:
+    """The due time of a robot out of contact since `away_since`: its plan's (`due`, from
+    the plan of `epoch`), or earlier by its last word (`promise`) if that came within
+    `window_s` before its token vanished (further back it may have gone beyond what it spoke
+    for) and under a plan no older (it may have taken up the newer one since)."""
+    if (due is None or promise is None or away_since - promise[0] > window_s
+            or promise[3] < epoch):
+        return due
+    return min(due, promised(promise[0], promise[1], promise[2], time_scale))
 
 
 def overdue(due: float, last_heard: float, in_contact: bool, now: float, *,

@@ -55,6 +55,9 @@ class RobotState(Message):
     #: its re-inspections.
     untrusted: dict[str, dict[str, int]] = field(default_factory=dict)
     rechecked: dict[str, int] = field(default_factory=dict)
+    #: Under visibility: [travel, rooms] before it is back in contact at the latest, were it
+    #: to lose contact now (`qlacs_kernel.overdue.next_contact`); None: left out.
+    next_contact: list[float] | None = field(default=None, metadata=OMIT_NONE)
 
 
 @message("robot.inspected")

@@ -30,14 +30,16 @@ due time is overdue too (`_stuck`, `qlacs_kernel.overdue.stuck`: liveliness is n
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from qlacs_kernel import protocol as p
 from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
-from qlacs_kernel.defaults import CONTACT_GRACE_S
+from qlacs_kernel.defaults import CONTACT_GRACE_S, PROMISE_WINDOW_S
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck
+from qlacs_kernel.overdue import (Progress, Promise, away_due, due_at, next_check,
+                                  next_contact, overdue, promise_of, stuck)
 from robot_agent.brain import _HEARD, PASS, Brain, Visit
 from robot_agent.qlearning import SHUTDOWN
 
@@ -155,6 +157,7 @@ class Contact:
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.progress_seen = Progress()  # when each robot's progress last changed (our time)
         self._dues: tuple[object, dict[str, float | None]] = (None, {})  # (plan, robot -> due)
+        self.promises: dict[str, Promise | None] = {}  # robot -> its word (`heard_ahead`)
         self.base_since: float | None = None  # since when we hear base (the coordinator)
         self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
 
@@ -217,6 +220,26 @@ class Contact:
                 return
         super().rounds(now)
 
+    def contact_ahead(self) -> list[float] | None:
+        """What our states say of our next contact (`qlacs_kernel.overdue.next_contact`):
+        under visibility with the carry policy, once we follow a plan and know the mine."""
+        if not self.carry or self.mine is None or self.brain.epoch == 0:
+            return None
+        scale = self.s.time_scale
+        window = 2 * PROMISE_WINDOW_S / scale if scale > 0 else math.inf
+        ahead = next_contact(self.brain.route, self.run.step, self.reach, window)
+        return None if ahead is None else [ahead[0], float(ahead[1])]
+
+    def heard_ahead(self, msg: p.RobotState, now: float) -> None:
+        """Note what a robot's state says of its next contact, and when we heard it."""
+        self.promises[msg.robot] = promise_of(msg.next_contact, now, msg.epoch)
+
+    def away_due(self, rid: str) -> float | None:
+        """When `rid`, out of contact, should be back at the latest: its plan's due time, or
+        earlier by its last word (`qlacs_kernel.overdue.away_due`)."""
+        return away_due(self.due(rid), self.promises.get(rid), self.away_since[rid],
+                        self.plan.epoch if self.plan is not None else 0, self.s.time_scale)
+
     def due(self, rid: str) -> float | None:
         """When `rid` should be back in contact at the latest (our time), from our plan."""
         plan = self.plan
@@ -235,7 +258,7 @@ class Contact:
                     self.gone.discard(rid)  # its token is back: a claim of its death is news
                     self.progress_seen.forget(rid)  # its work meanwhile we could not see
                 continue
-            due = self.due(rid)
+            due = self.away_due(rid)
             # Due back at base: only one that hears base, for long enough to have heard who
             # is there, can tell it is not. (Found by the simulator: T max=10 run 985, a robot
             # deep in the mine counted one waiting at the outside overdue.)
@@ -312,7 +335,7 @@ class Contact:
         if self.away_since and self.base_since is not None:
             out.append(self.base_since + CONTACT_GRACE_S)
         for rid, since in self.away_since.items():
-            due = self.due(rid)
+            due = self.away_due(rid)
             if due is not None:
                 out.append(next_check(due, since))
         return out

@@ -61,7 +61,7 @@ class Duties:
             robot=self.s.robot, pid=self.pid, entrance=self.entrance, status=r.status,
             epoch=self.brain.epoch, room=room, step=r.step, cost=r.cost,
             inspected=list(r.inspected), ignored=list(r.ignored), q=self.brain.table.q,
-            host=self.host, **self.brain.own_trust()), now)
+            host=self.host, next_contact=self.contact_ahead(), **self.brain.own_trust()), now)
 
     def _tell_clock(self, now: float) -> None:
         """Simulated clock: say what we wait for, on every change and every CLOCK_RESEND_S.

@@ -175,6 +175,8 @@ class Hearing:
             # says it is t: it is t at least, for what we do because of it.
             self.sim_now = t
         if isinstance(msg, p.RobotState):
+            if self.carry:
+                self.heard_ahead(msg, now)  # its next contact, by its word (`contact`)
             b.heard_trust(msg)
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:

@@ -27,15 +27,30 @@ class Relays:
         self.relay_rooms: list[str] = []  # relays we know of (ours and heard), in order
         self._relay_range = comms.max_cost
         self._radios: Radios | None = None
+        self._reach: tuple[tuple[str, ...], dict[str, bool]] = ((), {})  # relays -> room -> ok
+
+    def radios(self) -> Radios:
+        if self._radios is None:
+            self._radios = Radios(self.mine, self._relay_range)
+        return self._radios
+
+    def reach(self, room: str) -> bool:
+        """Whether a radio in `room` is in contact with base through the fixed radios we know
+        of (base and the relays): once per room while the relays we know stay the same."""
+        known = tuple(self.relay_rooms)
+        if self._reach[0] != known:
+            self._reach = (known, {})
+        cache = self._reach[1]
+        if room not in cache:
+            cache[room] = self.radios().reaches_base(room, known)
+        return cache[room]
 
     def leaving(self, here: str, there: str, now: float) -> None:
         """We go from `here` to `there`: drop a relay in `here` if the rule says so, and
         announce it."""
         if self.relays_left <= 0 or self.mine is None:
             return
-        if self._radios is None:
-            self._radios = Radios(self.mine, self._relay_range)
-        if not drop_relay(self._radios, self.relay_rooms, here, there, self.relays_left):
+        if not drop_relay(self.radios(), self.relay_rooms, here, there, self.relays_left):
             return
         self.relays_left -= 1
         self.relay_rooms.append(here)

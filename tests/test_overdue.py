@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+import qlacs_kernel.overdue as rules
 from qlacs_kernel import defaults
 from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck, walk_time
 
@@ -68,3 +69,52 @@ def test_progress_counts_a_new_step_and_once_the_walk_is_done_any_message():
     assert seen.since("R1", True) == 40.0  # walk done (in reserve): it is
     seen.saw("R1", 3, 60.0)  # a visit decided
     assert seen.since("R1", False) == 60.0
+
+
+# A walk of (room, cumulative cost): base range is the rooms named "in*".
+TRIP = [["H", 0], ["in1", 1], ["out1", 3], ["out2", 5], ["in2", 7], ["out3", 9], ["out4", 12],
+        ["in3", 14], ["H", 15]]
+
+
+def _reach(room: str) -> bool:
+    return room.startswith(("in", "H"))
+
+
+@pytest.mark.parametrize("step,window,want", [
+    (2, 0.5, (6.0, 3)),  # at in1 (2 visits decided), on its way to out1: back at in2
+    (2, 6.0, (13.0, 6)),  # the window reaches out3: back at in3 at the latest
+    (5, 0.5, (7.0, 3)),  # in in2, on its way to out3: back at in3
+    (6, 0.5, (5.0, 2)),  # at out3: back at in3
+    (0, 100.0, (15.0, 8)),  # the whole walk in the window: its end
+    (9, 0.5, (0.0, 1)),  # at the end
+])
+def test_next_contact_is_the_latest_way_back_into_reach_within_the_window(step, window, want):
+    assert rules.next_contact(TRIP, step, _reach, window) == want
+
+
+def test_next_contact_when_every_room_of_the_window_is_in_reach_is_the_window_end():
+    walk = [["H", 0], ["in1", 1], ["in2", 2], ["out1", 4]]
+    assert rules.next_contact(walk, 1, _reach, 1.0) == (2.0, 2)  # H..in2: in2 is the end
+    assert rules.next_contact([], 0, _reach, 1.0) is None
+
+
+def test_a_promise_counts_only_if_fresh_and_under_the_plan_followed():
+    plan_due = 500.0
+    words = rules.promise_of([10.0, 2.0], 100.0, 3)
+    assert words == (100.0, 10.0, 2, 3)
+    by_word = 100.0 + 2 * 10.0 * 0.5 + 2 * defaults.READ_ALLOWANCE_S + defaults.OVERDUE_MARGIN_S
+    assert rules.promised(100.0, 10.0, 2, 0.5) == by_word
+    assert rules.away_due(plan_due, words, 104.0, 3, 0.5) == by_word
+    assert rules.away_due(50.0, words, 104.0, 3, 0.5) == 50.0  # never later than the plan's
+    # Vanished too long after its word: it may be further than it spoke for.
+    assert rules.away_due(plan_due, words, 100.0 + defaults.PROMISE_WINDOW_S + 0.1, 3,
+                            0.5) == plan_due
+    assert rules.away_due(plan_due, words, 104.0, 4, 0.5) == plan_due  # a newer plan since
+    assert rules.away_due(plan_due, None, 104.0, 3, 0.5) == plan_due
+    assert rules.away_due(None, words, 104.0, 3, 0.5) is None
+
+
+@pytest.mark.parametrize("words", [None, [], [1.0], [1.0, 2.0, 3.0], [-1.0, 2.0],
+                                   [float("nan"), 1.0], [1.0, float("inf")]])
+def test_a_malformed_promise_is_no_promise(words):
+    assert rules.promise_of(words, 1.0, 1) is None

@@ -18,7 +18,9 @@ from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.overdue import due_at
+from qlacs_kernel.comms import Radios
+from qlacs_kernel.defaults import OVERDUE_MARGIN_S, PROMISE_WINDOW_S
+from qlacs_kernel.overdue import due_at, next_contact, promised
 
 
 def _out_there_and_back(mine, comms: str, cost: float, scale: float = SCALE) -> None:
@@ -58,12 +60,40 @@ def test_a_robot_killed_out_of_contact_is_re_planned_once_overdue_not_before():
     assert {x["id"]: x["status"] for x in r["robots"]}["R3"] == "dead"
     assert [x["id"] for x in r["robots"] if x["status"] == "dead"] == ["R3"]
     walk = out.adopted[1]["R1"]["R3"]
-    due = WALL0 + due_at(out.plan_t, walk, 1, SCALE)
+    plan_due = WALL0 + due_at(out.plan_t, walk, 1, SCALE)
+    # Its word: the last state it published before its kill (3 s after the plan) says how
+    # far it would go before it is back in contact; heard at most a window before it went.
+    (away,) = [t for t, who, _, text in out.logs
+               if who == "coordinator" and "robot R3 out of contact" in text]
+    step = int(next(text for t, who, _, text in out.logs if who == "coordinator"
+                    and "robot R3 out of contact" in text).split(" after ")[1].split()[0])
+    radios = Radios(TUNNEL, 5.0)
+    cost, rooms = next_contact(walk, step, lambda room: radios.reaches_base(room, []),
+                               2 * PROMISE_WINDOW_S / SCALE)
+    by_word = WALL0 + promised(away - PROMISE_WINDOW_S, cost, rooms, SCALE)
     (failure,) = [f for f in r["failures"] if f["robot"] == "R3"]
-    assert failure["detected_at"] >= due - 1e-6  # neither the coordinator
-    assert failure["replanned_at"] >= due - 1e-6  # nor the survivors before it is overdue
-    assert failure.get("robots_detected_at") is None or failure["robots_detected_at"] >= due - 1e-6
+    for seen in (failure["detected_at"], failure["replanned_at"],  # neither the coordinator
+                 failure.get("robots_detected_at") or by_word):  # nor the survivors
+        assert by_word - 1e-6 <= seen <= plan_due + 1e-6  # before it is overdue by its word
+        assert seen >= WALL0 + away + OVERDUE_MARGIN_S - 1e-6  # nor a margin after its going
+    assert failure["detected_at"] < plan_due - 10.0  # its walk comes back into range earlier
     assert failure["replan_epoch"] >= 2
+
+
+@needs_shared
+def test_a_robot_killed_beyond_its_relays_is_re_planned_by_its_word_not_its_walks_end():
+    """SubT's tunnel with relays: R2's walk comes back to its relays long before its end, its
+    states say so, and the fleet counts it overdue then (before: 400 s of a 56 s plan)."""
+    mine = load_mine(SUBT / "tunnel_circuit_practice_01.dot")
+    out = _run(mine, "visibility:max=20,relays=4", faults=[parse_fault("kill:R2:at=30")],
+               scale=0.1)
+    r = out.report
+    assert invariants.check(out, mine, 1) == []
+    assert r["complete"] and [x["id"] for x in r["robots"] if x["status"] == "dead"] == ["R2"]
+    plan_due = WALL0 + due_at(out.plan_t, out.adopted[1]["R1"]["R2"], 1, 0.1)
+    (failure,) = [f for f in r["failures"] if f["robot"] == "R2"]
+    assert failure["detected_at"] < plan_due - 100.0
+    assert r["wall_time_s"] < 300.0
 
 
 def test_full_comms_still_counts_a_vanished_token_dead_at_once():
