@@ -163,10 +163,11 @@ class Contact:
         return away_due(due, self.promises.get(rid), self.away_since[rid], epoch,
                         self.s.time_scale)
 
-    def heard_ahead(self, msg: p.RobotState) -> None:
-        """Note what a robot's state says of its next contact, and when we heard it."""
+    def heard_ahead(self, msg: p.RobotState, at: float) -> None:
+        """Note what a robot's state says of its next contact, and when it said it (`at`, its
+        stamp, wall: the robots reach the same due time, as from the plan)."""
         if self.carry:
-            self.promises[msg.robot] = promise_of(msg.next_contact, self._wall(), msg.epoch)
+            self.promises[msg.robot] = promise_of(msg.next_contact, at, msg.epoch)
 
     def check_overdue(self) -> None:
         """Count dead the robots out of contact that are overdue now; and every REACK_S,

@@ -218,7 +218,7 @@ class CoordinatorCore(Contact, Plans):
             if env is None:
                 return  # the network delivered it twice
             if robot:
-                self._robot_message(chunks[1], state, env.msg)
+                self._robot_message(chunks[1], state, env.msg, env.ts)
             elif e.key == k.fault("coordinator"):
                 f = p.expect_type(env.msg, p.Fault)
                 if f.action != "kill":

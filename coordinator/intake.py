@@ -97,8 +97,10 @@ class RobotIntake(Claims):
 
     # -- messages ---------------------------------------------------------------------------
 
-    def _robot_message(self, rid: str, state: bool, msg: p.Message) -> None:
-        """A message from robot `rid` (decoded and authenticated by `auth.open`)."""
+    def _robot_message(self, rid: str, state: bool, msg: p.Message,
+                       stamp: float | None = None) -> None:
+        """A message from robot `rid` (decoded and authenticated by `auth.open`; `stamp`:
+        its envelope's time, wall)."""
         if self.doubtful.items:
             self.doubts()
         self.progress_seen.heard_from(rid, self._wall())  # alive and stuck? (`contact`)
@@ -113,7 +115,7 @@ class RobotIntake(Claims):
                 self.walks_of(rid), msg.room, msg.step):
             self.decided[rid] = max(self.decided.get(rid, 0), msg.step + 1)
         if isinstance(msg, p.RobotState):
-            self._state(rid, msg)
+            self._state(rid, msg, self._wall() if stamp is None else stamp)
         elif isinstance(msg, p.RoomInspected):
             # A counted-dead robot's own result is refused, unless it disputes the one we hold:
             # kept, the worse verdict stands and a third robot decides (refused, a cut-off
@@ -172,10 +174,10 @@ class RobotIntake(Claims):
         if rid in self.pending_end and not isinstance(msg, p.RobotShutdown):
             self._shutdown(rid, self.pending_end.pop(rid), held=True)  # is its end due now?
 
-    def _state(self, rid: str, msg: p.RobotState) -> None:
+    def _state(self, rid: str, msg: p.RobotState, stamp: float) -> None:
         new = rid not in self.m.robots
         self.m.on_state(msg)
-        self.heard_ahead(msg)  # its next contact, by its word (`contact`)
+        self.heard_ahead(msg, stamp)  # its next contact, by its word (`contact`)
         if new:
             self._log(fx.info, f"robot {rid} joined (pid {msg.pid}, host {msg.host or '?'}, "
                       f"entrance {msg.entrance or 'any'})")

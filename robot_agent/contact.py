@@ -230,9 +230,10 @@ class Contact:
         ahead = next_contact(self.brain.route, self.run.step, self.reach, window)
         return None if ahead is None else [ahead[0], float(ahead[1])]
 
-    def heard_ahead(self, msg: p.RobotState, now: float) -> None:
-        """Note what a robot's state says of its next contact, and when we heard it."""
-        self.promises[msg.robot] = promise_of(msg.next_contact, now, msg.epoch)
+    def heard_ahead(self, msg: p.RobotState, at: float) -> None:
+        """Note what a robot's state says of its next contact, and when it said it (`at`, its
+        stamp in our time: every observer reaches the same due time, as from the plan)."""
+        self.promises[msg.robot] = promise_of(msg.next_contact, at, msg.epoch)
 
     def away_due(self, rid: str) -> float | None:
         """When `rid`, out of contact, should be back at the latest: its plan's due time, or

@@ -136,6 +136,8 @@ class Hearing:
                 # state period): learning it again changes nothing, so no step follows.
                 self.quiet = self._states.get(sender) == msg
                 self._states[sender] = msg
+                if self.carry:  # its next contact, by its word, as of its stamp (`contact`)
+                    self.heard_ahead(msg, opened.ts - self.out.wall0)
             self._learn(msg, now)
             self.learned(sender, msg, payload)
             if refusal is not None:
@@ -175,8 +177,6 @@ class Hearing:
             # says it is t: it is t at least, for what we do because of it.
             self.sim_now = t
         if isinstance(msg, p.RobotState):
-            if self.carry:
-                self.heard_ahead(msg, now)  # its next contact, by its word (`contact`)
             b.heard_trust(msg)
             b.heard_progress(msg.robot, msg.step)
             if msg.epoch > b.epoch:
