@@ -71,6 +71,18 @@ def walk_done(walk: Walk, progress: int, outside: str) -> bool:
     return progress >= end
 
 
+#: The statuses a robot's states give once it has sent its end.
+END_STATUSES = frozenset({"shutdown", "recalled"})
+
+
+def works_after_end(end_at: float | None, state: tuple[float, str] | None) -> bool:
+    """Whether a robot's newest state (its stamp, its status) was put after the newest end we
+    hold of it (`end_at`, its stamp) and says it is still at work: an honest robot's states say
+    shutdown from its end on, so that end was its thief's."""
+    return end_at is not None and state is not None and state[0] > end_at and (
+        state[1] not in END_STATUSES)
+
+
 def end_short(end_cost: float, walk: Walk) -> bool:
     """Whether a robot's end (its account's cost) stops short of `walk`, its route in a newer
     plan: that plan gives it more work, so the end was not its own (`contest_ends`, in the

@@ -127,6 +127,7 @@ class Hearing:
             msg, refusal = self.vet(key, sender, msg, payload, now)
             if msg is None:
                 return
+            self.stamped(sender, msg, opened.ts)  # a thief's end, taken back? (`vetting`)
             if isinstance(msg, p.RoomInspected):
                 self.held.setdefault(sender, {})[msg.room] = bytes(payload)
             elif isinstance(msg, p.ResultRelay):

@@ -47,6 +47,8 @@ class Vetting:
         self.unbacked: set[str] = set()  # robots that claimed an epoch they did not serve
         self.pending_end: dict[str, p.RobotShutdown] = {}  # robot -> its end, not believed yet
         self.end_cost: dict[str, float] = {}  # robot -> the cost its end (believed) says
+        self.end_at: dict[str, float] = {}  # robot -> the stamp of its newest end heard
+        self.state_at: dict[str, tuple[float, str]] = {}  # robot -> its newest state: stamp, status
         #: (robot, walks known, step) -> what its walks say of a state at that step (`_walked`)
         self._walked_at: dict[tuple[str, int, int], tuple[set[str], int, set[str]]] = {}
 
@@ -125,8 +127,9 @@ class Vetting:
         b, rid = self.brain, msg.robot
         recalled = msg.status == "recalled" and rid in b.dead
         back = rid in b.dead and rid in self.up
-        believed = recalled or not self.in_round(rid) and (back or claims.walk_done(
-            b.routes.get(rid, ()), b.progress.get(rid, 0), b.outside))
+        believed = recalled or not self.in_round(rid) and not claims.works_after_end(
+            self.end_at.get(rid), self.state_at.get(rid)) and (back or claims.walk_done(
+                b.routes.get(rid, ()), b.progress.get(rid, 0), b.outside))
         if not believed:
             self.pending_end[rid] = msg
             return
@@ -134,6 +137,26 @@ class Vetting:
         self.end_cost[rid] = msg.cost
         b.heard_progress(rid, len(b.routes.get(rid, ())))
         b.heard_done(rid, msg.inspected, recalled=recalled)
+
+    def stamped(self, sender: str, msg: p.Message, stamp: float) -> None:
+        """Note the stamps of a robot's ends and states; a state put after the end we believed
+        that says it is still at work (`claims.works_after_end`) takes that end back: it was a
+        thief's. (Found by the simulator: G60 max=5 run 413, with due times 1 ms apart: R2 held
+        a thief's end of R1 while R1 waited at the outside, led a round without it, and R1
+        led another; two plans of epoch 2.)"""
+        if isinstance(msg, p.RobotShutdown):
+            self.end_at[sender] = max(self.end_at.get(sender, stamp), stamp)
+            return
+        if not isinstance(msg, p.RobotState) or stamp < self.state_at.get(sender, (stamp,))[0]:
+            return
+        self.state_at[sender] = (stamp, msg.status)
+        b = self.brain
+        if sender in b.done and claims.works_after_end(self.end_at.get(sender),
+                                                        self.state_at[sender]):
+            b.done.discard(sender)
+            self.end_cost.pop(sender, None)
+            self.warn(f"robot {sender} is at work after an end of its: that end was not its "
+                      "own, not counting it done")
 
     def in_round(self, rid: str) -> bool:
         """`rid` committed to a round on our plan: it is not done, whoever says so (its end

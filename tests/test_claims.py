@@ -184,9 +184,9 @@ def _robot(rid: str) -> Robot:
 _ENCODERS: dict[str, p.Encoder] = {}
 
 
-def _from(rid: str, msg: p.Message) -> fx.Received:
+def _from(rid: str, msg: p.Message, stamp: float = 0.0) -> fx.Received:
     key = K.robot_state(rid) if isinstance(msg, p.RobotState) else K.robot_event(rid)
-    return fx.Received(key, _ENCODERS.setdefault(rid, p.Encoder(rid)).encode(msg, 0.0, key))
+    return fx.Received(key, _ENCODERS.setdefault(rid, p.Encoder(rid)).encode(msg, stamp, key))
 
 
 def test_a_commit_naming_the_receiver_dead_does_not_recall_it():
@@ -319,9 +319,41 @@ def _claim(rid: str, room: str, step: int) -> p.RoomClaimed:
     return p.RoomClaimed(robot=rid, room=room, epoch=1, step=step, cost=float(step))
 
 
-def _state_at(rid: str, step: int) -> p.RobotState:
-    return p.RobotState(robot=rid, pid=1, entrance=None, status="shutdown", epoch=1,
+def _state_at(rid: str, step: int, status: str = "shutdown") -> p.RobotState:
+    return p.RobotState(robot=rid, pid=1, entrance=None, status=status, epoch=1,
                         room=None, step=step, cost=0.0, inspected=[], ignored=[], q={})
+
+
+def test_an_end_followed_by_its_robot_at_work_was_not_its_own():
+    """G60 max=5 run 413: a thief's end of R1, believed once R1 stood at the end of its walk,
+    while R1 waited there in reserve for a robot out of contact; the others led a round
+    without R1, R1 led its own, two plans of one epoch. A state put after an end that says
+    its robot is at work takes that end back; its real end is believed as ever."""
+    r = _robot("R3")
+    end = len(r.core.brain.routes["R2"])
+    r.feed(_from("R2", _state_at("R2", end, "reserve"), WALL0 + 1.0))
+    r.feed(_from("R2", _shutdown("R2", []), WALL0 + 2.0))  # the thief's
+    assert "R2" in r.core.brain.done  # (nothing tells it apart yet)
+    r.feed(_from("R2", _state_at("R2", end, "reserve"), WALL0 + 3.0))
+    assert "R2" not in r.core.brain.done
+    r.feed(_from("R2", _shutdown("R2", []), WALL0 + 2.5))  # held back by the network
+    assert "R2" not in r.core.brain.done
+    r.feed(_from("R2", _state_at("R2", end), WALL0 + 4.0))  # its own: state and end
+    r.feed(_from("R2", _shutdown("R2", []), WALL0 + 4.0))
+    assert "R2" in r.core.brain.done
+    # A thief's end before its robot got there is held, and not believed when it does.
+    held = _robot("R3")
+    held.feed(_from("R2", _shutdown("R2", []), WALL0 + 2.0))
+    held.feed(_from("R2", _state_at("R2", end, "reserve"), WALL0 + 3.0))
+    assert "R2" not in held.core.brain.done
+
+
+@pytest.mark.parametrize("end_at,state,works", [
+    (None, (5.0, "moving"), False), (5.0, None, False), (5.0, (4.0, "moving"), False),
+    (5.0, (5.0, "moving"), False), (5.0, (6.0, "shutdown"), False),
+    (5.0, (6.0, "recalled"), False), (5.0, (6.0, "reserve"), True), (5.0, (6.0, "moving"), True)])
+def test_works_after_end(end_at, state, works):
+    assert claims.works_after_end(end_at, state) is works
 
 
 def test_a_shutdown_is_believed_once_its_robot_has_reached_the_end_of_its_walk():
