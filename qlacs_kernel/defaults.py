@@ -88,8 +88,8 @@ LATE_RESULT_S = 1.0
 OVERDUE_FACTOR = 2.0
 OVERDUE_MARGIN_S = 60.0
 #: A robot's word on its next contact (`qlacs_kernel.overdue.next_contact`) counts for a token
-#: that vanished at most this long after it was heard (a state period, a lease, latency); the
-#: robot speaks for twice this much travel ahead.
+#: that vanished at most this long after the state that said it (a state period, a lease,
+#: latency); the robot speaks for twice this much travel ahead.
 PROMISE_WINDOW_S = 5.0
 READ_ALLOWANCE_S = SENSOR_TIMEOUT_S * SENSOR_ATTEMPTS
 #: Under visibility: a robot counts one due back at base overdue only once it has heard base

@@ -18,6 +18,16 @@ contact now, `due` has passed, and it has not been heard from for a MARGIN eithe
 late in its walk is alive). Only then are its unreported rooms re-planned, by the rounds that
 re-plan a dead robot's rooms.
 
+Earlier by the robot's own word (`next_contact`, `promised`, `away_due`): a walk may come
+back into contact before its end, near base or near a relay. Each state a robot publishes
+says how far it would travel, and how many rooms it would read, before it is back in contact
+with base through the fixed radios it knows, were it to lose contact anywhere in the next
+2 x PROMISE_WINDOW_S of travel. Its observers count it due that much after the state's stamp
+(the same factor, allowance and margin) if its token vanished within PROMISE_WINDOW_S of that
+stamp (silent longer, it may have gone beyond what it spoke for: the plan's due time alone
+holds). Only the robot knows where it is and which plan it follows; from its stamp, every
+observer reaches the same instant, as from the plan.
+
 Alive but stuck is overdue too (`stuck`), under every comms model: liveliness is not
 progress (RACER's issue #53: a swarm went home early because a stuck drone kept its token, and
 its grids). A robot whose token is up but that has decided no further visit of its walk (the
@@ -92,26 +102,26 @@ def next_contact(walk: Sequence[Sequence], step: int, reach: Callable[[str], boo
     return max(float(walk[back][1]) - start, 0.0), rooms
 
 
-def promised(heard_at: float, cost: float, rooms: int, time_scale: float, *,
+def promised(said_at: float, cost: float, rooms: int, time_scale: float, *,
              factor: float = defaults.OVERDUE_FACTOR,
              margin_s: float = defaults.OVERDUE_MARGIN_S,
              read_s: float = defaults.READ_ALLOWANCE_S) -> float:
-    """When a robot heard at `heard_at` saying `next_contact` (cost, rooms) should be back in
-    contact at the latest: as `due_at`, from then."""
-    return heard_at + factor * cost * time_scale + read_s * rooms + margin_s
+    """When a robot whose state stamped `said_at` said `next_contact` (cost, rooms) should be
+    back in contact at the latest: as `due_at`, from then."""
+    return said_at + factor * cost * time_scale + read_s * rooms + margin_s
 
 
-#: A robot's word on its next contact as an observer keeps it: when heard, travel, rooms,
-#: and the epoch of the plan it followed then.
+#: A robot's word on its next contact as an observer keeps it: its state's stamp, travel,
+#: rooms, and the epoch of the plan it followed then.
 Promise = tuple[float, float, int, int]
 
 
-def promise_of(words: Sequence[float] | None, heard_at: float, epoch: int) -> Promise | None:
+def promise_of(words: Sequence[float] | None, said_at: float, epoch: int) -> Promise | None:
     """A state's `next_contact` as an observer keeps it; None if it has none, or not two
     finite numbers of 0 or more (then the plan's due time alone holds)."""
     if words is None or len(words) != 2 or not all(0 <= float(x) < math.inf for x in words):
         return None
-    return heard_at, float(words[0]), int(words[1]), epoch
+    return said_at, float(words[0]), int(words[1]), epoch
 
 
 def away_due(due: float | None, promise: Promise | None, away_since: float, epoch: int,
