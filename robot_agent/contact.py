@@ -220,6 +220,33 @@ class Contact:
                 return
         super().rounds(now)
 
+    def _closed_away(self) -> bool:
+        """Our round is complete and its plan was made (a participant follows a newer plan),
+        but every robot that follows one is out of contact: its plan cannot reach us."""
+        b = self.brain
+        newer = [r for r, e in self.ahead_of.items() if e > b.epoch and r not in b.dead]
+        return (self.carry and b.round is not None and bool(newer) and b.round_ready()
+                and not any(r in self.up for r in newer))
+
+    @property
+    def ahead(self) -> bool:
+        """`Recovery.ahead`, unless the plan we would fetch cannot reach us (`_closed_away`):
+        then the round goes on, and we compute its plan ourselves (`_leader_late`)."""
+        return super().ahead and not self._closed_away()
+
+    def _leader_late(self, now: float) -> bool:
+        """`Recovery._leader_late`, and at once if the leader followed the round's plan out of
+        contact (`_closed_away`): the plan depends only on the commits, which we hold, and it
+        is computed under the next epoch past every one we heard of (`Recovery._replan`), so it
+        meets no other of its epoch. (Found by the simulator: T max=20, relays=4, run 559: R3
+        left contact as R1 closed a sensor round, and stood still for 490 s waiting for R1's
+        plan, until the others counted it overdue.)"""
+        if self._closed_away():
+            self.info(f"round leader {self.brain.round_leader()} made the round's plan out of "
+                      "contact: computing it here")
+            return True
+        return super()._leader_late(now)
+
     def contact_ahead(self) -> list[float] | None:
         """What our states say of our next contact (`qlacs_kernel.overdue.next_contact`):
         under visibility with the carry policy, once we follow a plan and know the mine."""

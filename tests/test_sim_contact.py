@@ -152,6 +152,9 @@ SUBT_CASES = [
      "sensor round: another took it for done and led the round without it, two plans for "
      "epoch 3", "visibility:max=10", 502,
      ["byzantine:R1:at=3.836", "robot-sensor:R1:rc:low:factor=0.867", "sensor:4:rc:stuck"]),
+    ("a robot left contact as the leader closed a sensor round, and stood still 490 s waiting "
+     "for a plan that could not reach it, until the others counted it overdue",
+     "visibility:max=20,relays=4", 559, ["robot-sensor:R2:rc:low:factor=0.602"]),
 ]
 
 
