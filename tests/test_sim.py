@@ -182,3 +182,59 @@ def test_an_unreachable_dask_scheduler_is_an_error_naming_it(monkeypatch):
                       scheduler="tcp://127.0.0.1:9")
     with pytest.raises(ConfigError, match="tcp://127.0.0.1:9: no Dask scheduler reached"):
         list(camp.run(c))
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(entry))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline") as f:
+            return f.read()
+    except OSError:
+        return ""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's parent-death signal")
+def test_a_campaign_sent_sigterm_leaves_no_worker_running():
+    """Killed or sent SIGTERM, a campaign's process runs no clean-up: its local workers went on
+    with their chunks (hundreds of runs) under init. They die with it now."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "deploy", "sim", "--runs", "2000",
+                             "--workers", "2", "--robots", "3"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60  # a hang guard: two spawned workers running
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.2)
+            workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
+        assert len(workers) == 2, "the campaign's workers did not start"
+        time.sleep(1.0)  # into their chunks (the signal is set as each starts)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
+            time.sleep(0.1)
+        left = [w for w in workers if os.path.exists(f"/proc/{w}")]
+        assert not left, f"workers {left} outlived their campaign"
+    finally:
+        proc.kill()
+        proc.wait()
+        for w in workers:
+            try:
+                os.kill(w, signal.SIGKILL)
+            except ProcessLookupError:
+                pass

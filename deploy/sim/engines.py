@@ -9,7 +9,10 @@ plans a campaign's first plan once and keeps its memoised re-plans across the ru
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import os
+import signal
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -21,6 +24,7 @@ ENGINES = ("local", "dask")
 #: not mostly the scheduler's overhead and the worker's first plan.
 DASK_CHUNK = 25
 CONNECT_TIMEOUT_S = 10  # seconds to reach the scheduler
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def check(engine: str, scheduler: str | None) -> None:
@@ -45,9 +49,24 @@ def local(fn: Callable[[Any, list[int]], list], c: Any, seeds: list[int],
         return
     chunks = [seeds[i::workers] for i in range(workers)]
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_die_with,
+                             initargs=(os.getpid(),)) as pool:
         results = [r for rs in pool.map(fn, [c] * workers, chunks) for r in rs]
     yield from sorted(results, key=lambda r: r.seed)
+
+
+def _die_with(parent: int) -> None:
+    """A worker ends with the campaign that started it, however that ends: killed or sent
+    SIGTERM, the campaign's process runs no clean-up, and its workers went on with their
+    chunks, hundreds of runs, parented to init. Linux's parent-death signal (prctl
+    PR_SET_PDEATHSIG); elsewhere nothing is set."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # it went before the signal was set
+        os._exit(1)
 
 
 def dask(fn: Callable[[Any, list[int]], list], c: Any, seeds: list[int],
