@@ -130,11 +130,16 @@ def away_due(due: float | None, promise: Promise | None, away_since: float, epoc
     """The due time of a robot out of contact since `away_since`: its plan's (`due`, from
     the plan of `epoch`), or earlier by its last word (`promise`) if that came within
     `window_s` before its token vanished (further back it may have gone beyond what it spoke
-    for) and under a plan no older (it may have taken up the newer one since)."""
-    if (due is None or promise is None or away_since - promise[0] > window_s
-            or promise[3] < epoch):
+    for) and under a plan no older (it may have taken up the newer one since). Under a newer
+    plan than ours its word alone holds: our plan's due time is for a route it left. (Found
+    by the simulator: T max=10 run 98, base had not taken the survivor's re-plan and counted
+    it overdue by the first plan's due time, long past.)"""
+    if promise is None or away_since - promise[0] > window_s or promise[3] < epoch:
         return due
-    return min(due, promised(promise[0], promise[1], promise[2], time_scale))
+    said = promised(promise[0], promise[1], promise[2], time_scale)
+    if promise[3] > epoch:
+        return said
+    return due if due is None else min(due, said)
 
 
 def overdue(due: float, last_heard: float, in_contact: bool, now: float, *,

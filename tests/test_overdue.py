@@ -110,6 +110,9 @@ def test_a_promise_counts_only_if_fresh_and_under_the_plan_followed():
     assert rules.away_due(plan_due, words, 100.0 + defaults.PROMISE_WINDOW_S + 0.1, 3,
                             0.5) == plan_due
     assert rules.away_due(plan_due, words, 104.0, 4, 0.5) == plan_due  # a newer plan since
+    # Its word is for a newer plan than ours: ours is for a route it left.
+    assert rules.away_due(50.0, words, 104.0, 2, 0.5) == by_word
+    assert rules.away_due(None, words, 104.0, 2, 0.5) == by_word
     assert rules.away_due(plan_due, None, 104.0, 3, 0.5) == plan_due
     assert rules.away_due(None, words, 104.0, 3, 0.5) is None
 

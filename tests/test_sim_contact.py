@@ -155,6 +155,9 @@ SUBT_CASES = [
     ("a robot left contact as the leader closed a sensor round, and stood still 490 s waiting "
      "for a plan that could not reach it, until the others counted it overdue",
      "visibility:max=20,relays=4", 559, ["robot-sensor:R2:rc:low:factor=0.602"]),
+    ("the survivor counted a robot overdue by its later word, which base had not heard; base "
+     "held the re-plan, and counted the survivor overdue by the first plan's due time",
+     "visibility:max=10", 98, ["kill:R2:after=2", "kill:R4:at=9.852", "kill:R3:after=2"]),
 ]
 
 
