@@ -26,8 +26,16 @@ from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import (Progress, Promise, away_due, due_at, next_check, overdue,
-                                  promise_of, stuck)
+from qlacs_kernel.overdue import (
+    Progress,
+    Promise,
+    away_due,
+    due_at,
+    next_check,
+    overdue,
+    promise_of,
+    stuck,
+)
 
 #: How often, under visibility, the coordinator acknowledges every robot's stored results
 #: again (a robot that was out of contact for less than a lease saw no token go, yet may

@@ -38,8 +38,17 @@ from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.defaults import CONTACT_GRACE_S, PROMISE_WINDOW_S
 from qlacs_kernel.keys import natural_key
-from qlacs_kernel.overdue import (Progress, Promise, away_due, due_at, next_check,
-                                  next_contact, overdue, promise_of, stuck)
+from qlacs_kernel.overdue import (
+    Progress,
+    Promise,
+    away_due,
+    due_at,
+    next_check,
+    next_contact,
+    overdue,
+    promise_of,
+    stuck,
+)
 from robot_agent.brain import _HEARD, PASS, Brain, Visit
 from robot_agent.qlearning import SHUTDOWN
 

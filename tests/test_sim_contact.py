@@ -14,12 +14,11 @@ from deploy.sim import invariants, schedule
 from deploy.sim.campaign import Campaign
 from deploy.sim.campaign import _check as campaign_check
 from deploy.sim.mission import WALL0, SimSpec, simulate
-from qlacs_kernel.comms import parse_comms
+from qlacs_kernel.comms import Radios, parse_comms
+from qlacs_kernel.defaults import OVERDUE_MARGIN_S, PROMISE_WINDOW_S
 from qlacs_kernel.fault_specs import parse_fault
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
-from qlacs_kernel.comms import Radios
-from qlacs_kernel.defaults import OVERDUE_MARGIN_S, PROMISE_WINDOW_S
 from qlacs_kernel.overdue import due_at, next_contact, promised
 
 
