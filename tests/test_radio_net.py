@@ -413,17 +413,21 @@ if sys.argv[1] == "recv":
     # Room for every datagram (as root: SO_RCVBUFFORCE), so only the bridge loses any even
     # when this process is slow to read them.
     s.setsockopt(socket.SOL_SOCKET, 33, 1 << 23)
-    s.bind((sys.argv[2], 9999)); s.settimeout(5.0); got = {"s": 0, "l": 0}
+    s.bind((sys.argv[2], 9999)); s.settimeout(60.0); got = {"s": 0, "l": 0, "e": 0}
     print("ready", flush=True)
-    try:
+    try:  # until the sender's end marks (a loaded sender may pause long), then 1 s quiet
         while True:
             got[s.recv(2000)[:1].decode()] += 1
+            if got["e"]:
+                s.settimeout(1.0)
     except socket.timeout:
-        print(got["s"], got["l"], flush=True)
+        print(got["s"], got["l"], got["e"], flush=True)
 else:
     for i in range(int(sys.argv[3])):
         s.sendto(b"s" * 64, (sys.argv[2], 9999)); s.sendto(b"l" * 1200, (sys.argv[2], 9999))
         time.sleep(0.001)
+    for i in range(20):  # end marks, small frames: some fade too
+        s.sendto(b"e" * 64, (sys.argv[2], 9999))
 """
 
 
@@ -446,21 +450,21 @@ def test_the_bridge_drops_each_pairs_frames_by_their_size_and_its_chance(tmp_pat
             assert recv.stdout.readline().strip() == "ready"
             subprocess.run([*ns.prefix(base.netns), sys.executable, "-c", _UDP, "send",
                             r1.address, str(n)], check=True, timeout=60)
-            small, full = map(int, recv.stdout.readline().split())
+            small, full, marks = map(int, recv.stdout.readline().split())
         finally:
             stop_group(recv, grace_s=3)
             recv.stdout.close()
-        return small, full
+        return small, full, 20 - marks
 
     try:
         ns.build()
         ns.fade({(base.port, r1.port): (0.2, 0.8)})
-        small, full = send_and_count(500)
+        small, full, marks_lost = send_and_count(500)
         assert 330 <= small <= 470 and 50 <= full <= 150, (small, full)  # 400 and 100 expected
-        lost = 1000 - small - full  # and a few ARP frames, which fade too
+        lost = 1000 - small - full + marks_lost  # and a few ARP frames, which fade too
         assert lost <= ns.faded() <= lost + 20, (lost, ns.faded())
         ns.fade({})
-        assert send_and_count(200) == (200, 200)
+        assert send_and_count(200) == (200, 200, 0)
     finally:
         ns.close()
     assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
