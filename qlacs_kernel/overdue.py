@@ -90,14 +90,11 @@ def next_contact(walk: Sequence[Sequence], step: int, reach: Callable[[str], boo
     while last + 1 < n and float(walk[last + 1][1]) - start <= window_cost:
         last += 1
     last = min(last + 1, n - 1)
-    ok = [reach(str(walk[i][0])) for i in range(here, n)]
-    back = last
-    for i in range(here, last + 1):
-        if not ok[i - here]:
-            j = next((k for k in range(i + 1, n) if ok[k - here]), n - 1)
-            back = max(back, j)
-            if back == n - 1:
-                break
+    # The way back from the window's last room out of reach is the latest of all (the first
+    # room in reach after a room only moves later with it).
+    away = next((i for i in range(last, here - 1, -1) if not reach(str(walk[i][0]))), None)
+    back = last if away is None else max(last, next(
+        (k for k in range(away + 1, n) if reach(str(walk[k][0]))), n - 1))
     rooms = len({str(x[0]) for x in walk[min(step, back):back + 1]})
     return max(float(walk[back][1]) - start, 0.0), rooms
 

@@ -3,6 +3,7 @@ the byte, every invariant held over thousands of schedules, planted bugs found a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -188,12 +189,10 @@ def _children(pid: int) -> list[int]:
     out = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
-                        out.append(int(entry))
-            except (OSError, IndexError, ValueError):
-                pass
+            with contextlib.suppress(OSError, IndexError, ValueError), \
+                    open(f"/proc/{entry}/stat") as f:
+                if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(entry))
     return out
 
 
@@ -222,7 +221,7 @@ def test_a_campaign_sent_sigterm_leaves_no_worker_running():
             time.sleep(0.2)
             workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
         assert len(workers) == 2, "the campaign's workers did not start"
-        time.sleep(1.0)  # into their chunks (the signal is set as each starts)
+        # (At any point: one not yet past its initializer finds its parent gone there.)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
         deadline = time.monotonic() + 30
@@ -234,7 +233,5 @@ def test_a_campaign_sent_sigterm_leaves_no_worker_running():
         proc.kill()
         proc.wait()
         for w in workers:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(w, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
