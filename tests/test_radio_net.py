@@ -458,6 +458,9 @@ def test_the_bridge_drops_each_pairs_frames_by_their_size_and_its_chance(tmp_pat
 
     try:
         ns.build()
+        # Unfaded first, which also resolves R1's address: a faded ARP exchange would hold
+        # every frame for the 1 s ARP retry, and the kernel keeps only the last few queued.
+        assert send_and_count(200) == (200, 200, 0)
         ns.fade({(base.port, r1.port): (0.2, 0.8)})
         small, full, marks_lost = send_and_count(500)
         assert 330 <= small <= 470 and 50 <= full <= 150, (small, full)  # 400 and 100 expected
