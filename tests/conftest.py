@@ -152,6 +152,18 @@ class Qlacs:
 
 
 @pytest.fixture
+def dot_mine(tmp_path) -> Path:
+    """A three-tile map in the SubT .dot format, which gives no coordinates (the shared SubT
+    maps are not in every checkout)."""
+    path = tmp_path / "three_tiles.dot"
+    path.write_text('graph {\n  0 [label="0::base_station::BaseStation"];\n'
+                    '  1 [label="1::tunnel_tile_1::tile_1"];\n'
+                    '  2 [label="2::tunnel_tile_1::tile_2"];\n'
+                    '  0 -- 1 [label=1];\n  1 -- 2 [label=1];\n}\n')
+    return path
+
+
+@pytest.fixture
 def qlacs(tmp_path):
     q = Qlacs(tmp_path)
     yield q

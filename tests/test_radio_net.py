@@ -382,7 +382,7 @@ def test_a_robot_out_of_base_range_is_heard_through_a_radio_in_range_of_both(tmp
     assert not {plan.switch, *(r.netns for r in plan.radios)} & _namespaces()
 
 
-def test_fading_on_the_bridge_is_the_simulators_chance_per_pair_of_radios():
+def test_fading_on_the_bridge_is_the_simulators_chance_per_pair_of_radios(dot_mine):
     """`fade_losses`: per ordered port pair in one component, `Fading.drop` of a small and a
     full frame (the simulator's per-message rule over the same route); none across a cut."""
     mine = generate_mine("tunnel", 30, 1, 3)
@@ -403,7 +403,7 @@ def test_fading_on_the_bridge_is_the_simulators_chance_per_pair_of_radios():
     assert not [k for k in cut_ports(plan, labels) if k in losses]
     # A mine without coordinates (a SubT .dot map) cannot fade: one line.
     with pytest.raises(ConfigError, match="no coordinates"):
-        Fading(Radios(load_mine(SUBT / "tunnel_circuit_practice_01.dot"), 10.0), 1.0)
+        Fading(Radios(load_mine(dot_mine), 10.0), 1.0)
 
 
 _UDP = """

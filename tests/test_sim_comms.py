@@ -130,7 +130,7 @@ def test_a_generated_tunnel_mission_with_visibility_runs_to_its_end():
     assert out.ended and out.report is not None
 
 
-def test_qlacs_sim_takes_comms_and_run_refuses_fading_without_coordinates_in_one_line():
+def test_qlacs_sim_takes_comms_and_run_refuses_fading_without_coordinates_in_one_line(dot_mine):
     def qlacs(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "deploy", *args], capture_output=True,
                               text=True, timeout=120, cwd=REPO, stdin=subprocess.DEVNULL)
@@ -144,6 +144,6 @@ def test_qlacs_sim_takes_comms_and_run_refuses_fading_without_coordinates_in_one
     # qlacs run takes visibility, relays and fading (tests/test_radio_net.py); fading needs a
     # mine with coordinates, which a SubT .dot map has not:
     real = qlacs("run", "--comms", "visibility:fading=on", "--time-scale", "0", "--mine",
-                 str(SUBT / "tunnel_circuit_practice_01.dot"))
+                 str(dot_mine))
     assert real.returncode == 2 and "has no coordinates" in real.stderr
     assert len(real.stderr.strip().splitlines()) == 1
