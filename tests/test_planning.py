@@ -541,18 +541,27 @@ def test_the_polish_skips_only_donors_it_would_score_to_nothing(monkeypatch) -> 
     paths = [np.array([s, *visits[k::24], red.goal], dtype=np.intp)
              for k, s in enumerate(red.starts)]
     knn = neighbour_lists(red.D, red.pool, 10)[:, :8]
-    scored = 0
-    real = ls._moves
+    scored = made = 0
+    real, make = ls._moves, ls._Routes.make
 
     def counted(*args):
         nonlocal scored
         scored += 1
         return real(*args)
 
+    def moved(self, *args):
+        nonlocal made
+        made += 1
+        return make(self, *args)
+
     monkeypatch.setattr(ls, "_moves", counted)
+    monkeypatch.setattr(ls._Routes, "make", moved)
     fast = ls.local_search(red.D, paths, 1e-9, polish=True, knn=knn)
-    fast_scored, scored = scored, 0
+    fast_scored, fast_made, scored = scored, made, 0
     monkeypatch.setattr(ls._Quiet, "known", lambda self, a, sig: False)
     slow = ls.local_search(red.D, paths, 1e-9, polish=True, knn=knn)
     assert [p.tolist() for p in fast] == [p.tolist() for p in slow]
-    assert fast_scored < 0.8 * scored  # and it did skip many (here 1,232 of 1,920)
+    assert fast_scored < 0.9 * scored  # and it did skip some (here 650 of 778)
+    # The polish drains one donor before it scores the next: about two scorings a move (here
+    # 650 for 316); rescanning every longer donor after each move took four.
+    assert fast_scored <= 2.5 * fast_made

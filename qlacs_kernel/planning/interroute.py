@@ -16,6 +16,15 @@ import numpy as np
 from .intraroute import MAX_SEG, submatrix
 
 
+def _at(x: np.ndarray, shape: tuple[int, ...], r: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """x broadcast to the candidate grid `shape`, at the cells (r, c)."""
+    if x.shape == shape:
+        return x[r, c]
+    if x.shape == (shape[0], 1):
+        return x[r, 0]
+    return np.broadcast_to(x, shape)[r, c]
+
+
 def _pick(
     new_a: np.ndarray, new_b: np.ndarray, ca: float, cb: np.ndarray, eps: float
 ) -> tuple[float, float, int] | None:
@@ -40,8 +49,7 @@ def _pick(
             return None
     shape = hi.shape
     r, c = np.unravel_index(tie, shape)
-    na = np.broadcast_to(new_a, shape)[r, c]
-    nb = np.broadcast_to(new_b, shape)[r, c]
+    na, nb = _at(new_a, shape, r, c), _at(new_b, shape, r, c)
     lows = np.minimum(na, nb)
     k = int(np.argmin(lows))
     return float(max(na[k], nb[k])), float(lows[k]), int(tie[k])
@@ -178,8 +186,11 @@ def granular_moves(
     def edge_cols(nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate edges y (P[y] -> P[y+1]) touching the given neighbour positions, plus the
         receivers' end edges; returns (columns clamped into range, +inf where invalid)."""
-        c = np.concatenate((nb, nb - 1, np.broadcast_to(ends, (nb.shape[0], ends.size))),
-                           axis=1)
+        if ends.size:
+            c = np.concatenate((nb, nb - 1, np.broadcast_to(ends, (nb.shape[0], ends.size))),
+                               axis=1)
+        else:
+            c = np.concatenate((nb, nb - 1), axis=1)
         bad = (c < 0) | (c > L - 2)
         c = np.where(bad, 0, c)
         return c, np.where(bad, np.inf, 0.0)

@@ -67,6 +67,11 @@ class _Near:
         for k, p in enumerate(paths):
             self.owner[p[1:-1]] = k
 
+    def moved(self, paths: list[np.ndarray], a: int, b: int) -> None:
+        """After a move between routes a and b: the visits it moved changed hands, no other."""
+        self.owner[paths[a][1:-1]] = a
+        self.owner[paths[b][1:-1]] = b
+
 
 def _moves(D: np.ndarray, pa: np.ndarray, ca: float, oth: Others, eps: float,
            near: _Near | None) -> list[tuple[float, float, int, tuple]]:
@@ -100,53 +105,124 @@ class _Quiet:
         self._none[a] = sig
 
 
-def _best_move(
-    D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, polish: bool,
-    near: _Near | None = None, quiet: _Quiet | None = None,
-) -> tuple[int, int, int, tuple] | None:
-    """The move to make next, as (donor, receiver, position in receiver, move), or None.
+def _donor_move(
+    D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, a: int,
+    ids: list[int], near: _Near | None, quiet: _Quiet | None,
+) -> tuple[float, float, int, int, tuple] | None:
+    """Donor a's best move into the routes `ids`, as (max, min, receiver, position in the
+    receiver, move), or None; `quiet` skips the scoring when a and `ids` are as they were the
+    last time it found nothing."""
+    sig = quiet.signature(a, ids) if quiet is not None else None
+    if sig is not None and quiet.known(a, sig):
+        return None
+    oth = Others(D, paths, costs, ids)
+    best: tuple[float, float, int, int, tuple] | None = None
+    for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
+        if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
+            b, y = oth.locate(x)
+            best = (hi, lo, b, y, mv)
+    if best is None and sig is not None:
+        quiet.note(a, sig)
+    return best
 
-    Donors are the critical routes, each scored against every other route (with candidate
-    lists, every other route near it). With polish, when no critical route can improve, the
-    other routes are tried as donors too, longest first, each against the routes no longer
-    than itself (the pair criterion needs the donor to be the longer one); this lowers the
-    shorter routes once the makespan is stuck. `quiet` skips donors whose moves were scored
-    to nothing and whose routes and receivers have not changed since.
-    """
-    m = len(paths)
-    top = float(costs.max())
-    order = np.argsort(-costs, kind="stable").tolist()
-    critical = [a for a in order if costs[a] >= top - eps]
-    best: tuple[float, float, int, int, int, tuple] | None = None
-    if near is not None:
-        near.refresh(paths)
 
-    def score(a: int, ids: list[int]) -> None:
-        nonlocal best
-        sig = quiet.signature(a, ids) if quiet is not None else None
-        if sig is not None and quiet.known(a, sig):
-            return
-        oth = Others(D, paths, costs, ids)
-        found = False
-        for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
-            found = True
+class _Routes:
+    """The routes under search, their costs, and what follows each move: the candidate lists'
+    owners, the quiet donors' versions, the routes touched and the moves made."""
+
+    def __init__(self, D: np.ndarray, paths: list[np.ndarray], near: _Near | None) -> None:
+        self.D, self.paths, self.near = D, paths, near
+        self.costs = np.array([path_cost(D, p) for p in paths])
+        self.quiet = _Quiet(len(paths))
+        self.touched: set[int] = set()
+        self.moves = 0
+        if near is not None:
+            near.refresh(paths)
+
+    def make(self, a: int, b: int, y: int, mv: tuple) -> None:
+        paths, costs = self.paths, self.costs
+        paths[a], paths[b] = apply_move(paths[a], paths[b], mv, y)
+        costs[a], costs[b] = path_cost(self.D, paths[a]), path_cost(self.D, paths[b])
+        if self.near is not None:
+            self.near.moved(paths, a, b)
+        self.quiet.touch(a)
+        self.quiet.touch(b)
+        self.touched.update((a, b))
+        self.moves += 1
+
+    def donor_move(self, a: int, ids: list[int],
+                   eps: float) -> tuple[float, float, int, int, tuple] | None:
+        """Donor a's best move into the routes `ids`, as (max, min, receiver, position in the
+        receiver, move), or None; skipped when a and `ids` are as they were the last time it
+        found nothing."""
+        quiet = self.quiet
+        sig = quiet.signature(a, ids)
+        if quiet.known(a, sig):
+            return None
+        oth = Others(self.D, self.paths, self.costs, ids)
+        best: tuple[float, float, int, int, tuple] | None = None
+        for hi, lo, x, mv in _moves(self.D, self.paths[a], float(self.costs[a]), oth, eps,
+                                    self.near):
             if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
                 b, y = oth.locate(x)
-                best = (hi, lo, a, b, y, mv)
-        if not found and sig is not None:
+                best = (hi, lo, b, y, mv)
+        if best is None:
             quiet.note(a, sig)
+        return best
 
+
+def _best_move(rs: _Routes, eps: float) -> tuple[int, int, int, tuple] | None:
+    """The best move out of a critical route (cost within eps of the makespan), as (donor,
+    receiver, position in receiver, move), or None. Each critical route is scored against
+    every other route (with candidate lists, every other route near it)."""
+    costs, m = rs.costs, len(rs.paths)
+    top = float(costs.max())
+    critical = [a for a in np.argsort(-costs, kind="stable").tolist()
+                if costs[a] >= top - eps]
+    best: tuple[float, float, int, int, int, tuple] | None = None
     for a in critical:
-        score(a, _receivers(a, paths, m, near, [b for b in range(m) if b != a]))
-    if best is None and polish:
-        for a in order[len(critical) :]:
+        ids = _receivers(a, rs.paths, m, rs.near, [b for b in range(m) if b != a])
+        found = rs.donor_move(a, ids, eps)
+        if found is not None and (best is None or _lex_better(found[:2], best[:2], eps)):
+            best = (found[0], found[1], a, *found[2:])
+    return None if best is None else best[2:]
+
+
+def _critical_moves(rs: _Routes, eps: float, cap: int) -> None:
+    while rs.moves < cap and (found := _best_move(rs, eps)) is not None:
+        rs.make(*found)
+
+
+def _polish_pass(rs: _Routes, eps: float, cap: int, stop: Callable[[], bool] | None) -> bool:
+    """Once no critical route can improve: every other route, longest first, donates to the
+    routes no longer than itself (the pair criterion needs the donor to be the longer one),
+    its best move each time until it has none, and then the critical routes make the moves
+    that opened for them; this lowers the shorter routes once the makespan is stuck. Returns
+    False when `stop` said to stop.
+
+    Each donor is drained before the next is scored, so a move costs about one scoring, not
+    one for every longer donor whose receivers it touched (issue 16: the 64-route polish of a
+    1,000-room plan scored ~10 donors per move and took 90 % of the plan's time)."""
+    costs, m = rs.costs, len(rs.paths)
+    top = float(costs.max())
+    for a in np.argsort(-costs, kind="stable").tolist():
+        if costs[a] >= top - eps:
+            continue  # critical: `_best_move`'s
+        made = rs.moves
+        while rs.moves < cap:
+            if stop is not None and stop():
+                return False
             ok = [b for b in range(m) if b != a and costs[b] <= costs[a] + eps]
             if not ok:
-                continue
-            score(a, _receivers(a, paths, m, near, ok))
-            if best is not None:
                 break
-    return None if best is None else best[2:]
+            found = rs.donor_move(a, _receivers(a, rs.paths, m, rs.near, ok), eps)
+            if found is None:
+                break
+            rs.make(a, *found[2:])
+        if rs.moves > made:
+            _critical_moves(rs, eps, cap)
+            top = float(costs.max())
+    return True
 
 
 def local_search(
@@ -165,8 +241,8 @@ def local_search(
     critical route into any other route as long as one improves (relocation and swaps already
     insert at the best place, so the routes are not re-optimised after each move). The search
     ends when a round's inter-route phase finds nothing and the intra-route phase then changes
-    nothing. polish=True also improves the non-critical routes (see `_best_move`); it is used
-    once on the final plan, where it shortens the walks of the robots that finish early.
+    nothing. polish=True also improves the non-critical routes (see `_polish_pass`); it is
+    used once on the final plan, where it shortens the walks of the robots that finish early.
 
     dirty: the routes to re-optimise first (default all; the others are known to be 2-opt and
     Or-opt optimal). stop: polled between moves; when it returns True the routes are returned
@@ -181,33 +257,31 @@ def local_search(
         paths[r] = optimize_route(D, paths[r], eps)
     if m < 2:
         return paths
-    near = None if knn is None else _Near(knn, D.shape[0])
-    costs = np.array([path_cost(D, p) for p in paths])
+    rs = _Routes(D, paths, None if knn is None else _Near(knn, D.shape[0]))
     cap = 50 * (sum(len(p) for p in paths) + m)
-    moves = 0
-    quiet = _Quiet(m)
-    while moves < cap:
-        touched: set[int] = set()
-        while moves < cap:
+    while rs.moves < cap:
+        rs.touched = set()
+        while rs.moves < cap:
             if stop is not None and stop():
                 return paths
-            found = _best_move(D, paths, costs, eps, polish, near, quiet)
-            if found is None:
+            found = _best_move(rs, eps)
+            if found is not None:
+                rs.make(*found)
+                continue
+            if not polish:
                 break
-            a, b, y, mv = found
-            paths[a], paths[b] = apply_move(paths[a], paths[b], mv, y)
-            costs[a], costs[b] = path_cost(D, paths[a]), path_cost(D, paths[b])
-            quiet.touch(a)
-            quiet.touch(b)
-            touched.update((a, b))
-            moves += 1
+            before = rs.moves
+            if not _polish_pass(rs, eps, cap, stop):
+                return paths
+            if rs.moves == before:
+                break
         changed = False
-        for r in sorted(touched):
+        for r in sorted(rs.touched):
             q = optimize_route(D, paths[r], eps)
             c = path_cost(D, q)
-            if c < costs[r] - eps:
-                paths[r], costs[r], changed = q, c, True
-                quiet.touch(r)
+            if c < rs.costs[r] - eps:
+                paths[r], rs.costs[r], changed = q, c, True
+                rs.quiet.touch(r)
         if not changed:
             break
     return paths
