@@ -133,10 +133,10 @@ class CoordinatorCore(Contact, Plans):
         self._clock(now)
         self._out = []
         k, s, m = self.keys, self.s, self.m
-        self._out += [fx.Declare(k.alive("coordinator", "main")), fx.Subscribe(k.robot_states),
-                      fx.Subscribe(k.robot_events), fx.Watch(k.alive_all("robot")),
-                      fx.Watch(k.alive_all("sensors")), fx.Subscribe(k.fault_notice),
-                      fx.Subscribe(k.fault("coordinator"))]
+        self._out += [fx.Declare(k.alive("coordinator", "main")),
+                      fx.Subscribe(k.robot_states, latest=True), fx.Subscribe(k.robot_events),
+                      fx.Watch(k.alive_all("robot")), fx.Watch(k.alive_all("sensors")),
+                      fx.Subscribe(k.fault_notice), fx.Subscribe(k.fault("coordinator"))]
         if self.sim_now is not None:
             self._out.append(fx.Subscribe(k.clock_tick))
         if self.plan_payload is not None:

@@ -93,9 +93,16 @@ Event = Received | Liveliness | Reply | QueryDone | Asked | Wake | Resumed | Int
 
 @dataclass(frozen=True, slots=True)
 class Subscribe:
-    """Deliver every sample put on keys matching `key` (a key expression) as `Received`."""
+    """Deliver every sample put on keys matching `key` (a key expression) as `Received`.
+
+    latest: each sample supersedes the ones put before it on the same key (a robot's full
+    state, which only grows): of the samples of one key waiting to be read, only the newest
+    is delivered. A process that falls behind then reads one state per robot, not every one
+    it was sent (issue 16: 64 robots on two cores each fell further behind reading the
+    others' states until their sensors' replies came too late)."""
 
     key: str
+    latest: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -110,8 +110,8 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
         self._join_started, self._join_until = now, now + self.s.join_timeout_s
         self.run.status = "waiting"
         acts: list = [fx.Declare(k.alive("robot", me))]
-        acts += [fx.Subscribe(key) for key in (k.plan, k.robot_events, k.robot_states, k.acks,
-                                               k.control, k.fault(me))]
+        acts += [fx.Subscribe(key, latest=key == k.robot_states) for key in (  # states: full
+            k.plan, k.robot_events, k.robot_states, k.acks, k.control, k.fault(me))]
         if self.sim:
             acts.append(fx.Subscribe(k.clock_tick))
         acts += [fx.Watch(k.alive_all(role)) for role in ("robot", "coordinator", "sensors")]

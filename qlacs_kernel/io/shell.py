@@ -27,7 +27,7 @@ import zenoh
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel.caps import Caps, sender_of
-from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, newest_only, reliable_put
 from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
@@ -90,7 +90,8 @@ class Shell:
                 now = self.now()
                 gap = now - last - wait - computing
                 last, computing = now, 0.0
-                events = [e for e in map(self._event, [first, *self.inbox.drain()]) if e]
+                batch = newest_only([first, *self.inbox.drain()])
+                events = [e for e in map(self._event, batch) if e]
                 if gap > GAP_FLOOR_S:
                     events.insert(0, fx.Resumed(round(gap, 6)))
                 if self.stop.is_set() and not self._interrupted:
@@ -150,7 +151,7 @@ class Shell:
                     with query:
                         query.reply_err(a.error)
         elif isinstance(a, fx.Subscribe):
-            self.inbox.subscribe(a.key, "sub")
+            self.inbox.subscribe(a.key, "latest" if a.latest else "sub")
         elif isinstance(a, fx.Watch):
             self.inbox.watch_liveliness(a.key, "live")
         elif isinstance(a, fx.Offer):
@@ -177,7 +178,7 @@ class Shell:
     def _event(self, d: Delivery | Any) -> Any:
         if d is None or isinstance(d, (fx.Reply, fx.QueryDone)):
             return d
-        if d.channel == "sub":  # a DELETE on a subscription means nothing in our protocol
+        if d.channel in ("sub", "latest"):  # a DELETE means nothing in our protocol
             return fx.Received(d.key, d.payload) if d.put else None
         if d.channel == "live":
             return fx.Liveliness(d.key, d.put)
