@@ -113,6 +113,10 @@ class Hearing:
             self.quiet = True  # the network delivered it twice: nothing new, no step
             return
         msg = opened.msg
+        if self._probe is not None and fresh:
+            # Someone is heard: the link is not cut, whatever the probe's queries say (64
+            # robots on two cores: answers came after the probe's lease, messages still came).
+            self._probe.answered = True
         if head == "clock" and chunks[1:] == ["tick"]:
             tick = p.expect_type(msg, p.ClockTick)
             if tick.seq > self._seen:

@@ -1,8 +1,10 @@
 """A robot reading a room's sensors through the bus, as part of its core: both sensors asked
 at once, each asked again until its readings are trusted or its attempts are spent
-(`sensing.SensorRead`). A sensor that stays silent makes the robot ask whether anyone answers
-at all (the coordinator's or any robot's plan queryable, within a lease): if no one does, the
-link is cut, and the robot decides nothing until it is back in contact."""
+(`sensing.SensorRead`). How long a query waits follows the replies' round trips
+(`reply_timeout`), from the configured timeout up to a lease. A sensor that stays silent makes
+the robot ask whether anyone answers at all (the coordinator's or any robot's plan queryable,
+within a lease): if no one does, the link is cut, and the robot decides nothing until it is
+back in contact."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.keys import SENSOR_KINDS
+from qlacs_kernel.reply_timeout import ReplyTimeout
 from robot_agent.sensing import SensorRead, room_reading
 
 
@@ -22,6 +25,7 @@ class _Read:
     cost: float
     reads: dict[str, SensorRead]
     pending: dict[str, str] = field(default_factory=dict)  # query tag -> sensor kind
+    asked: dict[str, float] = field(default_factory=dict)  # query tag -> when
     found: dict[str, p.SensorReading] = field(default_factory=dict)  # tag -> first valid reply
     silent: set[str] = field(default_factory=set)  # kinds waiting for the contact probe
 
@@ -31,13 +35,15 @@ class Reading:
 
     def __init__(self) -> None:
         self.reading: _Read | None = None
+        floor = self.s.sensor_timeout_s
+        self.sensor_wait = ReplyTimeout(floor, max(floor, self.s.lease_ms / 1000.0))
 
     def start_reading(self, step: int, room: str, now: float) -> None:
         cost = self.brain.route[step][1]
         self.reading = _Read(step, room, cost, {k: SensorRead(room, k, self.s.sensor_attempts)
                                                 for k in SENSOR_KINDS})
         for kind in SENSOR_KINDS:
-            self._ask_sensor(kind)
+            self._ask_sensor(kind, now)
 
     def abort_reading(self) -> None:
         """The readings may be stale and the room may no longer be ours (we were frozen or are
@@ -46,15 +52,15 @@ class Reading:
             self.reading = None
             self.phase = "decide"
 
-    def _ask_sensor(self, kind: str) -> None:
+    def _ask_sensor(self, kind: str, now: float) -> None:
         rd = self.reading
         # Who asks (the sensors apply a fault of this robot's own sensor to its queries), and on
         # the simulated clock the time now: the sensors use it for faults that change with
         # time (a drift).
         params = (("robot", self.s.robot),) + ((("t", repr(self.sim_now)),) if self.sim else ())
-        tag = self.ask("sensor", self.keys.sensor(rd.room, kind), self.s.sensor_timeout_s,
+        tag = self.ask("sensor", self.keys.sensor(rd.room, kind), self.sensor_wait.timeout,
                        params)
-        rd.pending[tag] = kind
+        rd.pending[tag], rd.asked[tag] = kind, now
 
     def on_reply(self, what: str, ev: fx.Reply, now: float) -> None:
         if what != "sensor":
@@ -71,6 +77,7 @@ class Reading:
             return
         if msg.room == rd.room and msg.kind == kind:
             rd.found[ev.tag] = msg
+            self.sensor_wait.sample(now - rd.asked[ev.tag])
 
     def on_done(self, what: str, tag: str, now: float) -> None:
         if what != "sensor":
@@ -81,10 +88,11 @@ class Reading:
             return
         kind = rd.pending.pop(tag)
         found = rd.found.pop(tag, None)
+        waited = now - rd.asked.pop(tag)
         rd.reads[kind].take(found)
         if found is None:
-            self.warn(f"sensor {kind} in {rd.room}: no valid reply within "
-                      f"{self.s.sensor_timeout_s:.1f} s")
+            self.sensor_wait.silent()
+            self.warn(f"sensor {kind} in {rd.room}: no valid reply within {waited:.1f} s")
             rd.silent.add(kind)
             self.probe("read", now)
             return
@@ -112,7 +120,7 @@ class Reading:
         if rd is None:
             return  # finished by the kind before
         if not rd.reads[kind].done:
-            self._ask_sensor(kind)
+            self._ask_sensor(kind, now)
         elif not rd.pending and not rd.silent and all(r.done for r in rd.reads.values()):
             self.reading = None
             suspect = {k: s.why for k, s in self.brain.trust.suspect.get(self.s.robot, {}).items()}

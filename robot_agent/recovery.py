@@ -3,12 +3,13 @@ after a freeze, and a cut link.
 
 - A freeze. A robot that did not run for longer than most of its lease (SIGSTOP, starved,
   frozen: the shell's `Resumed`) may have been declared dead meanwhile, and the deaths it sees
-  next may only be its own links timing out. For SUSPECT_S it decides nothing, fetches the plans
-  the others made meanwhile and doubts deaths; then it keeps only those liveliness confirms.
-- A cut link. A sensor that stays silent, or every other process vanishing at once, makes the
-  robot ask whether anyone answers; if no one does it is cut off: it decides nothing, rounds
-  included, and asks again until someone answers (then, as after a freeze, it checks whether
-  its work was reassigned), or gives up after the join timeout and hands over what it holds.
+  next may be its own links timing out. For SUSPECT_S it decides nothing, fetches the plans the
+  others made meanwhile and doubts deaths; then it keeps only those liveliness confirms.
+- A cut link. A silent sensor, or every other process vanishing at once, makes the robot ask
+  whether anyone answers; if no one does and it heard no one meanwhile (on a starved machine
+  answers come late, messages still come), it is cut off: it decides nothing and asks again
+  until someone answers (then, as after a freeze, checks whether its work was reassigned), or
+  gives up after the join timeout and hands over what it holds.
 - Rounds. Survivors commit where they will stand; once every live robot's commit for the same
   dead set is in, the round's leader computes the plan every survivor would compute, and the
   others fetch it from the leader (or compute it themselves if it does not come).
@@ -40,7 +41,7 @@ class _Probe:
 
     purpose: str  # read: a silent sensor; round: a round that does not close; contact: back?
     tags: set[str]
-    answered: bool = False
+    answered: bool = False  # someone answered, or was heard meanwhile (`hearing`)
 
 
 @dataclass
@@ -99,10 +100,9 @@ class Recovery:
         b.outside = plan.outside
         b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
         if plan.commits:
-            # What the round's commits say is decided and inspected holds for us too, even
-            # if their results have not reached us yet (found by the simulator: survivors
-            # that missed a cut-off robot's results saw its rooms planned for nobody and
-            # opened a round at once).
+            # What the round's commits say is decided and inspected holds for us too, even if
+            # their results have not reached us yet (found by the simulator: survivors that
+            # missed a cut-off robot's results saw its rooms planned for nobody: a round).
             b.heard_round(commits_of(plan))
         # Say so at once: the others (and the coordinator) fetch a plan they see someone follow,
         # and its maker may die the next moment (simulator: a plan two robots had was lost).

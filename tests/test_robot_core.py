@@ -125,6 +125,38 @@ def test_a_silent_sensor_is_asked_again_and_a_reading_stays_whole():
     assert r.puts("robot.inspected")[0].verdict == "safe"
 
 
+def test_a_robot_that_hears_others_while_no_one_answers_its_probe_is_not_cut_off():
+    """64 robots on two cores (issue 16): sensor replies and the probe's answers came late,
+    messages still came, and a robot called itself cut off. Heard is not cut off; and the
+    silent sensor is asked again with twice the wait, up to the lease."""
+    r = Robot("R2", lease_ms=4000)
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    rc, tg = r.queries()
+    assert rc.timeout_s == 1.0
+    r.answer(tg)
+    r.feed(fx.QueryDone(rc.tag), at=1.0)
+    probes = r.queries("reach")
+    state = p.RobotState(robot="R1", pid=1, entrance="F", status="moving", epoch=1, room="F",
+                         step=1, cost=0.0, inspected=["F"], ignored=[], q={"F": {"inspect": 50.0}})
+    r.feed(fx.Received(K.robot_state("R1"), p.Encoder("R1").encode(state, 1.0)), at=2.0)
+    for q in probes:  # neither the coordinator nor a robot answered within the lease
+        r.feed(fx.QueryDone(q.tag), at=5.0)
+    assert not r.core.cut_off
+    (again,) = r.queries()
+    assert again.key == K.sensor("C", "rc") and again.timeout_s == 2.0
+    r.answer(again)
+    assert r.puts("robot.inspected")[0].verdict == "safe"
+    # Without anyone heard, the same silence is a cut link.
+    r = Robot("R2", lease_ms=4000)
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    rc, tg = r.queries()
+    r.answer(tg)
+    r.feed(fx.QueryDone(rc.tag), at=1.0)
+    for q in r.queries("reach"):
+        r.feed(fx.QueryDone(q.tag), at=5.0)
+    assert r.core.cut_off
+
+
 def test_a_robot_waits_for_a_robot_with_an_earlier_visit_of_its_room():
     r = Robot("R3")  # R1 and R3 both start at F; R1's visit (cost 0, R1) comes first
     r.feed(fx.Received(K.plan, plan_message(["R1", "R2", "R3"])))
