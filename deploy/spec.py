@@ -45,10 +45,13 @@ class SpecError(ConfigError):
 
 
 def fleet_lease_ms(robots: int, cores: int | None = None) -> int:
-    """The lease for `robots` robot processes on one host: 1 s up to 8 robot processes per core,
-    then 1 s more per 8 robots per core. With 32-64 robots busy on 2 cores, Zenoh's link
-    threads went unscheduled for over a second and healthy links expired; a frozen robot is
-    then noticed a little later (a killed one still at once: its TCP link closes)."""
+    """The lease for `robots` robot processes on one host: 1 s up to 4 robot processes per core,
+    then 1 s more per 4 robots per core. With 32-64 robots busy on 2 cores, Zenoh's link
+    threads went unscheduled for over a second and healthy links expired (at 8 per core, 64
+    robots on the 1,000-room grid still lost one in two runs, and the false death cascaded; at
+    4, none in the runs of issue 16); a frozen robot is then noticed a little later (a killed
+    one still at once: its TCP link closes), and robots repeat themselves less often
+    (`robot_agent.state.RobotSettings.repeat_scale`)."""
     per = defaults.ROBOTS_PER_LEASE * max(1, cores or os.cpu_count() or 1)
     return defaults.LEASE_MS * max(1, -(-robots // per))
 

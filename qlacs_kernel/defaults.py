@@ -27,7 +27,7 @@ LEASE_MIN_MS = 100
 LEASE_MAX_MS = 600_000
 #: Robot processes per CPU core that one lease of LEASE_MS covers; a mission's lease grows by
 #: LEASE_MS per this many more robots per core on its busiest host (`deploy.spec.fleet_lease_ms`).
-ROBOTS_PER_LEASE = 8
+ROBOTS_PER_LEASE = 4
 #: wall: robots travel in real time; sim: on the mission's simulated clock.
 CLOCK = "wall"
 #: Seconds a message that reports a death the receiver has not seen yet is held (its own

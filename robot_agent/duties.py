@@ -8,7 +8,7 @@ from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from robot_agent.state import DECIDE, FINAL, JOIN, MOVE, READ, TRAVEL
 
-RESEND_S = 1.0  # how often unconfirmed results are sent again
+RESEND_S = 1.0  # how often unconfirmed results are sent again (x `repeat_scale`)
 CLOCK_RESEND_S = 0.5  # simulated clock: how often an unchanged ClockWait is sent again
 
 
@@ -17,14 +17,14 @@ class Duties:
 
     def housekeeping(self, now: float) -> None:
         r = self.run
-        if now >= self._last_state + self.s.state_period_s:
+        if now >= self._last_state + self.s.state_every_s:
             self.publish_state(now)
-        if r.unacked and now >= self._last_resend + RESEND_S:
+        if r.unacked and now >= self._last_resend + RESEND_S * self.s.repeat_scale:
             # Results the store has not confirmed yet go out again until it does.
             self._last_resend = now
             for msg in list(r.unacked.values()):
                 self.out.send(self.keys.robot_event(self.s.robot), msg, now)
-        if now >= self._last_relay + RESEND_S:
+        if now >= self._last_relay + RESEND_S * self.s.repeat_scale:
             self._relay(now)
         self.out.flush_due(now)
         if self.suspect_until:
@@ -87,14 +87,14 @@ class Duties:
     def _next_wake(self, now: float) -> float | None:
         """The earliest time a duty falls due. Everything due now was done in this step, so
         only later times count (a wake-up now would spin)."""
-        times = [self._last_state + self.s.state_period_s]
+        times = [self._last_state + self.s.state_every_s]
         if self.holding(dead_only=self.phase != FINAL):
-            times.append(self._last_relay + RESEND_S)
+            times.append(self._last_relay + RESEND_S * self.s.repeat_scale)
         forward = self.relay_wake()
         if forward is not None:
             times.append(forward)
         if self.run.unacked:
-            times.append(self._last_resend + RESEND_S)
+            times.append(self._last_resend + RESEND_S * self.s.repeat_scale)
         if self.phase == JOIN:
             times += [self._join_next, self._join_until]
         elif self.phase == TRAVEL and self._travel and not self.sim:

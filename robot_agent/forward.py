@@ -83,5 +83,5 @@ class Forward:
             return None
         if self.coordinator_up and any(
                 rooms and rid not in self.up for rid, rooms in self.held.items()):
-            return self._last_relay + RESEND_S
+            return self._last_relay + RESEND_S * self.s.repeat_scale
         return None

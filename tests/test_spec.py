@@ -127,9 +127,9 @@ def test_the_defaults_are_written_once():
 
 
 def test_the_same_fleet_gets_the_same_lease_from_run_and_launch(tmp_path, monkeypatch):
-    monkeypatch.setattr("os.cpu_count", lambda: 1)  # 8 robots per second of lease
+    monkeypatch.setattr("os.cpu_count", lambda: 1)  # 4 robots per second of lease
     nine = "".join(f'R{i} = "a"\n' for i in range(1, 10))
-    for robots, lease in (('R1 = "a"\n', 1000), (nine, 2000)):
+    for robots, lease in (('R1 = "a"\n', 1000), (nine, 3000)):
         inv = load_inventory(inventory(tmp_path, robots=robots))
         n = len(inv.robots)
         ran = run_procs(launcher.RunSettings(robots=n, mission="m"),
@@ -142,8 +142,8 @@ def test_the_same_fleet_gets_the_same_lease_from_run_and_launch(tmp_path, monkey
         assert leases == {lease} == {fleet_lease_ms(n)}, robots
         rendezvous = launched["rendezvous"][3]
         assert rendezvous[rendezvous.index("--lease-ms") + 1] == str(lease)
-    # The policy counts the robots of the busiest host: nine robots over two hosts (5 + 4)
-    split = "".join(f'R{i} = "{"a" if i <= 5 else "b"}"\n' for i in range(1, 10))
+    # The policy counts the robots of the busiest host: seven robots over two hosts (4 + 3)
+    split = "".join(f'R{i} = "{"a" if i <= 4 else "b"}"\n' for i in range(1, 8))
     assert load_inventory(inventory(tmp_path, robots=split)).spec.lease() == 1000
     # and a lease given is every process's, in both
     inv = load_inventory(inventory(tmp_path, "lease_ms = 3000", robots=nine))
