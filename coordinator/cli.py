@@ -84,7 +84,8 @@ def command(
             join_timeout_s=join_timeout, mission_timeout_s=timeout, time_budget_s=time_budget,
             bus=bus_settings(connect, listen, lease_ms, zenoh_config,
                              mode="client" if client else "peer", secure=secure,
-                             name="coordinator"), clock=clock, comms=comms, time_scale=time_scale)
+                             name="coordinator"), clock=clock, comms=comms, time_scale=time_scale,
+            lease_ms=lease_ms)
         return run(settings)
 
     exit_with(body)

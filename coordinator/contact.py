@@ -206,7 +206,7 @@ class Contact:
         if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
             self._walks = (key, {rid: (walk, self.due(rid)[0]) for rid in m.plan.robots
                                  if (walk := m.planned_walk(rid))} if m.plan else {})
-        wakes = []
+        wakes, margin = [], defaults.OVERDUE_MARGIN_S * defaults.load_scale(self.s.lease_ms)
         for rid, (walk, due) in self._walks[1].items():  # (the plan's order)
             v = m.robots.get(rid)
             if rid not in self.robot_tokens or v is None or v.status != "active" or due is None:
@@ -217,8 +217,8 @@ class Contact:
                                                                    self.s.mine.outside))
             if since is None:
                 continue
-            if not stuck(due, since, now):
-                wakes.append(next_check(due, since) - self.wall0)
+            if not stuck(due, since, now, margin_s=margin):
+                wakes.append(next_check(due, since, margin_s=margin) - self.wall0)
                 continue
             self.stuck.add(rid)  # its token stays up: the mission does not wait for it
             self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at step "

@@ -40,6 +40,7 @@ class CoordinatorSettings:
     #: visibility a robot out of contact is dead only once overdue (`coordinator.contact`).
     comms: str = defaults.COMMS
     time_scale: float = defaults.TIME_SCALE
+    lease_ms: int = defaults.LEASE_MS  # the mission's lease: how loaded its hosts are
 
 
 def store_path(s: CoordinatorSettings) -> Path:

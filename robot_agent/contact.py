@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from qlacs_kernel import defaults
 from qlacs_kernel import protocol as p
 from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
@@ -328,7 +329,8 @@ class Contact:
                     rid in b.done or rid in self.overdue_seen):
                 continue
             since = self.progress_seen.since(rid, walk_done(b.routes[rid], step, b.outside))
-            if since is not None and stuck(due, since, now):
+            if since is not None and stuck(due, since, now, margin_s=defaults.OVERDUE_MARGIN_S
+                                           * self.s.repeat_scale):
                 self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
                           f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
                           "it dead, its rooms re-planned")

@@ -227,11 +227,11 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
             self.exit(EXIT_FAILED)
             return False
         if now >= self._join_next:
-            # Often at first (a small mission plans in milliseconds), then calmly: while a
-            # large mission is planned, dozens of robots asking 4 times a second would take
-            # the CPU from the planner.
+            # Often at first (a small mission plans in milliseconds), then calmly, more so with
+            # more robots per core: dozens asking 4 times a second would starve the planner.
             calm = now - self._join_started > JOIN_CALM_AFTER_S
-            self._join_next = now + (JOIN_CALM_S if calm else JOIN_ANNOUNCE_S)
+            self._join_next = now + (JOIN_CALM_S * self.s.repeat_scale if calm
+                                     else JOIN_ANNOUNCE_S)
             self.publish_state(now)
             self.fetch_plans(now, coordinator_only=True)
         return False

@@ -35,7 +35,7 @@ class RobotSettings:
         The lease grows with the robots per core (`deploy.spec.fleet_lease_ms`), and so would
         their chatter: every robot hears every state (issue 16: 64 robots on two cores spent
         most of both hearing the others' periodic states)."""
-        return max(1.0, self.lease_ms / defaults.LEASE_MS)
+        return defaults.load_scale(self.lease_ms)
 
     @property
     def state_every_s(self) -> float:

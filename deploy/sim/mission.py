@@ -127,9 +127,10 @@ def simulate(spec: SimSpec, faults: list[FaultSpec], *, seed: int, keep_log: boo
         mission=MISSION, bus=None, mine=mine, robots=spec.robots, planner=spec.planner,
         seed=spec.seed, join_timeout_s=spec.join_timeout_s,
         mission_timeout_s=spec.mission_timeout_s, time_budget_s=spec.time_budget_s,
-        comms=spec.comms.label, time_scale=spec.time_scale)
+        comms=spec.comms.label, time_scale=spec.time_scale,
+        lease_ms=int(round(spec.profile.lease_s * 1000)))
     start_faults = tuple(SensorFault.from_params(f.params) for f in faults if f.at_start)
-    lease_ms = int(round(spec.profile.lease_s * 1000))
+    lease_ms = coord.lease_ms
     world.add("coordinator", "coordinator", lambda auth: _coordinator(coord, store, auth))
     world.add("sensors", "sensors", lambda auth: _sensors(mine, spec.seed, start_faults, auth))
     for i, rid in enumerate(robots):
