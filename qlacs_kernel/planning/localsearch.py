@@ -193,12 +193,14 @@ def _critical_moves(rs: _Routes, eps: float, cap: int) -> None:
         rs.make(*found)
 
 
-def _polish_pass(rs: _Routes, eps: float, cap: int, stop: Callable[[], bool] | None) -> bool:
+def _polish_pass(rs: _Routes, eps: float, cap: int, stop: Callable[[], bool] | None,
+                 bound: float) -> bool:
     """Once no critical route can improve: every other route, longest first, donates to the
     routes no longer than itself (the pair criterion needs the donor to be the longer one),
     its best move each time until it has none, and then the critical routes make the moves
-    that opened for them; this lowers the shorter routes once the makespan is stuck. Returns
-    False when `stop` said to stop.
+    that opened for them (unless the makespan is at `bound`, below which it cannot go); this
+    lowers the shorter routes once the makespan is stuck. Returns False when `stop` said to
+    stop.
 
     Each donor is drained before the next is scored, so a move costs about one scoring, not
     one for every longer donor whose receivers it touched (issue 16: the 64-route polish of a
@@ -219,7 +221,7 @@ def _polish_pass(rs: _Routes, eps: float, cap: int, stop: Callable[[], bool] | N
             if found is None:
                 break
             rs.make(a, *found[2:])
-        if rs.moves > made:
+        if rs.moves > made and top > bound + eps:
             _critical_moves(rs, eps, cap)
             top = float(costs.max())
     return True
@@ -234,6 +236,7 @@ def local_search(
     dirty: Iterable[int] | None = None,
     stop: Callable[[], bool] | None = None,
     knn: np.ndarray | None = None,
+    bound: float = 0.0,
 ) -> list[np.ndarray]:
     """Improve a set of routes for min-max until no move helps.
 
@@ -248,7 +251,7 @@ def local_search(
     Or-opt optimal). stop: polled between moves; when it returns True the routes are returned
     as they are (every intermediate state is a valid plan). knn: candidate lists, (n, k)
     nearest required nodes of every node; moves out of a route are then scored only into the
-    routes holding a neighbour of one of its visits.
+    routes holding a neighbour of one of its visits. bound: a lower bound on the makespan.
     """
     m = len(paths)
     todo = range(m) if dirty is None else sorted(set(dirty))
@@ -271,7 +274,7 @@ def local_search(
             if not polish:
                 break
             before = rs.moves
-            if not _polish_pass(rs, eps, cap, stop):
+            if not _polish_pass(rs, eps, cap, stop, bound):
                 return paths
             if rs.moves == before:
                 break

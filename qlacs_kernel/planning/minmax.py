@@ -219,7 +219,7 @@ def plan_minmax(
             if not stop():
                 assert best.paths is not None
                 best.offer(local_search(D, best.paths, eps, polish=True, stop=stop,
-                                        knn=ls_knn))
+                                        knn=ls_knn, bound=lb))
         except KeyboardInterrupt:
             if best.paths is None:
                 raise
