@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import REPO
+from conftest import REPO, wait_for
 
 from deploy.sim import campaign as camp
 from deploy.sim import invariants
@@ -209,26 +209,23 @@ def test_a_campaign_sent_sigterm_leaves_no_worker_running():
     """Killed or sent SIGTERM, a campaign's process runs no clean-up: its local workers went on
     with their chunks (hundreds of runs) under init. They die with it now."""
     import signal
-    import time
 
     proc = subprocess.Popen([sys.executable, "-m", "deploy", "sim", "--runs", "2000",
                              "--workers", "2", "--robots", "3"], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    workers: list[int] = []
     try:
-        deadline = time.monotonic() + 60  # a hang guard: two spawned workers running
-        while time.monotonic() < deadline and len(workers) < 2:
-            time.sleep(0.2)
-            workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
-        assert len(workers) == 2, "the campaign's workers did not start"
+        workers = wait_for(  # (the deadlines are hang guards)
+            lambda: (w := [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)])
+            and len(w) == 2 and w, 60, "the campaign's two workers to start", every=0.2)
         # (At any point: one not yet past its initializer finds its parent gone there.)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
-            time.sleep(0.1)
-        left = [w for w in workers if os.path.exists(f"/proc/{w}")]
-        assert not left, f"workers {left} outlived their campaign"
+
+        def left() -> list[int]:
+            return [w for w in workers if os.path.exists(f"/proc/{w}")]
+
+        wait_for(lambda: not left(), 30, lambda: f"workers {left()} to end with their campaign",
+                 every=0.1)
     finally:
         proc.kill()
         proc.wait()
