@@ -1,11 +1,12 @@
 """How long a robot waits for a sensor's reply (`qlacs_kernel.reply_timeout`), and the
-shell's reading of only the newest state per robot (`qlacs_kernel.io.bus.newest_only`)."""
+shell's reading of only the newest state per robot (`qlacs_kernel.io.shell.newest_only`)."""
 
 from __future__ import annotations
 
 import pytest
 
-from qlacs_kernel.io.bus import Delivery, newest_only
+from qlacs_kernel.io.bus import Delivery
+from qlacs_kernel.io.shell import newest_only
 from qlacs_kernel.reply_timeout import ReplyTimeout
 
 

@@ -204,19 +204,6 @@ class Delivery:
     query: Any = None  # a zenoh.Query to answer (queryables only); reply inside `with query:`
 
 
-def newest_only(batch: list) -> list:
-    """`batch` without the samples of a `latest` subscription that a later one in the batch on
-    the same key supersedes (`effects.Subscribe`); the rest as it came, in order."""
-    last: dict[str, int] = {}
-    for i, d in enumerate(batch):
-        if isinstance(d, Delivery) and d.channel == "latest":
-            last[d.key] = i
-    if len(last) == sum(1 for d in batch if isinstance(d, Delivery) and d.channel == "latest"):
-        return batch
-    return [d for i, d in enumerate(batch)
-            if not (isinstance(d, Delivery) and d.channel == "latest" and last[d.key] != i)]
-
-
 class Inbox:
     """Every subscription of a process hands its samples to this one queue; one loop drains it.
 

@@ -27,7 +27,7 @@ import zenoh
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel.caps import Caps, sender_of
-from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, newest_only, reliable_put
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
 from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
@@ -39,6 +39,17 @@ WATCH_S = 0.1
 GAP_FLOOR_S = 0.2
 #: At the end, how long the puts still queued may take to leave.
 SENDER_DRAIN_S = 2.0
+
+
+def newest_only(batch: list) -> list:
+    """`batch` without the samples of a `latest` subscription that a later one in the batch on
+    the same key supersedes (`effects.Subscribe`); the rest as it came, in order."""
+    latest = {i for i, d in enumerate(batch) if isinstance(d, Delivery) and d.channel == "latest"}
+    newest = {batch[i].key: i for i in sorted(latest)}
+    if len(newest) == len(latest):
+        return batch
+    keep = set(newest.values())
+    return [d for i, d in enumerate(batch) if i not in latest or i in keep]
 
 
 class Shell:
