@@ -105,27 +105,6 @@ class _Quiet:
         self._none[a] = sig
 
 
-def _donor_move(
-    D: np.ndarray, paths: list[np.ndarray], costs: np.ndarray, eps: float, a: int,
-    ids: list[int], near: _Near | None, quiet: _Quiet | None,
-) -> tuple[float, float, int, int, tuple] | None:
-    """Donor a's best move into the routes `ids`, as (max, min, receiver, position in the
-    receiver, move), or None; `quiet` skips the scoring when a and `ids` are as they were the
-    last time it found nothing."""
-    sig = quiet.signature(a, ids) if quiet is not None else None
-    if sig is not None and quiet.known(a, sig):
-        return None
-    oth = Others(D, paths, costs, ids)
-    best: tuple[float, float, int, int, tuple] | None = None
-    for hi, lo, x, mv in _moves(D, paths[a], float(costs[a]), oth, eps, near):
-        if best is None or _lex_better((hi, lo), (best[0], best[1]), eps):
-            b, y = oth.locate(x)
-            best = (hi, lo, b, y, mv)
-    if best is None and sig is not None:
-        quiet.note(a, sig)
-    return best
-
-
 class _Routes:
     """The routes under search, their costs, and what follows each move: the candidate lists'
     owners, the quiet donors' versions, the routes touched and the moves made."""
