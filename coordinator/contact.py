@@ -35,6 +35,7 @@ from qlacs_kernel.overdue import (
     overdue,
     promise_of,
     stuck,
+    stuck_margin,
 )
 
 #: How often, under visibility, the coordinator acknowledges every robot's stored results
@@ -206,7 +207,7 @@ class Contact:
         if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
             self._walks = (key, {rid: (walk, self.due(rid)[0]) for rid in m.plan.robots
                                  if (walk := m.planned_walk(rid))} if m.plan else {})
-        wakes, margin = [], defaults.OVERDUE_MARGIN_S * defaults.load_scale(self.s.lease_ms)
+        wakes, margin = [], stuck_margin(self.s.lease_ms)
         for rid, (walk, due) in self._walks[1].items():  # (the plan's order)
             v = m.robots.get(rid)
             if rid not in self.robot_tokens or v is None or v.status != "active" or due is None:

@@ -152,6 +152,12 @@ def next_check(due: float, last_heard: float, *,
     return max(due, last_heard + margin_s)
 
 
+def stuck_margin(lease_ms: int) -> float:
+    """How long a robot alive past its due time may show no sign of work before it is stuck:
+    OVERDUE_MARGIN_S, longer on a loaded host (`defaults.load_scale`)."""
+    return defaults.OVERDUE_MARGIN_S * defaults.load_scale(lease_ms)
+
+
 def stuck(due: float, since: float, now: float, *,
           margin_s: float = defaults.OVERDUE_MARGIN_S) -> bool:
     """Whether a robot whose token is up is overdue now: past its due time, and no sign of

@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from qlacs_kernel import defaults
 from qlacs_kernel import protocol as p
 from qlacs_kernel.claims import walk_done
 from qlacs_kernel.comms import parse_comms
@@ -49,6 +48,7 @@ from qlacs_kernel.overdue import (
     overdue,
     promise_of,
     stuck,
+    stuck_margin,
 )
 from robot_agent.brain import _HEARD, PASS, Brain, Visit
 from robot_agent.qlearning import SHUTDOWN
@@ -329,8 +329,8 @@ class Contact:
                     rid in b.done or rid in self.overdue_seen):
                 continue
             since = self.progress_seen.since(rid, walk_done(b.routes[rid], step, b.outside))
-            if since is not None and stuck(due, since, now, margin_s=defaults.OVERDUE_MARGIN_S
-                                           * self.s.repeat_scale):
+            if since is not None and stuck(due, since, now,
+                                           margin_s=stuck_margin(self.s.lease_ms)):
                 self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
                           f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
                           "it dead, its rooms re-planned")

@@ -15,16 +15,21 @@ CLOCK_RESEND_S = 0.5  # simulated clock: how often an unchanged ClockWait is sen
 class Duties:
     """The periodic duties of `RobotCore` (a mixin: it shares the core's state)."""
 
+    @property
+    def resend_s(self) -> float:
+        """How often unconfirmed results and relays go out again (slower on a loaded host)."""
+        return RESEND_S * self.s.repeat_scale
+
     def housekeeping(self, now: float) -> None:
         r = self.run
         if now >= self._last_state + self.s.state_every_s:
             self.publish_state(now)
-        if r.unacked and now >= self._last_resend + RESEND_S * self.s.repeat_scale:
+        if r.unacked and now >= self._last_resend + self.resend_s:
             # Results the store has not confirmed yet go out again until it does.
             self._last_resend = now
             for msg in list(r.unacked.values()):
                 self.out.send(self.keys.robot_event(self.s.robot), msg, now)
-        if now >= self._last_relay + RESEND_S * self.s.repeat_scale:
+        if now >= self._last_relay + self.resend_s:
             self._relay(now)
         self.out.flush_due(now)
         if self.suspect_until:
@@ -89,12 +94,12 @@ class Duties:
         only later times count (a wake-up now would spin)."""
         times = [self._last_state + self.s.state_every_s]
         if self.holding(dead_only=self.phase != FINAL):
-            times.append(self._last_relay + RESEND_S * self.s.repeat_scale)
+            times.append(self._last_relay + self.resend_s)
         forward = self.relay_wake()
         if forward is not None:
             times.append(forward)
         if self.run.unacked:
-            times.append(self._last_resend + RESEND_S * self.s.repeat_scale)
+            times.append(self._last_resend + self.resend_s)
         if self.phase == JOIN:
             times += [self._join_next, self._join_until]
         elif self.phase == TRAVEL and self._travel and not self.sim:

@@ -26,7 +26,6 @@ from __future__ import annotations
 from qlacs_kernel import claims
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
-from robot_agent.duties import RESEND_S
 from robot_agent.state import FINAL
 
 
@@ -83,5 +82,5 @@ class Forward:
             return None
         if self.coordinator_up and any(
                 rooms and rid not in self.up for rid, rooms in self.held.items()):
-            return self._last_relay + RESEND_S * self.s.repeat_scale
+            return self._last_relay + self.resend_s
         return None

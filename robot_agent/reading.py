@@ -24,8 +24,7 @@ class _Read:
     room: str
     cost: float
     reads: dict[str, SensorRead]
-    pending: dict[str, str] = field(default_factory=dict)  # query tag -> sensor kind
-    asked: dict[str, float] = field(default_factory=dict)  # query tag -> when
+    pending: dict[str, tuple[str, float]] = field(default_factory=dict)  # tag -> (kind, asked)
     found: dict[str, p.SensorReading] = field(default_factory=dict)  # tag -> first valid reply
     silent: set[str] = field(default_factory=set)  # kinds waiting for the contact probe
 
@@ -60,7 +59,7 @@ class Reading:
         params = (("robot", self.s.robot),) + ((("t", repr(self.sim_now)),) if self.sim else ())
         tag = self.ask("sensor", self.keys.sensor(rd.room, kind), self.sensor_wait.timeout,
                        params)
-        rd.pending[tag], rd.asked[tag] = kind, now
+        rd.pending[tag] = (kind, now)
 
     def on_reply(self, what: str, ev: fx.Reply, now: float) -> None:
         if what != "sensor":
@@ -69,7 +68,7 @@ class Reading:
         rd = self.reading
         if rd is None or ev.tag not in rd.pending or ev.payload is None or ev.tag in rd.found:
             return
-        kind = rd.pending[ev.tag]
+        kind, asked = rd.pending[ev.tag]
         try:
             msg = self.auth.open(ev.key, ev.payload, expect=p.SensorReading, fresh=False).msg
         except ProtocolError as err:
@@ -77,7 +76,7 @@ class Reading:
             return
         if msg.room == rd.room and msg.kind == kind:
             rd.found[ev.tag] = msg
-            self.sensor_wait.sample(now - rd.asked[ev.tag])
+            self.sensor_wait.sample(now - asked)
 
     def on_done(self, what: str, tag: str, now: float) -> None:
         if what != "sensor":
@@ -86,13 +85,12 @@ class Reading:
         rd = self.reading
         if rd is None or tag not in rd.pending:
             return
-        kind = rd.pending.pop(tag)
+        kind, asked = rd.pending.pop(tag)
         found = rd.found.pop(tag, None)
-        waited = now - rd.asked.pop(tag)
         rd.reads[kind].take(found)
         if found is None:
             self.sensor_wait.silent()
-            self.warn(f"sensor {kind} in {rd.room}: no valid reply within {waited:.1f} s")
+            self.warn(f"sensor {kind} in {rd.room}: no valid reply within {now - asked:.1f} s")
             rd.silent.add(kind)
             self.probe("read", now)
             return
