@@ -49,8 +49,8 @@ class Vetting:
         self.end_cost: dict[str, float] = {}  # robot -> the cost its end (believed) says
         self.end_at: dict[str, float] = {}  # robot -> the stamp of its newest end heard
         self.state_at: dict[str, tuple[float, str]] = {}  # robot -> its newest state: stamp, status
-        #: (robot, walks known, step) -> what its walks say of a state at that step (`_walked`)
-        self._walked_at: dict[tuple[str, int, int], tuple[set[str], int, set[str]]] = {}
+        #: robot -> (walks known, step) and what its walks say of a state there (`_walked`)
+        self._walked_at: dict[str, tuple[tuple[int, int], tuple[set[str], int, set[str]]]] = {}
 
     def seen_dead(self) -> set[str]:
         """The deaths this robot believes of its own knowledge: tokens it saw vanish, and the
@@ -201,13 +201,16 @@ class Vetting:
     def _walked(self, sender: str, walks: list, step: int) -> tuple[set[str], int, set[str]]:
         """The rooms on `sender`'s walks, its longest walk's length, and the rooms of its
         visits before `step`: the same for each of its states until a walk is added (walks
-        only grow, `learn_walks`), so worked out once per (walks known, step)."""
-        key = (sender, len(walks), step)
-        got = self._walked_at.get(key)
-        if got is None:
-            got = self._walked_at[key] = (
-                claims.rooms_on(walks), max((len(w) for w in walks), default=0),
-                {w[i][0] for w in walks for i in range(min(step, len(w)))})
+        only grow, `learn_walks`), so worked out once per (walks known, step). Only the newest
+        is kept for each robot: its states' steps only grow, and a set per step held every
+        room of a long walk once per visit (3 MB of a 4-robot robot's 1,000-room peak)."""
+        key = (len(walks), step)
+        held = self._walked_at.get(sender)
+        if held is not None and held[0] == key:
+            return held[1]
+        got = (claims.rooms_on(walks), max((len(w) for w in walks), default=0),
+               {w[i][0] for w in walks for i in range(min(step, len(w)))})
+        self._walked_at[sender] = (key, got)
         return got
 
     def learned(self, sender: str, msg: p.Message, payload: bytes) -> None:

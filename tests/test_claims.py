@@ -227,6 +227,19 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
     assert r.core.rejected.counts.get(claims.NOT_PLANNED) == 3
 
 
+def test_a_robots_states_at_every_step_keep_one_reading_of_its_walks():
+    """What a sender's walks say of a state is kept for its newest step only: one set of
+    rooms per step of every robot was 3 MB of a robot's peak on a 1,000-room mine."""
+    r = _robot("R1")
+    walk = r.core.brain.routes["R2"]
+    for step in range(len(walk)):
+        r.feed(_from("R2", p.RobotState(robot="R2", pid=1, entrance=None, status="moving",
+                                        epoch=1, room=walk[step][0], step=step,
+                                        cost=walk[step][1], inspected=[], ignored=[], q={})))
+    assert len(walk) > 2 and list(r.core._walked_at) == ["R2"]
+    assert not r.core.rejected.counts
+
+
 def test_a_shutdown_ahead_of_its_robot_is_believed_only_once_its_states_catch_up(tmp_path):
     """R2's shutdown while R2's own states put it at step 1 (its thief's, R2 frozen or
     killed): the coordinator does not count R2 out, so R2's death is a death. An honest end
