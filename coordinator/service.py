@@ -26,8 +26,9 @@ from coordinator.store import MissionStore
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import StopFlag, close_or_exit, open_session
 from qlacs_kernel.io.files import write_json
+from qlacs_kernel.io.memory import peak_rss_bytes
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell
 from qlacs_kernel.io.signing import boot_nonce, process_auth
 
 __all__ = ["CoordinatorSettings", "EXIT_ABORTED", "RunStore", "build_core", "run"]

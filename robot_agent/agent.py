@@ -14,8 +14,9 @@ from pathlib import Path
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.io.bus import BusSettings, StopFlag, close_or_exit, open_session
+from qlacs_kernel.io.memory import one_malloc_arena, peak_rss_bytes
 from qlacs_kernel.io.security import AccessWatch
-from qlacs_kernel.io.shell import CapGate, Shell, peak_rss_bytes
+from qlacs_kernel.io.shell import CapGate, Shell
 from qlacs_kernel.io.signing import boot_nonce, process_auth
 from qlacs_kernel.keys import check_id
 from qlacs_kernel.simclock import CLOCKS
@@ -52,6 +53,7 @@ def run(settings: AgentSettings) -> int:
     store = RobotStore.open(settings.store) if settings.store else MemoryStore()
     stored = store.load()  # what it kept before a restart (nothing at a first start)
     stop = StopFlag().install()
+    one_malloc_arena()  # before Zenoh's threads start
     session = open_session(settings.bus)
     code = EXIT_FAILED
     try:

@@ -57,3 +57,47 @@ def test_a_robot_process_stays_under_40_mb(qlacs):
         assert rss <= ROBOT_RSS_MAX, (f"{robot['id']}: {rss / 1e6:.1f} MB peak RSS, target "
                                       f"{ROBOT_RSS_MAX / 1e6:.0f} MB (docs/BENCHMARKS.md, "
                                       "robot memory)")
+
+
+_ARENAS = """
+import ctypes, ctypes.util, os, re, sys, tempfile, threading
+from qlacs_kernel.io.memory import one_malloc_arena
+took = one_malloc_arena() if sys.argv[1] == "one" else None
+def churn():
+    keep = [bytearray(600) for _ in range(2000)]  # beyond pymalloc: glibc's malloc
+    del keep
+threads = [threading.Thread(target=churn) for _ in range(4)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+libc = ctypes.CDLL(ctypes.util.find_library("c"))
+libc.fdopen.restype = ctypes.c_void_p
+libc.malloc_info.argtypes = [ctypes.c_int, ctypes.c_void_p]
+libc.fclose.argtypes = [ctypes.c_void_p]
+with tempfile.TemporaryFile("w+") as f:
+    libc.fflush(None)
+    stream = libc.fdopen(os.dup(f.fileno()), b"w")
+    libc.malloc_info(0, stream)
+    libc.fclose(stream)
+    f.seek(0)
+    print(took, len(re.findall(r'<heap nr="', f.read())))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_a_robot_process_allocates_from_one_arena_whatever_its_threads():
+    """`one_malloc_arena` (called before a robot opens its session): threads that allocate
+    share the main arena instead of each keeping its own high-water mark (a 64-robot fleet's
+    robots: 55.7 MB median peak, 74.0 max, against 53.4 and 54.8)."""
+    def arenas(mode: str) -> list[str]:
+        done = subprocess.run([sys.executable, "-c", _ARENAS, mode], cwd=REPO,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
+
+    took, one = arenas("one")
+    if took == "False":
+        pytest.skip("not glibc: no mallopt")
+    assert one == "1"
+    assert int(arenas("default")[1]) > 1  # the test can tell: by default, one per thread

@@ -28,7 +28,6 @@ import zenoh
 from qlacs_kernel import effects as fx
 from qlacs_kernel.caps import Caps, sender_of
 from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
-from qlacs_kernel.io.files import proc_kib
 
 log = logging.getLogger(__name__)
 
@@ -287,18 +286,6 @@ class _Sender:
     def close(self, timeout_s: float) -> None:
         self._queue.put(None)
         self._thread.join(timeout_s)
-
-
-def peak_rss_bytes() -> int:
-    """This process's peak resident memory. From /proc (VmHWM) where there is one: getrusage's
-    ru_maxrss keeps, across fork and exec, the peak of the process that forked us, so every
-    child of `qlacs run` reported the launcher's (59 MB) instead of its own (about 40 MB)."""
-    found = proc_kib("/proc/self/status", "VmHWM")
-    if found is not None:
-        return found
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
 def _params(query: Any) -> dict[str, str]:
