@@ -53,7 +53,8 @@ def run(settings: AgentSettings) -> int:
     store = RobotStore.open(settings.store) if settings.store else MemoryStore()
     stored = store.load()  # what it kept before a restart (nothing at a first start)
     stop = StopFlag().install()
-    one_malloc_arena()  # before Zenoh's threads start
+    if settings.bus.mode == "client":
+        one_malloc_arena()  # before Zenoh's threads start
     session = open_session(settings.bus)
     code = EXIT_FAILED
     try:

@@ -203,7 +203,7 @@ class Vetting:
         visits before `step`: the same for each of its states until a walk is added (walks
         only grow, `learn_walks`), so worked out once per (walks known, step). Only the newest
         is kept for each robot: its states' steps only grow, and a set per step held every
-        room of a long walk once per visit (3 MB of a 4-robot robot's 1,000-room peak)."""
+        room of a long walk once per visit (5 MB of a 4-robot robot's 1,000-room peak)."""
         key = (len(walks), step)
         held = self._walked_at.get(sender)
         if held is not None and held[0] == key:

@@ -229,7 +229,7 @@ def test_a_foreign_result_or_q_value_makes_no_robot_skip_its_own_room():
 
 def test_a_robots_states_at_every_step_keep_one_reading_of_its_walks():
     """What a sender's walks say of a state is kept for its newest step only: one set of
-    rooms per step of every robot was 3 MB of a robot's peak on a 1,000-room mine."""
+    rooms per step of every robot was 5 MB of a robot's peak on a 1,000-room mine."""
     r = _robot("R1")
     walk = r.core.brain.routes["R2"]
     for step in range(len(walk)):

@@ -87,9 +87,10 @@ with tempfile.TemporaryFile("w+") as f:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
 def test_a_robot_process_allocates_from_one_arena_whatever_its_threads():
-    """`one_malloc_arena` (called before a robot opens its session): threads that allocate
-    share the main arena instead of each keeping its own high-water mark (a 64-robot fleet's
-    robots: 55.7 MB median peak, 74.0 max, against 53.4 and 54.8)."""
+    """`one_malloc_arena` (called before a client robot opens its session): threads that
+    allocate share the main arena instead of each keeping its own high-water mark (64 client
+    robots on 1,000 rooms: 54.2-55.7 MB median peak, 61.3-74.0 max, against 52.7-53.4 and
+    54.2-54.8)."""
     def arenas(mode: str) -> list[str]:
         done = subprocess.run([sys.executable, "-c", _ARENAS, mode], cwd=REPO,
                               capture_output=True, text=True, timeout=60)

@@ -31,12 +31,14 @@ def one_malloc_arena() -> bool:
     MALLOC_ARENA_MAX=1 does, for a process however it was started); call it before any
     thread starts. Returns whether it took (False off glibc: nothing to do there).
 
-    A robot has one Python thread that works and a few that wait (Zenoh's, the inbox's): by
-    default glibc gives each thread that allocates its own arena, and each arena keeps its
-    own high-water mark, so a 64-robot fleet's robots held 8-10 MB arenas of freed memory
-    (peak 55.7 MB median, 74.0 max, against 52.7-53.1 and 54.4-54.6 in one arena). The
-    coordinator and the rendezvous keep the default: with one arena in every process, a
-    64-robot mission did not get its robots a plan within the join timeout."""
+    For a robot that is a Zenoh client (one link: `qlacs run` makes them so from 24 robots):
+    by default glibc gives each thread that allocates its own arena, each keeping its own
+    high-water mark, and 64 client robots on 1,000 rooms peaked at 54.2-55.7 MB median,
+    61.3-74.0 max; in one arena, 52.7-53.4 and 54.4-54.8 (32 on 500 rooms: 43.6 / 46.5-49.2
+    against 41.1-41.6 / 43.2-44.6). Not for a peer of a mesh, with a link to every process:
+    16 peer robots peaked higher in one arena (max 53.5-66.7 MB against 49.4-50.4). Nor for
+    the coordinator and the rendezvous: with one arena in every process, a 64-robot mission
+    did not get its robots a plan within the join timeout."""
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
