@@ -2,13 +2,7 @@
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import logging
-
 from qlacs_kernel.io.files import proc_kib
-
-log = logging.getLogger(__name__)
 
 #: glibc's mallopt parameter for the most arenas its allocator may create (malloc.h).
 M_ARENA_MAX = -8
@@ -39,6 +33,9 @@ def one_malloc_arena() -> bool:
     16 peer robots peaked higher in one arena (max 53.5-66.7 MB against 49.4-50.4). Nor for
     the coordinator and the rendezvous: with one arena in every process, a 64-robot mission
     did not get its robots a plan within the join timeout."""
+    import ctypes
+    import ctypes.util
+
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
