@@ -144,10 +144,14 @@ class Undeclare:
 
 @dataclass(frozen=True, slots=True)
 class Put:
-    """Publish, reliably (congestion control BLOCK: results and plans must not be dropped)."""
+    """Publish, reliably (congestion control BLOCK: results and plans must not be dropped).
+    `latest`: it supersedes what was put before on its key (a robot's full state, which
+    receivers read newest-only: `Subscribe.latest`), so a link too slow to take it may drop it
+    (Zenoh's DROP) rather than hold up everything behind it."""
 
     key: str
     payload: bytes
+    latest: bool = False
 
 
 @dataclass(frozen=True, slots=True)

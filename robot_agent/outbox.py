@@ -33,18 +33,19 @@ class Outbox:
         a sequence number they have heard as the network's duplicate."""
         return self.enc.encode(msg, ts=self.wall0 + now, key=key)
 
-    def put(self, key: str, payload: bytes, now: float) -> None:
+    def put(self, key: str, payload: bytes, now: float, latest: bool = False) -> None:
         """Publish, unless an injected fault drops or delays what we send."""
         if now < self.drop_until:
             return
         if now < self.delay_until:
             self.delayed.append((now + self.delay_by, key, payload))
             return
-        self.actions.append(fx.Put(key, payload))
+        self.actions.append(fx.Put(key, payload, latest))
 
-    def send(self, key: str, msg: p.Message, now: float) -> bytes:
+    def send(self, key: str, msg: p.Message, now: float, latest: bool = False) -> bytes:
+        """`latest`: `fx.Put.latest`."""
         payload = self.encode(msg, now, key)
-        self.put(key, payload, now)
+        self.put(key, payload, now, latest)
         return payload
 
     def flush_due(self, now: float) -> None:

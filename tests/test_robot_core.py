@@ -89,6 +89,39 @@ def test_it_declares_subscribes_and_announces_itself_until_a_plan_comes():
     assert any(isinstance(a, fx.Exit) and a.code == 1 for a in r.out)  # no plan in 60 s
 
 
+def test_only_its_states_go_out_as_latest_which_the_bus_may_drop_under_congestion():
+    """A state supersedes the ones before it: its put may be dropped by a link too slow to
+    take it (`fx.Put.latest`, Zenoh's DROP); results, claims and the rest must not be."""
+    r = Robot("R2", time_scale=2.0)
+    seen = list(r.out)
+    seen += r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    rc, tg = r.queries()
+    r.answer(rc)
+    r.answer(tg)
+    seen += r.out
+    seen += r.feed(fx.Wake(), at=r.core.s.state_every_s + 1.0)
+    puts = [a for a in seen if isinstance(a, fx.Put)]
+    tags = {(p.decode(a.payload).msg.TAG, a.latest) for a in puts}
+    assert ("robot.state", True) in tags and ("robot.inspected", False) in tags
+    assert all(latest == (tag == "robot.state") for tag, latest in tags)
+
+
+def test_a_latest_put_is_dropped_under_congestion_and_every_other_waits():
+    import zenoh
+
+    from qlacs_kernel.io.bus import reliable_put
+
+    class Session:
+        def put(self, key, payload, congestion_control):
+            self.got = congestion_control
+
+    session = Session()
+    reliable_put(session, "k", b"x", latest=True)
+    assert session.got == zenoh.CongestionControl.DROP
+    reliable_put(session, "k", b"x")
+    assert session.got == zenoh.CongestionControl.BLOCK
+
+
 def test_it_inspects_its_first_room_and_travels_in_the_time_it_is_given():
     r = Robot("R2", time_scale=2.0)
     r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))

@@ -333,9 +333,16 @@ class Inbox:
         self._pumps.clear()
 
 
-def reliable_put(session: zenoh.Session, key: str, payload: bytes) -> None:
-    """Put with congestion control BLOCK: results and plans must not be dropped under load."""
-    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+def reliable_put(session: zenoh.Session, key: str, payload: bytes, latest: bool = False
+                 ) -> None:
+    """Put with congestion control BLOCK: results and plans must not be dropped under load.
+    `latest` (`effects.Put.latest`: the next put on its key supersedes it), DROP: a router
+    forwarding it to a robot too slow to read does not stop reading the link it came on. With
+    BLOCK for states too, 64 robots' states filled the queues of the rendezvous towards the
+    slowest robots, it stopped reading the others' links, and robots at the outside closed
+    their own ("Unable to push non droppable network message") a lease later."""
+    session.put(key, payload, congestion_control=(
+        zenoh.CongestionControl.DROP if latest else zenoh.CongestionControl.BLOCK))
 
 
 class StopFlag:

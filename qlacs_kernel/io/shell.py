@@ -140,7 +140,7 @@ class Shell:
     def _do(self, a: Any) -> None:
         if isinstance(a, fx.Put):
             self.log.debug("put %s (%d bytes)", a.key, len(a.payload))
-            self._sender.put(a.key, a.payload)
+            self._sender.put(a.key, a.payload, a.latest)
         elif isinstance(a, fx.Log):
             self.log.log(a.level, "%s", a.text)
         elif isinstance(a, fx.Query):
@@ -269,12 +269,12 @@ class _Sender:
 
     def __init__(self, session: zenoh.Session) -> None:
         self._session = session
-        self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[str, bytes, bool] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="sender", daemon=True)
         self._thread.start()
 
-    def put(self, key: str, payload: bytes) -> None:
-        self._queue.put((key, payload))
+    def put(self, key: str, payload: bytes, latest: bool = False) -> None:
+        self._queue.put((key, payload, latest))
 
     def _run(self) -> None:
         while (item := self._queue.get()) is not None:
