@@ -28,15 +28,6 @@ LEASE_MAX_MS = 600_000
 #: Robot processes per CPU core that one lease of LEASE_MS covers; a mission's lease grows by
 #: LEASE_MS per this many more robots per core on its busiest host (`deploy.spec.fleet_lease_ms`).
 ROBOTS_PER_LEASE = 4
-
-
-def load_scale(lease_ms: int) -> float:
-    """How much slower a fleet on a loaded host goes about what it does by the clock: its lease
-    over LEASE_MS (which grows with the robots per core). Robots repeat themselves that many
-    times less often, and a robot alive but without progress is counted stuck only after
-    OVERDUE_MARGIN_S that many times over (issue 16: 128 robots on two cores moved a room
-    every ~100 s, and the others counted them stuck after 60 s)."""
-    return max(1.0, lease_ms / LEASE_MS)
 #: wall: robots travel in real time; sim: on the mission's simulated clock.
 CLOCK = "wall"
 #: Seconds a message that reports a death the receiver has not seen yet is held (its own
@@ -105,3 +96,12 @@ READ_ALLOWANCE_S = SENSOR_TIMEOUT_S * SENSOR_ATTEMPTS
 #: (the coordinator's token) this long: the tokens of the robots there reach it one by one
 #: (Zenoh: up to 0.65 s after a heal).
 CONTACT_GRACE_S = 2.0
+
+
+def load_scale(lease_ms: int) -> float:
+    """How much slower a fleet on a loaded host goes about what it does by the clock: its lease
+    over LEASE_MS (which grows with the robots per core). Robots repeat themselves that many
+    times less often, and a robot alive but without progress is counted stuck only after
+    OVERDUE_MARGIN_S that many times over (issue 16: 128 robots on two cores moved a room
+    every ~100 s, and the others counted them stuck after 60 s)."""
+    return max(1.0, lease_ms / LEASE_MS)

@@ -319,7 +319,7 @@ class Contact:
             return
         if self._dues[0] is not plan:  # this runs at every step: due times once per plan
             self._dues = (plan, {rid: self.due(rid) for rid in plan.routes})
-        dues = self._dues[1]
+        dues, margin = self._dues[1], stuck_margin(self.s.lease_ms)
         for rid, due in dues.items():  # (the plan's order: the same in every run)
             if rid not in self.up:
                 continue
@@ -329,8 +329,7 @@ class Contact:
                     rid in b.done or rid in self.overdue_seen):
                 continue
             since = self.progress_seen.since(rid, walk_done(b.routes[rid], step, b.outside))
-            if since is not None and stuck(due, since, now,
-                                           margin_s=stuck_margin(self.s.lease_ms)):
+            if since is not None and stuck(due, since, now, margin_s=margin):
                 self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
                           f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
                           "it dead, its rooms re-planned")
