@@ -58,6 +58,10 @@ class RobotState(Message):
     #: Under visibility: [travel, rooms] before it is back in contact at the latest, were it
     #: to lose contact now (`qlacs_kernel.overdue.next_contact`); None: left out.
     next_contact: list[float] | None = field(default=None, metadata=OMIT_NONE)
+    #: On the simulated clock: when (seconds since the plan). A state can reach a robot
+    #: before the tick of its time, and before the result it lists (each comes on its own
+    #: subscription): whoever acts on it knows it is that time at least. None: left out.
+    t: float | None = field(default=None, metadata=OMIT_NONE)
 
 
 @message("robot.inspected")

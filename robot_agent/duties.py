@@ -66,7 +66,8 @@ class Duties:
             robot=self.s.robot, pid=self.pid, entrance=self.entrance, status=r.status,
             epoch=self.brain.epoch, room=room, step=r.step, cost=r.cost,
             inspected=list(r.inspected), ignored=list(r.ignored), q=self.brain.table.q,
-            host=self.host, next_contact=self.contact_ahead(), **self.brain.own_trust()), now,
+            host=self.host, next_contact=self.contact_ahead(), t=self.t(),
+            **self.brain.own_trust()), now,
             latest=True)
 
     def _tell_clock(self, now: float) -> None:

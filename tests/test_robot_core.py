@@ -284,3 +284,32 @@ def test_the_core_does_no_io():
             assert not banned & set(names), (name, names)
     assert (REPO / "robot_agent" / "agent.py").read_text().count("\n") <= 300
     assert Path(REPO / "robot_agent").is_dir()
+
+
+
+def test_on_the_simulated_clock_a_state_is_as_late_as_its_stamp():
+    """Regression (CI, `test_simclock`): R1 waited outside at 0.3; R3's state listing its
+    last room, inspected at 0.5, reached R1 before the tick of 0.5 and before R3's result did
+    (each on its own subscription), and R1 shut down stamped 0.3, not 0.5 as in every other
+    run of the seed. A state now carries its simulated time, as results do."""
+    r = Robot("R1", clock="sim")
+    clock = p.Encoder("clock")
+    r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
+    seq, now = 0, 0.0
+    while r.core.run.status != "reserve":
+        assert seq < 20, "R1 never reached the outside"
+        seq += 1
+        r.feed(fx.Received(K.clock_tick, clock.encode(p.ClockTick(now=now, seq=seq), 0.0)))
+        for q in r.queries():
+            r.answer(q)
+        now = round(now + 0.1, 6)
+    assert r.puts("robot.state")[-1].t == r.core.sim_now  # its own states carry it too
+    outside = r.core.sim_now
+    rooms = [room for room in MINE.rooms if room not in r.core.brain.inspected_by]
+    state = p.RobotState(
+        robot="R2", pid=1, entrance="C", status="moving", epoch=1, room=rooms[-1],
+        step=len(r.core.brain.routes["R2"]) - 1, cost=5.0, inspected=rooms, ignored=[],
+        q={room: {"inspect": 50.0} for room in rooms}, t=round(outside + 0.2, 6))
+    r.feed(fx.Received(K.robot_state("R2"), p.Encoder("R2").encode(state, 0.0)))
+    (end,) = r.puts("robot.shutdown")
+    assert end.t == state.t > outside
