@@ -23,7 +23,7 @@ class Outbox:
     drop_until: float = 0.0
     delay_until: float = 0.0
     delay_by: float = 0.0
-    delayed: list[tuple[float, str, bytes]] = field(default_factory=list)
+    delayed: list[tuple[float, str, bytes, bool]] = field(default_factory=list)  # (.., latest)
 
     def __post_init__(self) -> None:
         self.enc = self.auth.encoder(self.sender)
@@ -38,7 +38,7 @@ class Outbox:
         if now < self.drop_until:
             return
         if now < self.delay_until:
-            self.delayed.append((now + self.delay_by, key, payload))
+            self.delayed.append((now + self.delay_by, key, payload, latest))
             return
         self.actions.append(fx.Put(key, payload, latest))
 
@@ -55,7 +55,7 @@ class Outbox:
         due = [x for x in self.delayed if x[0] <= now]
         if due:
             self.delayed = [x for x in self.delayed if x[0] > now]
-            self.actions += [fx.Put(key, payload) for _, key, payload in due]
+            self.actions += [fx.Put(key, payload, latest) for _, key, payload, latest in due]
 
     def next_due(self) -> float | None:
         if not self.delayed:

@@ -106,6 +106,19 @@ def test_only_its_states_go_out_as_latest_which_the_bus_may_drop_under_congestio
     assert all(latest == (tag == "robot.state") for tag, latest in tags)
 
 
+
+def test_a_delayed_put_keeps_whether_it_may_be_dropped():
+    from qlacs_kernel.auth import Auth
+    from robot_agent.outbox import Outbox
+
+    out = Outbox("R1", 0.0, Auth("m1"))
+    out.fault(p.Fault(target="R1", action="delay", params={"for": 5.0, "by": 1.0}), 0.0)
+    out.put("state", b"s", 0.5, latest=True)
+    out.put("event", b"e", 0.5)
+    assert not out.take()
+    out.flush_due(1.5)
+    assert [(a.key, a.latest) for a in out.take()] == [("state", True), ("event", False)]
+
 def test_a_latest_put_is_dropped_under_congestion_and_every_other_waits():
     import zenoh
 
