@@ -42,6 +42,9 @@ _SCHEMA = (
     f"PRAGMA user_version = {SCHEMA_VERSION}",
 )
 
+#: An empty store in memory, to copy (`MissionStore.in_memory`).
+_EMPTY: sqlite3.Connection | None = None
+
 
 class MissionStore:
     """The durable record of one mission. Writes outside `batch()` commit at once.
@@ -112,12 +115,14 @@ class MissionStore:
     def in_memory(cls, mission: str) -> MissionStore:
         """A store in this process's memory (the simulator's: it outlives a restart of the
         coordinator's core, as a file outlives a restart of its process)."""
+        global _EMPTY
+        if _EMPTY is None:  # the schema, built once per process and copied (a third the cost)
+            _EMPTY = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
+            for statement in _SCHEMA:
+                _EMPTY.execute(statement)
         db = sqlite3.connect(":memory:", isolation_level=None)
-        db.execute("BEGIN IMMEDIATE")
-        for statement in _SCHEMA:
-            db.execute(statement)
+        _EMPTY.backup(db)
         db.execute("INSERT INTO mission (one, id) VALUES (1, ?)", (mission,))
-        db.execute("COMMIT")
         return cls(db, Path(":memory:"), mission)
 
     def close(self) -> None:

@@ -28,18 +28,19 @@ class RobotSettings:
     lease_ms: int = defaults.LEASE_MS  # our Zenoh lease: what a freeze must exceed to matter
     comms: str = defaults.COMMS  # the radio model (`qlacs_kernel.comms`): see `contact`
 
-    @property
-    def repeat_scale(self) -> float:
-        """What a robot repeats unasked (its state, its results and relays the store has not
-        acknowledged) it repeats this many times less often: its lease over the default one.
-        The lease grows with the robots per core (`deploy.spec.fleet_lease_ms`), and so would
-        their chatter: every robot hears every state (issue 16: 64 robots on two cores spent
-        most of both hearing the others' periodic states)."""
-        return defaults.load_scale(self.lease_ms)
+    #: What a robot repeats unasked (its state, its results and relays the store has not
+    #: acknowledged) it repeats this many times less often: its lease over the default one.
+    #: The lease grows with the robots per core (`deploy.spec.fleet_lease_ms`), and so would
+    #: their chatter: every robot hears every state (issue 16: 64 robots on two cores spent
+    #: most of both hearing the others' periodic states). Worked out once, from `lease_ms`
+    #: (asked at every step).
+    repeat_scale: float = field(init=False, repr=False, compare=False)
+    state_every_s: float = field(init=False, repr=False, compare=False)
 
-    @property
-    def state_every_s(self) -> float:
-        return self.state_period_s * self.repeat_scale
+    def __post_init__(self) -> None:
+        scale = defaults.load_scale(self.lease_ms)
+        object.__setattr__(self, "repeat_scale", scale)
+        object.__setattr__(self, "state_every_s", self.state_period_s * scale)
 
 
 @dataclass
