@@ -18,7 +18,7 @@ class Duties:
     @property
     def resend_s(self) -> float:
         """How often unconfirmed results and relays go out again (slower on a loaded host)."""
-        return RESEND_S * self.s.repeat_scale
+        return self.s.every(RESEND_S)
 
     def housekeeping(self, now: float) -> None:
         r = self.run

@@ -25,6 +25,7 @@ from qlacs_kernel.keys import natural_key
 from qlacs_kernel.round_plan import commits_of
 from robot_agent import plans
 
+# On a loaded host the four periods below stretch by `RobotSettings.every`.
 COMMIT_RESEND_S = 0.5  # how often an open re-plan commit is sent again
 FETCH_EVERY_S = 1.0  # how often to look for a newer plan when others follow one
 LEADER_WAIT_S = 30.0  # how long to wait for the round leader's plan before computing it too
@@ -77,8 +78,8 @@ class Recovery:
     def ahead(self) -> bool:
         """Whether a robot we count alive follows a newer plan than ours."""
         b = self.brain  # (asked several times after every event: seldom anything to look at)
-        return bool(self.ahead_of) and any(e > b.epoch and r not in b.dead
-                                           for r, e in self.ahead_of.items())
+        return bool(self.ahead_of) and any(e > b.epoch and r not in b.dead for r, e in
+                                           self.ahead_of.items())
 
     # -- plans ------------------------------------------------------------------------------
 
@@ -91,8 +92,7 @@ class Recovery:
         if self.mine is None and plan.edges:
             self.mine, why = plans.plan_mine(plan)
             if why:
-                self.error(f"the plan's map of the mine is unusable ({why}): re-planning "
-                           "disabled")
+                self.error(f"the plan's map of the mine is unusable ({why}): no re-planning")
         self.plan, self.plan_payload = plan, payload
         self.learn_walks(routes)
         self.contest_ends(routes, plan.epoch)
@@ -267,7 +267,7 @@ class Recovery:
             # A robot we count alive follows a newer plan: fetch it rather than open, or
             # close, a round on our old one (found by the simulator: with messages lost, a
             # robot missed the leader's plan and computed another epoch 2 from fewer robots).
-            if now >= self.last_fetch + FETCH_EVERY_S:
+            if now >= self.last_fetch + self.s.every(FETCH_EVERY_S):
                 self.fetch_plans(now)
             return
         if b.round is None:
@@ -289,8 +289,7 @@ class Recovery:
         if dead != b.round.dead:
             self._commit(b.open_round(self.run.step, self.wall(now)), now)
         elif b.round_ready():
-            if b.participants() == [self.s.robot] and not (
-                    self.coordinator_up or self.sensors_up):
+            if b.participants() == [self.s.robot] and not (self.coordinator_up or self.sensors_up):
                 # Everyone else gone at once, the coordinator and the sensors too: our link is
                 # cut (our side of a cut closes links late, one by one), and alone, without
                 # sensors, there is nothing to plan for.
@@ -300,10 +299,10 @@ class Recovery:
                 self._replan(now)
             else:
                 self._ask_leader(b.round_leader(), now)
-                if now >= self._last_commit + COMMIT_RESEND_S:
+                if now >= self._last_commit + self.s.every(COMMIT_RESEND_S):
                     self._commit(b.round.commit, now)  # the leader may have missed ours
         else:
-            if now >= self._last_commit + COMMIT_RESEND_S:
+            if now >= self._last_commit + self.s.every(COMMIT_RESEND_S):
                 self._commit(b.round.commit, now)
             self._round_overdue(now)
 
@@ -327,10 +326,10 @@ class Recovery:
         if w is None or w[0] is not self.brain.round:
             self._leader_wait = (self.brain.round, now, -1e18)
             return False
-        if now < w[1] + LEADER_WAIT_S:
+        if now < w[1] + self.s.every(LEADER_WAIT_S):
             return False
         self.warn(f"no plan from round leader {self.brain.round_leader()} within "
-                  f"{LEADER_WAIT_S:.0f} s: computing it here")
+                  f"{self.s.every(LEADER_WAIT_S):.0f} s: computing it here")
         return True
 
     def _ask_leader(self, leader: str, now: float) -> None:
@@ -338,7 +337,7 @@ class Recovery:
         too, and `adopt` takes whichever comes first)."""
         assert self._leader_wait is not None
         rd, since, asked = self._leader_wait
-        if now < asked + LEADER_FETCH_S:
+        if now < asked + self.s.every(LEADER_FETCH_S):
             return
         self._leader_wait = (rd, since, now)
         self.ask("plan", self.keys.robot_plan(leader), 0.5)
@@ -353,8 +352,9 @@ class Recovery:
             self.info(f"{why}: will stand at {commit.room} (step {commit.step}, cost "
                       f"{commit.cost:g}) until the survivors agree on a new plan")
         self._last_commit = now
+        # Droppable: it goes out again until the round closes (`docs/failures.md`, issue 16).
         self.commit_bytes[self.s.robot] = self.out.send(self.keys.robot_event(self.s.robot),
-                                                        commit, now)
+                                                        commit, now, latest=True)
 
     def _replan(self, now: float) -> None:
         """Every survivor's commit is in: compute the plan they all compute, and follow it."""
@@ -388,12 +388,12 @@ class Recovery:
             out += [self.suspect_until, self.last_fetch + SUSPECT_FETCH_S]
         b = self.brain
         if self.ahead:
-            out.append(self.last_fetch + FETCH_EVERY_S)
+            out.append(self.last_fetch + self.s.every(FETCH_EVERY_S))
         elif b.round is not None:
-            out.append(self._last_commit + COMMIT_RESEND_S)
+            out.append(self._last_commit + self.s.every(COMMIT_RESEND_S))
             if self._round_seen is not None:
                 out.append(self._round_seen[1] + ROUND_PROBE_LEASES * self.s.lease_ms / 1000.0)
             if self._leader_wait is not None:
-                out += [self._leader_wait[1] + LEADER_WAIT_S,
-                        self._leader_wait[2] + LEADER_FETCH_S]
+                out += [self._leader_wait[1] + self.s.every(LEADER_WAIT_S),
+                        self._leader_wait[2] + self.s.every(LEADER_FETCH_S)]
         return out

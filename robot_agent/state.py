@@ -42,6 +42,10 @@ class RobotSettings:
         object.__setattr__(self, "repeat_scale", scale)
         object.__setattr__(self, "state_every_s", self.state_period_s * scale)
 
+    def every(self, period_s: float) -> float:
+        """A period of what the robot repeats unasked (`repeat_scale`), on this host."""
+        return period_s * self.repeat_scale
+
 
 @dataclass
 class Run:

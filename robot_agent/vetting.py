@@ -286,7 +286,7 @@ class Vetting:
         before: then we fetch, and it is ahead once it serves one."""
         if robot not in self.unbacked:
             self.ahead_of[robot] = max(epoch, self.ahead_of.get(robot, 0))
-        elif now - self.last_fetch >= FETCH_EVERY_S:
+        elif now - self.last_fetch >= self.s.every(FETCH_EVERY_S):
             self.fetch_plans(now)
 
     def served(self, tag: str, key: str, epoch: int) -> None:

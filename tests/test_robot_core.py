@@ -106,6 +106,31 @@ def test_only_its_states_go_out_as_latest_which_the_bus_may_drop_under_congestio
     assert all(latest == (tag == "robot.state") for tag, latest in tags)
 
 
+def test_a_commit_may_be_dropped_and_goes_out_again_less_often_on_a_loaded_host():
+    """Issue 16, 128 robots: 127 survivors re-sent their commits every half second with
+    BLOCK, and the rendezvous, stuck on the coordinator's full queue, closed its link. A
+    commit goes out again until its round closes, so it may be dropped; and like everything a
+    robot repeats unasked, the longer the lease (more robots per core), the less often."""
+    for lease_ms, every in ((1000, 0.5), (16000, 8.0)):
+        r = Robot("R2", lease_ms=lease_ms)
+        for key in (K.alive("sensors", "sensors"), K.alive("coordinator", "main"),
+                    K.alive("robot", "R1")):
+            r.feed(fx.Liveliness(key, True))
+        r.feed(fx.Received(K.plan, plan_message(["R1", "R2", "R3"])))
+        for q in r.queries():  # its first room read: a round waits for a reading to end
+            r.answer(q)
+        r.feed(fx.Liveliness(K.alive("robot", "R1"), False), at=0.1)
+        sent = [0.1]
+        commit = [a for a in r.out if isinstance(a, fx.Put)
+                  and p.decode(a.payload).msg.TAG == "robot.commit"]
+        assert commit and all(a.latest for a in commit), lease_ms
+        while r.now < 20.0:
+            r.feed(fx.Wake(), at=min(r.core.wake_at, 20.0))
+            if r.puts("robot.commit"):
+                sent.append(r.now)
+        gaps = {round(b - a, 6) for a, b in zip(sent, sent[1:])}
+        assert gaps == {every}, (lease_ms, gaps)
+
 
 def test_a_delayed_put_keeps_whether_it_may_be_dropped():
     from qlacs_kernel.auth import Auth
