@@ -374,7 +374,7 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
             status=r.status, rejected=dict(self.rejected.counts), t=self.t())
         self.out.send(self.keys.robot_event(self.s.robot), final, now)
         self.publish_state(now)
-        self._final = (final, now + FINAL_RESEND_S, now + self.s.ack_timeout_s)
+        self._final = (final, now + self.s.every(FINAL_RESEND_S), now + self.s.ack_timeout_s)
         self._last_relay = now  # the others' results get a resend period to be acknowledged
         self.phase = FINAL
 
@@ -395,5 +395,5 @@ class RobotCore(Hearing, Contact, Reading, Recovery, Forward, Durable, Duties, V
                       f"{self.s.ack_timeout_s:.0f} s; {len(r.unacked)} result(s) unconfirmed")
             self.exit(EXIT_FAILED)
         elif now >= next_send:
-            self._final = (final, now + FINAL_RESEND_S, deadline)
+            self._final = (final, now + self.s.every(FINAL_RESEND_S), deadline)
             self.out.send(self.keys.robot_event(self.s.robot), final, now)

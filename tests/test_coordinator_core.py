@@ -166,6 +166,10 @@ def test_a_result_is_acked_after_its_store_write_and_a_resend_is_stored_once(tmp
     again = d.inspected("R1", "F")  # a re-send: acked again, stored once
     assert not persists(again, "add_result")
     assert puts(again, K.ack("R1"))[0].rooms == ["F"]
+    # An ack says all it acknowledges, and unacknowledged results are sent again: it may be
+    # dropped by a congested link (`fx.Put.latest`), and never holds up the bus (issue 16).
+    assert acts[ack].latest and all(a.latest for a in again if isinstance(a, fx.Put)
+                                    and a.key == K.ack("R1"))
 
 
 class _Recorder:
