@@ -245,7 +245,8 @@ def _send(stack: str, endpoint: str, messages: int, rate_hz: float, rooms: int) 
     import struct
 
     from qlacs_kernel import protocol as p
-    from qlacs_kernel.io.bus import close_session, reliable_put
+    from qlacs_kernel.io.bus import close_session
+    from qlacs_kernel.io.lanes import reliable_put
 
     session = _session(endpoint, listen=False)
     enc = p.Encoder("R1")

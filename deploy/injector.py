@@ -24,7 +24,8 @@ from qlacs_kernel.auth import Auth
 from qlacs_kernel.entry import EXIT_INTERRUPTED
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fault_specs import ANY_ROBOT, FaultSpec, parse_fault, resolve, sensor_text
-from qlacs_kernel.io.bus import StopFlag, reliable_put
+from qlacs_kernel.io.bus import StopFlag
+from qlacs_kernel.io.lanes import reliable_put
 from qlacs_kernel.keys import Keys
 
 SENDER = "injector"

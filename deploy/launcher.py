@@ -37,9 +37,10 @@ from qlacs_kernel import entry
 from qlacs_kernel.comms import parse_comms
 from qlacs_kernel.errors import ConfigError
 from qlacs_kernel.fleet import robot_ids
-from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session, reliable_put
+from qlacs_kernel.io.bus import BusSettings, StopFlag, close_session, open_session
 from qlacs_kernel.io.cli_options import LAUNCHER_PID_ENV
 from qlacs_kernel.io.files import available_memory, write_json
+from qlacs_kernel.io.lanes import reliable_put
 from qlacs_kernel.io.security import AccessWatch, Identity, read_fleet
 from qlacs_kernel.io.shell import CapGate
 from qlacs_kernel.io.signing import boot_nonce, process_auth

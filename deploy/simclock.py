@@ -17,7 +17,8 @@ from collections.abc import Callable
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
 from qlacs_kernel.errors import ProtocolError
-from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag
+from qlacs_kernel.io.lanes import reliable_put
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.simclock import ClockCore
 

@@ -19,7 +19,8 @@ from deploy.launcher import free_port
 from qlacs_kernel import protocol as p
 from qlacs_kernel.errors import ProtocolError
 from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, classify
-from qlacs_kernel.io.bus import BusSettings, close_session, open_session, reliable_put
+from qlacs_kernel.io.bus import BusSettings, close_session, open_session
+from qlacs_kernel.io.lanes import reliable_put
 from qlacs_kernel.keys import Keys
 from qlacs_kernel.mine_io import load_mine
 from qlacs_kernel.sensor_faults import parse_sensor_fault

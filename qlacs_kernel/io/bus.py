@@ -25,6 +25,7 @@ import zenoh
 
 from qlacs_kernel import defaults
 from qlacs_kernel.errors import ConfigError
+from qlacs_kernel.io import lanes
 from qlacs_kernel.io.security import ACL_LOG_TARGET, AccessWatch, Identity
 from qlacs_kernel.protocol import MAX_LARGE_PAYLOAD, MAX_PAYLOAD
 
@@ -62,10 +63,11 @@ class BusSettings:
             ("mode", self.mode),
             ("scouting/multicast/enabled", False),
             ("transport/link/tx/lease", self.lease_ms),
-            # Room for bursts: the default 2 batches per priority filled up when dozens of robots
+            # Room for bursts, at every priority (the puts that must wait, `lanes`, and Zenoh's
+            # own declarations too): the default 2 batches filled up when dozens of robots
             # broadcast at once, and a router forwarding BLOCK messages then stopped reading its
             # other links until their leases ran out.
-            ("transport/link/tx/queue/size/data", TX_QUEUE_BATCHES),
+            ("transport/link/tx/queue/size", dict.fromkeys(_PRIORITIES, TX_QUEUE_BATCHES)),
             # No shared memory: our messages are small, and with it each robot mapped the
             # pools of the others (bench fleet: 280-340 MB resident per robot, 60 MB without).
             ("transport/shared_memory/enabled", False),
@@ -75,7 +77,9 @@ class BusSettings:
             # A put with congestion control BLOCK towards a link that stopped moving (a cut
             # cable: no reset, the queue fills) waits this long before Zenoh closes the link.
             # The default 5 s held every survivor's re-plan commit 10 s after a robot's host
-            # was cut; a link silent for a lease is dead anyway.
+            # was cut; a link silent for a lease is dead anyway. (A quarter of a lease at the
+            # rendezvous closed the coordinator's link, the slowest reader, 20 s into a
+            # 128-robot mission: issue 16, docs/BENCHMARKS.md.)
             (BLOCK_WAIT, self.lease_ms * 1000),
             # Zenoh drops a put on a key of small messages beyond twice what the decoder takes
             # before Python sees it. It does not say so (no log, no counter Python can read),
@@ -126,6 +130,8 @@ SMALL_KEYS = ["qlacs/*/robot/*/state", "qlacs/*/robot/*/event", "qlacs/*/clock/*
               "qlacs/*/ack/*", "qlacs/*/control", "qlacs/*/fault/**"]
 #: Batches (of up to 64 KB) a link may queue per priority; Zenoh allows 1 to 16.
 TX_QUEUE_BATCHES = 16
+_PRIORITIES = ("control", "real_time", "interactive_high", "interactive_low", "data_high",
+               "data", "data_low", "background")
 
 
 def zenoh_message(exc: BaseException) -> str:
@@ -288,7 +294,7 @@ class Inbox:
             with query:
                 payload = answer()
                 if payload is not None:
-                    query.reply(key, payload)
+                    lanes.reliable_reply(query, key, payload)
 
         self._pump(self._session.declare_queryable(key, self._channel()), reply)
 
@@ -331,18 +337,6 @@ class Inbox:
         for t in self._pumps:
             t.join(timeout=max(0.0, deadline - time.monotonic()))
         self._pumps.clear()
-
-
-def reliable_put(session: zenoh.Session, key: str, payload: bytes, latest: bool = False
-                 ) -> None:
-    """Put with congestion control BLOCK: results and plans must not be dropped under load.
-    `latest` (`effects.Put.latest`: the next put on its key supersedes it), DROP: a router
-    forwarding it to a robot too slow to read does not stop reading the link it came on. With
-    BLOCK for states too, 64 robots' states filled the queues of the rendezvous towards the
-    slowest robots, it stopped reading the others' links, and robots at the outside closed
-    their own ("Unable to push non droppable network message") a lease later."""
-    session.put(key, payload, congestion_control=(
-        zenoh.CongestionControl.DROP if latest else zenoh.CongestionControl.BLOCK))
 
 
 class StopFlag:

@@ -27,7 +27,8 @@ import zenoh
 
 from qlacs_kernel import effects as fx
 from qlacs_kernel.caps import Caps, sender_of
-from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag, reliable_put
+from qlacs_kernel.io.bus import Delivery, Inbox, StopFlag
+from qlacs_kernel.io.lanes import reliable_put, reliable_reply
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +152,7 @@ class Shell:
             query = self._asked.pop(a.qid, None)
             if query is not None:
                 with query:
-                    query.reply(a.key, a.payload)
+                    reliable_reply(query, a.key, a.payload)
         elif isinstance(a, fx.Decline):
             query = self._asked.pop(a.qid, None)
             if query is not None:
