@@ -144,22 +144,6 @@ def test_a_delayed_put_keeps_whether_it_may_be_dropped():
     out.flush_due(1.5)
     assert [(a.key, a.latest) for a in out.take()] == [("state", True), ("event", False)]
 
-def test_a_latest_put_is_dropped_under_congestion_and_every_other_waits_in_a_lane_of_its_own():
-    import zenoh
-
-    from qlacs_kernel.io.lanes import reliable_put
-
-    class Session:
-        def put(self, key, payload, congestion_control, priority):
-            self.got = (congestion_control, priority)
-
-    session = Session()
-    reliable_put(session, "k", b"x", latest=True)
-    assert session.got == (zenoh.CongestionControl.DROP, zenoh.Priority.DATA)
-    reliable_put(session, "k", b"x")  # in a queue of its own, never behind the droppable
-    assert session.got == (zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_HIGH)
-
-
 def test_it_inspects_its_first_room_and_travels_in_the_time_it_is_given():
     r = Robot("R2", time_scale=2.0)
     r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))

@@ -25,8 +25,8 @@ def reliable_put(session: zenoh.Session, key: str, payload: bytes, latest: bool 
 
 
 def reliable_reply(query: zenoh.Query, key: str, payload: bytes) -> None:
-    """Answer `query` in the lane of the puts that must wait (`reliable_put`): sensor readings
-    and plans behind a slow robot's full queue of states came 8-16 s late (issue 16, 128
-    robots), and rooms went inconclusive."""
+    """Answer `query` in the lane of the puts that must wait (`reliable_put`), so that a sensor
+    reading or a plan is never behind a slow robot's full queue of states (at 128 robots on
+    two cores, sensor replies came 8-16 s late, and rooms went inconclusive)."""
     query.reply(key, payload, congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.DATA_HIGH)
