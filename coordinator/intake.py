@@ -309,13 +309,10 @@ class RobotIntake(Claims):
             # Not final before we hold the plan it followed: once it leaves, its plan is gone.
             final = bool(view and view.final and set(view.final.inspected) <= {*stored, *refused}
                          and self._epochs.get(rid, 0) <= self._latest_epoch())
-            # Droppable (`fx.Put.latest`): an ack says all it acknowledges, and a robot sends
-            # what is unacknowledged again until one comes. Every robot hears every ack, and
-            # one that must wait for a slow robot's queue holds up the rendezvous.
             self._out.append(fx.Put(self.keys.ack(rid), self._encode(
                 p.Ack(robot=rid, rooms=stored, final=final, refused=refused,
                       disputed=disputed),
-                self.keys.ack(rid)), latest=True))
+                self.keys.ack(rid)), latest=p.Ack.DROPPABLE))
         self._acks = set()
 
     def _latest_epoch(self) -> int:

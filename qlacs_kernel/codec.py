@@ -37,9 +37,12 @@ class Message:
 
     TAG: ClassVar[str] = ""
     LARGE: ClassVar[bool] = False
+    #: Superseded by the sender's next one, or sent again until it is answered: a congested
+    #: link may drop it (`effects.Put.latest`) rather than hold up everything behind it.
+    DROPPABLE: ClassVar[bool] = False
 
 
-def message(tag: str, *, large: bool = False):
+def message(tag: str, *, large: bool = False, droppable: bool = False):
     """Class decorator: freeze, slot and register a message type under `tag`."""
 
     def wrap(cls):
@@ -47,6 +50,7 @@ def message(tag: str, *, large: bool = False):
         cls = dataclass(frozen=True, slots=True, kw_only=True)(cls)
         cls.TAG = tag
         cls.LARGE = large
+        cls.DROPPABLE = droppable
         _REGISTRY[tag] = cls
         return cls
 

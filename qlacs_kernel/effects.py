@@ -145,9 +145,9 @@ class Undeclare:
 @dataclass(frozen=True, slots=True)
 class Put:
     """Publish, reliably (congestion control BLOCK: results and plans must not be dropped).
-    `latest`: it supersedes what was put before on its key (a robot's full state, which
-    receivers read newest-only: `Subscribe.latest`), so a link too slow to take it may drop it
-    (Zenoh's DROP) rather than hold up everything behind it."""
+    `latest`: a message that is superseded or sent again until it is answered
+    (`Message.DROPPABLE`), which a link too slow to take it may drop (Zenoh's DROP) rather
+    than hold up everything behind it (`qlacs_kernel.io.lanes`)."""
 
     key: str
     payload: bytes

@@ -33,7 +33,7 @@ from qlacs_kernel.codec import (  # noqa: F401  (the codec's names, used as prot
 # ---------------------------------------------------------------------------------------------
 # Messages
 
-@message("robot.state")
+@message("robot.state", droppable=True)  # each one whole: the newest is what counts
 class RobotState(Message):
     """A robot's full state, published on every change and periodically (it only grows)."""
 
@@ -153,7 +153,7 @@ class RoomClaimed(Message):
     t: float | None = None
 
 
-@message("robot.commit")
+@message("robot.commit", droppable=True)  # sent again until its round closes
 class ReplanCommit(Message):
     """A robot learnt that robots died: it will stand at `room` (step `step` of its route in
     epoch `base_epoch`, at cost `cost`) and decide nothing until every live robot's commit for
@@ -226,7 +226,7 @@ class Plan(Message):
     base: bytes = b""
 
 
-@message("ack")
+@message("ack", droppable=True)  # says all it acknowledges; robots send again
 class Ack(Message):
     """Coordinator to robot: these of your results are stored; `final` once your shutdown is."""
 

@@ -67,8 +67,7 @@ class Duties:
             epoch=self.brain.epoch, room=room, step=r.step, cost=r.cost,
             inspected=list(r.inspected), ignored=list(r.ignored), q=self.brain.table.q,
             host=self.host, next_contact=self.contact_ahead(), t=self.t(),
-            **self.brain.own_trust()), now,
-            latest=True)
+            **self.brain.own_trust()), now)
 
     def _tell_clock(self, now: float) -> None:
         """Simulated clock: say what we wait for, on every change and every CLOCK_RESEND_S.

@@ -42,10 +42,10 @@ class Outbox:
             return
         self.actions.append(fx.Put(key, payload, latest))
 
-    def send(self, key: str, msg: p.Message, now: float, latest: bool = False) -> bytes:
-        """`latest`: `fx.Put.latest`."""
+    def send(self, key: str, msg: p.Message, now: float) -> bytes:
+        """Encode and publish `msg`; droppable if its type is (`fx.Put.latest`)."""
         payload = self.encode(msg, now, key)
-        self.put(key, payload, now, latest)
+        self.put(key, payload, now, msg.DROPPABLE)
         return payload
 
     def flush_due(self, now: float) -> None:

@@ -78,8 +78,8 @@ class Recovery:
     def ahead(self) -> bool:
         """Whether a robot we count alive follows a newer plan than ours."""
         b = self.brain  # (asked several times after every event: seldom anything to look at)
-        return bool(self.ahead_of) and any(e > b.epoch and r not in b.dead for r, e in
-                                           self.ahead_of.items())
+        return bool(self.ahead_of) and any(e > b.epoch and r not in b.dead
+                                           for r, e in self.ahead_of.items())
 
     # -- plans ------------------------------------------------------------------------------
 
@@ -352,9 +352,8 @@ class Recovery:
             self.info(f"{why}: will stand at {commit.room} (step {commit.step}, cost "
                       f"{commit.cost:g}) until the survivors agree on a new plan")
         self._last_commit = now
-        # Droppable: it goes out again until the round closes (`docs/failures.md`, issue 16).
         self.commit_bytes[self.s.robot] = self.out.send(self.keys.robot_event(self.s.robot),
-                                                        commit, now, latest=True)
+                                                        commit, now)
 
     def _replan(self, now: float) -> None:
         """Every survivor's commit is in: compute the plan they all compute, and follow it."""
