@@ -50,7 +50,7 @@ from qlacs_kernel.overdue import (
     stuck,
     stuck_margin,
 )
-from robot_agent.brain import _HEARD, PASS, Brain, Visit
+from robot_agent.brain import PASS, Brain, Visit
 from robot_agent.qlearning import SHUTDOWN
 
 
@@ -347,15 +347,9 @@ class Contact:
         return self.overdue_seen | self.brain.plan_dead
 
     def merge_ack(self, msg: p.Ack) -> bool:
-        """The store's acknowledgement of another robot's results: those rooms are inspected
-        (their results are at base), and a final one means that robot is done. Whether it is
-        news."""
+        """The store's final acknowledgement of another robot means it is done (its rooms are
+        inspected already: `Brain.heard_stored`). Whether it is news."""
         b = self.brain
-        news = [room for room in msg.rooms if room not in b.inspected_by or room in b.lost]
-        for room in msg.rooms:
-            b.lost.discard(room)
-            b.inspected_by.setdefault(room, msg.robot)
-            b.shared_q[room] = max(b.shared_q.get(room, 0.0), _HEARD)
         # Not from base's word while we hear the robot itself: its own end says (found by the
         # simulator: G60 max=5 run 10, base still held a thief's end of a robot in reserve that
         # the plan had just given more work; the others left its new rooms to no one).
@@ -363,7 +357,7 @@ class Contact:
                 and not self.in_round(msg.robot))
         if done:
             b.heard_done(msg.robot, msg.rooms)
-        return bool(news) or done
+        return done
 
     def hears_base(self, now: float) -> bool:
         return self.base_since is not None and now >= self.base_since + CONTACT_GRACE_S

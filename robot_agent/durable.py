@@ -123,7 +123,7 @@ class Durable:
             b.heard_q(self.s.robot, room, max(b.table.q.get(room, {}).values(), default=0.0),
                       inspected=True)
             if room not in r.unacked:
-                b.heard_stored([room])
+                b.heard_stored([room], self.s.robot)
         carried = 0
         for name, value in got.items():
             if name.startswith(HELD):

@@ -155,14 +155,14 @@ class Hearing:
             msg = p.expect_type(msg, p.Ack)
             if len(chunks) != 2 or chunks[1] != msg.robot:
                 raise ProtocolError("sender", f"ack for {msg.robot!r} on {key}")
-            self.brain.heard_stored(msg.rooms)
+            news = self.brain.heard_stored(msg.rooms, msg.robot)
             disputed = self.brain.heard_disputes(msg.disputed)
             if msg.robot != self.s.robot:
                 held = self.held.get(msg.robot, {})
                 for room in msg.rooms + msg.refused:
                     held.pop(room, None)
                 # What we hold for others matters to no decision before our own end.
-                self.quiet = self.phase != FINAL and not disputed
+                self.quiet = self.phase != FINAL and not disputed and not news
                 if self.carry and self.merge_ack(msg):
                     self.quiet = False  # what the base holds, heard on contact (`contact`)
                 return

@@ -98,12 +98,8 @@ class Recovery:
         self.contest_ends(routes, plan.epoch)
         self.out.actions.append(fx.Serve(self.keys.robot_plan(self.s.robot), payload))
         b.outside = plan.outside
-        b.set_plan(plan.epoch, routes, set(plan.dead), plan.rooms)
-        if plan.commits:
-            # What the round's commits say is decided and inspected holds for us too, even if
-            # their results have not reached us yet (found by the simulator: survivors that
-            # missed a cut-off robot's results saw its rooms planned for nobody: a round).
-            b.heard_round(commits_of(plan))
+        b.set_round_plan(plan.epoch, routes, set(plan.dead), plan.rooms,
+                         commits_of(plan) if plan.commits else {})
         # Say so at once: the others (and the coordinator) fetch a plan they see someone follow,
         # and its maker may die the next moment (simulator: a plan two robots had was lost).
         self.publish_state(now)

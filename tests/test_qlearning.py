@@ -104,6 +104,19 @@ def test_dead_robot_is_not_waited_for():
     assert b.next_action(6) == INSPECT
 
 
+def test_a_room_the_store_acknowledged_is_not_inspected_again():
+    """A dead robot's result reached the store, but reached us after we saw it die, and we
+    refused it (`claims.FROM_DEAD`): the store's ack for it says the room is done. (CI of
+    2026-12-18: R3 inspected C again after R2's kill.)"""
+    b = Brain("R1", "H")
+    b.set_plan(1, PAPER_ROUTES)
+    b.heard_dead("R2", 0.0)
+    assert b.next_action(0) == INSPECT  # F: nobody's result yet
+    assert b.heard_stored(["F"], "R2")  # news
+    assert b.next_action(0) == IGNORE and b.inspected_by["F"] == "R2"
+    assert not b.heard_stored(["F"], "R2")
+
+
 def test_stale_plan_is_ignored():
     b = Brain("R1", "H")
     assert b.set_plan(2, PAPER_ROUTES)

@@ -373,3 +373,25 @@ def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists
                     "G": "R2"}
     ahead = commit("R1", 0, ["F"])  # G still ahead of R1, which does not list it
     assert "G" not in held_inspected({"R1": ahead, "R2": liar}, walks)
+
+
+def test_a_survivor_that_follows_the_leaders_plan_takes_the_leaders_word_for_a_dead_robots_room():
+    """R1 heard R2's last result (C), R3 did not (it saw R2 die first and refused it). The
+    round's plan gives R3 R2's rooms, C among them: R3 reads the commits on the base plan's
+    walks, as R1 planned from them, and does not inspect C again. (CI of 2026-12-18: read on
+    the new walks, C lay ahead of R3, whose commit did not list it.)"""
+    brains, _ = _brains(3)
+    b1, b3 = brains["R1"], brains["R3"]
+    b1.heard_q("R2", "C", 50.0, inspected=True)
+    b1.results.add("C")  # R1 holds R2's result
+    for b in (b1, b3):
+        b.heard_dead("R2", 0.5)
+    commits = [b.open_round(0, 1.0) for b in (b1, b3)]
+    assert "C" in commits[0].inspected and "C" not in commits[1].inspected
+    _exchange({"R1": b1, "R3": b3}, commits)
+    routes = b1.compute_round(MINE, 1)[0]
+    assert "C" in {room for room, _ in routes["R3"]}  # R3 walks out through C (an exit)
+    b3.set_round_plan(2, routes, {"R2"}, list(MINE.rooms), b3.round_commits())
+    assert b3.inspected_by.get("C") == "R1"
+    step = next(i for i, (room, _) in enumerate(routes["R3"]) if room == "C")
+    assert b3.next_action(step) != "inspect"

@@ -17,6 +17,7 @@ from conftest import REPO, wait_for
 from deploy.sim import campaign as camp
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
+from deploy.sim.network import LOADED, Profile
 from deploy.sim.schedule import parse, random_schedule
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
@@ -91,10 +92,11 @@ def test_seeded_schedules_on_the_paper_mine_break_no_invariant(robots, part):
 
 @pytest.mark.parametrize("part", range(PARTS))
 def test_seeded_schedules_on_a_generated_mine_break_no_invariant(part):
+    # On a loaded host's network (`LOADED`), where deaths and last results race.
     mine = generate_mine("grid", 30, 2, 7)
     first, runs = _part(CAMPAIGN_RUNS // 5, part)
-    c = camp.Campaign(spec=SimSpec(mine=mine, robots=4), runs=runs, seed=1 + first,
-                      horizon_s=5.0, workers=WORKERS)
+    c = camp.Campaign(spec=SimSpec(mine=mine, robots=4, profile=LOADED), runs=runs,
+                      seed=1 + first, horizon_s=5.0, workers=WORKERS)
     bad = [r for r in camp.run(c) if r.violations]
     assert not bad, [(r.seed, r.violations, r.shrunk) for r in bad]
 
@@ -124,6 +126,21 @@ def test_a_planted_bug_is_found_within_200_seeds_and_replays(monkeypatch):
     out = simulate(c.spec, replayed, seed=found.seed)
     assert any(v.invariant == "no duplicate" for v in invariants.check(out, MINE, c.spec.seed))
     assert out.digest == simulate(c.spec, replayed, seed=found.seed).digest
+
+
+def test_a_replay_command_carries_every_option_of_its_campaign():
+    """Run through the command line, it replays the run to the byte: the network, the
+    entrances and the planner too (it left out --net, and did not replay on a slow one)."""
+    spec = SimSpec(mine=MINE, mine_spec="2ee", robots=3, entrances=("C", "F", "C"),
+                   planner="paper", time_scale=0.3, time_budget_s=5.0,
+                   profile=Profile.parse("latency=1.5,jitter=2,loss=0.01,lease=800"))
+    c = camp.Campaign(spec=spec, runs=1, seed=4, faults="given",
+                      given=(parse("kill:R2:after=1"),))
+    (r,) = camp.run(c)
+    command = shlex.split(camp.replay_command(c, r))
+    assert Profile.parse(command[command.index("--net") + 1]) == spec.profile
+    out = _sim(*command[2:])
+    assert f"hash {r.digest}" in out.stdout, (command, out.stdout, out.stderr)
 
 
 @pytest.mark.parametrize("args, says", [

@@ -11,7 +11,7 @@ from rich.console import Console
 from deploy.render import summary
 from deploy.sim import invariants
 from deploy.sim.mission import SimSpec, simulate
-from deploy.sim.network import Profile
+from deploy.sim.network import LOADED, Profile
 from deploy.sim.schedule import parse
 from qlacs_kernel.mine_gen import generate_mine
 from qlacs_kernel.mine_io import load_mine
@@ -136,3 +136,27 @@ def test_a_bug_the_simulator_found_stays_fixed(case):
     assert out.end_s < 60.0
     if check is not None:
         assert check(out.report), out.report["rooms"]
+
+
+# (what it was, run seed, faults): 2EE, 3 robots, time scale 0.3, on LOADED.
+RACES = [
+    ("a dead robot's result reached the store before its death but both survivors after: "
+     "they refused it, and R3 inspected C again (CI of 2026-12-18; the store's ack now says "
+     "C is done)", 2, ["kill:R2:after=1"]),
+    ("R1 heard R2's last result before its death, R3 after; R3 adopted R1's plan, read the "
+     "round's commits on the new walks, where C lay ahead of it, took R1's word for nothing "
+     "and inspected C again (read on the base plan's walks now)", 5,
+     ["kill:coordinator:at=0.005", "kill:R2:after=1"]),
+    ("a SIGKILL's notice overtook its token's late declaration: the coordinator saw neither, "
+     "counted R2 alive and waited an hour (the simulator's own bug: a token's notices keep "
+     "their order now)", 61, ["kill:R2:after=1"]),
+]
+
+
+@pytest.mark.parametrize("case", RACES, ids=[c[0][:40] for c in RACES])
+def test_a_result_in_flight_when_its_robot_dies_is_not_inspected_again(case):
+    _, run_seed, faults = case
+    spec = SimSpec(mine=MINE, robots=3, time_scale=0.3, profile=LOADED)
+    out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
+    assert invariants.check(out, MINE, spec.seed) == []
+    assert out.report["duplicates"] == [] and out.end_s < 60.0

@@ -213,6 +213,16 @@ def replay_command(c: Campaign, r: RunResult) -> str:
              "--robots", str(s.robots), "--seed", str(s.seed)]
     if s.time_scale != SimSpec.time_scale:
         parts += ["--time-scale", f"{s.time_scale:g}"]
+    if s.entrances:
+        parts += ["--entrances", ",".join(s.entrances)]
+    if s.planner != SimSpec.planner:
+        parts += ["--planner", s.planner]
+    if s.time_budget_s is not None:
+        parts += ["--time-budget", f"{s.time_budget_s:g}"]
+    if s.mine.unreachable:
+        parts += ["--skip-unreachable"]
+    if s.profile.label:
+        parts += ["--net", s.profile.label]
     if not s.comms.full:
         parts += ["--comms", s.comms.label]
     for f in (r.shrunk if r.shrunk is not None else r.faults):

@@ -135,7 +135,7 @@ class Lifecycle:
         for key in node.tokens:
             for watcher in self.nodes.values():
                 delay = self.links.crash_notice() if crash else self.links.latency()
-                self.at(self.now + delay, self._see, watcher.name, key, False)
+                self.notice(watcher.name, key, False, delay)
         self._drop_tokens(node)
         node.wake_token += 1  # its pending wake-up is void
         node.wake_pending = None
@@ -150,11 +150,22 @@ class Lifecycle:
             self._holders[key] -= 1
         node.tokens = []
 
-    def _see(self, watcher: str, key: str, alive: bool) -> None:
+    def notice(self, watcher: str, key: str, alive: bool, delay: float) -> None:
+        """`watcher` learns of token `key`'s coming or going `delay` from now, never before it
+        learns of what that token did earlier: Zenoh sends a token's declaration and its
+        withdrawal down one link, in order. (Drawn apart, a crash's notice overtook a late
+        declaration: the coordinator saw neither, and counted a dead robot alive for ever.)"""
+        last = self._noticed.get((watcher, key), 0.0)
+        t = max(self.now + delay, last + 1e-7)
+        self._noticed[(watcher, key)] = t
+        self.at(t, self._see, watcher, key, alive, True)
+
+    def _see(self, watcher: str, key: str, alive: bool, in_order: bool = False) -> None:
+        """(`in_order`: a notice of `notice`, which its token's withdrawal, if any, follows.)"""
         w = self.nodes[watcher]
         if w.state in ("crashed", "exited", "down", "restarting"):
             return  # (restarting: found by the campaign, a token seen then was never told)
-        if alive and not self._holders.get(key):
+        if alive and not in_order and not self._holders.get(key):
             return  # withdrawn meanwhile
         if not any(intersects(expr, key) for expr in w.watches):
             return

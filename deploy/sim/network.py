@@ -51,9 +51,7 @@ class Profile:
     def parse(cls, text: str | None) -> Profile:
         if not text:
             return cls()
-        names = {"latency": ("latency_s", 1e-3), "jitter": ("jitter_s", 1e-3),
-                 "loss": ("loss", 1.0), "dup": ("dup", 1.0), "reorder": ("reorder", 1.0),
-                 "lease": ("lease_s", 1e-3), "cut-lag": ("cut_lag_s", 1.0)}
+        names = _NAMES
         values = {}
         for part in text.split(","):
             key, _, raw = part.partition("=")
@@ -73,6 +71,25 @@ class Profile:
         if values.get("lease_s", 1.0) <= 0:
             raise ConfigError(f"--net {text!r}: lease must be positive")
         return cls(**values)
+
+    @property
+    def label(self) -> str:
+        """The `--net` text that parses back to this profile ("" for the default)."""
+        default = Profile()
+        return ",".join(f"{key}={getattr(self, name) / unit:.12g}"
+                        for key, (name, unit) in _NAMES.items()
+                        if getattr(self, name) != getattr(default, name))
+
+
+#: A loaded host's loopback (`--net latency=1.5,jitter=2`): a message takes about as long as a
+#: SIGKILL's notice, so a dead robot's last result may reach one process before its death and
+#: another after; on the default 0.2 ms it never does (CI found what the simulator had not).
+LOADED = Profile(latency_s=0.0015, jitter_s=0.002)
+
+#: `--net` settings: name -> (Profile field, its unit in seconds or 1).
+_NAMES = {"latency": ("latency_s", 1e-3), "jitter": ("jitter_s", 1e-3), "loss": ("loss", 1.0),
+          "dup": ("dup", 1.0), "reorder": ("reorder", 1.0), "lease": ("lease_s", 1e-3),
+          "cut-lag": ("cut_lag_s", 1.0)}
 
 
 class Links:

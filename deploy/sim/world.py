@@ -84,6 +84,7 @@ class World(Lifecycle):
         self._qids = itertools.count(1)
         self._asked: dict[tuple[str, int], tuple[_QueryRun, str]] = {}  # (node, qid) -> query
         self._visible: dict[str, dict[str, bool]] = {}  # watcher -> token key -> seen alive
+        self._noticed: dict[tuple[str, str], float] = {}  # (watcher, key) -> its last notice
         self._holders: dict[str, int] = {}  # token key -> processes that hold it now
         self._hash = hashlib.sha256()
         self.keep_log, self.log_text = keep_log, log_text
@@ -221,8 +222,7 @@ class World(Lifecycle):
                                                                             node.name):
                     for key in owner.tokens:
                         if intersects(a.key, key):
-                            self.at(self.now + self.links.latency(), self._see, node.name, key,
-                                    True)
+                            self.notice(node.name, key, True, self.links.latency())
         elif isinstance(a, fx.Offer):
             node.offers[a.key] = a.fixed
         elif isinstance(a, fx.Declare):
@@ -231,13 +231,13 @@ class World(Lifecycle):
             self.record(f"{node.name} declares {a.key}")
             for w in self.nodes.values():
                 if self.links.connected(node.name, w.name):
-                    self.at(self.now + self.links.latency(), self._see, w.name, a.key, True)
+                    self.notice(w.name, a.key, True, self.links.latency())
         elif isinstance(a, fx.Undeclare):
             if a.key in node.tokens:
                 node.tokens.remove(a.key)
                 self._holders[a.key] -= 1
                 for w in self.nodes.values():
-                    self.at(self.now + self.links.latency(), self._see, w.name, a.key, False)
+                    self.notice(w.name, a.key, False, self.links.latency())
         elif isinstance(a, fx.Exit):
             node.state, node.code = "exited", a.code
             self.running -= 1
