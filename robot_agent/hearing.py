@@ -168,7 +168,10 @@ class Hearing:
                 return
             for room in msg.rooms + msg.refused:  # stored, or refused for good
                 self.run.unacked.pop(room, None)
-            if msg.final:
+            if msg.final and self.phase == FINAL:
+                # (One before we sent our end acknowledges our thief's: found by the simulator,
+                # run 239 of a byzantine campaign on a loaded network; R2 took it, left at
+                # once when done, and its token's end beat its own end to the coordinator.)
                 self.run.final_acked = True
         elif head == "control":
             self.run.aborted = p.expect_type(msg, p.Abort).reason

@@ -160,3 +160,25 @@ def test_a_result_in_flight_when_its_robot_dies_is_not_inspected_again(case):
     out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
     assert invariants.check(out, MINE, spec.seed) == []
     assert out.report["duplicates"] == [] and out.end_s < 60.0
+
+
+# (what it was, run seed, faults): 2EE, 4 robots, mission seed 5, time scale 0.1, on LOADED.
+THIEF_RACES = [
+    ("a final ack for R2's thief's shutdown reached R2 before it sent its own: R2 took it, "
+     "left the moment it was done, and its token's end beat its own shutdown to the "
+     "coordinator, which counted it dead (a final ack counts only after our own end now)",
+     239, ["byzantine:R2:at=0", "pause:R4:at=0.525,for=4.852"]),
+    ("the thief forged R2's result for F at step 4, no visit of R2 in any plan it knew; the "
+     "survivors' plan it had not heard of yet made it R2's own room at R2's own step, a lie "
+     "nobody can tell (the invariant's false alarm: such a forgery is the residual risk)",
+     204, ["byzantine:R2:at=0", "pause:R4:at=0.377,for=3.018"]),
+]
+
+
+@pytest.mark.parametrize("case", THIEF_RACES, ids=[c[0][:40] for c in THIEF_RACES])
+def test_a_stolen_identity_on_a_loaded_network(case):
+    _, run_seed, faults = case
+    spec = SimSpec(mine=MINE, robots=4, seed=5, profile=LOADED)
+    out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
+    assert invariants.check(out, MINE, spec.seed) == []
+    assert all(x["status"] != "dead" for x in out.report["robots"] if x["id"] == "R2")

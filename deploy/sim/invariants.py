@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 from deploy.sim.mission import Outcome
 from deploy.sim.schedule import disturbs_sends
-from qlacs_kernel.claims import understated
+from qlacs_kernel.claims import on_walk, understated
 from qlacs_kernel.entry import entry_of, exit_code
 from qlacs_kernel.hazards import INCONCLUSIVE, SAFE, UNSAFE, classify
 from qlacs_kernel.mine import Mine
@@ -151,12 +151,22 @@ def _trust(r: dict, out: Outcome) -> list[Violation]:
     return v
 
 
+def _own_word(out: Outcome, robot: str, room: str, step: int) -> bool:
+    """Whether a plan some robot followed gives `robot` that room at that step: a thief's
+    result there is its robot's word, which nobody can tell from the truth (docs/security.md,
+    the residual risk). The attacker forges none knowingly, but a plan it has not heard of
+    yet may make one so (run 204 of a byzantine campaign on a loaded network)."""
+    return any(on_walk([routes.get(robot, ())], room, step)
+               for by in out.adopted.values() for routes in by.values())
+
+
 def _forged(r: dict, out: Outcome) -> list[Violation]:
     """Never a forged verdict, never a healthy robot dead."""
     v = []
     for room, info in r["rooms"].items():
         for i in info.get("inspections", []):
-            if out.honest.get((i["robot"], room)) != i["readings"]:
+            if out.honest.get((i["robot"], room)) != i["readings"] and not _own_word(
+                    out, i["robot"], room, i["step"]):
                 v.append(Violation("never a forged verdict", f"{room}: {i['robot']}'s "
                                    f"inspection ({i['verdict']}, {i['readings']}) is not one "
                                    f"{i['robot']} sent"))
