@@ -38,16 +38,27 @@ def held_inspected(commits: Mapping[str, p.ReplanCommit], walks: Mapping[str, Wa
     one survivor). The union of the lists let one forged commit make the others skip rooms
     ahead of them (found by the simulator); every commit was too strict (a survivor that had
     not heard a dead robot's last result yet had its room inspected again, in a real
-    mission). Deterministic in its arguments; the walks keep their history, so the base
-    plan's or the round's give the same."""
+    mission). The room a commit stands in, undecided, counts inspected on another's word only
+    if a robot outside the round has it on its walk too (a dead robot may have inspected it):
+    a thief's commit made R4 walk past D, the room it stood in, which no other robot could
+    have inspected (run 170 of a byzantine campaign on a loaded network); a survivor's word
+    for the room another stood in, where a robot since dead had inspected it, saves a second
+    inspection (grid run 3). `walks`: the base plan's, on which the commits were made (on
+    the round's new walks a dead robot's rooms lie ahead of their new owners:
+    `robot_agent.rounds.Rounds.set_round_plan`). Deterministic in its arguments."""
     order = sorted(commits, key=natural_key)
     lists = {r: set(commits[r].inspected) for r in order}
     ahead = {r: {x[0] for x in walks.get(r, ())[commits[r].step + 1:]} for r in order}
+    at = {r: walks[r][commits[r].step][0] for r in order
+          if 0 <= commits[r].step < len(walks.get(r, ()))}
+    others = {x[0] for r, w in walks.items() if r not in commits for x in w}
     held: dict[str, str] = {}
     for r in order:
         own = {x[0] for x in walks.get(r, ())[:commits[r].step + 1]}
         for room in sorted(lists[r] - held.keys(), key=natural_key):
-            if room in own or all(room in lists[q] for q in order if room in ahead[q]):
+            if room in own or all(room in lists[q] for q in order if room in ahead[q]) and (
+                    room in others or all(room in lists[q] for q in order
+                                          if at.get(q) == room)):
                 held[room] = r
     return held
 

@@ -367,12 +367,13 @@ def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists
     honest = commit("R1", 1, ["F", "C"])
     liar = commit("R2", 1, ["C", "B", "A", "D", "E", "G", "F"])  # at B: A, D ahead of it
     held = held_inspected({"R1": honest, "R2": liar}, walks)
-    # E (dead R3's) is ahead of no one: a survivor's word; G is behind R1, which does not
-    # list it: R2 may have heard it; A, D are ahead of R2, which lists them: its own word.
-    assert held == {"C": "R1", "F": "R1", "B": "R2", "A": "R2", "D": "R2", "E": "R2",
-                    "G": "R2"}
-    ahead = commit("R1", 0, ["F"])  # G still ahead of R1, which does not list it
-    assert "G" not in held_inspected({"R1": ahead, "R2": liar}, walks)
+    # E (dead R3's) is ahead of no one: a survivor's word; B (where R2 stands), A, D are
+    # ahead of R2, which lists them: its own word. G is where R1 stands, undecided, and R1
+    # does not list it: R2's word is not enough (run 170: a thief's commit made R4 walk past
+    # the room it stood in).
+    assert held == {"C": "R1", "F": "R1", "B": "R2", "A": "R2", "D": "R2", "E": "R2"}
+    behind = commit("R1", 2, ["F"])  # G behind R1, which does not list it: R2 may have heard it
+    assert held_inspected({"R1": behind, "R2": liar}, walks)["G"] == "R2"
 
 
 def test_a_survivor_that_follows_the_leaders_plan_takes_the_leaders_word_for_a_dead_robots_room():

@@ -172,6 +172,11 @@ THIEF_RACES = [
      "survivors' plan it had not heard of yet made it R2's own room at R2's own step, a lie "
      "nobody can tell (the invariant's false alarm: such a forgery is the residual risk)",
      204, ["byzantine:R2:at=0", "pause:R4:at=0.377,for=3.018"]),
+    ("R2's thief's commit listed D inspected, the room R4 stood in at its commit point; D "
+     "counted as R4's past visit, so the thief's word held it inspected, and R4 walked past "
+     "it: D missed (a commit's own step is ahead of it now)", 170,
+     ["byzantine:R2:at=0", "byzantine:R4:at=1.664", "pause:R4:at=0.361,for=2.225",
+      "pause:R1:at=2.145,for=2.82"]),
 ]
 
 
@@ -181,4 +186,4 @@ def test_a_stolen_identity_on_a_loaded_network(case):
     spec = SimSpec(mine=MINE, robots=4, seed=5, profile=LOADED)
     out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
     assert invariants.check(out, MINE, spec.seed) == []
-    assert all(x["status"] != "dead" for x in out.report["robots"] if x["id"] == "R2")
+    assert not out.report["missed"]
