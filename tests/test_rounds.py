@@ -374,6 +374,9 @@ def test_a_commit_holds_inspected_only_its_own_visits_or_what_every_commit_lists
     assert held == {"C": "R1", "F": "R1", "B": "R2", "A": "R2", "D": "R2", "E": "R2"}
     behind = commit("R1", 2, ["F"])  # G behind R1, which does not list it: R2 may have heard it
     assert held_inspected({"R1": behind, "R2": liar}, walks)["G"] == "R2"
+    # The dead R3 had G on its walk: it may have inspected G, and R2 heard it (grid run 3).
+    with_dead = {**walks, "R3": [("F", 0.0), ("G", 1.0), ("F", 2.0), ("H", 3.0)]}
+    assert held_inspected({"R1": honest, "R2": liar}, with_dead)["G"] == "R2"
 
 
 def test_a_survivor_that_follows_the_leaders_plan_takes_the_leaders_word_for_a_dead_robots_room():

@@ -162,6 +162,16 @@ def test_a_result_in_flight_when_its_robot_dies_is_not_inspected_again(case):
     assert out.report["duplicates"] == [] and out.end_s < 60.0
 
 
+def test_a_dead_robots_start_room_where_a_survivor_stands_is_not_inspected_again():
+    """Grid run 3: R1 inspected g0001, where R3 stood too, and died; R4 heard the result, R3
+    did not. The room a commit stands in counts inspected on R4's word, since the dead R1 had
+    it on its walk (the first fix for run 170 took no other's word there: a duplicate)."""
+    spec = SimSpec(mine=GRID, robots=4, profile=LOADED)
+    out = simulate(spec, [parse("kill:R2:after=1"), parse("kill:R1:after=1")], seed=3)
+    assert invariants.check(out, GRID, spec.seed) == []
+    assert out.report["duplicates"] == []
+
+
 # (what it was, run seed, faults): 2EE, 4 robots, mission seed 5, time scale 0.1, on LOADED.
 THIEF_RACES = [
     ("a final ack for R2's thief's shutdown reached R2 before it sent its own: R2 took it, "
