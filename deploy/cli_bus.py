@@ -24,6 +24,7 @@ from qlacs_kernel.io.cli_options import (
     Verbose,
     ZenohConfig,
     bus_settings,
+    die_with_launcher,
     exit_with,
     fail,
     setup_logging,
@@ -143,6 +144,7 @@ def router_cmd(
     verbose: Verbose = 1,
 ) -> None:
     """Run a rendezvous (a Zenoh router; no daemon to install) until stopped."""
+    die_with_launcher()  # one `qlacs run` started (the radio's base router) ends with it
     setup_logging(verbose, "router", zenoh=secure is not None, secure=secure is not None)
     default = "tls/127.0.0.1:7447" if secure else "tcp/127.0.0.1:7447"
     exit_with(lambda: router.run(BusSettings(

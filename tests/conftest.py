@@ -117,10 +117,21 @@ class Qlacs:
         argv = self.cmd("run", "--json", "--mission", mission, "--run-dir", str(run_dir), *args)
         if listen:
             argv += ["--listen", self.endpoint()]
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=timeout,
-                              stdin=subprocess.DEVNULL)
-        report = json.loads(proc.stdout) if proc.stdout.strip() else None
-        return Run(proc.returncode, proc.stdout, proc.stderr, report, mission, run_dir)
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            # As a user's Ctrl-C: the launcher stops what it started and deletes its network
+            # namespaces (a SIGKILL left a router and six namespaces behind); then the group.
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                stop_group(proc)
+            raise
+        report = json.loads(out) if out.strip() else None
+        return Run(proc.returncode, out, err, report, mission, run_dir)
 
     def call(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
         return subprocess.run(self.cmd(*args), capture_output=True, text=True, timeout=timeout,
