@@ -41,8 +41,9 @@ message's latency, and a claim of the death is believed by whoever reached it it
 
 from __future__ import annotations
 
+import heapq
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from qlacs_kernel import defaults
@@ -199,3 +200,55 @@ class Progress:
         if last is None:
             return None
         return max(last[1], self.heard.get(robot, last[1])) if walk_done else last[1]
+
+
+@dataclass
+class StuckWatch:
+    """Which robots to look at for the stuck rule now, rather than every robot at every step
+    (O(robots) per event, O(robots^2) a mission: a third of a 64-robot simulation's time).
+    A robot is looked at when something that decides its fate may have changed (`touch`: a
+    message from it, its token, its progress, a new plan), and when its wake-up time, the
+    first instant `stuck` may turn true for it as last looked at, has passed (`due`). The
+    caller looks at each robot as it always did; this only says which ones could answer yes.
+    Pure: the times are passed in."""
+
+    order: dict[str, int] = field(default_factory=dict)  # robot -> its place in the plan
+    dirty: set[str] = field(default_factory=set)
+    wake: dict[str, float] = field(default_factory=dict)
+    heap: list[tuple[float, int, str]] = field(default_factory=list)
+
+    def reset(self, robots: Iterable[str]) -> None:
+        """A new plan (new due times): every robot of it afresh."""
+        self.order = {rid: i for i, rid in enumerate(robots)}
+        self.dirty, self.wake, self.heap = set(self.order), {}, []
+
+    def touch(self, rid: str) -> None:
+        self.dirty.add(rid)
+
+    def touch_all(self) -> None:
+        self.dirty = set(self.order)
+
+    def take_dirty(self) -> list[str]:
+        """The robots touched since the last look, in the plan's order."""
+        out = sorted((r for r in self.dirty if r in self.order), key=self.order.__getitem__)
+        self.dirty = set()
+        return out
+
+    def schedule(self, rid: str, at: float | None) -> None:
+        """Look at `rid` again once `at` has passed (None: only when touched)."""
+        if at is None:
+            self.wake.pop(rid, None)
+            return
+        self.wake[rid] = at
+        heapq.heappush(self.heap, (at, self.order[rid], rid))
+
+    def due(self, now: float) -> list[str]:
+        """The robots whose wake-up time has passed, in the plan's order (each once: looked
+        at, it is scheduled again or left until touched)."""
+        out = []
+        while self.heap and self.heap[0][0] <= now:
+            at, _, rid = heapq.heappop(self.heap)
+            if self.wake.get(rid) == at:
+                del self.wake[rid]
+                out.append(rid)
+        return sorted(out, key=self.order.__getitem__)

@@ -61,6 +61,7 @@ class Brain(Rounds):
     routes: dict[str, Walk] = field(default_factory=dict)
     rooms: list[str] = field(default_factory=list)
     progress: dict[str, int] = field(default_factory=dict)  # visits each robot has decided
+    moved: set[str] = field(default_factory=set)  # robots whose progress changed (`_stuck`)
     dead: set[str] = field(default_factory=set)
     plan_dead: set[str] = field(default_factory=set)  # dead robots the current plan leaves out
     done: set[str] = field(default_factory=set)  # robots that shut down (their work is over)
@@ -107,6 +108,7 @@ class Brain(Rounds):
         """`robot` decided its visits before `step` (`visit`: we heard the one at step - 1)."""
         if step > self.progress.get(robot, 0):
             self.progress[robot] = step
+            self.moved.add(robot)
 
     def heard_q(self, robot: str, room: str, q: float, inspected: bool) -> None:
         """A broadcast Q-value: the shared Q of a room is the largest any robot reported. (A

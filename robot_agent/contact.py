@@ -41,6 +41,7 @@ from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import (
     Progress,
     Promise,
+    StuckWatch,
     away_due,
     due_at,
     next_check,
@@ -167,6 +168,7 @@ class Contact:
         self.overdue_seen: set[str] = set()  # robots we counted overdue ourselves
         self.progress_seen = Progress()  # when each robot's progress last changed (our time)
         self._dues: tuple[object, dict[str, float | None]] = (None, {})  # (plan, robot -> due)
+        self.stuck_watch = StuckWatch()
         self.promises: dict[str, Promise | None] = {}  # robot -> its word (`heard_ahead`)
         self.base_since: float | None = None  # since when we hear base (the coordinator)
         self.brain = (ContactBrain if self.carry else Brain)(self.s.robot, outside="H")
@@ -197,6 +199,7 @@ class Contact:
         afresh from now, or we would count the robots that worked meanwhile stuck."""
         if gap_s > self.freeze_threshold():
             self.progress_seen = Progress()
+            self.stuck_watch.touch_all()
         super().resumed(gap_s, now)
 
     def contact_for_reading(self, answered: bool, now: float) -> None:
@@ -295,6 +298,7 @@ class Contact:
                 if rid in self.up:
                     self.gone.discard(rid)  # its token is back: a claim of its death is news
                     self.progress_seen.forget(rid)  # its work meanwhile we could not see
+                    self.stuck_watch.touch(rid)
                 continue
             due = self.away_due(rid)
             # Due back at base: only one that hears base, for long enough to have heard who
@@ -317,25 +321,40 @@ class Contact:
         b, plan = self.brain, self.plan
         if plan is None:
             return
+        w = self.stuck_watch  # the robots that may be stuck now (not all at every step)
         if self._dues[0] is not plan:  # this runs at every step: due times once per plan
             self._dues = (plan, {rid: self.due(rid) for rid in plan.routes})
+            w.reset(self._dues[1])
         dues, margin = self._dues[1], stuck_margin(self.s.lease_ms)
-        for rid, due in dues.items():  # (the plan's order: the same in every run)
-            if rid not in self.up:
-                continue
-            step = b.progress.get(rid, 0)
-            self.progress_seen.saw(rid, step, now)
-            if due is None or now < due or rid == self.s.robot or rid in b.dead or (
-                    rid in b.done or rid in self.overdue_seen):
-                continue
+        w.dirty |= b.moved
+        b.moved.clear()
+        for rid in w.take_dirty():
+            if rid in self.up:
+                self.progress_seen.saw(rid, b.progress.get(rid, 0), now)
+            w.schedule(rid, self._stuck_at(rid, dues[rid], margin))
+        for rid in w.due(now):  # (the plan's order: the same in every run)
+            step, due = b.progress.get(rid, 0), dues[rid]
+            if rid not in self.up or rid in b.dead or rid in b.done or rid in self.overdue_seen:
+                continue  # looked at again once touched (its token, its messages)
             since = self.progress_seen.since(rid, walk_done(b.routes[rid], step, b.outside))
-            if since is not None and stuck(due, since, now, margin_s=margin):
+            if since is None or not stuck(due, since, now, margin_s=margin):
+                w.schedule(rid, self._stuck_at(rid, due, margin))
+            else:
                 self.warn(f"robot {rid} overdue: alive but stuck at step {step}, no sign of "
                           f"work since t={since:.1f} s (due back at t={due:.1f} s): counting "
                           "it dead, its rooms re-planned")
                 self.overdue_seen.add(rid)
                 super().heard_gone(rid, now)
                 self.doubts(now)
+
+    def _stuck_at(self, rid: str, due: float | None, margin: float) -> float | None:
+        """When `stuck` may first turn true for `rid`, as seen now (None: not until touched)."""
+        b = self.brain
+        if due is None or rid == self.s.robot:
+            return None
+        since = self.progress_seen.since(rid, walk_done(b.routes.get(rid, ()),
+                                                        b.progress.get(rid, 0), b.outside))
+        return None if since is None else next_check(due, since, margin_s=margin)
 
     def seen_dead(self) -> set[str]:
         """Under visibility a vanished token is no evidence of a death (`Vetting.seen_dead`):

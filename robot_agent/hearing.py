@@ -86,6 +86,7 @@ class Hearing:
         elif role == "robot" and alive:
             self.seen_up.add(rid)
             self.up.add(rid)
+            self.stuck_watch.touch(rid)
             self.met(rid)
             if rid in self.brain.dead and not (self.suspect_until or self.cut_off):
                 # Its link to us broke and healed before anyone else noticed: alive after all,
@@ -96,6 +97,7 @@ class Hearing:
                     self.gone.discard(rid)  # nor do others' commits naming it dead hold now
         elif role == "robot":
             self.up.discard(rid)
+            self.stuck_watch.touch(rid)
             self.gone.add(rid)
             self.heard_gone(rid, now)
             self.doubts(now)  # what was held for this death is believed now
@@ -126,6 +128,7 @@ class Hearing:
                 raise ProtocolError("shape", f"unexpected key {key}")
             sender = chunks[1]
             self.progress_seen.heard_from(sender, now)  # alive and stuck? (`contact`)
+            self.stuck_watch.touch(sender)
             p.expect_type(msg, (p.RobotState, p.RoomInspected, p.RoomIgnored, p.RobotShutdown,
                           p.RoomClaimed, p.ReplanCommit, p.ResultRelay, p.RelayDropped))
             msg, refusal = self.vet(key, sender, msg, payload, now)

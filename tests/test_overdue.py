@@ -6,7 +6,15 @@ import pytest
 
 import qlacs_kernel.overdue as rules
 from qlacs_kernel import defaults
-from qlacs_kernel.overdue import Progress, due_at, next_check, overdue, stuck, walk_time
+from qlacs_kernel.overdue import (
+    Progress,
+    StuckWatch,
+    due_at,
+    next_check,
+    overdue,
+    stuck,
+    walk_time,
+)
 
 WALK = [("A", 2.0), ("B", 5.0), ("C", 9.0), ("H", 12.0)]
 
@@ -121,3 +129,20 @@ def test_a_promise_counts_only_if_fresh_and_under_the_plan_followed():
                                    [float("nan"), 1.0], [1.0, float("inf")]])
 def test_a_malformed_promise_is_no_promise(words):
     assert rules.promise_of(words, 1.0, 1) is None
+
+
+def test_the_stuck_watch_names_a_robot_once_its_wake_up_has_passed_in_the_plans_order():
+    w = StuckWatch()
+    w.reset(["R1", "R2", "R3"])
+    assert w.take_dirty() == ["R1", "R2", "R3"] and w.take_dirty() == []
+    w.schedule("R3", 5.0)
+    w.schedule("R1", 7.0)
+    w.schedule("R2", None)  # never seen: only when touched
+    assert w.due(4.9) == []
+    w.schedule("R1", 5.0)  # looked at again: its older wake-up no longer counts
+    assert w.due(6.0) == ["R1", "R3"] and w.due(100.0) == []  # each once
+    w.touch("R2")
+    w.touch("R9")  # not of the plan
+    assert w.take_dirty() == ["R2"]
+    w.touch_all()
+    assert w.take_dirty() == ["R1", "R2", "R3"]
