@@ -29,6 +29,7 @@ from qlacs_kernel.keys import natural_key
 from qlacs_kernel.overdue import (
     Progress,
     Promise,
+    StuckWatch,
     away_due,
     due_at,
     next_check,
@@ -113,9 +114,11 @@ class Contact:
         self.stuck: set[str] = set()  # robots counted dead alive but stuck: not waited for
         self._walks: tuple[object, dict] = (None, {})  # plans seen -> robot -> (walk, due)
         self._stuck_wake: float | None = None  # when `check_stuck` should look again
+        self.watch = StuckWatch()  # which robots `check_stuck` looks at
         self.promises: dict[str, Promise | None] = {}  # robot -> its word (`heard_ahead`)
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
+        self.watch.touch(rid)
         if self.radio:
             v = self.m.robots.get(rid)
             if alive:
@@ -202,30 +205,38 @@ class Contact:
 
     def check_stuck(self) -> None:
         """Count dead the robots alive but stuck now (`qlacs_kernel.overdue.stuck`): those
-        whose token is up and that have not shut down; note when one may turn so next."""
-        m, now, key = self.m, self._wall(), (len(self.m.plans), self.m.plan_at)
+        whose token is up and that have not shut down; note when one may turn so next. Only
+        the robots touched since (a message, a token, a death, a plan) or whose wake-up time
+        passed are looked at (`StuckWatch`: at 64 robots, looking at every robot after every
+        event was a third of the coordinator's CPU)."""
+        m, now, key, w = self.m, self._wall(), (len(self.m.plans), self.m.plan_at), self.watch
         if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
             self._walks = (key, {rid: (walk, self.due(rid)[0]) for rid in m.plan.robots
                                  if (walk := m.planned_walk(rid))} if m.plan else {})
-        wakes, margin = [], stuck_margin(self.s.lease_ms)
-        for rid, (walk, due) in self._walks[1].items():  # (the plan's order)
+            w.reset(self._walks[1])
+        margin = stuck_margin(self.s.lease_ms)
+        for rid in sorted({*w.take_dirty(), *w.due(now)}, key=w.order.__getitem__):
+            walk, due = self._walks[1][rid]  # (the plan's order)
             v = m.robots.get(rid)
             if rid not in self.robot_tokens or v is None or v.status != "active" or due is None:
+                w.schedule(rid, None)  # looked at again once touched
                 continue
             step = max(v.step, self.decided.get(rid, 0))
             self.progress_seen.saw(rid, step, now)
             since = self.progress_seen.since(rid, claims.walk_done(walk, step,
                                                                    self.s.mine.outside))
             if since is None:
-                continue
-            if not stuck(due, since, now, margin_s=margin):
-                wakes.append(next_check(due, since, margin_s=margin) - self.wall0)
-                continue
-            self.stuck.add(rid)  # its token stays up: the mission does not wait for it
-            self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at step "
-                           f"{step}, no sign of work for {now - since:.1f} s (due back "
-                           f"{now - due:.1f} s ago): marked dead")
-        self._stuck_wake = min(wakes, default=None)
+                w.schedule(rid, None)
+            elif not stuck(due, since, now, margin_s=margin):
+                w.schedule(rid, next_check(due, since, margin_s=margin))
+            else:
+                w.schedule(rid, None)
+                self.stuck.add(rid)  # its token stays up: the mission does not wait for it
+                self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at "
+                               f"step {step}, no sign of work for {now - since:.1f} s (due "
+                               f"back {now - due:.1f} s ago): marked dead")
+        wake = w.next_wake()
+        self._stuck_wake = None if wake is None else wake - self.wall0
 
     def stuck_wake(self) -> float | None:
         """The next time (core time) a robot alive may turn out stuck, as last checked."""

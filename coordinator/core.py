@@ -30,11 +30,7 @@ from coordinator.contact import Contact
 from coordinator.mission import Mission
 from coordinator.plans import FETCH_PERIOD_S, Fetch, Plans
 from coordinator.replay import STATE_FIELDS, recover
-from coordinator.settings import (
-    EXIT_ABORTED,
-    CoordinatorSettings,
-    store_path,
-)
+from coordinator.settings import EXIT_ABORTED, CoordinatorSettings, store_path
 from qlacs_kernel import effects as fx
 from qlacs_kernel import protocol as p
 from qlacs_kernel.auth import Auth
@@ -310,9 +306,10 @@ class CoordinatorCore(Contact, Plans):
                                                                       self.keys.control)))
 
     def _after_recovery(self) -> None:
-        """The grace is over: a robot of the plan that is still active in the store but shows
-        no token died while we were down (under visibility: is out of contact, `contact`)."""
+        """The grace is over: a robot of the plan still active in the store with no token died
+        while we were down (under visibility: is out of contact, `contact`); all looked at."""
         self.recovering_until = None
+        self.watch.touch_all()
         if self.carry:
             self.recovered_away()
             return

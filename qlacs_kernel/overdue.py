@@ -242,6 +242,13 @@ class StuckWatch:
         self.wake[rid] = at
         heapq.heappush(self.heap, (at, self.order[rid], rid))
 
+    def next_wake(self) -> float | None:
+        """The earliest wake-up time scheduled, if any."""
+        heap = self.heap
+        while heap and self.wake.get(heap[0][2]) != heap[0][0]:
+            heapq.heappop(heap)  # looked at again since, or left until touched
+        return heap[0][0] if heap else None
+
     def due(self, now: float) -> list[str]:
         """The robots whose wake-up time has passed, in the plan's order (each once: looked
         at, it is scheduled again or left until touched)."""
