@@ -138,62 +138,44 @@ def test_a_bug_the_simulator_found_stays_fixed(case):
         assert check(out.report), out.report["rooms"]
 
 
-# (what it was, run seed, faults): 2EE, 3 robots, time scale 0.3, on LOADED.
+# On LOADED, where a dead robot's last result races its death: (what it was, mine, robots,
+# mission seed, time scale, run seed, faults).
 RACES = [
     ("a dead robot's result reached the store before its death but both survivors after: "
      "they refused it, and R3 inspected C again (CI of 2026-12-18; the store's ack now says "
-     "C is done)", 2, ["kill:R2:after=1"]),
+     "C is done)", MINE, 3, 1, 0.3, 2, ["kill:R2:after=1"]),
     ("R1 heard R2's last result before its death, R3 after; R3 adopted R1's plan, read the "
      "round's commits on the new walks, where C lay ahead of it, took R1's word for nothing "
-     "and inspected C again (read on the base plan's walks now)", 5,
+     "and inspected C again (read on the base plan's walks now)", MINE, 3, 1, 0.3, 5,
      ["kill:coordinator:at=0.005", "kill:R2:after=1"]),
     ("a SIGKILL's notice overtook its token's late declaration: the coordinator saw neither, "
      "counted R2 alive and waited an hour (the simulator's own bug: a token's notices keep "
-     "their order now)", 61, ["kill:R2:after=1"]),
-]
-
-
-@pytest.mark.parametrize("case", RACES, ids=[c[0][:40] for c in RACES])
-def test_a_result_in_flight_when_its_robot_dies_is_not_inspected_again(case):
-    _, run_seed, faults = case
-    spec = SimSpec(mine=MINE, robots=3, time_scale=0.3, profile=LOADED)
-    out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
-    assert invariants.check(out, MINE, spec.seed) == []
-    assert out.report["duplicates"] == [] and out.end_s < 60.0
-
-
-def test_a_dead_robots_start_room_where_a_survivor_stands_is_not_inspected_again():
-    """Grid run 3: R1 inspected g0001, where R3 stood too, and died; R4 heard the result, R3
-    did not. The room a commit stands in counts inspected on R4's word, since the dead R1 had
-    it on its walk (the first fix for run 170 took no other's word there: a duplicate)."""
-    spec = SimSpec(mine=GRID, robots=4, profile=LOADED)
-    out = simulate(spec, [parse("kill:R2:after=1"), parse("kill:R1:after=1")], seed=3)
-    assert invariants.check(out, GRID, spec.seed) == []
-    assert out.report["duplicates"] == []
-
-
-# (what it was, run seed, faults): 2EE, 4 robots, mission seed 5, time scale 0.1, on LOADED.
-THIEF_RACES = [
+     "their order now)", MINE, 3, 1, 0.3, 61, ["kill:R2:after=1"]),
+    ("R1 inspected g0001, where R3 stood too, and died; R4 heard the result, R3 did not: the "
+     "room a commit stands in counts inspected on R4's word, since the dead R1 had it on its "
+     "walk (the first fix of run 170 took no other's word there: a duplicate)", GRID, 4, 1,
+     0.1, 3, ["kill:R2:after=1", "kill:R1:after=1"]),
     ("a final ack for R2's thief's shutdown reached R2 before it sent its own: R2 took it, "
      "left the moment it was done, and its token's end beat its own shutdown to the "
      "coordinator, which counted it dead (a final ack counts only after our own end now)",
-     239, ["byzantine:R2:at=0", "pause:R4:at=0.525,for=4.852"]),
+     MINE, 4, 5, 0.1, 239, ["byzantine:R2:at=0", "pause:R4:at=0.525,for=4.852"]),
     ("the thief forged R2's result for F at step 4, no visit of R2 in any plan it knew; the "
      "survivors' plan it had not heard of yet made it R2's own room at R2's own step, a lie "
      "nobody can tell (the invariant's false alarm: such a forgery is the residual risk)",
-     204, ["byzantine:R2:at=0", "pause:R4:at=0.377,for=3.018"]),
+     MINE, 4, 5, 0.1, 204, ["byzantine:R2:at=0", "pause:R4:at=0.377,for=3.018"]),
     ("R2's thief's commit listed D inspected, the room R4 stood in at its commit point; D "
      "counted as R4's past visit, so the thief's word held it inspected, and R4 walked past "
-     "it: D missed (a commit's own step is ahead of it now)", 170,
+     "it: D missed (now only a robot outside the round that has D on its walk could have "
+     "inspected it)", MINE, 4, 5, 0.1, 170,
      ["byzantine:R2:at=0", "byzantine:R4:at=1.664", "pause:R4:at=0.361,for=2.225",
       "pause:R1:at=2.145,for=2.82"]),
 ]
 
 
-@pytest.mark.parametrize("case", THIEF_RACES, ids=[c[0][:40] for c in THIEF_RACES])
-def test_a_stolen_identity_on_a_loaded_network(case):
-    _, run_seed, faults = case
-    spec = SimSpec(mine=MINE, robots=4, seed=5, profile=LOADED)
+@pytest.mark.parametrize("case", RACES, ids=[c[0][:40] for c in RACES])
+def test_a_race_on_a_loaded_network_stays_fixed(case):
+    _, mine, robots, seed, scale, run_seed, faults = case
+    spec = SimSpec(mine=mine, robots=robots, seed=seed, time_scale=scale, profile=LOADED)
     out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
-    assert invariants.check(out, MINE, spec.seed) == []
-    assert not out.report["missed"]
+    assert invariants.check(out, mine, seed) == []  # a duplicate too, unless a thief's
+    assert not out.report["missed"] and out.end_s < 60.0
