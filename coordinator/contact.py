@@ -114,11 +114,11 @@ class Contact:
         self.stuck: set[str] = set()  # robots counted dead alive but stuck: not waited for
         self._walks: tuple[object, dict] = (None, {})  # plans seen -> robot -> (walk, due)
         self._stuck_wake: float | None = None  # when `check_stuck` should look again
-        self.watch = StuckWatch()  # which robots `check_stuck` looks at
+        self.stuck_watch = StuckWatch()  # which robots `check_stuck` looks at
         self.promises: dict[str, Promise | None] = {}  # robot -> its word (`heard_ahead`)
 
     def _robot_alive(self, rid: str, alive: bool) -> None:
-        self.watch.touch(rid)
+        self.stuck_watch.touch(rid)
         if self.radio:
             v = self.m.robots.get(rid)
             if alive:
@@ -209,7 +209,8 @@ class Contact:
         the robots touched since (a message, a token, a death, a plan) or whose wake-up time
         passed are looked at (`StuckWatch`: at 64 robots, looking at every robot after every
         event was a third of the coordinator's CPU)."""
-        m, now, key, w = self.m, self._wall(), (len(self.m.plans), self.m.plan_at), self.watch
+        m, now, w = self.m, self._wall(), self.stuck_watch
+        key = (len(m.plans), m.plan_at)
         if self._walks[0] != key:  # this runs at every step: walks and due times once a plan
             self._walks = (key, {rid: (walk, self.due(rid)[0]) for rid in m.plan.robots
                                  if (walk := m.planned_walk(rid))} if m.plan else {})

@@ -309,7 +309,7 @@ class CoordinatorCore(Contact, Plans):
         """The grace is over: a robot of the plan still active in the store with no token died
         while we were down (under visibility: is out of contact, `contact`); all looked at."""
         self.recovering_until = None
-        self.watch.touch_all()
+        self.stuck_watch.touch_all()
         if self.carry:
             self.recovered_away()
             return

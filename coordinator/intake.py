@@ -47,7 +47,7 @@ class RobotIntake(Claims):
     _epochs: dict[str, int]  # robot -> newest plan epoch it said it follows
     carry: bool  # --comms visibility, carry policy (`coordinator.contact`)
     progress_seen: Progress  # what the coordinator saw of each robot's work (`contact`)
-    watch: StuckWatch  # which robots the stuck rule looks at (`contact`)
+    stuck_watch: StuckWatch  # which robots the stuck rule looks at (`contact`)
 
     def _wall(self) -> float:
         raise NotImplementedError
@@ -89,7 +89,7 @@ class RobotIntake(Claims):
     def mark_dead(self, rid: str, line: str) -> None:
         """`rid` is dead to the mission (its token vanished, or it is overdue): seen gone; if
         that is news, logged (`line`), in the event log and the store."""
-        self.watch.touch(rid)
+        self.stuck_watch.touch(rid)
         self.saw_die(rid)
         if self.m.on_lost(rid):
             self._log(fx.warning, line)
@@ -106,7 +106,7 @@ class RobotIntake(Claims):
         if self.doubtful.items:
             self.doubts()
         self.progress_seen.heard_from(rid, self._wall())  # alive and stuck? (`contact`)
-        self.watch.touch(rid)
+        self.stuck_watch.touch(rid)
         p.expect_type(msg, (p.RobotState,) if state else EVENTS)
         t = getattr(msg, "t", None)
         if self.sim_now is not None and t is not None and t > self.sim_now:

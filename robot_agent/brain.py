@@ -39,7 +39,6 @@ from robot_agent.rounds import _HEARD, Round, Rounds, Walk
 PASS = "pass"
 
 
-
 @dataclass(frozen=True, slots=True)
 class Visit:
     robot: str

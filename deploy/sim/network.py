@@ -51,19 +51,18 @@ class Profile:
     def parse(cls, text: str | None) -> Profile:
         if not text:
             return cls()
-        names = _NAMES
         values = {}
         for part in text.split(","):
             key, _, raw = part.partition("=")
             key = key.strip()
-            if key not in names:
+            if key not in _NAMES:
                 raise ConfigError(f"--net {text!r}: unknown setting {key!r} (use "
-                                  f"{', '.join(names)})")
+                                  f"{', '.join(_NAMES)})")
             try:
                 value = float(raw)
             except ValueError:
                 raise ConfigError(f"--net {text!r}: {key} needs a number, got {raw!r}") from None
-            field, unit = names[key]
+            field, unit = _NAMES[key]
             if not value >= 0 or (unit == 1.0 and key in ("loss", "dup", "reorder")
                                   and value > 1):
                 raise ConfigError(f"--net {text!r}: {key} {raw} is out of range")
