@@ -205,7 +205,11 @@ class Contact:
 
     def check_stuck(self) -> None:
         """Count dead the robots alive but stuck now (`qlacs_kernel.overdue.stuck`): those
-        whose token is up and that have not shut down; note when one may turn so next. Only
+        whose token is up and that have not shut down, or shut down listing rooms whose
+        results the store still lacks (its loop hung before they were acknowledged: the
+        mission waited an hour for it, and refused the others' relays of them since it was
+        not seen dead; `hang:R2:at=1` beside `sensor:D:rc:stuck`, run 1); note when one may
+        turn so next. Only
         the robots touched since (a message, a token, a death, a plan) or whose wake-up time
         passed are looked at (`StuckWatch`: at 64 robots, looking at every robot after every
         event was a third of the coordinator's CPU)."""
@@ -219,7 +223,8 @@ class Contact:
         for rid in sorted({*w.take_dirty(), *w.due(now)}, key=w.order.__getitem__):
             walk, due = self._walks[1][rid]  # (the plan's order)
             v = m.robots.get(rid)
-            if rid not in self.robot_tokens or v is None or v.status != "active" or due is None:
+            if rid not in self.robot_tokens or v is None or due is None or not (
+                    v.status == "active" or v.final is not None and not m.settled(rid, True)):
                 w.schedule(rid, None)  # looked at again once touched
                 continue
             step = max(v.step, self.decided.get(rid, 0))
@@ -236,6 +241,10 @@ class Contact:
                 self.mark_dead(rid, f"robot {rid} overdue: alive but stuck in {v.room} at "
                                f"step {step}, no sign of work for {now - since:.1f} s (due "
                                f"back {now - due:.1f} s ago): marked dead")
+                if v.final is not None:  # (no death to log: it ended; its results relayed)
+                    self._log(fx.warning, f"robot {rid} shut down, then fell silent for "
+                              f"{now - since:.1f} s before the store had all its results: "
+                              "taking them relayed")
         wake = w.next_wake()
         self._stuck_wake = None if wake is None else wake - self.wall0
 

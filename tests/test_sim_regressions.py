@@ -179,3 +179,16 @@ def test_a_race_on_a_loaded_network_stays_fixed(case):
     out = simulate(spec, [parse(f) for f in faults], seed=run_seed)
     assert invariants.check(out, mine, seed) == []  # a duplicate too, unless a thief's
     assert not out.report["missed"] and out.end_s < 60.0
+
+
+def test_a_robot_that_hangs_after_its_shutdown_is_not_waited_for_an_hour():
+    """R2 shut down, then its loop hung (its token up) before the store had its result for
+    D, which arrived for a plan epoch the coordinator did not hold yet. The coordinator waited
+    for that result until the mission's timeout, and refused the others' relays of it (R2
+    was not seen dead). Now a robot that shut down owing results is stuck like any other."""
+    spec = SimSpec(mine=MINE, robots=4)
+    out = simulate(spec, [parse("hang:R2:at=1"), parse("sensor:D:rc:stuck")], seed=1)
+    assert invariants.check(out, MINE, spec.seed) == []
+    assert out.report["complete"] and out.end_s < 120.0
+    assert "D" in {room for x in out.report["robots"] if x["id"] == "R2"
+                   for room in x["inspected"]}

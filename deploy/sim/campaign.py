@@ -127,13 +127,17 @@ def _too_long(out, c: Campaign) -> list[invariants.Violation]:
         return []
     spans = sum((f.duration or 0.0) for f in out.faults)
     bound = 3 * r["planned_makespan"] * c.spec.time_scale + spans + 60.0
+    walk = [(room, r["planned_makespan"]) for room in c.spec.mine.rooms]  # at most
+    # A robot hung for good (its token up) is found stuck only once past its due time.
+    hangs = len({f.target for f in out.faults if f.action == "hang" and f.duration is None})
+    bound += hangs * (overdue.due_at(0.0, walk, 1, c.spec.time_scale)
+                      + overdue.stuck_margin(int(c.spec.profile.lease_s * 1000)))
     if not c.spec.comms.full:
         # A robot out of contact is waited for until it is overdue, and each robot the
         # schedule kills out there is found only then: the re-planned work, up to a plan's
         # length again, starts at that robot's due time. (Found: a generated tunnel, max=5,
         # run 771, a kill and a robot's slow sensor took 148.6 s against a bound of 143.1.)
         kills = len({f.target for f in out.faults if f.action == "kill"})
-        walk = [(room, r["planned_makespan"]) for room in c.spec.mine.rooms]  # at most
         bound += (1 + kills) * overdue.due_at(0.0, walk, 1, c.spec.time_scale)
     took = out.end_s - out.plan_t
     if took > bound:
