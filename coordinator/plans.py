@@ -116,8 +116,11 @@ class Plans(RobotIntake):
         assert f is not None
         if isinstance(e, fx.QueryDone):
             self._fetch = None
-            if not f.served:
-                self._fetch_wanted = True  # no robot answered: ask again
+            if not f.served and self._plan_behind():
+                # No robot answered, and one up says it follows a newer plan: ask again. (Not
+                # otherwise: a restarted coordinator asked a hung robot, the only one up, every
+                # second for an hour, and a mission with a fetch open does not end.)
+                self._fetch_wanted = True
             # Every epoch newer than ours, in order: a robot still on epoch 2 while others
             # follow 3 must not make the mission's record (report, progress, status) jump
             # from 1 to 3. Each is checked on the epoch before it (`Claims.plan_checked`).

@@ -192,3 +192,15 @@ def test_a_robot_that_hangs_after_its_shutdown_is_not_waited_for_an_hour():
     assert out.report["complete"] and out.end_s < 120.0
     assert "D" in {room for x in out.report["robots"] if x["id"] == "R2"
                    for room in x["inspected"]}
+
+
+def test_a_restarted_coordinator_does_not_ask_a_hung_robot_for_plans_for_ever():
+    """The mission was over when the coordinator was killed; restarted, it asked the robots
+    for newer plans, and the only one up was hung: no answer, ask again, every second for an
+    hour (a mission with a fetch open does not end). It asks again only if a robot says it
+    follows a newer plan."""
+    spec = SimSpec(mine=MINE, robots=4)
+    faults = ["hang:R2:at=1", "kill:R3:after=1", "kill:coordinator:at=2.215"]
+    out = simulate(spec, [parse(f) for f in faults], seed=143)
+    assert invariants.check(out, MINE, spec.seed) == []
+    assert out.report["complete"] and out.end_s < 60.0
