@@ -138,7 +138,9 @@ class Brain(Rounds):
         """The store acknowledged these results of `robot`: the rooms are inspected (one may
         be a dead robot's whose result we refused, having seen it die first). Whether news."""
         news = False
-        for room in rooms:
+        for room in rooms:  # (an ack lists all it holds of its robot: most is known already)
+            if room in self.stored and room in self.inspected_by and room not in self.lost:
+                continue  # nothing would change (shared Q-values only grow)
             news = news or room not in self.inspected_by or room in self.lost
             self.stored.add(room)
             self.lost.discard(room)
