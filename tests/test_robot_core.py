@@ -144,6 +144,7 @@ def test_a_delayed_put_keeps_whether_it_may_be_dropped():
     out.flush_due(1.5)
     assert [(a.key, a.latest) for a in out.take()] == [("state", True), ("event", False)]
 
+
 def test_it_inspects_its_first_room_and_travels_in_the_time_it_is_given():
     r = Robot("R2", time_scale=2.0)
     r.feed(fx.Received(K.plan, plan_message(["R1", "R2"])))
